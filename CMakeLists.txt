@@ -1,0 +1,50 @@
+cmake_minimum_required(VERSION 3.25)
+project(magrig VERSION 0.1.0 LANGUAGES CXX)
+
+# Layout (design card; dependencies point one way, no cycles):
+#   calib/    pure calibration math (no I/O, no threads)     <- depends on nothing of ours
+#   protocol/ JSON API messages                             <- calib
+#   drivers/  turntable and magnetometer drivers            <- calib (types only)
+#   config/   configuration loading and validation          <- calib, protocol
+#   daemon/   magrigd                                       <- everything above
+#   cli/      magrigctl                                     <- calib, protocol
+#   sim/      magrig-sim (shares no wire-format code with drivers/)
+#   systemd/ units · tests/ · bench/ · docs/
+
+set(CMAKE_CXX_STANDARD 20)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE RelWithDebInfo)
+endif()
+
+option(MAGRIG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(MAGRIG_BENCH "Build the benchmarks in bench/" ON)
+
+add_compile_options(-Wall -Wextra -Werror)
+if(MAGRIG_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+find_package(Ceres REQUIRED)
+find_package(nlohmann_json 3.10 REQUIRED)
+find_package(CLI11 REQUIRED)
+find_package(GTest REQUIRED)
+
+include(cmake/MagrigHelpers.cmake)
+enable_testing()
+
+add_subdirectory(calib)
+add_subdirectory(protocol)
+add_subdirectory(cli)
+add_subdirectory(sim)
+add_subdirectory(tests)
+if(MAGRIG_BENCH AND NOT MAGRIG_SANITIZE)
+  find_package(benchmark REQUIRED)
+  add_subdirectory(bench)
+endif()

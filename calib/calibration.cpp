@@ -1,0 +1,643 @@
+#include "calib/calibration.hpp"
+
+#include <ceres/ceres.h>
+
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+#include <functional>
+#include <numbers>
+#include <set>
+#include <sstream>
+
+#include "calib/attitude.hpp"
+#include "calib/direct_fit.hpp"
+#include "calib/models.hpp"
+#include "calib/propagation.hpp"
+
+namespace magrig {
+
+std::string_view to_string(Method m) {
+  switch (m) {
+    case Method::paper: return "paper";
+    case Method::ellipsoid: return "ellipsoid";
+    case Method::vector: return "vector";
+  }
+  return "?";
+}
+
+std::optional<Method> parse_method(std::string_view s) {
+  for (Method m : {Method::paper, Method::ellipsoid, Method::vector})
+    if (s == to_string(m)) return m;
+  return std::nullopt;
+}
+
+std::string_view to_string(FieldConvention c) {
+  switch (c) {
+    case FieldConvention::reference: return "reference";
+    case FieldConvention::det1: return "det1";
+  }
+  return "?";
+}
+
+std::optional<std::string> FitOptions::validate() const {
+  std::ostringstream os;
+  if (reference_field_nT && !(std::isfinite(*reference_field_nT) && *reference_field_nT > 0))
+    os << "FitOptions::reference_field_nT = " << *reference_field_nT << ", must be a positive number";
+  else if (!(outlier_threshold_sd >= 2))
+    os << "FitOptions::outlier_threshold_sd = " << outlier_threshold_sd << ", must be ≥ 2";
+  else if (!(poorly_determined_ratio > 1))
+    os << "FitOptions::poorly_determined_ratio = " << poorly_determined_ratio << ", must be > 1";
+  else if (max_iterations < 1)
+    os << "FitOptions::max_iterations = " << max_iterations << ", must be ≥ 1";
+  else
+    return std::nullopt;
+  return os.str();
+}
+
+namespace {
+using detail::derived;
+using detail::Geometry;
+using detail::GeometryFn;
+using detail::propagate;
+
+constexpr double kRadToDeg = 180.0 / std::numbers::pi;
+constexpr double kMinConeDeg = 25.0;        // narrower pose sets cannot fix an ellipsoid
+constexpr double kMinPlanarityRatio = 0.02;  // smallest/largest principal spread
+
+int min_poses(Method m) { return m == Method::vector ? 6 : 9; }
+
+int count_poses(std::span<const Observation> obs) {
+  std::set<int> ids;
+  int unnamed = 0;
+  for (const auto& o : obs) (o.pose >= 0 ? (void)ids.insert(o.pose) : (void)++unnamed);
+  return static_cast<int>(ids.size()) + unnamed;
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  const auto mid = v.begin() + static_cast<long>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  if (v.size() % 2) return *mid;
+  return 0.5 * (*mid + *std::max_element(v.begin(), mid));
+}
+
+// Robust sd of residuals about zero (MAD scaled for a normal distribution).
+double robust_sd(const std::vector<double>& r) {
+  std::vector<double> a;
+  a.reserve(r.size());
+  for (double x : r) a.push_back(std::abs(x));
+  return 1.4826 * median(a);
+}
+
+std::string fmt(double x, int precision = 1) {
+  std::ostringstream os;
+  os.setf(std::ios::fixed);
+  os.precision(precision);
+  os << x;
+  return os.str();
+}
+
+void fill_sd(ParameterSd& sd, const Eigen::MatrixXd& cov_derived, const FitOptions& opt) {
+  const Eigen::VectorXd s = cov_derived.diagonal().cwiseMax(0).cwiseSqrt();
+  sd.available = true;
+  sd.offset_nT = s.head<3>();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) sd.matrix(r, c) = s[3 + 3 * r + c];
+  sd.field_nT = opt.reference_field_nT ? 0.0 : s[12];
+}
+
+// Two-stage robust least squares: a Cauchy loss first so that an outlier pose cannot drag the fit,
+// then rejection of poses beyond the threshold and a plain (maximum-likelihood) solve on the rest.
+// The final problem is left in `problem` for the covariance.
+template <typename Functor, int kResiduals, int kParams>
+struct RobustSolver {
+  std::vector<Functor> functors;
+  double sigma_floor = 1e-9;  // normalised units; keeps exact synthetic data from rejecting itself
+  double threshold_sd = 6;
+  int max_iterations = 200;
+  int min_inliers = 9;  // never reject below this many observations
+
+  std::vector<double> residual_norms(const double* theta) const {
+    std::vector<double> out;
+    out.reserve(functors.size());
+    for (const auto& f : functors) {
+      double r[kResiduals];
+      f(theta, r);
+      out.push_back(Eigen::Map<Eigen::Matrix<double, kResiduals, 1>>(r).norm());
+    }
+    return out;
+  }
+  // Components of all residuals, for a per-axis robust sd.
+  std::vector<double> residual_components(const double* theta) const {
+    std::vector<double> out;
+    for (const auto& f : functors) {
+      double r[kResiduals];
+      f(theta, r);
+      out.insert(out.end(), r, r + kResiduals);
+    }
+    return out;
+  }
+
+  // Robust per-component sd, corrected for the degrees of freedom the fit takes up (fitted
+  // residuals are smaller than the noise by about sqrt((N − p)/N)).
+  double dof_corrected_sd(const double* theta) const {
+    const double n = double(functors.size()) * kResiduals;
+    const double dof = std::max(1.0, n - kParams);
+    return robust_sd(residual_components(theta)) * std::sqrt(n / dof);
+  }
+
+  ceres::Solver::Summary run(ceres::Problem& problem, double* theta, const std::vector<bool>& use,
+                             double cauchy_scale) const {
+    for (size_t i = 0; i < functors.size(); ++i) {
+      if (!use[i]) continue;
+      auto* cost = new ceres::AutoDiffCostFunction<Functor, kResiduals, kParams>(new Functor(functors[i]));
+      problem.AddResidualBlock(cost, cauchy_scale > 0 ? new ceres::CauchyLoss(cauchy_scale) : nullptr, theta);
+    }
+    ceres::Solver::Options options;
+    options.linear_solver_type = ceres::DENSE_QR;
+    options.max_num_iterations = max_iterations;
+    options.function_tolerance = 1e-12;
+    options.parameter_tolerance = 1e-12;
+    options.gradient_tolerance = 1e-14;
+    options.logging_type = ceres::SILENT;
+    ceres::Solver::Summary summary;
+    ceres::Solve(options, &problem, &summary);
+    return summary;
+  }
+
+  struct Outcome {
+    std::vector<bool> inlier;
+    int iterations = 0;
+    bool converged = false;
+    std::string message;
+  };
+
+  // Externally studentised deletion residual of each used block (the classical outlier test of
+  // regression, linearised at θ): a pose is judged against the fit made without it, so a gross
+  // outlier cannot hide by bending the fit towards itself. Returns (worst index, its statistic).
+  std::pair<int, double> worst_deletion_residual(const double* theta, const std::vector<bool>& use) const {
+    using Block = Eigen::Matrix<double, kResiduals, 1>;
+    using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
+    std::vector<Block> r(functors.size());
+    std::vector<Jac> j(functors.size());
+    Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
+    double ss = 0;
+    int used = 0;
+    for (size_t i = 0; i < functors.size(); ++i) {
+      if (!use[i]) continue;
+      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i])) return {-1, 0};
+      info += j[i].transpose() * j[i];
+      ss += r[i].squaredNorm();
+      ++used;
+    }
+    const int dof = used * kResiduals - kParams - kResiduals;
+    if (dof < 1) return {-1, 0};
+    Eigen::LDLT<Eigen::Matrix<double, kParams, kParams>> ldlt(info);
+    if (ldlt.info() != Eigen::Success) return {-1, 0};
+    int worst = -1;
+    double worst_t = 0;
+    for (size_t i = 0; i < functors.size(); ++i) {
+      if (!use[i]) continue;
+      const Eigen::Matrix<double, kResiduals, kResiduals> h = j[i] * ldlt.solve(j[i].transpose());
+      const Eigen::Matrix<double, kResiduals, kResiduals> m =
+          Eigen::Matrix<double, kResiduals, kResiduals>::Identity() - h;
+      const double d2 = r[i].dot(m.ldlt().solve(r[i]));       // = rᵢᵀ(I − Hᵢᵢ)⁻¹rᵢ
+      const double others = std::max(ss - d2, 1e-300) / dof;  // σ² without pose i
+      const double t = std::sqrt(std::max(0.0, d2) / (kResiduals * others));
+      if (t > worst_t) {
+        worst_t = t;
+        worst = static_cast<int>(i);
+      }
+    }
+    return {worst, worst_t};
+  }
+
+  Outcome solve(ceres::Problem& final_problem, double* theta) const {
+    Outcome out;
+    const size_t n = functors.size();
+    // Graduated robust pass: a Cauchy loss whose scale follows the robust sd of the residuals,
+    // so that moderate outliers do not drag the start of the plain solve.
+    double sigma = std::max(dof_corrected_sd(theta), sigma_floor);
+    for (int round = 0; round < 12; ++round) {
+      ceres::Problem robust;
+      const auto s1 = run(robust, theta, std::vector<bool>(n, true), 3 * sigma);
+      out.iterations += static_cast<int>(s1.iterations.size());
+      const double next = std::max(dof_corrected_sd(theta), sigma_floor);
+      const bool settled = next > 0.9 * sigma;
+      sigma = std::min(sigma, next);
+      if (settled) break;
+    }
+    // Then reject, one at a time, poses whose deletion residual exceeds the threshold.
+    out.inlier.assign(n, true);
+    int inliers = static_cast<int>(n);
+    while (inliers > min_inliers) {
+      ceres::Problem plain;
+      const auto s = run(plain, theta, out.inlier, 0);
+      out.iterations += static_cast<int>(s.iterations.size());
+      const auto [worst, t] = worst_deletion_residual(theta, out.inlier);
+      if (worst < 0 || t <= threshold_sd) break;
+      out.inlier[static_cast<size_t>(worst)] = false;
+      --inliers;
+    }
+    const auto s2 = run(final_problem, theta, out.inlier, 0);
+    out.iterations += static_cast<int>(s2.iterations.size());
+    out.converged = s2.IsSolutionUsable() && s2.termination_type != ceres::NO_CONVERGENCE;
+    out.message = s2.message;
+    return out;
+  }
+};
+
+std::optional<Eigen::MatrixXd> ceres_covariance(ceres::Problem& problem, double* theta, int p) {
+  ceres::Covariance::Options options;
+  options.algorithm_type = ceres::DENSE_SVD;
+  options.null_space_rank = 0;  // rank deficiency is a failure, not a pseudo-inverse
+  ceres::Covariance covariance(options);
+  std::vector<std::pair<const double*, const double*>> blocks = {{theta, theta}};
+  if (!covariance.Compute(blocks, &problem)) return std::nullopt;
+  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> c(p, p);
+  covariance.GetCovarianceBlock(theta, theta, c.data());
+  return Eigen::MatrixXd(c);
+}
+
+// Noise of one reading: from the residuals when there is redundancy, else from the pose spread.
+void estimate_noise(Calibration& cal, std::span<const Observation> obs, double weighted_ss, int dof,
+                    double scale) {
+  double spread_ss = 0;
+  int with_spread = 0;
+  for (const auto& o : obs)
+    if (o.spread_nT) {
+      spread_ss += *o.spread_nT * *o.spread_nT;
+      ++with_spread;
+    }
+  const bool all_spread = with_spread == static_cast<int>(obs.size()) && with_spread > 0;
+  const double spread_sigma = all_spread ? std::sqrt(spread_ss / with_spread) : 0;
+  if (dof > 0) {
+    cal.noise_nT = scale * std::sqrt(weighted_ss / dof);
+    cal.noise_source = "residuals";
+    if (all_spread && dof >= 5 && cal.noise_nT > 3 * spread_sigma && spread_sigma > 0)
+      cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT is " +
+                             fmt(cal.noise_nT / spread_sigma) + "× the reading spread within poses (" +
+                             fmt(spread_sigma) +
+                             " nT): model error, drift or a disturbance between poses");
+  } else if (all_spread) {
+    cal.noise_nT = spread_sigma;
+    cal.noise_source = "pose_spread";
+  } else {
+    cal.noise_nT = 0;
+    cal.noise_source = "none";
+    cal.warnings.push_back("no redundancy: " + std::to_string(cal.num_poses) +
+                           " poses determine the parameters exactly, so no uncertainty can be given; "
+                           "measure more poses or supply per-pose reading spread");
+  }
+}
+
+void warn_poorly_determined(Calibration& cal, const FitOptions& opt) {
+  if (!cal.sd.available || cal.noise_nT <= 0 || cal.num_poses <= 0) return;
+  const double mean_readings = double(cal.num_samples) / cal.num_poses;
+  const double pose_sigma = cal.noise_nT / std::sqrt(std::max(1.0, mean_readings));
+  // A well-spread set of N poses on a sphere gives sd(offset) = σ·sqrt(3/N) per axis.
+  const double ideal_offset = pose_sigma * std::sqrt(3.0 / cal.num_poses);
+  const char* axis = "xyz";
+  for (int k = 0; k < 3; ++k) {
+    const double ratio = cal.sd.offset_nT[k] / ideal_offset;
+    if (ratio > opt.poorly_determined_ratio)
+      cal.warnings.push_back(std::string("offset ") + axis[k] +
+                             " is poorly determined by these attitudes: sd " +
+                             fmt(cal.sd.offset_nT[k], 2) + " nT, " + fmt(ratio) + "× the " +
+                             fmt(ideal_offset, 2) + " nT that " + std::to_string(cal.num_poses) +
+                             " well-spread poses would give");
+  }
+  const double ideal_field = pose_sigma / std::sqrt(double(cal.num_poses));
+  if (!opt.reference_field_nT && cal.sd.field_nT / ideal_field > opt.poorly_determined_ratio)
+    cal.warnings.push_back("total field is poorly determined by these attitudes: sd " +
+                           fmt(cal.sd.field_nT, 2) + " nT, " + fmt(cal.sd.field_nT / ideal_field) +
+                           "× the " + fmt(ideal_field, 2) + " nT of a well-spread set");
+}
+
+void set_geometry(Calibration& cal, const Geometry& g, double scale, const FitOptions& opt) {
+  const auto d = derived(g, scale, opt);
+  cal.offset_nT = d.head<3>();
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) cal.matrix(r, c) = d[3 + 3 * r + c];
+  cal.field_nT = d[12];
+  cal.field_convention = opt.reference_field_nT ? FieldConvention::reference : FieldConvention::det1;
+}
+
+void total_field_residuals(Calibration& cal, std::span<const Observation> obs) {
+  cal.residuals_nT.clear();
+  for (const auto& o : obs) cal.residuals_nT.push_back(cal.apply(o.field_nT).norm() - cal.field_nT);
+}
+
+void residual_stats(Calibration& cal) {
+  double ss = 0, mx = 0;
+  int n = 0;
+  std::set<int> rejected(cal.rejected.begin(), cal.rejected.end());
+  for (size_t i = 0; i < cal.residuals_nT.size(); ++i) {
+    if (rejected.count(static_cast<int>(i))) continue;
+    ss += cal.residuals_nT[i] * cal.residuals_nT[i];
+    mx = std::max(mx, std::abs(cal.residuals_nT[i]));
+    ++n;
+  }
+  cal.residual_rms_nT = n ? std::sqrt(ss / n) : 0;
+  cal.residual_max_nT = mx;
+}
+
+// Records rejected observations and recounts poses and readings over the inliers.
+std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
+                                     const std::vector<bool>& inlier, const std::vector<double>& norms_nT) {
+  std::vector<Observation> kept;
+  for (size_t i = 0; i < obs.size(); ++i) {
+    if (inlier[i]) {
+      kept.push_back(obs[i]);
+      continue;
+    }
+    cal.rejected.push_back(static_cast<int>(i));
+    cal.warnings.push_back("observation " + std::to_string(i + 1) +
+                           (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
+                           " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT");
+  }
+  cal.num_poses = count_poses(kept);
+  cal.num_samples = 0;
+  for (const auto& o : kept) cal.num_samples += o.num_samples;
+  if (cal.num_poses < min_poses(cal.method))
+    return make_error(Errc::too_few_poses, "only " + std::to_string(cal.num_poses) +
+                                               " poses remain after rejecting " +
+                                               std::to_string(cal.rejected.size()) + " outliers; " +
+                                               std::to_string(min_poses(cal.method)) + " needed");
+  return std::nullopt;
+}
+
+double weight_of(const Observation& o) { return std::sqrt(double(std::max(1, o.num_samples))); }
+
+Result<Calibration> fit_paper(std::span<const Observation> obs, double scale, const FitOptions& opt) {
+  std::vector<Vec3> points;
+  for (const auto& o : obs) points.push_back(o.field_nT / scale);
+  auto pf = paper_fit(points);
+  if (!pf) return pf.error();
+  auto geometry = ellipsoid_from_quadric(pf->quadric);
+  if (!geometry) return make_error(geometry.error().code, "paper fit: " + geometry.error().message);
+  Calibration cal;
+  cal.method = Method::paper;
+  cal.num_poses = count_poses(obs);
+  for (const auto& o : obs) cal.num_samples += o.num_samples;
+  const Geometry g{geometry->centre, geometry->w_unit};
+  set_geometry(cal, g, scale, opt);
+  total_field_residuals(cal, obs);
+  residual_stats(cal);
+  const int n = static_cast<int>(obs.size());
+  double ss = 0;
+  for (double r : cal.residuals_nT) ss += r * r;
+  estimate_noise(cal, obs, ss / (scale * scale), n - 9, scale);
+  if (n > 9) {
+    // Covariance of the linear least-squares coefficients from the algebraic residual variance.
+    const double var = pf->algebraic_rms * pf->algebraic_rms * n / (n - 9);
+    const Eigen::MatrixXd cov = var * pf->normal_inverse;
+    const GeometryFn fn = [](const Eigen::VectorXd& c) -> std::optional<Geometry> {
+      QuadricCoefficients q;
+      q << c[0], c[1], c[2], c[4] / 2, c[5] / 2, c[3] / 2, c[6] / 2, c[7] / 2, c[8] / 2, -1.0;
+      auto e = ellipsoid_from_quadric(q);
+      if (!e) return std::nullopt;
+      return Geometry{e->centre, e->w_unit};
+    };
+    if (auto cd = propagate(cov, pf->c, fn, scale, opt)) fill_sd(cal.sd, *cd, opt);
+  }
+  cal.warnings.push_back(
+      "paper method: algebraic fit of eq. (4) without an ellipsoid constraint or noise model, kept "
+      "for comparison; prefer `ellipsoid`");
+  warn_poorly_determined(cal, opt);
+  return cal;
+}
+
+Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale,
+                                  const FitOptions& opt) {
+  ScatterAccumulator acc(scale);
+  for (const auto& o : obs) acc.add(o.field_nT);
+  auto quadric = li_griffiths_fit(acc.scatter());
+  if (!quadric) return quadric.error();
+  auto start = ellipsoid_from_quadric(*quadric);
+  if (!start) return make_error(start.error().code, "direct fit: " + start.error().message);
+
+  Eigen::VectorXd theta(model::kEllipsoidParams);
+  const Mat3& w = start->w_unit;
+  theta << start->centre, w(0, 0), w(1, 1), w(2, 2), w(0, 1), w(0, 2), w(1, 2);
+
+  RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;
+  solver.threshold_sd = opt.outlier_threshold_sd;
+  solver.max_iterations = opt.max_iterations;
+  solver.min_inliers = min_poses(Method::ellipsoid) + 1;
+  for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
+  ceres::Problem problem;
+  const auto outcome = solver.solve(problem, theta.data());
+  if (!outcome.converged)
+    return make_error(Errc::not_converged, "ellipsoid refinement did not converge: " + outcome.message);
+
+  const GeometryFn fn = detail::ellipsoid_geometry;
+  const auto g = fn(theta);
+  if (!g) return make_error(Errc::not_ellipsoid, "ellipsoid refinement left a non-ellipsoid (W not positive definite)");
+
+  Calibration cal;
+  cal.method = Method::ellipsoid;
+  cal.iterations = outcome.iterations;
+  std::vector<double> norms = solver.residual_norms(theta.data());
+  for (auto& r : norms) r *= scale;
+  if (auto e = apply_rejection(cal, obs, outcome.inlier, norms)) return *e;
+  set_geometry(cal, *g, scale, opt);
+  total_field_residuals(cal, obs);
+  residual_stats(cal);
+
+  double ss = 0;
+  int n_in = 0;
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (outcome.inlier[i]) {
+      ss += std::pow(norms[i] / scale, 2);
+      ++n_in;
+    }
+  estimate_noise(cal, obs, ss, n_in - model::kEllipsoidParams, scale);
+  if (cal.noise_nT > 0) {
+    if (auto cov = ceres_covariance(problem, theta.data(), model::kEllipsoidParams)) {
+      const double sigma_norm = cal.noise_nT / scale;
+      if (auto cd = propagate(*cov * sigma_norm * sigma_norm, theta, fn, scale, opt))
+        fill_sd(cal.sd, *cd, opt);
+    } else {
+      cal.warnings.push_back("covariance is rank-deficient: these poses do not determine every parameter");
+    }
+  }
+  warn_poorly_determined(cal, opt);
+  return cal;
+}
+
+// Linear start for the vector model: h = K·vec(R) + b is linear in K = [m_k·A]_k and b; the
+// rank-one factorisation of K then gives A and the unit field direction.
+Eigen::VectorXd vector_start(std::span<const Observation> obs, double scale) {
+  const int n = static_cast<int>(obs.size());
+  Eigen::MatrixXd m = Eigen::MatrixXd::Zero(3 * n, 30);
+  Eigen::VectorXd y(3 * n);
+  for (int i = 0; i < n; ++i) {
+    const Mat3 r = sensor_from_lab(*obs[i].attitude);
+    const Eigen::Map<const Eigen::Matrix<double, 9, 1>> vec_r(r.data());  // column-major: r(j,k) at j+3k
+    for (int k = 0; k < 3; ++k) {
+      m.block<1, 9>(3 * i + k, 9 * k) = vec_r.transpose();
+      m(3 * i + k, 27 + k) = 1;
+      y[3 * i + k] = obs[i].field_nT[k] / scale;
+    }
+  }
+  const Eigen::VectorXd x = m.completeOrthogonalDecomposition().solve(y);
+  // K(row, j + 3k) = A(row, j)·u_k; column k of z holds vec(A·u_k).
+  Eigen::Matrix<double, 9, 3> z;
+  for (int k = 0; k < 3; ++k)
+    for (int row = 0; row < 3; ++row)
+      for (int j = 0; j < 3; ++j) z(row + 3 * j, k) = x[9 * row + j + 3 * k];
+  Eigen::JacobiSVD<Eigen::Matrix<double, 9, 3>> svd(z, Eigen::ComputeFullU | Eigen::ComputeFullV);
+  Vec3 u = svd.matrixV().col(0);
+  Eigen::Matrix<double, 9, 1> vec_a = svd.singularValues()[0] * svd.matrixU().col(0);
+  Mat3 a = Eigen::Map<Mat3>(vec_a.data());
+  if (a.determinant() < 0) {
+    a = -a;
+    u = -u;
+  }
+  Eigen::VectorXd theta(model::kVectorParams);
+  for (int row = 0; row < 3; ++row)
+    for (int j = 0; j < 3; ++j) theta[3 * row + j] = a(row, j);
+  theta.segment<3>(9) = x.tail<3>();
+  theta[12] = std::asin(std::clamp(u.z(), -1.0, 1.0));
+  theta[13] = std::atan2(u.y(), u.x());
+  return theta;
+}
+
+Result<Calibration> fit_vector(std::span<const Observation> obs, double scale, const FitOptions& opt) {
+  Eigen::VectorXd theta = vector_start(obs, scale);
+  RobustSolver<model::VectorResidual, 3, model::kVectorParams> solver;
+  solver.threshold_sd = opt.outlier_threshold_sd;
+  solver.max_iterations = opt.max_iterations;
+  solver.min_inliers = min_poses(Method::vector) + 1;
+  for (const auto& o : obs)
+    solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});
+  ceres::Problem problem;
+  const auto outcome = solver.solve(problem, theta.data());
+  if (!outcome.converged)
+    return make_error(Errc::not_converged, "vector refinement did not converge: " + outcome.message);
+
+  const GeometryFn fn = detail::vector_geometry;
+  const auto g = fn(theta);
+  if (!g) return make_error(Errc::not_converged, "vector refinement left a singular or reflected sensor matrix");
+
+  Calibration cal;
+  cal.method = Method::vector;
+  cal.iterations = outcome.iterations;
+  std::vector<double> norms = solver.residual_norms(theta.data());
+  std::vector<double> norms_nT;
+  for (size_t i = 0; i < obs.size(); ++i) norms_nT.push_back(norms[i] * scale / weight_of(obs[i]));
+  std::vector<double> weighted_nT;
+  for (double r : norms) weighted_nT.push_back(r * scale);
+  if (auto e = apply_rejection(cal, obs, outcome.inlier, weighted_nT)) return *e;
+  set_geometry(cal, *g, scale, opt);
+  cal.residuals_nT = norms_nT;
+  residual_stats(cal);
+
+  VectorSolution v;
+  const Vec3 u = model::unit_field(theta[12], theta[13]);
+  v.field_vector_nT = cal.field_nT * u;
+  v.inclination_deg = theta[12] * kRadToDeg;
+  v.declination_deg = std::remainder(theta[13] * kRadToDeg, 360.0);
+  v.sensor_matrix = cal.matrix.inverse();
+  // Polar decomposition A = P·Q: P symmetric (scale, non-orthogonality, soft iron), Q the rotation
+  // of the sensor axes against the turntable.
+  Eigen::SelfAdjointEigenSolver<Mat3> eig(v.sensor_matrix * v.sensor_matrix.transpose());
+  const Mat3 p = eig.eigenvectors() * eig.eigenvalues().cwiseSqrt().asDiagonal() *
+                 eig.eigenvectors().transpose();
+  const Attitude q = attitude_from_rotation(p.inverse() * v.sensor_matrix);
+  v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
+  cal.vector = v;
+
+  double ss = 0;
+  int n_in = 0;
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (outcome.inlier[i]) {
+      ss += norms[i] * norms[i];
+      ++n_in;
+    }
+  estimate_noise(cal, obs, ss, 3 * n_in - model::kVectorParams, scale);
+  if (cal.noise_nT > 0) {
+    if (auto cov = ceres_covariance(problem, theta.data(), model::kVectorParams)) {
+      const double sigma_norm = cal.noise_nT / scale;
+      const Eigen::MatrixXd c = *cov * sigma_norm * sigma_norm;
+      if (auto cd = propagate(c, theta, fn, scale, opt)) fill_sd(cal.sd, *cd, opt);
+      cal.sd.inclination_deg = std::sqrt(std::max(0.0, c(12, 12))) * kRadToDeg;
+    } else {
+      cal.warnings.push_back("covariance is rank-deficient: these attitudes do not determine every parameter");
+    }
+  }
+  warn_poorly_determined(cal, opt);
+  return cal;
+}
+
+}  // namespace
+
+std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Method method) {
+  for (size_t i = 0; i < obs.size(); ++i) {
+    const auto& o = obs[i];
+    const bool finite = o.field_nT.allFinite() &&
+                        (!o.attitude || (std::isfinite(o.attitude->yaw_deg) &&
+                                         std::isfinite(o.attitude->pitch_deg) &&
+                                         std::isfinite(o.attitude->roll_deg)));
+    if (!finite)
+      return make_error(Errc::bad_input, "observation " + std::to_string(i + 1) + " has a NaN or infinite value");
+    if (o.field_nT.norm() == 0)
+      return make_error(Errc::bad_input, "observation " + std::to_string(i + 1) + " is a zero field vector");
+  }
+  const int poses = count_poses(obs);
+  if (poses < min_poses(method))
+    return make_error(Errc::too_few_poses, std::string(to_string(method)) + " fit needs at least " +
+                                               std::to_string(min_poses(method)) + " poses, got " +
+                                               std::to_string(poses));
+  const bool all_attitudes =
+      std::all_of(obs.begin(), obs.end(), [](const Observation& o) { return o.attitude.has_value(); });
+  if (method == Method::vector && !all_attitudes)
+    return make_error(Errc::unsupported, "vector fit needs the encoder attitude (yaw_deg, pitch_deg, roll_deg) of every pose");
+  if (all_attitudes && std::all_of(obs.begin(), obs.end(), [](const Observation& o) {
+        return std::abs(o.attitude->pitch_deg) < 1 && std::abs(o.attitude->roll_deg) < 1;
+      }))
+    return make_error(Errc::degenerate,
+                      "all " + std::to_string(poses) +
+                          " poses are level (pitch and roll 0): the field sweeps one circle, which "
+                          "cannot fix an ellipsoid; add tilted attitudes");
+
+  Vec3 mean = Vec3::Zero();
+  for (const auto& o : obs) mean += o.field_nT;
+  mean /= double(obs.size());
+  Mat3 scatter = Mat3::Zero();
+  for (const auto& o : obs) scatter += (o.field_nT - mean) * (o.field_nT - mean).transpose();
+  const Vec3 lambda = Eigen::SelfAdjointEigenSolver<Mat3>(scatter).eigenvalues();
+  const double planarity = std::sqrt(std::max(0.0, lambda[0]) / std::max(lambda[2], 1e-300));
+  if (planarity < kMinPlanarityRatio)
+    return make_error(Errc::degenerate,
+                      "the field vectors of the poses are coplanar (thickness " + fmt(100 * planarity, 2) +
+                          " % of their extent): they trace a circle, e.g. rotation about one axis only; "
+                          "add attitudes about the other axes");
+  double widest = 0;
+  const Vec3 dir = mean.normalized();
+  for (const auto& o : obs)
+    widest = std::max(widest, std::acos(std::clamp(dir.dot(o.field_nT.normalized()), -1.0, 1.0)) * kRadToDeg);
+  if (mean.norm() > 1e-9 && widest < kMinConeDeg)
+    return make_error(Errc::degenerate, "the poses lie within a narrow cone (field directions at most " +
+                                            fmt(widest) + "° from their mean; at least " +
+                                            fmt(kMinConeDeg, 0) + "° needed): spread the attitudes");
+  return std::nullopt;
+}
+
+Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt) {
+  if (auto why = opt.validate()) return make_error(Errc::bad_input, *why);
+  if (auto e = check_pose_geometry(obs, opt.method)) return *e;
+  std::vector<double> norms;
+  for (const auto& o : obs) norms.push_back(o.field_nT.norm());
+  const double scale = median(norms);
+  switch (opt.method) {
+    case Method::paper: return fit_paper(obs, scale, opt);
+    case Method::ellipsoid: return fit_ellipsoid(obs, scale, opt);
+    case Method::vector: return fit_vector(obs, scale, opt);
+  }
+  return make_error(Errc::unsupported, "unknown method");
+}
+
+}  // namespace magrig

@@ -1,0 +1,94 @@
+#pragma once
+// Fitting a calibration to the poses of one session: the public entry point of the calibration core.
+// Pure functions on plain data; method and conventions in docs/method.md.
+#include <optional>
+#include <span>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "calib/result.hpp"
+#include "calib/types.hpp"
+
+namespace magrig {
+
+enum class Method {
+  paper,      // the seed's 9-term algebraic fit of eq. (4), as written, for comparison
+  ellipsoid,  // Li–Griffiths direct fit, then robust maximum-likelihood refinement (default)
+  vector,     // uses encoder attitudes: full A, offset and the lab-frame field vector
+};
+std::string_view to_string(Method m);
+std::optional<Method> parse_method(std::string_view s);
+
+// How the field magnitude (not observable from an ellipsoid alone) was fixed.
+enum class FieldConvention {
+  reference,  // a known magnitude was supplied (without-iron session, or the site's known field)
+  det1,       // det W = 1: R is the geometric mean of the ellipsoid's semi-axes
+};
+std::string_view to_string(FieldConvention c);
+
+struct FitOptions {
+  Method method = Method::ellipsoid;
+  // Known total field; when set, field_convention is `reference` and W is scaled so that corrected
+  // vectors have this magnitude.
+  std::optional<double> reference_field_nT;
+  // A pose whose externally studentised deletion residual (its residual against the fit made
+  // without it, in sd of that fit) exceeds this is rejected and named in the warnings; one at a
+  // time, worst first. Not used by `paper`.
+  double outlier_threshold_sd = 6.0;
+  // A parameter is reported as poorly determined when its sd exceeds this multiple of the sd that
+  // the same number of well-spread poses would give.
+  double poorly_determined_ratio = 3.0;
+  int max_iterations = 200;
+
+  // Empty when valid, else what is wrong ("FitOptions::max_iterations = 0, must be ≥ 1").
+  std::optional<std::string> validate() const;
+};
+
+struct ParameterSd {
+  bool available = false;  // false when the covariance could not be computed (see warnings)
+  Vec3 offset_nT = Vec3::Zero();
+  Mat3 matrix = Mat3::Zero();
+  double field_nT = 0;     // 0 under the reference convention: the magnitude was given
+  double inclination_deg = 0;
+};
+
+struct VectorSolution {
+  Vec3 field_vector_nT = Vec3::Zero();  // lab frame (x north = yaw zero, y east, z down)
+  double inclination_deg = 0;
+  double declination_deg = 0;           // east of the turntable's yaw zero
+  Vec3 misalignment_deg = Vec3::Zero(); // rotations about sensor x, y, z (polar factor of A)
+  Mat3 sensor_matrix = Mat3::Identity(); // A = W⁻¹: h = A·R(attitude)·m + b
+};
+
+struct Calibration {
+  Method method = Method::ellipsoid;
+  int num_poses = 0;      // observations used (after rejection)
+  int num_samples = 0;    // readings behind them
+  Vec3 offset_nT = Vec3::Zero();
+  Mat3 matrix = Mat3::Identity();  // corrected = matrix · (raw − offset)
+  double field_nT = 0;
+  FieldConvention field_convention = FieldConvention::det1;
+  double residual_rms_nT = 0;  // total-field residual (paper, ellipsoid) or vector residual (vector)
+  double residual_max_nT = 0;
+  std::vector<double> residuals_nT;  // per input observation, rejected ones included
+  double noise_nT = 0;               // per-axis noise of one reading, as used for the sd
+  std::string noise_source = "none"; // "residuals", "pose_spread" or "none"
+  ParameterSd sd;
+  std::vector<int> rejected;         // indices into the input of rejected observations
+  std::vector<std::string> warnings;
+  std::optional<VectorSolution> vector;
+  int iterations = 0;
+
+  Vec3 apply(const Vec3& raw_nT) const { return matrix * (raw_nT - offset_nT); }
+};
+
+// Fits one session. Errors: bad_input (NaN/inf, invalid options), too_few_poses, degenerate
+// (level, coplanar, narrow cone), unsupported (vector without attitudes), not_ellipsoid,
+// not_converged — each with a message naming the reason.
+Result<Calibration> fit(std::span<const Observation> observations, const FitOptions& options);
+
+// The geometry checks fit() runs first; std::nullopt when the poses can determine the model.
+std::optional<Error> check_pose_geometry(std::span<const Observation> observations, Method method);
+
+}  // namespace magrig

@@ -1,0 +1,186 @@
+#include "calib/sample_csv.hpp"
+
+#include <charconv>
+#include <cmath>
+#include <cstdio>
+#include <sstream>
+
+#include "calib/attitude.hpp"
+
+namespace magrig {
+namespace {
+
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  return s;
+}
+
+std::vector<std::string> split(std::string_view line) {
+  std::vector<std::string> out;
+  size_t start = 0;
+  while (true) {
+    const size_t comma = line.find(',', start);
+    out.emplace_back(trim(line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
+    if (comma == std::string_view::npos) break;
+    start = comma + 1;
+  }
+  return out;
+}
+
+std::optional<double> to_number(std::string_view s) {
+  double v = 0;
+  if (!s.empty() && s.front() == '+') s.remove_prefix(1);
+  const auto [ptr, ec] = std::from_chars(s.data(), s.data() + s.size(), v);
+  if (ec != std::errc() || ptr != s.data() + s.size() || s.empty()) return std::nullopt;
+  return v;
+}
+
+}  // namespace
+
+Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view source) {
+  const std::string where(source);
+  auto fail = [&](int line, const std::string& why) {
+    return make_error(Errc::bad_input, where + ":" + std::to_string(line) + ": " + why);
+  };
+  std::vector<std::string> header;
+  std::map<std::string, int> column;
+  SampleTable table;
+  int line_no = 0;
+  size_t pos = 0;
+  bool has_vector = false, has_scalar = false;
+  int attitude_columns = 0;
+  while (pos <= text.size()) {
+    const size_t nl = text.find('\n', pos);
+    const std::string_view raw = text.substr(pos, nl == std::string_view::npos ? std::string_view::npos : nl - pos);
+    pos = nl == std::string_view::npos ? text.size() + 1 : nl + 1;
+    ++line_no;
+    const std::string_view line = trim(raw);
+    if (line.empty() || line.front() == '#') continue;
+    if (line.find('\0') != std::string_view::npos) return fail(line_no, "line contains a NUL byte");
+    auto cells = split(line);
+    if (header.empty()) {
+      header = cells;
+      for (size_t i = 0; i < header.size(); ++i) {
+        if (header[i].empty()) return fail(line_no, "header column " + std::to_string(i + 1) + " has no name");
+        if (!column.emplace(header[i], static_cast<int>(i)).second)
+          return fail(line_no, "header names column '" + header[i] + "' twice");
+      }
+      has_vector = column.count("bx_nT") || column.count("by_nT") || column.count("bz_nT");
+      has_scalar = column.count("total_nT") > 0;
+      for (const char* c : {"bx_nT", "by_nT", "bz_nT"})
+        if (has_vector && !column.count(c)) return fail(line_no, std::string("missing column ") + c);
+      if (!has_vector) {
+        if (!has_scalar)
+          return fail(line_no, "no field columns: need bx_nT,by_nT,bz_nT (vector form) or "
+                               "phi_deg,theta_deg,total_nT (scalar form)");
+        for (const char* c : {"phi_deg", "theta_deg"})
+          if (!column.count(c)) return fail(line_no, std::string("missing column ") + c + " (scalar form)");
+      }
+      for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"}) attitude_columns += column.count(c);
+      if (has_vector && attitude_columns != 0 && attitude_columns != 3)
+        return fail(line_no, "attitude needs all of yaw_deg, pitch_deg, roll_deg");
+      table.scalar_form = !has_vector;
+      table.has_attitudes = has_vector && attitude_columns == 3;
+      continue;
+    }
+    if (cells.size() != header.size())
+      return fail(line_no, "expected " + std::to_string(header.size()) + " fields, found " + std::to_string(cells.size()));
+    SampleRow row;
+    row.line = line_no;
+    for (size_t i = 0; i < header.size(); ++i) row.fields[header[i]] = cells[i];
+    auto number = [&](const char* name) -> Result<double> {
+      const std::string& cell = cells[column.at(name)];
+      auto v = to_number(cell);
+      if (!v) return fail(line_no, std::string("column ") + name + ": cannot read '" + cell + "' as a number");
+      if (!std::isfinite(*v)) return fail(line_no, std::string("column ") + name + ": value is not finite");
+      return *v;
+    };
+    Observation& o = row.observation;
+    if (has_vector) {
+      for (int k = 0; k < 3; ++k) {
+        auto v = number(k == 0 ? "bx_nT" : k == 1 ? "by_nT" : "bz_nT");
+        if (!v) return v.error();
+        o.field_nT[k] = *v;
+      }
+      if (table.has_attitudes) {
+        auto y = number("yaw_deg"), p = number("pitch_deg"), r = number("roll_deg");
+        if (!y) return y.error();
+        if (!p) return p.error();
+        if (!r) return r.error();
+        o.attitude = Attitude{*y, *p, *r};
+      }
+    } else {
+      auto phi = number("phi_deg"), theta = number("theta_deg"), total = number("total_nT");
+      if (!phi) return phi.error();
+      if (!theta) return theta.error();
+      if (!total) return total.error();
+      if (*total <= 0) return fail(line_no, "column total_nT: must be positive");
+      o.field_nT = paper_eq1_vector(*phi, *theta, *total);
+    }
+    if (column.count("pose")) {
+      auto v = number("pose");
+      if (!v) return v.error();
+      if (*v < 0 || *v != std::floor(*v)) return fail(line_no, "column pose: must be a whole number ≥ 0");
+      o.pose = static_cast<int>(*v);
+    }
+    if (column.count("num_samples")) {
+      auto v = number("num_samples");
+      if (!v) return v.error();
+      if (*v < 1 || *v != std::floor(*v)) return fail(line_no, "column num_samples: must be a whole number ≥ 1");
+      o.num_samples = static_cast<int>(*v);
+    }
+    if (column.count("spread_nT")) {
+      auto v = number("spread_nT");
+      if (!v) return v.error();
+      if (*v < 0) return fail(line_no, "column spread_nT: must be ≥ 0");
+      o.spread_nT = *v;
+    }
+    if (column.count("session")) {
+      const std::string& s = cells[column.at("session")];
+      row.session = parse_session(s);
+      if (!row.session) return fail(line_no, "column session: '" + s + "' is neither without_iron nor with_iron");
+    } else if (column.count("iron")) {
+      const std::string& s = cells[column.at("iron")];
+      if (s == "0") row.session = SessionKind::without_iron;
+      else if (s == "1") row.session = SessionKind::with_iron;
+      else return fail(line_no, "column iron: '" + s + "' must be 0 or 1");
+    }
+    table.rows.push_back(std::move(row));
+  }
+  if (header.empty()) return make_error(Errc::bad_input, where + ": no header row (the file is empty or all comments)");
+  return table;
+}
+
+std::string write_sample_csv(const std::vector<SampleRow>& rows) {
+  // Optional columns are written only when every row has them, so the file reads back as it was.
+  bool attitudes = !rows.empty(), spreads = !rows.empty();
+  for (const auto& r : rows) {
+    attitudes = attitudes && r.observation.attitude.has_value();
+    spreads = spreads && r.observation.spread_nT.has_value();
+  }
+  std::ostringstream os;
+  os << "session,pose," << (attitudes ? "yaw_deg,pitch_deg,roll_deg," : "")
+     << "bx_nT,by_nT,bz_nT,num_samples" << (spreads ? ",spread_nT" : "") << "\n";
+  char buf[128];
+  for (const auto& r : rows) {
+    const auto& o = r.observation;
+    os << to_string(r.session.value_or(SessionKind::without_iron)) << ',' << o.pose << ',';
+    if (attitudes) {
+      std::snprintf(buf, sizeof buf, "%.4f,%.4f,%.4f,", o.attitude->yaw_deg, o.attitude->pitch_deg,
+                    o.attitude->roll_deg);
+      os << buf;
+    }
+    std::snprintf(buf, sizeof buf, "%.3f,%.3f,%.3f,%d", o.field_nT.x(), o.field_nT.y(), o.field_nT.z(),
+                  o.num_samples);
+    os << buf;
+    if (spreads) {
+      std::snprintf(buf, sizeof buf, ",%.3f", *o.spread_nT);
+      os << buf;
+    }
+    os << '\n';
+  }
+  return os.str();
+}
+
+}  // namespace magrig

@@ -1,0 +1,228 @@
+// Every method recovers synthetic truth within tolerances derived from the noise (the Cramér–Rao
+// sd of the same attitudes), and degenerate data is an error that names the reason.
+#include <gtest/gtest.h>
+
+#include <cmath>
+
+#include "calib/attitude.hpp"
+#include "calib/cramer_rao.hpp"
+#include "test_support.hpp"
+
+using namespace magrig;
+using namespace magrig::testing;
+
+namespace {
+
+constexpr double kSigma = 1.0;  // nT per axis
+constexpr double kK = 4.5;      // tolerance in predicted sd: a false failure ~1e-5 per check
+
+struct Case {
+  sim::SensorModel sensor;
+  Vec3 m;
+  std::vector<Attitude> attitudes;
+  std::vector<Observation> obs;
+};
+
+Case make_case(std::uint64_t seed, std::vector<Attitude> attitudes = spread18(), double sigma = kSigma) {
+  std::mt19937_64 rng(seed);
+  Case c;
+  c.sensor = sim::random_sensor(rng);
+  c.m = seed_site().vector_lab_nT();
+  c.attitudes = std::move(attitudes);
+  c.obs = observe(c.sensor, c.m, c.attitudes, sigma, rng);
+  return c;
+}
+
+PredictedUncertainty crb(const Case& c, Method m, std::optional<double> ref = {}) {
+  PoseSetTruth t{c.m, c.sensor.sensor_matrix, c.sensor.offset_nT, kSigma, 1};
+  auto p = predict_uncertainty(c.attitudes, t, m, ref);
+  EXPECT_TRUE(p) << p.error().message;
+  return *p;
+}
+
+FitOptions opts(Method m, std::optional<double> ref = {}) {
+  FitOptions o;
+  o.method = m;
+  o.reference_field_nT = ref;
+  return o;
+}
+
+// |m|·det(A)^(1/3): the magnitude the det1 convention must report for this truth.
+double det1_field(const Case& c) { return c.m.norm() * std::cbrt(c.sensor.sensor_matrix.determinant()); }
+
+}  // namespace
+
+class EllipsoidRecovery : public ::testing::TestWithParam<int> {};
+
+TEST_P(EllipsoidRecovery, OffsetAndFieldWithinPredictedSd) {
+  const Case c = make_case(100 + GetParam());
+  auto cal = fit(c.obs, opts(Method::ellipsoid));
+  ASSERT_TRUE(cal) << cal.error().message;
+  const auto p = crb(c, Method::ellipsoid);
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
+  EXPECT_EQ(cal->field_convention, FieldConvention::det1);
+  EXPECT_NEAR(cal->field_nT, det1_field(c), kK * p.field_nT);
+  // Corrected vectors are the field rotated by one fixed rotation: W·A is orthogonal up to noise.
+  const Mat3 wa = cal->matrix * c.sensor.sensor_matrix / std::cbrt(c.sensor.sensor_matrix.determinant());
+  EXPECT_LT((wa * wa.transpose() - Mat3::Identity()).norm(), 5e-4);
+  // The fit's own sd agrees with the bound computed independently from the truth.
+  ASSERT_TRUE(cal->sd.available);
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_GT(cal->sd.offset_nT[k], 0.5 * p.offset_nT[k]);
+    EXPECT_LT(cal->sd.offset_nT[k], 1.6 * p.offset_nT[k]);
+  }
+  EXPECT_EQ(cal->noise_source, "residuals");
+  EXPECT_NEAR(cal->noise_nT, kSigma, 0.45);  // 9 dof: the estimate's sd is about 0.24σ
+  EXPECT_TRUE(cal->rejected.empty());
+}
+INSTANTIATE_TEST_SUITE_P(Seeds, EllipsoidRecovery, ::testing::Range(0, 6));
+
+TEST(Ellipsoid, HeldOutAttitudesCorrectToReferenceField) {
+  std::mt19937_64 rng(42);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = seed_site().vector_lab_nT();
+  const auto fit_obs = observe(sensor, m, spread18(), kSigma, rng);
+  auto cal = fit(fit_obs, opts(Method::ellipsoid, 46520));
+  ASSERT_TRUE(cal) << cal.error().message;
+  EXPECT_EQ(cal->field_convention, FieldConvention::reference);
+  EXPECT_EQ(cal->field_nT, 46520);
+  EXPECT_EQ(cal->sd.field_nT, 0);
+  const auto held_out = observe(sensor, m, spread_attitudes(40, {60, 60}, m, 99), 0.0, rng);
+  for (const auto& o : held_out) {
+    const double raw_error = o.field_nT.norm() - 46520;
+    const double corrected_error = cal->apply(o.field_nT).norm() - 46520;
+    EXPECT_LT(std::abs(corrected_error), 6 * kSigma) << "raw error " << raw_error;
+  }
+}
+
+TEST(Ellipsoid, OutlierPoseIsRejectedAndNamed) {
+  Case c = make_case(7);
+  c.obs[5].field_nT += Vec3(800, -300, 0);  // a pose disturbed while the motors moved
+  auto cal = fit(c.obs, opts(Method::ellipsoid));
+  ASSERT_TRUE(cal) << cal.error().message;
+  ASSERT_EQ(cal->rejected.size(), 1u);
+  EXPECT_EQ(cal->rejected[0], 5);
+  EXPECT_EQ(cal->num_poses, 17);
+  bool named = false;
+  for (const auto& w : cal->warnings) named = named || w.find("pose 5") != std::string::npos;
+  EXPECT_TRUE(named);
+  std::vector<Attitude> kept = c.attitudes;
+  kept.erase(kept.begin() + 5);
+  Case k = c;
+  k.attitudes = kept;
+  const auto p = crb(k, Method::ellipsoid);
+  for (int i = 0; i < 3; ++i) EXPECT_NEAR(cal->offset_nT[i], c.sensor.offset_nT[i], kK * p.offset_nT[i]);
+}
+
+class VectorRecovery : public ::testing::TestWithParam<int> {};
+
+TEST_P(VectorRecovery, FullMatrixOffsetAndFieldVector) {
+  const Case c = make_case(200 + GetParam());
+  auto cal = fit(c.obs, opts(Method::vector, c.m.norm()));
+  ASSERT_TRUE(cal) << cal.error().message;
+  ASSERT_TRUE(cal->vector);
+  const auto p = crb(c, Method::vector, c.m.norm());
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
+  // With the magnitude given, W is A⁻¹ itself (misalignment included), element by element.
+  const Mat3 w_true = c.sensor.sensor_matrix.inverse();
+  for (int r = 0; r < 3; ++r)
+    for (int col = 0; col < 3; ++col)
+      EXPECT_NEAR(cal->matrix(r, col), w_true(r, col), kK * p.matrix(r, col)) << r << "," << col;
+  EXPECT_NEAR(cal->vector->inclination_deg, 57.4, kK * p.inclination_deg);
+  EXPECT_NEAR(cal->vector->declination_deg, -6.5, 0.05);
+  // Corrected vectors, not only their magnitude, are right at every pose.
+  for (size_t i = 0; i < c.obs.size(); ++i)
+    EXPECT_LT((cal->apply(c.obs[i].field_nT) - sensor_from_lab(c.attitudes[i]) * c.m).norm(), 8 * kSigma);
+}
+INSTANTIATE_TEST_SUITE_P(Seeds, VectorRecovery, ::testing::Range(0, 4));
+
+TEST(Vector, MisalignmentAnglesOfAPureRotation) {
+  std::mt19937_64 rng(11);
+  sim::SensorModel s;
+  s.sensor_matrix = frame_rotation_x(1.5) * frame_rotation_y(-0.8) * frame_rotation_z(2.0);
+  s.offset_nT = Vec3(120, -340, 560);
+  const Vec3 m = seed_site().vector_lab_nT();
+  const auto obs = observe(s, m, spread18(), 0.2, rng);
+  auto cal = fit(obs, opts(Method::vector));
+  ASSERT_TRUE(cal) << cal.error().message;
+  EXPECT_NEAR(cal->vector->misalignment_deg.x(), 1.5, 0.01);
+  EXPECT_NEAR(cal->vector->misalignment_deg.y(), -0.8, 0.01);
+  EXPECT_NEAR(cal->vector->misalignment_deg.z(), 2.0, 0.01);
+  EXPECT_NEAR(cal->field_nT, 46520, 1.0);  // det A = 1 here, so det1 is the true magnitude
+}
+
+TEST(Vector, WorksOnTheSeedAttitudesWithoutRoll) {
+  const Case c = make_case(300, paper_18_attitudes());
+  auto cal = fit(c.obs, opts(Method::vector, c.m.norm()));
+  ASSERT_TRUE(cal) << cal.error().message;
+  const auto p = crb(c, Method::vector, c.m.norm());
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]);
+}
+
+TEST(Paper, RecoversNoiseFreeEllipsoid) {
+  const Case c = make_case(400, spread18(), 0.0);
+  auto cal = fit(c.obs, opts(Method::paper));
+  ASSERT_TRUE(cal) << cal.error().message;
+  EXPECT_LT((cal->offset_nT - c.sensor.offset_nT).norm(), 1e-6);
+  EXPECT_NEAR(cal->field_nT, det1_field(c), 1e-6);
+  EXPECT_LT(cal->residual_max_nT, 1e-6);
+}
+
+TEST(Degenerate, TooFewPoses) {
+  Case c = make_case(1);
+  c.obs.resize(8);
+  auto r = fit(c.obs, {});
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::too_few_poses);
+  EXPECT_NE(r.error().message.find("got 8"), std::string::npos);
+}
+
+TEST(Degenerate, AllLevel) {
+  std::vector<Attitude> level;
+  for (int i = 0; i < 18; ++i) level.push_back({20.0 * i, 0, 0});
+  const Case c = make_case(2, level);
+  auto r = fit(c.obs, {});
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::degenerate);
+  EXPECT_NE(r.error().message.find("level"), std::string::npos) << r.error().message;
+  // Without attitudes the same data is caught by its geometry: a circle is coplanar.
+  std::vector<Observation> anonymous = c.obs;
+  for (auto& o : anonymous) o.attitude.reset();
+  auto r2 = fit(anonymous, {});
+  ASSERT_FALSE(r2);
+  EXPECT_NE(r2.error().message.find("coplanar"), std::string::npos) << r2.error().message;
+}
+
+TEST(Degenerate, NarrowCone) {
+  std::vector<Attitude> narrow;
+  for (int i = 0; i < 18; ++i) narrow.push_back({3.0 * (i % 6), 4.0 * (i / 6), 2.0 * (i % 3)});
+  const Case c = make_case(3, narrow);
+  auto r = fit(c.obs, {});
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::degenerate);
+  EXPECT_NE(r.error().message.find("narrow cone"), std::string::npos) << r.error().message;
+}
+
+TEST(Degenerate, NotFiniteAndMissingAttitudes) {
+  Case c = make_case(4);
+  c.obs[3].field_nT.y() = std::nan("");
+  auto r = fit(c.obs, {});
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::bad_input);
+  EXPECT_NE(r.error().message.find("observation 4"), std::string::npos);
+  Case d = make_case(5);
+  d.obs[0].attitude.reset();
+  auto v = fit(d.obs, opts(Method::vector));
+  ASSERT_FALSE(v);
+  EXPECT_EQ(v.error().code, Errc::unsupported);
+}
+
+TEST(Options, InvalidOptionsAreNamed) {
+  const Case c = make_case(6);
+  auto r = fit(c.obs, opts(Method::ellipsoid, -5));
+  ASSERT_FALSE(r);
+  EXPECT_EQ(r.error().code, Errc::bad_input);
+  EXPECT_NE(r.error().message.find("reference_field_nT"), std::string::npos);
+  EXPECT_EQ(parse_method("vector"), Method::vector);
+  EXPECT_FALSE(parse_method("magic"));
+}
