@@ -296,7 +296,8 @@ void warn_poorly_determined(Calibration& cal, const FitOptions& opt) {
   if (!cal.sd.available || cal.noise_nT <= 0 || cal.num_poses <= 0) return;
   const double mean_readings = double(cal.num_samples) / cal.num_poses;
   const double pose_sigma = cal.noise_nT / std::sqrt(std::max(1.0, mean_readings));
-  // A well-spread set of N poses on a sphere gives sd(offset) = σ·sqrt(3/N) per axis.
+  // N poses spread over the whole sphere give sd(offset) = σ·sqrt(3/N) per axis and sd(R) = σ/√N
+  // (the Cramér–Rao figures of calib/cramer_rao.hpp for such a set; docs/method.md).
   const double ideal_offset = pose_sigma * std::sqrt(3.0 / cal.num_poses);
   const char* axis = "xyz";
   for (int k = 0; k < 3; ++k) {

@@ -37,8 +37,9 @@ struct FitOptions {
   // time, worst first. Not used by `paper`.
   double outlier_threshold_sd = 6.0;
   // A parameter is reported as poorly determined when its sd exceeds this multiple of the sd that
-  // the same number of well-spread poses would give.
-  double poorly_determined_ratio = 3.0;
+  // the same number of poses spread over the whole sphere would give (pitch and roll within ±60°
+  // give up to about 4× on the vertical offset; the seed's 18 attitudes about 150×).
+  double poorly_determined_ratio = 5.0;
   int max_iterations = 200;
 
   // Empty when valid, else what is wrong ("FitOptions::max_iterations = 0, must be ≥ 1").

@@ -3,6 +3,7 @@
 #include <Eigen/Dense>
 #include <Eigen/Eigenvalues>
 #include <cmath>
+#include <limits>
 #include <string>
 
 namespace magrig {
@@ -75,17 +76,23 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
   const Eigen::Matrix<double, 6, 6> m = c.inverse() * (s11 - s12 * s22_inv_s21);
   Eigen::EigenSolver<Eigen::Matrix<double, 6, 6>> eig(m);
   if (eig.info() != Eigen::Success) return make_error(Errc::not_converged, "direct fit: eigen-solver failed");
+  // Li & Griffiths: the solution is the eigenvector that satisfies the constraint (vᵀCv > 0, an
+  // ellipsoid); its eigenvalue is the algebraic residual, ≥ 0, and 0 when the points lie exactly
+  // on the ellipsoid (9 points always do), so take the smallest such eigenvalue.
   int best = -1;
-  double best_value = 0;
+  double best_value = std::numeric_limits<double>::infinity();
   for (int i = 0; i < 6; ++i) {
     const auto lambda = eig.eigenvalues()[i];
-    if (std::abs(lambda.imag()) < 1e-9 * (1 + std::abs(lambda.real())) && lambda.real() > best_value) {
+    if (std::abs(lambda.imag()) > 1e-9 * (1 + std::abs(lambda.real()))) continue;
+    const Eigen::Matrix<double, 6, 1> v1 = eig.eigenvectors().col(i).real();
+    if (!(v1.dot(c * v1) > 0)) continue;
+    if (lambda.real() < best_value) {
       best_value = lambda.real();
       best = i;
     }
   }
   if (best < 0)
-    return make_error(Errc::not_ellipsoid, "direct fit: no positive eigenvalue (no ellipsoid fits)");
+    return make_error(Errc::not_ellipsoid, "direct fit: no eigenvector satisfies the ellipsoid constraint");
   QuadricCoefficients v;
   v.head<6>() = eig.eigenvectors().col(best).real();
   v.tail<4>() = -s22_inv_s21 * v.head<6>();

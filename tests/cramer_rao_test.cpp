@@ -1,0 +1,75 @@
+#include <gtest/gtest.h>
+
+#include "calib/attitude.hpp"
+#include "calib/cramer_rao.hpp"
+#include "test_support.hpp"
+
+using namespace magrig;
+using namespace magrig::testing;
+
+namespace {
+PoseSetTruth unit_truth() { return {seed_site().vector_lab_nT(), Mat3::Identity(), Vec3::Zero(), 1.0, 1}; }
+}  // namespace
+
+TEST(CramerRao, SphereWithKnownRadiusMatchesClosedForm) {
+  // A perfect sensor, known magnitude, N directions: the offset information is Σ uᵢuᵢᵀ/σ² summed over
+  // the normals — check against that closed form for the same directions. With W also free the
+  // bound can only be larger.
+  const auto attitudes = spread18();
+  const auto truth = unit_truth();
+  auto p = predict_uncertainty(attitudes, truth, Method::ellipsoid, 46520);
+  ASSERT_TRUE(p) << p.error().message;
+  Mat3 info = Mat3::Zero();
+  for (const auto& a : attitudes) {
+    const Vec3 u = (sensor_from_lab(a) * truth.field_lab_nT).normalized();
+    info += u * u.transpose();
+  }
+  const Vec3 closed = info.inverse().diagonal().cwiseSqrt();
+  for (int k = 0; k < 3; ++k) EXPECT_GE(p->offset_nT[k], closed[k] * 0.999);
+}
+
+TEST(CramerRao, ScalesWithNoiseAndReadings) {
+  const auto attitudes = spread18();
+  auto truth = unit_truth();
+  auto p1 = predict_uncertainty(attitudes, truth, Method::ellipsoid);
+  truth.noise_nT = 2;
+  auto p2 = predict_uncertainty(attitudes, truth, Method::ellipsoid);
+  truth.readings_per_pose = 16;
+  auto p3 = predict_uncertainty(attitudes, truth, Method::ellipsoid);
+  ASSERT_TRUE(p1 && p2 && p3);
+  EXPECT_NEAR(p2->offset_nT.x() / p1->offset_nT.x(), 2.0, 1e-6);
+  EXPECT_NEAR(p3->offset_nT.x() / p1->offset_nT.x(), 0.5, 1e-6);
+}
+
+TEST(CramerRao, SeedAttitudesLeaveVerticalOffsetPoorlyDetermined) {
+  const auto truth = unit_truth();
+  auto seed = predict_uncertainty(paper_18_attitudes(), truth, Method::ellipsoid);
+  auto spread = predict_uncertainty(spread18(), truth, Method::ellipsoid);
+  ASSERT_TRUE(seed && spread);
+  // Tilts of 0–45° only: the vertical axis is seen from one side, so its offset trades against
+  // the z scale.
+  EXPECT_GT(seed->offset_nT.z() / spread->offset_nT.z(), 3.0);
+  EXPECT_GT(seed->offset_nT.z(), seed->offset_nT.x());
+}
+
+TEST(CramerRao, FitWarnsAboutTheSeedAttitudes) {
+  std::mt19937_64 rng(9);
+  const auto sensor = sim::random_sensor(rng);
+  const auto obs = observe(sensor, seed_site().vector_lab_nT(), paper_18_attitudes(), 1.0, rng);
+  auto cal = fit(obs, {});
+  ASSERT_TRUE(cal) << cal.error().message;
+  bool warned = false;
+  for (const auto& w : cal->warnings) warned = warned || w.find("offset z is poorly determined") != std::string::npos;
+  EXPECT_TRUE(warned);
+  auto good = fit(observe(sensor, seed_site().vector_lab_nT(), spread18(), 1.0, rng), {});
+  ASSERT_TRUE(good);
+  for (const auto& w : good->warnings) EXPECT_EQ(w.find("poorly determined"), std::string::npos) << w;
+}
+
+TEST(CramerRao, SingularPoseSetIsNamed) {
+  std::vector<Attitude> level;
+  for (int i = 0; i < 12; ++i) level.push_back({30.0 * i, 0, 0});
+  auto p = predict_uncertainty(level, unit_truth(), Method::vector);
+  ASSERT_FALSE(p);
+  EXPECT_EQ(p.error().code, Errc::degenerate);
+}
