@@ -1,1 +1,2 @@
-
+add_library(magrig_protocol fit_json.cpp)
+target_link_libraries(magrig_protocol PUBLIC magrig_calib nlohmann_json::nlohmann_json)

@@ -2,3 +2,9 @@ magrig_test(calib_tests
   SOURCES attitude_test.cpp direct_fit_test.cpp calibration_test.cpp cramer_rao_test.cpp
           compensation_test.cpp sample_csv_test.cpp seed_tables_test.cpp
   LIBS magrig_calib magrig_sim_physics)
+
+# The command-line tools, run as processes.
+magrig_test(cli_tests
+  SOURCES cli_fit_test.cpp
+  LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
+add_dependencies(cli_tests magrigctl magrig-sim)

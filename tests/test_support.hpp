@@ -27,9 +27,7 @@ inline std::vector<Attitude> spread18() {
   return spread_attitudes(18, AttitudeLimits{60, 60}, seed_site().vector_lab_nT(), 7);
 }
 
-inline std::string source_dir() {
-  const char* d = std::getenv("MAGRIG_SOURCE_DIR");
-  return d ? d : ".";
-}
+inline std::string source_dir() { return MAGRIG_SOURCE_DIR; }
+inline std::string bin_dir() { return MAGRIG_BIN_DIR; }
 
 }  // namespace magrig::testing

@@ -1,0 +1,142 @@
+#include "cli/fit_command.hpp"
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <iostream>
+#include <set>
+#include <sstream>
+
+#include "calib/calibration.hpp"
+#include "calib/sample_csv.hpp"
+#include "protocol/fit_json.hpp"
+
+namespace magrig::cli {
+namespace {
+
+constexpr int kExitInput = 2;
+constexpr int kExitUnfittable = 3;
+
+std::string f(const char* format, double v) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, format, v);
+  return buf;
+}
+
+std::string vec(const Vec3& v, const char* format = "%10.2f") {
+  return "[" + f(format, v.x()) + f(format, v.y()) + f(format, v.z()) + " ]";
+}
+
+void print_table(const Calibration& c, std::ostream& out) {
+  out << "method            " << to_string(c.method) << "\n";
+  out << "poses / samples   " << c.num_poses << " / " << c.num_samples << "\n";
+  out << "offset_nT         " << vec(c.offset_nT);
+  if (c.sd.available) out << "  sd " << vec(c.sd.offset_nT, "%7.2f");
+  out << "\n";
+  for (int r = 0; r < 3; ++r)
+    out << (r == 0 ? "matrix            " : "                  ") << vec(c.matrix.row(r).transpose(), "%10.6f") << "\n";
+  out << "field_nT          " << f("%.2f", c.field_nT);
+  if (c.field_convention == FieldConvention::reference)
+    out << "  (reference: the magnitude was supplied, not measured)\n";
+  else
+    out << (c.sd.available ? "  sd " + f("%.2f", c.sd.field_nT) : std::string()) +
+               "  (det1: det W = 1, the geometric mean of the semi-axes; a convention, not a measurement)\n";
+  if (c.vector) {
+    out << "field_vector_nT   " << vec(c.vector->field_vector_nT) << "  (lab: x north, y east, z down)\n";
+    out << "inclination_deg   " << f("%.4f", c.vector->inclination_deg);
+    if (c.sd.available) out << "  sd " << f("%.4f", c.sd.inclination_deg);
+    out << "\ndeclination_deg   " << f("%.3f", c.vector->declination_deg) << "  (from the turntable's yaw zero)\n";
+    out << "misalignment_deg  " << vec(c.vector->misalignment_deg, "%8.3f") << "  (about sensor x, y, z)\n";
+  }
+  out << "residual_nT       rms " << f("%.2f", c.residual_rms_nT) << ", max " << f("%.2f", c.residual_max_nT) << "\n";
+  out << "noise_nT          " << f("%.2f", c.noise_nT) << " per axis (" << c.noise_source << ")\n";
+  for (const auto& w : c.warnings) out << "warning: " << w << "\n";
+}
+
+}  // namespace
+
+int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
+  const auto method = parse_method(args.method);
+  if (!method) {
+    err << "magrigctl fit: --method " << args.method << ": unknown (use paper, ellipsoid or vector)\n";
+    return kExitInput;
+  }
+  std::optional<SessionKind> session;
+  if (args.session) {
+    session = parse_session(*args.session);
+    if (!session) {
+      err << "magrigctl fit: --session " << *args.session << ": use without_iron or with_iron\n";
+      return kExitInput;
+    }
+  }
+  std::vector<std::pair<std::string, std::string>> filters;
+  for (const auto& s : args.selections) {
+    const auto eq = s.find('=');
+    if (eq == std::string::npos || eq == 0) {
+      err << "magrigctl fit: --select " << s << ": expected COLUMN=VALUE\n";
+      return kExitInput;
+    }
+    filters.emplace_back(s.substr(0, eq), s.substr(eq + 1));
+  }
+  std::ifstream in(args.file, std::ios::binary);
+  if (!in) {
+    err << "magrigctl fit: " << args.file << ": cannot open: " << std::strerror(errno) << "\n";
+    return kExitInput;
+  }
+  std::stringstream text;
+  text << in.rdbuf();
+  auto table = parse_sample_csv(text.str(), args.file);
+  if (!table) {
+    err << "magrigctl fit: " << table.error().message << "\n";
+    return kExitInput;
+  }
+  if (*method == Method::vector && table->scalar_form) {
+    err << "magrigctl fit: " << args.file
+        << ": the vector method needs field vectors and attitudes; this file has total field only\n";
+    return kExitInput;
+  }
+  std::set<std::string> sessions_seen;
+  std::vector<Observation> obs;
+  for (const auto& row : table->rows) {
+    bool keep = true;
+    for (const auto& [column, value] : filters) {
+      const auto it = row.fields.find(column);
+      if (it == row.fields.end()) {
+        err << "magrigctl fit: --select " << column << ": the file has no such column\n";
+        return kExitInput;
+      }
+      keep = keep && it->second == value;
+    }
+    if (session && row.session != session) keep = false;
+    if (!keep) continue;
+    if (row.session) sessions_seen.insert(std::string(to_string(*row.session)));
+    obs.push_back(row.observation);
+  }
+  if (sessions_seen.size() > 1) {
+    err << "magrigctl fit: " << args.file
+        << ": the rows hold both sessions (without_iron and with_iron); choose one with --session\n";
+    return kExitInput;
+  }
+  if (obs.empty()) {
+    err << "magrigctl fit: " << args.file << ": no rows " << (filters.empty() && !session ? "" : "match the selection ")
+        << "to fit\n";
+    return kExitInput;
+  }
+  FitOptions options;
+  options.method = *method;
+  options.reference_field_nT = args.reference_field_nT;
+  auto cal = fit(obs, options);
+  if (!cal) {
+    const bool input = cal.error().code == Errc::bad_input || cal.error().code == Errc::unsupported;
+    err << "magrigctl fit: " << args.file << ": " << cal.error().message << "\n";
+    return input ? kExitInput : kExitUnfittable;
+  }
+  if (args.json)
+    out << protocol::to_json(*cal).dump() << "\n";
+  else
+    print_table(*cal, out);
+  return 0;
+}
+
+}  // namespace magrig::cli

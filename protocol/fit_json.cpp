@@ -1,0 +1,76 @@
+#include "protocol/fit_json.hpp"
+
+namespace magrig::protocol {
+namespace {
+
+nlohmann::json vec(const Vec3& v) { return nlohmann::json::array({v.x(), v.y(), v.z()}); }
+
+nlohmann::json rows(const Mat3& m) {
+  auto out = nlohmann::json::array();
+  for (int r = 0; r < 3; ++r) out.push_back(nlohmann::json::array({m(r, 0), m(r, 1), m(r, 2)}));
+  return out;
+}
+
+}  // namespace
+
+nlohmann::json to_json(const Calibration& c) {
+  nlohmann::json j;
+  j["method"] = std::string(to_string(c.method));
+  j["poses"] = c.num_poses;
+  j["samples"] = c.num_samples;
+  j["offset_nT"] = vec(c.offset_nT);
+  j["matrix"] = rows(c.matrix);
+  j["field_nT"] = c.field_nT;
+  j["field_convention"] = std::string(to_string(c.field_convention));
+  j["residual_rms_nT"] = c.residual_rms_nT;
+  j["residual_max_nT"] = c.residual_max_nT;
+  j["residuals_nT"] = c.residuals_nT;
+  j["noise_nT"] = c.noise_nT;
+  j["noise_source"] = c.noise_source;
+  nlohmann::json sd;
+  sd["available"] = c.sd.available;
+  if (c.sd.available) {
+    sd["offset_nT"] = vec(c.sd.offset_nT);
+    sd["matrix"] = rows(c.sd.matrix);
+    sd["field_nT"] = c.sd.field_nT;
+    if (c.vector) sd["inclination_deg"] = c.sd.inclination_deg;
+  }
+  j["sd"] = sd;
+  j["rejected"] = c.rejected;
+  j["warnings"] = c.warnings;
+  if (c.vector) {
+    j["misalignment_deg"] = vec(c.vector->misalignment_deg);
+    j["field_vector_nT"] = vec(c.vector->field_vector_nT);
+    j["inclination_deg"] = c.vector->inclination_deg;
+    j["declination_deg"] = c.vector->declination_deg;
+    j["sensor_matrix"] = rows(c.vector->sensor_matrix);
+  }
+  return j;
+}
+
+nlohmann::json to_json(const SessionComparison& s) {
+  nlohmann::json j;
+  auto table = nlohmann::json::array();
+  for (const auto& r : s.rows) {
+    nlohmann::json row;
+    if (r.pose >= 0) row["pose"] = r.pose;
+    if (r.attitude)
+      row["attitude_deg"] = {{"yaw", r.attitude->yaw_deg}, {"pitch", r.attitude->pitch_deg}, {"roll", r.attitude->roll_deg}};
+    row["without_iron_total_nT"] = r.without_iron_total_nT;
+    row["with_iron_total_nT"] = r.with_iron_total_nT;
+    row["error_before_nT"] = r.error_before_nT;
+    row["without_iron_corrected_nT"] = r.without_iron_corrected_nT;
+    row["with_iron_corrected_nT"] = r.with_iron_corrected_nT;
+    row["error_after_nT"] = r.error_after_nT;
+    table.push_back(row);
+  }
+  j["rows"] = table;
+  j["max_abs_error_before_nT"] = s.max_abs_error_before_nT;
+  j["rms_error_before_nT"] = s.rms_error_before_nT;
+  j["max_abs_error_after_nT"] = s.max_abs_error_after_nT;
+  j["rms_error_after_nT"] = s.rms_error_after_nT;
+  if (s.field_deviation_nT) j["field_deviation_nT"] = *s.field_deviation_nT;
+  return j;
+}
+
+}  // namespace magrig::protocol

@@ -1,0 +1,109 @@
+// magrig-sim: the rig simulator. For now `generate`, which writes a simulated calibration data set
+// (both sessions) as the CSV that `magrigctl fit` reads, and the truth behind it as JSON. The
+// Modbus turntable and the magnetometer ports come with the drivers.
+#include <CLI/CLI.hpp>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+
+#include "calib/attitude.hpp"
+#include "calib/pose_planning.hpp"
+#include "calib/sample_csv.hpp"
+#include "sim/physics.hpp"
+
+using namespace magrig;
+
+namespace {
+
+nlohmann::json mat(const Mat3& m) {
+  auto out = nlohmann::json::array();
+  for (int r = 0; r < 3; ++r) out.push_back({m(r, 0), m(r, 1), m(r, 2)});
+  return out;
+}
+nlohmann::json vec(const Vec3& v) { return {v.x(), v.y(), v.z()}; }
+
+int generate(std::uint64_t seed, const std::string& schedule, int poses, double noise_nT, int readings,
+             const std::string& truth_file, sim::SiteField site) {
+  std::mt19937_64 rng(seed);
+  const Vec3 m = site.vector_lab_nT();
+  std::vector<Attitude> attitudes;
+  if (schedule == "paper-18")
+    attitudes = paper_18_attitudes();
+  else if (schedule == "paper-validation")
+    attitudes = paper_validation_attitudes();
+  else if (schedule == "spread")
+    attitudes = spread_attitudes(poses, AttitudeLimits{60, 60}, m, seed);
+  else {
+    std::cerr << "magrig-sim generate: --schedule " << schedule << ": use spread, paper-18 or paper-validation\n";
+    return 2;
+  }
+  const auto sensor = sim::random_sensor(rng);
+  const auto iron = sim::random_iron_block(rng);
+  const auto sensor_iron = sim::with_iron(sensor, iron);
+  std::vector<SampleRow> rows;
+  for (SessionKind s : {SessionKind::without_iron, SessionKind::with_iron}) {
+    const auto& model = s == SessionKind::without_iron ? sensor : sensor_iron;
+    for (size_t i = 0; i < attitudes.size(); ++i) {
+      SampleRow r;
+      r.session = s;
+      r.observation = sim::measure_pose(model, m, attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
+      rows.push_back(r);
+    }
+  }
+  std::cout << "# magrig-sim generate --seed " << seed << " --schedule " << schedule << " --noise-nT " << noise_nT
+            << " --readings " << readings << "\n"
+            << write_sample_csv(rows);
+  if (!truth_file.empty()) {
+    auto session_truth = [&](const sim::SensorModel& s) {
+      return nlohmann::json{{"sensor_matrix", mat(s.sensor_matrix)},
+                            {"offset_nT", vec(s.offset_nT)},
+                            {"matrix", mat(s.sensor_matrix.inverse())},
+                            {"field_det1_nT", m.norm() * std::cbrt(s.sensor_matrix.determinant())}};
+    };
+    nlohmann::json t{{"seed", seed},
+                     {"field_nT", m.norm()},
+                     {"field_vector_nT", vec(m)},
+                     {"inclination_deg", site.inclination_deg},
+                     {"declination_deg", site.declination_deg},
+                     {"noise_nT", noise_nT},
+                     {"without_iron", session_truth(sensor)},
+                     {"with_iron", session_truth(sensor_iron)},
+                     {"iron_block", {{"soft_iron", mat(iron.soft_iron)}, {"hard_iron_nT", vec(iron.hard_iron_nT)}}}};
+    std::ofstream out(truth_file);
+    if (!(out << t.dump(2) << "\n")) {
+      std::cerr << "magrig-sim generate: --truth " << truth_file << ": cannot write\n";
+      return 2;
+    }
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"magrig-sim — magnetometer calibration rig simulator"};
+  app.require_subcommand(1);
+  std::uint64_t seed = 1;
+  std::string schedule = "spread", truth_file;
+  int poses = 18, readings = 1;
+  double noise_nT = 1.0;
+  sim::SiteField site;
+  auto* gen = app.add_subcommand("generate", "write a simulated calibration data set (CSV on stdout)");
+  gen->add_option("--seed", seed, "random seed (same seed, same data)")->capture_default_str();
+  gen->add_option("--schedule", schedule, "spread | paper-18 | paper-validation")->capture_default_str();
+  gen->add_option("--poses", poses, "number of poses for the spread schedule")->check(CLI::Range(1, 100000))->capture_default_str();
+  gen->add_option("--noise-nT", noise_nT, "white noise per axis per reading")->check(CLI::NonNegativeNumber)->capture_default_str();
+  gen->add_option("--readings", readings, "readings averaged per pose")->check(CLI::Range(1, 100000))->capture_default_str();
+  gen->add_option("--field-nT", site.total_nT, "total field of the site")->capture_default_str();
+  gen->add_option("--inclination-deg", site.inclination_deg, "inclination of the site")->capture_default_str();
+  gen->add_option("--declination-deg", site.declination_deg, "declination of the site")->capture_default_str();
+  gen->add_option("--truth", truth_file, "write the true parameters here as JSON");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    if (e.get_exit_code() == 0) return app.exit(e);
+    std::cerr << "magrig-sim: " << e.what() << "\n";
+    return 2;
+  }
+  return generate(seed, schedule, poses, noise_nT, readings, truth_file, site);
+}

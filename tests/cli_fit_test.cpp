@@ -1,0 +1,150 @@
+// `magrigctl fit` as a script sees it: the real binary, data from `magrig-sim generate`, the
+// truth it writes, exit statuses, stdout and stderr.
+#include <gtest/gtest.h>
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <cmath>
+#include <algorithm>
+
+namespace fs = std::filesystem;
+
+namespace {
+
+struct ProcessRun {
+  int status;
+  std::string out, err;
+};
+
+std::string read(const fs::path& p) {
+  std::ifstream in(p);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+
+class CliFit : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    bin_ = MAGRIG_BIN_DIR;
+    dir_ = fs::temp_directory_path() / ("magrig-cli-" + std::to_string(::getpid()) + "-" +
+                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  ProcessRun run(const std::string& args) {
+    const std::string cmd = args + " >" + (dir_ / "out").string() + " 2>" + (dir_ / "err").string();
+    const int rc = std::system(cmd.c_str());
+    return {WIFEXITED(rc) ? WEXITSTATUS(rc) : -1, read(dir_ / "out"), read(dir_ / "err")};
+  }
+  std::string ctl() const { return (bin_ / "magrigctl").string(); }
+  std::string sim() const { return (bin_ / "magrig-sim").string(); }
+  fs::path file(const std::string& name, const std::string& text) {
+    std::ofstream(dir_ / name) << text;
+    return dir_ / name;
+  }
+
+  fs::path bin_, dir_;
+};
+
+}  // namespace
+
+TEST_F(CliFit, JsonMatchesSimulatorTruth) {
+  const auto csv = dir_ / "data.csv", truth = dir_ / "truth.json";
+  ASSERT_EQ(std::system((sim() + " generate --seed 5 --readings 4 --truth " + truth.string() + " > " + csv.string()).c_str()), 0);
+  const auto t = nlohmann::json::parse(read(truth));
+  for (const std::string method : {"ellipsoid", "vector"}) {
+    const ProcessRun r = run(ctl() + " fit --method " + method + " --json --session without_iron " + csv.string());
+    ASSERT_EQ(r.status, 0) << r.err;
+    EXPECT_TRUE(r.err.empty()) << r.err;
+    const auto j = nlohmann::json::parse(r.out);
+    EXPECT_EQ(j["method"], method);
+    EXPECT_EQ(j["poses"], 18);
+    EXPECT_EQ(j["samples"], 72);
+    EXPECT_EQ(j["field_convention"], "det1");
+    for (const char* key : {"offset_nT", "matrix", "field_nT", "residual_rms_nT", "residual_max_nT", "sd", "warnings"})
+      EXPECT_TRUE(j.contains(key)) << key;
+    for (int k = 0; k < 3; ++k) {
+      const double sd = j["sd"]["offset_nT"][k];
+      EXPECT_NEAR(double(j["offset_nT"][k]), double(t["without_iron"]["offset_nT"][k]), 5 * sd + 0.01) << method << k;
+    }
+    EXPECT_NEAR(double(j["field_nT"]), double(t["without_iron"]["field_det1_nT"]), 5 * double(j["sd"]["field_nT"]) + 0.01);
+    if (method == "vector") {
+      EXPECT_NEAR(double(j["inclination_deg"]), 57.4, 5 * double(j["sd"]["inclination_deg"]) + 1e-4);
+      EXPECT_TRUE(j.contains("misalignment_deg"));
+      EXPECT_TRUE(j.contains("field_vector_nT"));
+    }
+  }
+  const ProcessRun ref = run(ctl() + " fit --json --reference-field-nT 46520 --session with_iron " + csv.string());
+  ASSERT_EQ(ref.status, 0) << ref.err;
+  EXPECT_EQ(nlohmann::json::parse(ref.out)["field_convention"], "reference");
+  const ProcessRun table = run(ctl() + " fit --session without_iron " + csv.string());
+  ASSERT_EQ(table.status, 0);
+  EXPECT_NE(table.out.find("det1"), std::string::npos);
+}
+
+TEST_F(CliFit, InputErrorsExitTwoWithOneLineAndNoStdout) {
+  const auto missing = file("missing.csv", "bx_nT,by_nT\n1,2\n");
+  const auto bad_number = file("bad.csv", "bx_nT,by_nT,bz_nT\n1,2,3\n4,x5,6\n");
+  struct Case {
+    std::string args, expect;
+  };
+  for (const Case& c : {Case{"fit " + missing.string(), "missing column bz_nT"},
+                        Case{"fit " + bad_number.string(), "bad.csv:3: column by_nT: cannot read 'x5'"},
+                        Case{"fit --method magic " + bad_number.string(), "unknown"},
+                        Case{"fit /nonexistent/file.csv", "cannot open"},
+                        Case{"fit", "FILE.csv"},
+                        Case{"fit --bogus x.csv", "bogus"}}) {
+    const ProcessRun r = run(ctl() + " " + c.args);
+    EXPECT_EQ(r.status, 2) << c.args << ": " << r.err;
+    EXPECT_TRUE(r.out.empty()) << c.args;
+    EXPECT_NE(r.err.find(c.expect), std::string::npos) << c.args << ": " << r.err;
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  }
+}
+
+TEST_F(CliFit, BothSessionsWithoutSelectionIsAnInputError) {
+  const auto csv = dir_ / "both.csv";
+  ASSERT_EQ(std::system((sim() + " generate --seed 2 > " + csv.string()).c_str()), 0);
+  const ProcessRun r = run(ctl() + " fit " + csv.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("--session"), std::string::npos);
+}
+
+TEST_F(CliFit, UnfittableDataExitsThree) {
+  std::string text = "yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT\n";
+  for (int i = 0; i < 12; ++i) {  // level poses: a circle
+    const double a = i * 30 * M_PI / 180;
+    text += std::to_string(i * 30) + ",0,0," + std::to_string(25000 * std::cos(a)) + "," +
+            std::to_string(-25000 * std::sin(a)) + ",39000\n";
+  }
+  const auto level = file("level.csv", text);
+  const ProcessRun r = run(ctl() + " fit " + level.string());
+  EXPECT_EQ(r.status, 3) << r.err;
+  EXPECT_TRUE(r.out.empty());
+  EXPECT_NE(r.err.find("level"), std::string::npos) << r.err;
+  const auto few = file("few.csv", "bx_nT,by_nT,bz_nT\n1,2,3\n4,5,6\n");
+  EXPECT_EQ(run(ctl() + " fit " + few.string()).status, 3);
+  const auto scalar = file("scalar.csv", "phi_deg,theta_deg,total_nT\n0,0,46470\n");
+  const ProcessRun v = run(ctl() + " fit --method vector " + scalar.string());
+  EXPECT_EQ(v.status, 2);
+  EXPECT_NE(v.err.find("total field only"), std::string::npos);
+}
+
+TEST_F(CliFit, SeedTableSelection) {
+  const std::string seed = std::string(MAGRIG_SOURCE_DIR) + "/tests/data/paper-tables.csv";
+  const ProcessRun r = run(ctl() + " fit --method paper --json --select table=1 " + seed);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["poses"], 9);
+  EXPECT_FALSE(j["sd"]["available"]);
+  const ProcessRun bad = run(ctl() + " fit --select nosuch=1 " + seed);
+  EXPECT_EQ(bad.status, 2);
+  EXPECT_NE(bad.err.find("no such column"), std::string::npos);
+}
