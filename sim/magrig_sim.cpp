@@ -23,7 +23,7 @@ nlohmann::json mat(const Mat3& m) {
 nlohmann::json vec(const Vec3& v) { return {v.x(), v.y(), v.z()}; }
 
 int generate(std::uint64_t seed, const std::string& schedule, int poses, double noise_nT, int readings,
-             const std::string& truth_file, sim::SiteField site) {
+             const std::string& truth_file, const std::string& validation_file, sim::SiteField site) {
   std::mt19937_64 rng(seed);
   const Vec3 m = site.vector_lab_nT();
   std::vector<Attitude> attitudes;
@@ -48,6 +48,24 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
       r.session = s;
       r.observation = sim::measure_pose(model, m, attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
       rows.push_back(r);
+    }
+  }
+  if (!validation_file.empty()) {
+    // The same sensor and block at the seed's Table 5 attitudes, with fresh noise.
+    std::vector<SampleRow> validation;
+    const auto v_attitudes = paper_validation_attitudes();
+    for (SessionKind s : {SessionKind::without_iron, SessionKind::with_iron})
+      for (size_t i = 0; i < v_attitudes.size(); ++i) {
+        SampleRow r;
+        r.session = s;
+        r.observation = sim::measure_pose(s == SessionKind::without_iron ? sensor : sensor_iron, m, v_attitudes[i],
+                                          noise_nT, readings, rng, static_cast<int>(i));
+        validation.push_back(r);
+      }
+    std::ofstream out(validation_file);
+    if (!(out << write_sample_csv(validation))) {
+      std::cerr << "magrig-sim generate: --validation " << validation_file << ": cannot write\n";
+      return 2;
     }
   }
   std::cout << "# magrig-sim generate --seed " << seed << " --schedule " << schedule << " --noise-nT " << noise_nT
@@ -98,6 +116,8 @@ int main(int argc, char** argv) {
   gen->add_option("--inclination-deg", site.inclination_deg, "inclination of the site")->capture_default_str();
   gen->add_option("--declination-deg", site.declination_deg, "declination of the site")->capture_default_str();
   gen->add_option("--truth", truth_file, "write the true parameters here as JSON");
+  std::string validation_file;
+  gen->add_option("--validation", validation_file, "also write both sessions at the 9 Table 5 attitudes here (CSV)");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -105,5 +125,5 @@ int main(int argc, char** argv) {
     std::cerr << "magrig-sim: " << e.what() << "\n";
     return 2;
   }
-  return generate(seed, schedule, poses, noise_nT, readings, truth_file, site);
+  return generate(seed, schedule, poses, noise_nT, readings, truth_file, validation_file, site);
 }

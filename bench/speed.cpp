@@ -1,0 +1,57 @@
+// Speed benchmarks (Google Benchmark): the one-pass direct fit of 10⁶ samples (target ≤ 30 ms on
+// the 2-core machine) and the robust refinement of 18 poses (target ≤ 2 ms).
+#include <benchmark/benchmark.h>
+
+#include "calib/calibration.hpp"
+#include "calib/direct_fit.hpp"
+#include "calib/pose_planning.hpp"
+#include "sim/physics.hpp"
+
+using namespace magrig;
+
+namespace {
+
+std::vector<Vec3> samples(int n) {
+  std::mt19937_64 rng(1);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  std::uniform_real_distribution<double> yaw(0, 360), tilt(-60, 60);
+  std::normal_distribution<double> noise(0, 1);
+  std::vector<Vec3> out;
+  out.reserve(n);
+  for (int i = 0; i < n; ++i)
+    out.push_back(sim::true_reading(sensor, m, {yaw(rng), tilt(rng), tilt(rng)}) + Vec3(noise(rng), noise(rng), noise(rng)));
+  return out;
+}
+
+void BM_DirectFit1M(benchmark::State& state) {
+  const auto data = samples(1'000'000);
+  for (auto _ : state) {
+    ScatterAccumulator acc;
+    acc.add(data);
+    auto q = li_griffiths_fit(acc.scatter());
+    auto g = ellipsoid_from_quadric(*q);
+    benchmark::DoNotOptimize(g);
+  }
+  state.SetItemsProcessed(state.iterations() * static_cast<long>(data.size()));
+}
+BENCHMARK(BM_DirectFit1M)->Unit(benchmark::kMillisecond);
+
+void BM_Refine18(benchmark::State& state) {
+  std::mt19937_64 rng(2);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  std::vector<Observation> obs;
+  for (const auto& a : spread_attitudes(18, {60, 60}, m, 7)) obs.push_back(sim::measure_pose(sensor, m, a, 1.0, 1, rng));
+  FitOptions opt;
+  opt.method = state.range(0) == 0 ? Method::ellipsoid : Method::vector;
+  for (auto _ : state) {
+    auto cal = fit(obs, opt);
+    benchmark::DoNotOptimize(cal);
+  }
+}
+BENCHMARK(BM_Refine18)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
+
+}  // namespace
+
+BENCHMARK_MAIN();
