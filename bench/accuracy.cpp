@@ -43,7 +43,8 @@ Row monte_carlo(const std::vector<Attitude>& attitudes, int trials, double sigma
   for (int t = 0; t < trials; ++t) {
     std::vector<Observation> obs;
     for (size_t i = 0; i < attitudes.size(); ++i)
-      obs.push_back(sim::measure_pose(sensor, m, attitudes[i], sigma, readings, rng, static_cast<int>(i)));
+      obs.push_back(
+          sim::measure_pose(sensor, m, attitudes[i], sigma, readings, rng, static_cast<int>(i)));
     FitOptions opt;
     opt.reference_field_nT = m.norm();
     auto cal = fit(obs, opt);
@@ -71,9 +72,10 @@ Row monte_carlo(const std::vector<Attitude>& attitudes, int trials, double sigma
 }
 
 void print(const char* name, const Row& r) {
-  std::printf("%-26s %7.2f %7.2f %7.2f | %5.2f %5.2f %5.2f | %6.2f %6.2f %6.2f | %6.3f | %d\n", name,
-              r.crb.x(), r.crb.y(), r.crb.z(), r.sd_ratio.x(), r.sd_ratio.y(), r.sd_ratio.z(),
-              r.bias_in_sd.x(), r.bias_in_sd.y(), r.bias_in_sd.z(), r.held_out_rms_sigma, r.failures);
+  std::printf("%-26s %7.2f %7.2f %7.2f | %5.2f %5.2f %5.2f | %6.2f %6.2f %6.2f | %6.3f | %d\n",
+              name, r.crb.x(), r.crb.y(), r.crb.z(), r.sd_ratio.x(), r.sd_ratio.y(), r.sd_ratio.z(),
+              r.bias_in_sd.x(), r.bias_in_sd.y(), r.bias_in_sd.z(), r.held_out_rms_sigma,
+              r.failures);
 }
 
 }  // namespace
@@ -82,7 +84,9 @@ int main(int argc, char** argv) {
   const int trials = argc > 1 ? std::atoi(argv[1]) : 500;
   const double sigma = 1.0;
   const Vec3 m = sim::SiteField{}.vector_lab_nT();
-  std::printf("Monte Carlo, %d trials, sigma = %.1f nT per axis, ellipsoid method, magnitude given\n", trials, sigma);
+  std::printf(
+      "Monte Carlo, %d trials, sigma = %.1f nT per axis, ellipsoid method, magnitude given\n",
+      trials, sigma);
   std::printf("%-26s %23s | %17s | %20s | %6s | %s\n", "attitudes", "CRB sd offset x y z nT",
               "sd / CRB", "bias / sd", "held/σ", "fails");
   const auto spread18 = spread_attitudes(18, {60, 60}, m, 7);
@@ -91,8 +95,10 @@ int main(int argc, char** argv) {
   print("18 spread 60deg, 1 reading", monte_carlo(spread18, trials, sigma, 1, 11));
   print("seed's 18, 4 readings", monte_carlo(paper_18_attitudes(), trials, sigma, 4, 11));
   bool pass = spread.failures == 0 && spread.held_out_rms_sigma <= 1.1;
-  for (int k = 0; k < 3; ++k) pass = pass && spread.sd_ratio[k] <= 1.2 && std::abs(spread.bias_in_sd[k]) < 0.2;
-  std::printf("targets (spread set, 4 readings): sd ≤ 1.2 CRB, |bias| < 0.2 sd, held-out RMS ≤ 1.1 σ: %s\n",
-              pass ? "met" : "MISSED");
+  for (int k = 0; k < 3; ++k)
+    pass = pass && spread.sd_ratio[k] <= 1.2 && std::abs(spread.bias_in_sd[k]) < 0.2;
+  std::printf(
+      "targets (spread set, 4 readings): sd ≤ 1.2 CRB, |bias| < 0.2 sd, held-out RMS ≤ 1.1 σ: %s\n",
+      pass ? "met" : "MISSED");
   return pass ? 0 : 1;
 }

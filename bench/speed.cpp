@@ -20,7 +20,8 @@ std::vector<Vec3> samples(int n) {
   std::vector<Vec3> out;
   out.reserve(n);
   for (int i = 0; i < n; ++i)
-    out.push_back(sim::true_reading(sensor, m, {yaw(rng), tilt(rng), tilt(rng)}) + Vec3(noise(rng), noise(rng), noise(rng)));
+    out.push_back(sim::true_reading(sensor, m, {yaw(rng), tilt(rng), tilt(rng)}) +
+                  Vec3(noise(rng), noise(rng), noise(rng)));
   return out;
 }
 
@@ -42,7 +43,8 @@ void BM_Refine18(benchmark::State& state) {
   const auto sensor = sim::random_sensor(rng);
   const Vec3 m = sim::SiteField{}.vector_lab_nT();
   std::vector<Observation> obs;
-  for (const auto& a : spread_attitudes(18, {60, 60}, m, 7)) obs.push_back(sim::measure_pose(sensor, m, a, 1.0, 1, rng));
+  for (const auto& a : spread_attitudes(18, {60, 60}, m, 7))
+    obs.push_back(sim::measure_pose(sensor, m, a, 1.0, 1, rng));
   FitOptions opt;
   opt.method = state.range(0) == 0 ? Method::ellipsoid : Method::vector;
   for (auto _ : state) {

@@ -40,8 +40,12 @@ Vec3 field_vector_lab(double total_nT, double inclination, double declination) {
   return total_nT * Vec3(std::cos(i) * std::cos(d), std::cos(i) * std::sin(d), std::sin(i));
 }
 
-double inclination_deg(const Vec3& m) { return std::atan2(m.z(), m.head<2>().norm()) * kRadToDeg; }
-double declination_deg(const Vec3& m) { return std::atan2(m.y(), m.x()) * kRadToDeg; }
+double inclination_deg(const Vec3& m) {
+  return std::atan2(m.z(), m.head<2>().norm()) * kRadToDeg;
+}
+double declination_deg(const Vec3& m) {
+  return std::atan2(m.y(), m.x()) * kRadToDeg;
+}
 
 Vec3 paper_eq1_vector(double phi_deg, double theta_deg, double total_nT) {
   const double p = phi_deg * kDegToRad, t = theta_deg * kDegToRad;

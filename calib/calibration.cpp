@@ -19,9 +19,12 @@ namespace magrig {
 
 std::string_view to_string(Method m) {
   switch (m) {
-    case Method::paper: return "paper";
-    case Method::ellipsoid: return "ellipsoid";
-    case Method::vector: return "vector";
+    case Method::paper:
+      return "paper";
+    case Method::ellipsoid:
+      return "ellipsoid";
+    case Method::vector:
+      return "vector";
   }
   return "?";
 }
@@ -34,8 +37,10 @@ std::optional<Method> parse_method(std::string_view s) {
 
 std::string_view to_string(FieldConvention c) {
   switch (c) {
-    case FieldConvention::reference: return "reference";
-    case FieldConvention::det1: return "det1";
+    case FieldConvention::reference:
+      return "reference";
+    case FieldConvention::det1:
+      return "det1";
   }
   return "?";
 }
@@ -43,7 +48,8 @@ std::string_view to_string(FieldConvention c) {
 std::optional<std::string> FitOptions::validate() const {
   std::ostringstream os;
   if (reference_field_nT && !(std::isfinite(*reference_field_nT) && *reference_field_nT > 0))
-    os << "FitOptions::reference_field_nT = " << *reference_field_nT << ", must be a positive number";
+    os << "FitOptions::reference_field_nT = " << *reference_field_nT
+       << ", must be a positive number";
   else if (!(outlier_threshold_sd >= 2))
     os << "FitOptions::outlier_threshold_sd = " << outlier_threshold_sd << ", must be ≥ 2";
   else if (!(poorly_determined_ratio > 1))
@@ -62,10 +68,12 @@ using detail::GeometryFn;
 using detail::propagate;
 
 constexpr double kRadToDeg = 180.0 / std::numbers::pi;
-constexpr double kMinConeDeg = 25.0;        // narrower pose sets cannot fix an ellipsoid
+constexpr double kMinConeDeg = 25.0;         // narrower pose sets cannot fix an ellipsoid
 constexpr double kMinPlanarityRatio = 0.02;  // smallest/largest principal spread
 
-int min_poses(Method m) { return m == Method::vector ? 6 : 9; }
+int min_poses(Method m) {
+  return m == Method::vector ? 6 : 9;
+}
 
 int count_poses(std::span<const Observation> obs) {
   std::set<int> ids;
@@ -151,8 +159,10 @@ struct RobustSolver {
                              double cauchy_scale) const {
     for (size_t i = 0; i < functors.size(); ++i) {
       if (!use[i]) continue;
-      auto* cost = new ceres::AutoDiffCostFunction<Functor, kResiduals, kParams>(new Functor(functors[i]));
-      problem.AddResidualBlock(cost, cauchy_scale > 0 ? new ceres::CauchyLoss(cauchy_scale) : nullptr, theta);
+      auto* cost =
+          new ceres::AutoDiffCostFunction<Functor, kResiduals, kParams>(new Functor(functors[i]));
+      problem.AddResidualBlock(
+          cost, cauchy_scale > 0 ? new ceres::CauchyLoss(cauchy_scale) : nullptr, theta);
     }
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::DENSE_QR;
@@ -176,7 +186,8 @@ struct RobustSolver {
   // Externally studentised deletion residual of each used block (the classical outlier test of
   // regression, linearised at θ): a pose is judged against the fit made without it, so a gross
   // outlier cannot hide by bending the fit towards itself. Returns (worst index, its statistic).
-  std::pair<int, double> worst_deletion_residual(const double* theta, const std::vector<bool>& use) const {
+  std::pair<int, double> worst_deletion_residual(const double* theta,
+                                                 const std::vector<bool>& use) const {
     using Block = Eigen::Matrix<double, kResiduals, 1>;
     using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
     std::vector<Block> r(functors.size());
@@ -186,7 +197,8 @@ struct RobustSolver {
     int used = 0;
     for (size_t i = 0; i < functors.size(); ++i) {
       if (!use[i]) continue;
-      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i])) return {-1, 0};
+      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i]))
+        return {-1, 0};
       info += j[i].transpose() * j[i];
       ss += r[i].squaredNorm();
       ++used;
@@ -277,8 +289,8 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
     cal.noise_source = "residuals";
     if (all_spread && dof >= 5 && cal.noise_nT > 3 * spread_sigma && spread_sigma > 0)
       cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT is " +
-                             fmt(cal.noise_nT / spread_sigma) + "× the reading spread within poses (" +
-                             fmt(spread_sigma) +
+                             fmt(cal.noise_nT / spread_sigma) +
+                             "× the reading spread within poses (" + fmt(spread_sigma) +
                              " nT): model error, drift or a disturbance between poses");
   } else if (all_spread) {
     cal.noise_nT = spread_sigma;
@@ -286,9 +298,10 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
   } else {
     cal.noise_nT = 0;
     cal.noise_source = "none";
-    cal.warnings.push_back("no redundancy: " + std::to_string(cal.num_poses) +
-                           " poses determine the parameters exactly, so no uncertainty can be given; "
-                           "measure more poses or supply per-pose reading spread");
+    cal.warnings.push_back(
+        "no redundancy: " + std::to_string(cal.num_poses) +
+        " poses determine the parameters exactly, so no uncertainty can be given; "
+        "measure more poses or supply per-pose reading spread");
   }
 }
 
@@ -303,11 +316,10 @@ void warn_poorly_determined(Calibration& cal, const FitOptions& opt) {
   for (int k = 0; k < 3; ++k) {
     const double ratio = cal.sd.offset_nT[k] / ideal_offset;
     if (ratio > opt.poorly_determined_ratio)
-      cal.warnings.push_back(std::string("offset ") + axis[k] +
-                             " is poorly determined by these attitudes: sd " +
-                             fmt(cal.sd.offset_nT[k], 2) + " nT, " + fmt(ratio) + "× the " +
-                             fmt(ideal_offset, 2) + " nT that " + std::to_string(cal.num_poses) +
-                             " well-spread poses would give");
+      cal.warnings.push_back(
+          std::string("offset ") + axis[k] + " is poorly determined by these attitudes: sd " +
+          fmt(cal.sd.offset_nT[k], 2) + " nT, " + fmt(ratio) + "× the " + fmt(ideal_offset, 2) +
+          " nT that " + std::to_string(cal.num_poses) + " well-spread poses would give");
   }
   const double ideal_field = pose_sigma / std::sqrt(double(cal.num_poses));
   if (!opt.reference_field_nT && cal.sd.field_nT / ideal_field > opt.poorly_determined_ratio)
@@ -322,7 +334,8 @@ void set_geometry(Calibration& cal, const Geometry& g, double scale, const FitOp
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) cal.matrix(r, c) = d[3 + 3 * r + c];
   cal.field_nT = d[12];
-  cal.field_convention = opt.reference_field_nT ? FieldConvention::reference : FieldConvention::det1;
+  cal.field_convention =
+      opt.reference_field_nT ? FieldConvention::reference : FieldConvention::det1;
 }
 
 void total_field_residuals(Calibration& cal, std::span<const Observation> obs) {
@@ -346,7 +359,8 @@ void residual_stats(Calibration& cal) {
 
 // Records rejected observations and recounts poses and readings over the inliers.
 std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
-                                     const std::vector<bool>& inlier, const std::vector<double>& norms_nT) {
+                                     const std::vector<bool>& inlier,
+                                     const std::vector<double>& norms_nT) {
   std::vector<Observation> kept;
   for (size_t i = 0; i < obs.size(); ++i) {
     if (inlier[i]) {
@@ -369,9 +383,41 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
   return std::nullopt;
 }
 
-double weight_of(const Observation& o) { return std::sqrt(double(std::max(1, o.num_samples))); }
+double weight_of(const Observation& o) {
+  return std::sqrt(double(std::max(1, o.num_samples)));
+}
 
-Result<Calibration> fit_paper(std::span<const Observation> obs, double scale, const FitOptions& opt) {
+// Noise, covariance and the sd of the derived quantities after a Ceres refinement; returns the
+// scaled parameter covariance (for method-specific extras), or nullopt when none could be given.
+std::optional<Eigen::MatrixXd> refinement_uncertainty(
+    Calibration& cal, std::span<const Observation> obs, ceres::Problem& problem,
+    Eigen::VectorXd& theta, const std::vector<double>& weighted_norms,
+    const std::vector<bool>& inlier, int residuals_per_obs, const GeometryFn& fn, double scale,
+    const FitOptions& opt) {
+  double ss = 0;
+  int n_in = 0;
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (inlier[i]) {
+      ss += weighted_norms[i] * weighted_norms[i];
+      ++n_in;
+    }
+  const int p = static_cast<int>(theta.size());
+  estimate_noise(cal, obs, ss, residuals_per_obs * n_in - p, scale);
+  if (cal.noise_nT <= 0) return std::nullopt;
+  auto cov = ceres_covariance(problem, theta.data(), p);
+  if (!cov) {
+    cal.warnings.push_back(
+        "covariance is rank-deficient: these poses do not determine every parameter");
+    return std::nullopt;
+  }
+  const double sigma_norm = cal.noise_nT / scale;
+  const Eigen::MatrixXd scaled = *cov * sigma_norm * sigma_norm;
+  if (auto cd = propagate(scaled, theta, fn, scale, opt)) fill_sd(cal.sd, *cd, opt);
+  return scaled;
+}
+
+Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
+                              const FitOptions& opt) {
   std::vector<Vec3> points;
   for (const auto& o : obs) points.push_back(o.field_nT / scale);
   auto pf = paper_fit(points);
@@ -431,11 +477,14 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   ceres::Problem problem;
   const auto outcome = solver.solve(problem, theta.data());
   if (!outcome.converged)
-    return make_error(Errc::not_converged, "ellipsoid refinement did not converge: " + outcome.message);
+    return make_error(Errc::not_converged,
+                      "ellipsoid refinement did not converge: " + outcome.message);
 
   const GeometryFn fn = detail::ellipsoid_geometry;
   const auto g = fn(theta);
-  if (!g) return make_error(Errc::not_ellipsoid, "ellipsoid refinement left a non-ellipsoid (W not positive definite)");
+  if (!g)
+    return make_error(Errc::not_ellipsoid,
+                      "ellipsoid refinement left a non-ellipsoid (W not positive definite)");
 
   Calibration cal;
   cal.method = Method::ellipsoid;
@@ -447,23 +496,9 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   total_field_residuals(cal, obs);
   residual_stats(cal);
 
-  double ss = 0;
-  int n_in = 0;
-  for (size_t i = 0; i < obs.size(); ++i)
-    if (outcome.inlier[i]) {
-      ss += std::pow(norms[i] / scale, 2);
-      ++n_in;
-    }
-  estimate_noise(cal, obs, ss, n_in - model::kEllipsoidParams, scale);
-  if (cal.noise_nT > 0) {
-    if (auto cov = ceres_covariance(problem, theta.data(), model::kEllipsoidParams)) {
-      const double sigma_norm = cal.noise_nT / scale;
-      if (auto cd = propagate(*cov * sigma_norm * sigma_norm, theta, fn, scale, opt))
-        fill_sd(cal.sd, *cd, opt);
-    } else {
-      cal.warnings.push_back("covariance is rank-deficient: these poses do not determine every parameter");
-    }
-  }
+  std::vector<double> weighted(norms);
+  for (auto& r : weighted) r /= scale;
+  refinement_uncertainty(cal, obs, problem, theta, weighted, outcome.inlier, 1, fn, scale, opt);
   warn_poorly_determined(cal, opt);
   return cal;
 }
@@ -476,7 +511,8 @@ Eigen::VectorXd vector_start(std::span<const Observation> obs, double scale) {
   Eigen::VectorXd y(3 * n);
   for (int i = 0; i < n; ++i) {
     const Mat3 r = sensor_from_lab(*obs[i].attitude);
-    const Eigen::Map<const Eigen::Matrix<double, 9, 1>> vec_r(r.data());  // column-major: r(j,k) at j+3k
+    const Eigen::Map<const Eigen::Matrix<double, 9, 1>> vec_r(
+        r.data());  // column-major: r(j,k) at j+3k
     for (int k = 0; k < 3; ++k) {
       m.block<1, 9>(3 * i + k, 9 * k) = vec_r.transpose();
       m(3 * i + k, 27 + k) = 1;
@@ -506,7 +542,8 @@ Eigen::VectorXd vector_start(std::span<const Observation> obs, double scale) {
   return theta;
 }
 
-Result<Calibration> fit_vector(std::span<const Observation> obs, double scale, const FitOptions& opt) {
+Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
+                               const FitOptions& opt) {
   Eigen::VectorXd theta = vector_start(obs, scale);
   RobustSolver<model::VectorResidual, 3, model::kVectorParams> solver;
   solver.threshold_sd = opt.outlier_threshold_sd;
@@ -517,11 +554,14 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale, c
   ceres::Problem problem;
   const auto outcome = solver.solve(problem, theta.data());
   if (!outcome.converged)
-    return make_error(Errc::not_converged, "vector refinement did not converge: " + outcome.message);
+    return make_error(Errc::not_converged,
+                      "vector refinement did not converge: " + outcome.message);
 
   const GeometryFn fn = detail::vector_geometry;
   const auto g = fn(theta);
-  if (!g) return make_error(Errc::not_converged, "vector refinement left a singular or reflected sensor matrix");
+  if (!g)
+    return make_error(Errc::not_converged,
+                      "vector refinement left a singular or reflected sensor matrix");
 
   Calibration cal;
   cal.method = Method::vector;
@@ -551,24 +591,9 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale, c
   v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
   cal.vector = v;
 
-  double ss = 0;
-  int n_in = 0;
-  for (size_t i = 0; i < obs.size(); ++i)
-    if (outcome.inlier[i]) {
-      ss += norms[i] * norms[i];
-      ++n_in;
-    }
-  estimate_noise(cal, obs, ss, 3 * n_in - model::kVectorParams, scale);
-  if (cal.noise_nT > 0) {
-    if (auto cov = ceres_covariance(problem, theta.data(), model::kVectorParams)) {
-      const double sigma_norm = cal.noise_nT / scale;
-      const Eigen::MatrixXd c = *cov * sigma_norm * sigma_norm;
-      if (auto cd = propagate(c, theta, fn, scale, opt)) fill_sd(cal.sd, *cd, opt);
-      cal.sd.inclination_deg = std::sqrt(std::max(0.0, c(12, 12))) * kRadToDeg;
-    } else {
-      cal.warnings.push_back("covariance is rank-deficient: these attitudes do not determine every parameter");
-    }
-  }
+  if (auto cov = refinement_uncertainty(cal, obs, problem, theta, norms, outcome.inlier, 3, fn,
+                                        scale, opt))
+    cal.sd.inclination_deg = std::sqrt(std::max(0.0, (*cov)(12, 12))) * kRadToDeg;
   warn_poorly_determined(cal, opt);
   return cal;
 }
@@ -578,24 +603,28 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale, c
 std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Method method) {
   for (size_t i = 0; i < obs.size(); ++i) {
     const auto& o = obs[i];
-    const bool finite = o.field_nT.allFinite() &&
-                        (!o.attitude || (std::isfinite(o.attitude->yaw_deg) &&
-                                         std::isfinite(o.attitude->pitch_deg) &&
-                                         std::isfinite(o.attitude->roll_deg)));
+    const bool finite =
+        o.field_nT.allFinite() && (!o.attitude || (std::isfinite(o.attitude->yaw_deg) &&
+                                                   std::isfinite(o.attitude->pitch_deg) &&
+                                                   std::isfinite(o.attitude->roll_deg)));
     if (!finite)
-      return make_error(Errc::bad_input, "observation " + std::to_string(i + 1) + " has a NaN or infinite value");
+      return make_error(Errc::bad_input,
+                        "observation " + std::to_string(i + 1) + " has a NaN or infinite value");
     if (o.field_nT.norm() == 0)
-      return make_error(Errc::bad_input, "observation " + std::to_string(i + 1) + " is a zero field vector");
+      return make_error(Errc::bad_input,
+                        "observation " + std::to_string(i + 1) + " is a zero field vector");
   }
   const int poses = count_poses(obs);
   if (poses < min_poses(method))
     return make_error(Errc::too_few_poses, std::string(to_string(method)) + " fit needs at least " +
                                                std::to_string(min_poses(method)) + " poses, got " +
                                                std::to_string(poses));
-  const bool all_attitudes =
-      std::all_of(obs.begin(), obs.end(), [](const Observation& o) { return o.attitude.has_value(); });
+  const bool all_attitudes = std::all_of(
+      obs.begin(), obs.end(), [](const Observation& o) { return o.attitude.has_value(); });
   if (method == Method::vector && !all_attitudes)
-    return make_error(Errc::unsupported, "vector fit needs the encoder attitude (yaw_deg, pitch_deg, roll_deg) of every pose");
+    return make_error(
+        Errc::unsupported,
+        "vector fit needs the encoder attitude (yaw_deg, pitch_deg, roll_deg) of every pose");
   if (all_attitudes && std::all_of(obs.begin(), obs.end(), [](const Observation& o) {
         return std::abs(o.attitude->pitch_deg) < 1 && std::abs(o.attitude->roll_deg) < 1;
       }))
@@ -612,18 +641,21 @@ std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Metho
   const Vec3 lambda = Eigen::SelfAdjointEigenSolver<Mat3>(scatter).eigenvalues();
   const double planarity = std::sqrt(std::max(0.0, lambda[0]) / std::max(lambda[2], 1e-300));
   if (planarity < kMinPlanarityRatio)
-    return make_error(Errc::degenerate,
-                      "the field vectors of the poses are coplanar (thickness " + fmt(100 * planarity, 2) +
-                          " % of their extent): they trace a circle, e.g. rotation about one axis only; "
-                          "add attitudes about the other axes");
+    return make_error(
+        Errc::degenerate,
+        "the field vectors of the poses are coplanar (thickness " + fmt(100 * planarity, 2) +
+            " % of their extent): they trace a circle, e.g. rotation about one axis only; "
+            "add attitudes about the other axes");
   double widest = 0;
   const Vec3 dir = mean.normalized();
   for (const auto& o : obs)
-    widest = std::max(widest, std::acos(std::clamp(dir.dot(o.field_nT.normalized()), -1.0, 1.0)) * kRadToDeg);
+    widest = std::max(
+        widest, std::acos(std::clamp(dir.dot(o.field_nT.normalized()), -1.0, 1.0)) * kRadToDeg);
   if (mean.norm() > 1e-9 && widest < kMinConeDeg)
-    return make_error(Errc::degenerate, "the poses lie within a narrow cone (field directions at most " +
-                                            fmt(widest) + "° from their mean; at least " +
-                                            fmt(kMinConeDeg, 0) + "° needed): spread the attitudes");
+    return make_error(Errc::degenerate,
+                      "the poses lie within a narrow cone (field directions at most " +
+                          fmt(widest) + "° from their mean; at least " + fmt(kMinConeDeg, 0) +
+                          "° needed): spread the attitudes");
   return std::nullopt;
 }
 
@@ -634,9 +666,12 @@ Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt)
   for (const auto& o : obs) norms.push_back(o.field_nT.norm());
   const double scale = median(norms);
   switch (opt.method) {
-    case Method::paper: return fit_paper(obs, scale, opt);
-    case Method::ellipsoid: return fit_ellipsoid(obs, scale, opt);
-    case Method::vector: return fit_vector(obs, scale, opt);
+    case Method::paper:
+      return fit_paper(obs, scale, opt);
+    case Method::ellipsoid:
+      return fit_ellipsoid(obs, scale, opt);
+    case Method::vector:
+      return fit_vector(obs, scale, opt);
   }
   return make_error(Errc::unsupported, "unknown method");
 }

@@ -1,6 +1,6 @@
 #pragma once
-// Fitting a calibration to the poses of one session: the public entry point of the calibration core.
-// Pure functions on plain data; method and conventions in docs/method.md.
+// Fitting a calibration to the poses of one session: the public entry point of the calibration
+// core. Pure functions on plain data; method and conventions in docs/method.md.
 #include <optional>
 #include <span>
 #include <string>
@@ -50,33 +50,34 @@ struct ParameterSd {
   bool available = false;  // false when the covariance could not be computed (see warnings)
   Vec3 offset_nT = Vec3::Zero();
   Mat3 matrix = Mat3::Zero();
-  double field_nT = 0;     // 0 under the reference convention: the magnitude was given
+  double field_nT = 0;  // 0 under the reference convention: the magnitude was given
   double inclination_deg = 0;
 };
 
 struct VectorSolution {
   Vec3 field_vector_nT = Vec3::Zero();  // lab frame (x north = yaw zero, y east, z down)
   double inclination_deg = 0;
-  double declination_deg = 0;           // east of the turntable's yaw zero
-  Vec3 misalignment_deg = Vec3::Zero(); // rotations about sensor x, y, z (polar factor of A)
-  Mat3 sensor_matrix = Mat3::Identity(); // A = W⁻¹: h = A·R(attitude)·m + b
+  double declination_deg = 0;             // east of the turntable's yaw zero
+  Vec3 misalignment_deg = Vec3::Zero();   // rotations about sensor x, y, z (polar factor of A)
+  Mat3 sensor_matrix = Mat3::Identity();  // A = W⁻¹: h = A·R(attitude)·m + b
 };
 
 struct Calibration {
   Method method = Method::ellipsoid;
-  int num_poses = 0;      // observations used (after rejection)
-  int num_samples = 0;    // readings behind them
+  int num_poses = 0;    // observations used (after rejection)
+  int num_samples = 0;  // readings behind them
   Vec3 offset_nT = Vec3::Zero();
   Mat3 matrix = Mat3::Identity();  // corrected = matrix · (raw − offset)
   double field_nT = 0;
   FieldConvention field_convention = FieldConvention::det1;
-  double residual_rms_nT = 0;  // total-field residual (paper, ellipsoid) or vector residual (vector)
+  double residual_rms_nT =
+      0;  // total-field residual (paper, ellipsoid) or vector residual (vector)
   double residual_max_nT = 0;
-  std::vector<double> residuals_nT;  // per input observation, rejected ones included
-  double noise_nT = 0;               // per-axis noise of one reading, as used for the sd
-  std::string noise_source = "none"; // "residuals", "pose_spread" or "none"
+  std::vector<double> residuals_nT;   // per input observation, rejected ones included
+  double noise_nT = 0;                // per-axis noise of one reading, as used for the sd
+  std::string noise_source = "none";  // "residuals", "pose_spread" or "none"
   ParameterSd sd;
-  std::vector<int> rejected;         // indices into the input of rejected observations
+  std::vector<int> rejected;  // indices into the input of rejected observations
   std::vector<std::string> warnings;
   std::optional<VectorSolution> vector;
   int iterations = 0;

@@ -13,12 +13,14 @@ std::vector<Vec3> compensate(const Calibration& cal, std::span<const Observation
   return out;
 }
 
-Result<SessionComparison> compare_sessions(const Calibration& without_iron, const Calibration& with_iron,
+Result<SessionComparison> compare_sessions(const Calibration& without_iron,
+                                           const Calibration& with_iron,
                                            std::span<const Observation> v0,
                                            std::span<const Observation> v1) {
   if (v0.size() != v1.size() || v0.empty())
-    return make_error(Errc::bad_input, "validation sets must pair up: " + std::to_string(v0.size()) +
-                                           " without iron, " + std::to_string(v1.size()) + " with iron");
+    return make_error(Errc::bad_input,
+                      "validation sets must pair up: " + std::to_string(v0.size()) +
+                          " without iron, " + std::to_string(v1.size()) + " with iron");
   SessionComparison c;
   double ss_before = 0, ss_after = 0;
   for (size_t i = 0; i < v0.size(); ++i) {

@@ -19,7 +19,7 @@ struct ValidationRow {
   double error_before_nT = 0;            // with − without, raw
   double without_iron_corrected_nT = 0;  // each corrected by its own session's calibration
   double with_iron_corrected_nT = 0;
-  double error_after_nT = 0;             // with − without, corrected
+  double error_after_nT = 0;  // with − without, corrected
 };
 
 struct SessionComparison {

@@ -19,7 +19,8 @@ Eigen::MatrixXd fisher(const std::vector<Functor>& functors, const Eigen::Vector
   for (const auto& f : functors) {
     Eigen::Matrix<double, kResiduals, 1> r;
     Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor> j;
-    if (model::evaluate<Functor, kResiduals, kParams>(f, theta.data(), r, j)) info += j.transpose() * j;
+    if (model::evaluate<Functor, kResiduals, kParams>(f, theta.data(), r, j))
+      info += j.transpose() * j;
   }
   return info;
 }
@@ -32,7 +33,8 @@ Result<PredictedUncertainty> predict_uncertainty(std::span<const Attitude> attit
   if (method == Method::paper)
     return make_error(Errc::unsupported, "no Cramér–Rao prediction for the algebraic paper fit");
   if (!(truth.noise_nT > 0) || truth.readings_per_pose < 1 || !(truth.field_lab_nT.norm() > 0))
-    return make_error(Errc::bad_input, "prediction needs noise_nT > 0, readings_per_pose ≥ 1 and a field vector");
+    return make_error(Errc::bad_input,
+                      "prediction needs noise_nT > 0, readings_per_pose ≥ 1 and a field vector");
   const double field = truth.field_lab_nT.norm();
   const double scale = field;
   const Vec3 u = truth.field_lab_nT / field;
@@ -46,14 +48,18 @@ Result<PredictedUncertainty> predict_uncertainty(std::span<const Attitude> attit
   detail::GeometryFn geometry;
   if (method == Method::ellipsoid) {
     // |W_u (h − b)| = 1 with W_u = sqrtm((A Aᵀ)⁻¹)·scale/|m|, symmetric as the fit parametrises it.
-    Eigen::SelfAdjointEigenSolver<Mat3> eig((truth.sensor_matrix * truth.sensor_matrix.transpose()).inverse());
+    Eigen::SelfAdjointEigenSolver<Mat3> eig(
+        (truth.sensor_matrix * truth.sensor_matrix.transpose()).inverse());
     const Mat3 wu = eig.eigenvectors() * eig.eigenvalues().cwiseSqrt().asDiagonal() *
                     eig.eigenvectors().transpose() * (scale / field);
     theta.resize(model::kEllipsoidParams);
     theta << truth.offset_nT / scale, wu(0, 0), wu(1, 1), wu(2, 2), wu(0, 1), wu(0, 2), wu(1, 2);
     std::vector<model::EllipsoidResidual> functors;
     for (const auto& a : attitudes)
-      functors.push_back({(truth.sensor_matrix * sensor_from_lab(a) * truth.field_lab_nT + truth.offset_nT) / scale, weight});
+      functors.push_back(
+          {(truth.sensor_matrix * sensor_from_lab(a) * truth.field_lab_nT + truth.offset_nT) /
+               scale,
+           weight});
     info = fisher<model::EllipsoidResidual, 1, model::kEllipsoidParams>(functors, theta);
     geometry = detail::ellipsoid_geometry;
   } else {
@@ -67,7 +73,8 @@ Result<PredictedUncertainty> predict_uncertainty(std::span<const Attitude> attit
     std::vector<model::VectorResidual> functors;
     for (const auto& a : attitudes) {
       const Mat3 r = sensor_from_lab(a);
-      functors.push_back({(truth.sensor_matrix * r * truth.field_lab_nT + truth.offset_nT) / scale, r, weight});
+      functors.push_back(
+          {(truth.sensor_matrix * r * truth.field_lab_nT + truth.offset_nT) / scale, r, weight});
     }
     info = fisher<model::VectorResidual, 3, model::kVectorParams>(functors, theta);
     geometry = detail::vector_geometry;
@@ -75,8 +82,10 @@ Result<PredictedUncertainty> predict_uncertainty(std::span<const Attitude> attit
   Eigen::FullPivLU<Eigen::MatrixXd> lu(info);
   lu.setThreshold(1e-12);
   if (!lu.isInvertible())
-    return make_error(Errc::degenerate, "these attitudes do not determine every parameter (Fisher information of rank " +
-                                            std::to_string(lu.rank()) + " of " + std::to_string(info.rows()) + ")");
+    return make_error(
+        Errc::degenerate,
+        "these attitudes do not determine every parameter (Fisher information of rank " +
+            std::to_string(lu.rank()) + " of " + std::to_string(info.rows()) + ")");
   const Eigen::MatrixXd cov = lu.inverse() * sigma_norm * sigma_norm;
   const auto cd = detail::propagate(cov, theta, geometry, scale, opt);
   if (!cd) return make_error(Errc::degenerate, "truth is not a valid ellipsoid");
@@ -86,7 +95,8 @@ Result<PredictedUncertainty> predict_uncertainty(std::span<const Attitude> attit
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) p.matrix(r, c) = s[3 + 3 * r + c];
   p.field_nT = reference_field_nT ? 0.0 : s[12];
-  if (method == Method::vector) p.inclination_deg = std::sqrt(cov(12, 12)) * 180.0 / std::numbers::pi;
+  if (method == Method::vector)
+    p.inclination_deg = std::sqrt(cov(12, 12)) * 180.0 / std::numbers::pi;
   return p;
 }
 

@@ -11,10 +11,10 @@
 namespace magrig {
 
 struct PoseSetTruth {
-  Vec3 field_lab_nT = Vec3::Zero();     // lab-frame field vector m
-  Mat3 sensor_matrix = Mat3::Identity(); // A in h = A·R(attitude)·m + b
-  Vec3 offset_nT = Vec3::Zero();         // b
-  double noise_nT = 1.0;                 // per-axis sd of one reading
+  Vec3 field_lab_nT = Vec3::Zero();       // lab-frame field vector m
+  Mat3 sensor_matrix = Mat3::Identity();  // A in h = A·R(attitude)·m + b
+  Vec3 offset_nT = Vec3::Zero();          // b
+  double noise_nT = 1.0;                  // per-axis sd of one reading
   int readings_per_pose = 1;
 };
 

@@ -15,7 +15,8 @@ Result<EllipsoidGeometry> ellipsoid_from_quadric(const QuadricCoefficients& v) {
   const Vec3 l(v[6], v[7], v[8]);
   Eigen::FullPivLU<Mat3> lu(q);
   if (!lu.isInvertible())
-    return make_error(Errc::not_ellipsoid, "fitted quadric has a singular shape matrix (no centre)");
+    return make_error(Errc::not_ellipsoid,
+                      "fitted quadric has a singular shape matrix (no centre)");
   EllipsoidGeometry g;
   g.centre = -lu.solve(l);
   const double kappa = l.dot(-g.centre) - v[9];  // (x−c)ᵀQ(x−c) = lᵀQ⁻¹l − d
@@ -75,7 +76,8 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
   const Eigen::Matrix<double, 4, 6> s22_inv_s21 = s22_ldlt.solve(s12.transpose());
   const Eigen::Matrix<double, 6, 6> m = c.inverse() * (s11 - s12 * s22_inv_s21);
   Eigen::EigenSolver<Eigen::Matrix<double, 6, 6>> eig(m);
-  if (eig.info() != Eigen::Success) return make_error(Errc::not_converged, "direct fit: eigen-solver failed");
+  if (eig.info() != Eigen::Success)
+    return make_error(Errc::not_converged, "direct fit: eigen-solver failed");
   // Li & Griffiths: the solution is the eigenvector that satisfies the constraint (vᵀCv > 0, an
   // ellipsoid); its eigenvalue is the algebraic residual, ≥ 0, and 0 when the points lie exactly
   // on the ellipsoid (9 points always do), so take the smallest such eigenvalue.
@@ -92,7 +94,8 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
     }
   }
   if (best < 0)
-    return make_error(Errc::not_ellipsoid, "direct fit: no eigenvector satisfies the ellipsoid constraint");
+    return make_error(Errc::not_ellipsoid,
+                      "direct fit: no eigenvector satisfies the ellipsoid constraint");
   QuadricCoefficients v;
   v.head<6>() = eig.eigenvectors().col(best).real();
   v.tail<4>() = -s22_inv_s21 * v.head<6>();
@@ -101,7 +104,9 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
 
 Result<PaperFit> paper_fit(std::span<const Vec3> points) {
   const int n = static_cast<int>(points.size());
-  if (n < 9) return make_error(Errc::too_few_poses, "paper fit needs at least 9 poses, got " + std::to_string(n));
+  if (n < 9)
+    return make_error(Errc::too_few_poses,
+                      "paper fit needs at least 9 poses, got " + std::to_string(n));
   Eigen::MatrixXd d(n, 9);
   for (int i = 0; i < n; ++i) {
     const Vec3& p = points[i];
@@ -110,8 +115,10 @@ Result<PaperFit> paper_fit(std::span<const Vec3> points) {
   }
   Eigen::ColPivHouseholderQR<Eigen::MatrixXd> qr(d);
   if (qr.rank() < 9)
-    return make_error(Errc::degenerate, "paper fit: the 9 terms of eq. (4) are not independent for these poses (rank " +
-                                            std::to_string(qr.rank()) + ")");
+    return make_error(
+        Errc::degenerate,
+        "paper fit: the 9 terms of eq. (4) are not independent for these poses (rank " +
+            std::to_string(qr.rank()) + ")");
   PaperFit f;
   f.c = qr.solve(Eigen::VectorXd::Ones(n));
   f.quadric << f.c[0], f.c[1], f.c[2], f.c[4] / 2, f.c[5] / 2, f.c[3] / 2, f.c[6] / 2, f.c[7] / 2,

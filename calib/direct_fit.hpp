@@ -56,10 +56,10 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
 // The seed paper's eq. (4): C1 x² + C2 y² + C3 z² + C4 xy + C5 yz + C6 xz + C7 x + C8 y + C9 z = 1,
 // solved by linear least squares on normalised points, as written (no ellipsoid constraint).
 struct PaperFit {
-  Eigen::Matrix<double, 9, 1> c;              // C1..C9 in normalised units
-  QuadricCoefficients quadric;                // the same surface in the general form
-  Eigen::Matrix<double, 9, 9> normal_inverse; // (DᵀD)⁻¹, for the covariance
-  double algebraic_rms = 0;                   // RMS of Dc − 1
+  Eigen::Matrix<double, 9, 1> c;               // C1..C9 in normalised units
+  QuadricCoefficients quadric;                 // the same surface in the general form
+  Eigen::Matrix<double, 9, 9> normal_inverse;  // (DᵀD)⁻¹, for the covariance
+  double algebraic_rms = 0;                    // RMS of Dc − 1
 };
 Result<PaperFit> paper_fit(std::span<const Vec3> points_normalised);
 

@@ -1,8 +1,8 @@
 #pragma once
 // The residual models shared by the fits and the Cramér–Rao predictions, so that the bound is
 // computed for exactly the model that is fitted. Internal to calib/.
-#include <Eigen/Core>
 #include <ceres/ceres.h>
+#include <Eigen/Core>
 
 #include <cmath>
 
@@ -47,7 +47,8 @@ template <typename T>
 Eigen::Matrix<T, 3, 1> unit_field(const T& inclination, const T& declination) {
   using std::cos;
   using std::sin;
-  return {cos(inclination) * cos(declination), cos(inclination) * sin(declination), sin(inclination)};
+  return {cos(inclination) * cos(declination), cos(inclination) * sin(declination),
+          sin(inclination)};
 }
 
 struct VectorResidual {

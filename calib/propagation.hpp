@@ -1,6 +1,7 @@
 #pragma once
 // Carrying a parameter covariance to the quantities users read (offset, W, total field) under the
-// chosen magnitude convention. Shared by the fits and the Cramér–Rao predictions. Internal to calib/.
+// chosen magnitude convention. Shared by the fits and the Cramér–Rao predictions. Internal to
+// calib/.
 #include <Eigen/Core>
 #include <algorithm>
 #include <cmath>
@@ -22,9 +23,10 @@ struct Geometry {
 using GeometryFn = std::function<std::optional<Geometry>(const Eigen::VectorXd&)>;
 
 // [offset_nT (3), W row-major (9), field_nT] for a geometry, scale and convention.
-inline Eigen::Matrix<double, 13, 1> derived(const Geometry& g, double scale, const FitOptions& opt) {
-  const double field = opt.reference_field_nT ? *opt.reference_field_nT
-                                              : scale / std::cbrt(g.w_unit.determinant());
+inline Eigen::Matrix<double, 13, 1> derived(const Geometry& g, double scale,
+                                            const FitOptions& opt) {
+  const double field =
+      opt.reference_field_nT ? *opt.reference_field_nT : scale / std::cbrt(g.w_unit.determinant());
   const Mat3 w = field * g.w_unit / scale;
   Eigen::Matrix<double, 13, 1> d;
   d.head<3>() = g.centre * scale;
@@ -36,9 +38,10 @@ inline Eigen::Matrix<double, 13, 1> derived(const Geometry& g, double scale, con
 
 // Delta method: the covariance of θ carried to the derived quantities by a central-difference
 // Jacobian.
-inline std::optional<Eigen::MatrixXd> propagate(const Eigen::MatrixXd& cov, const Eigen::VectorXd& theta,
-                                         const GeometryFn& geometry, double scale,
-                                         const FitOptions& opt) {
+inline std::optional<Eigen::MatrixXd> propagate(const Eigen::MatrixXd& cov,
+                                                const Eigen::VectorXd& theta,
+                                                const GeometryFn& geometry, double scale,
+                                                const FitOptions& opt) {
   const int p = static_cast<int>(theta.size());
   Eigen::MatrixXd jac(13, p);
   for (int j = 0; j < p; ++j) {

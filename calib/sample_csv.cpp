@@ -12,7 +12,8 @@ namespace {
 
 std::string_view trim(std::string_view s) {
   while (!s.empty() && (s.front() == ' ' || s.front() == '\t')) s.remove_prefix(1);
-  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r'))
+    s.remove_suffix(1);
   return s;
 }
 
@@ -21,7 +22,8 @@ std::vector<std::string> split(std::string_view line) {
   size_t start = 0;
   while (true) {
     const size_t comma = line.find(',', start);
-    out.emplace_back(trim(line.substr(start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
+    out.emplace_back(trim(line.substr(
+        start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
     if (comma == std::string_view::npos) break;
     start = comma + 1;
   }
@@ -52,7 +54,8 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
   int attitude_columns = 0;
   while (pos <= text.size()) {
     const size_t nl = text.find('\n', pos);
-    const std::string_view raw = text.substr(pos, nl == std::string_view::npos ? std::string_view::npos : nl - pos);
+    const std::string_view raw =
+        text.substr(pos, nl == std::string_view::npos ? std::string_view::npos : nl - pos);
     pos = nl == std::string_view::npos ? text.size() + 1 : nl + 1;
     ++line_no;
     const std::string_view line = trim(raw);
@@ -62,22 +65,27 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
     if (header.empty()) {
       header = cells;
       for (size_t i = 0; i < header.size(); ++i) {
-        if (header[i].empty()) return fail(line_no, "header column " + std::to_string(i + 1) + " has no name");
+        if (header[i].empty())
+          return fail(line_no, "header column " + std::to_string(i + 1) + " has no name");
         if (!column.emplace(header[i], static_cast<int>(i)).second)
           return fail(line_no, "header names column '" + header[i] + "' twice");
       }
       has_vector = column.count("bx_nT") || column.count("by_nT") || column.count("bz_nT");
       has_scalar = column.count("total_nT") > 0;
       for (const char* c : {"bx_nT", "by_nT", "bz_nT"})
-        if (has_vector && !column.count(c)) return fail(line_no, std::string("missing column ") + c);
+        if (has_vector && !column.count(c))
+          return fail(line_no, std::string("missing column ") + c);
       if (!has_vector) {
         if (!has_scalar)
-          return fail(line_no, "no field columns: need bx_nT,by_nT,bz_nT (vector form) or "
-                               "phi_deg,theta_deg,total_nT (scalar form)");
+          return fail(line_no,
+                      "no field columns: need bx_nT,by_nT,bz_nT (vector form) or "
+                      "phi_deg,theta_deg,total_nT (scalar form)");
         for (const char* c : {"phi_deg", "theta_deg"})
-          if (!column.count(c)) return fail(line_no, std::string("missing column ") + c + " (scalar form)");
+          if (!column.count(c))
+            return fail(line_no, std::string("missing column ") + c + " (scalar form)");
       }
-      for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"}) attitude_columns += column.count(c);
+      for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"})
+        attitude_columns += column.count(c);
       if (has_vector && attitude_columns != 0 && attitude_columns != 3)
         return fail(line_no, "attitude needs all of yaw_deg, pitch_deg, roll_deg");
       table.scalar_form = !has_vector;
@@ -85,15 +93,19 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
       continue;
     }
     if (cells.size() != header.size())
-      return fail(line_no, "expected " + std::to_string(header.size()) + " fields, found " + std::to_string(cells.size()));
+      return fail(line_no, "expected " + std::to_string(header.size()) + " fields, found " +
+                               std::to_string(cells.size()));
     SampleRow row;
     row.line = line_no;
     for (size_t i = 0; i < header.size(); ++i) row.fields[header[i]] = cells[i];
     auto number = [&](const char* name) -> Result<double> {
       const std::string& cell = cells[column.at(name)];
       auto v = to_number(cell);
-      if (!v) return fail(line_no, std::string("column ") + name + ": cannot read '" + cell + "' as a number");
-      if (!std::isfinite(*v)) return fail(line_no, std::string("column ") + name + ": value is not finite");
+      if (!v)
+        return fail(line_no,
+                    std::string("column ") + name + ": cannot read '" + cell + "' as a number");
+      if (!std::isfinite(*v))
+        return fail(line_no, std::string("column ") + name + ": value is not finite");
       return *v;
     };
     Observation& o = row.observation;
@@ -121,13 +133,15 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
     if (column.count("pose")) {
       auto v = number("pose");
       if (!v) return v.error();
-      if (*v < 0 || *v != std::floor(*v)) return fail(line_no, "column pose: must be a whole number ≥ 0");
+      if (*v < 0 || *v != std::floor(*v))
+        return fail(line_no, "column pose: must be a whole number ≥ 0");
       o.pose = static_cast<int>(*v);
     }
     if (column.count("num_samples")) {
       auto v = number("num_samples");
       if (!v) return v.error();
-      if (*v < 1 || *v != std::floor(*v)) return fail(line_no, "column num_samples: must be a whole number ≥ 1");
+      if (*v < 1 || *v != std::floor(*v))
+        return fail(line_no, "column num_samples: must be a whole number ≥ 1");
       o.num_samples = static_cast<int>(*v);
     }
     if (column.count("spread_nT")) {
@@ -139,16 +153,22 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
     if (column.count("session")) {
       const std::string& s = cells[column.at("session")];
       row.session = parse_session(s);
-      if (!row.session) return fail(line_no, "column session: '" + s + "' is neither without_iron nor with_iron");
+      if (!row.session)
+        return fail(line_no, "column session: '" + s + "' is neither without_iron nor with_iron");
     } else if (column.count("iron")) {
       const std::string& s = cells[column.at("iron")];
-      if (s == "0") row.session = SessionKind::without_iron;
-      else if (s == "1") row.session = SessionKind::with_iron;
-      else return fail(line_no, "column iron: '" + s + "' must be 0 or 1");
+      if (s == "0")
+        row.session = SessionKind::without_iron;
+      else if (s == "1")
+        row.session = SessionKind::with_iron;
+      else
+        return fail(line_no, "column iron: '" + s + "' must be 0 or 1");
     }
     table.rows.push_back(std::move(row));
   }
-  if (header.empty()) return make_error(Errc::bad_input, where + ": no header row (the file is empty or all comments)");
+  if (header.empty())
+    return make_error(Errc::bad_input,
+                      where + ": no header row (the file is empty or all comments)");
   return table;
 }
 
@@ -171,8 +191,8 @@ std::string write_sample_csv(const std::vector<SampleRow>& rows) {
                     o.attitude->roll_deg);
       os << buf;
     }
-    std::snprintf(buf, sizeof buf, "%.3f,%.3f,%.3f,%d", o.field_nT.x(), o.field_nT.y(), o.field_nT.z(),
-                  o.num_samples);
+    std::snprintf(buf, sizeof buf, "%.3f,%.3f,%.3f,%d", o.field_nT.x(), o.field_nT.y(),
+                  o.field_nT.z(), o.num_samples);
     os << buf;
     if (spreads) {
       std::snprintf(buf, sizeof buf, ",%.3f", *o.spread_nT);

@@ -18,7 +18,7 @@ namespace magrig {
 struct SampleRow {
   Observation observation;
   std::optional<SessionKind> session;
-  int line = 0;                                // 1-based line in the text
+  int line = 0;                               // 1-based line in the text
   std::map<std::string, std::string> fields;  // every column's text, for --select filters
 };
 

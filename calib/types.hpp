@@ -21,8 +21,10 @@ enum class SessionKind { without_iron, with_iron };
 
 constexpr std::string_view to_string(SessionKind s) {
   switch (s) {
-    case SessionKind::without_iron: return "without_iron";
-    case SessionKind::with_iron: return "with_iron";
+    case SessionKind::without_iron:
+      return "without_iron";
+    case SessionKind::with_iron:
+      return "with_iron";
   }
   return "?";
 }

@@ -35,21 +35,27 @@ void print_table(const Calibration& c, std::ostream& out) {
   if (c.sd.available) out << "  sd " << vec(c.sd.offset_nT, "%7.2f");
   out << "\n";
   for (int r = 0; r < 3; ++r)
-    out << (r == 0 ? "matrix            " : "                  ") << vec(c.matrix.row(r).transpose(), "%10.6f") << "\n";
+    out << (r == 0 ? "matrix            " : "                  ")
+        << vec(c.matrix.row(r).transpose(), "%10.6f") << "\n";
   out << "field_nT          " << f("%.2f", c.field_nT);
   if (c.field_convention == FieldConvention::reference)
     out << "  (reference: the magnitude was supplied, not measured)\n";
   else
     out << (c.sd.available ? "  sd " + f("%.2f", c.sd.field_nT) : std::string()) +
-               "  (det1: det W = 1, the geometric mean of the semi-axes; a convention, not a measurement)\n";
+               "  (det1: det W = 1, the geometric mean of the semi-axes; a convention, not a "
+               "measurement)\n";
   if (c.vector) {
-    out << "field_vector_nT   " << vec(c.vector->field_vector_nT) << "  (lab: x north, y east, z down)\n";
+    out << "field_vector_nT   " << vec(c.vector->field_vector_nT)
+        << "  (lab: x north, y east, z down)\n";
     out << "inclination_deg   " << f("%.4f", c.vector->inclination_deg);
     if (c.sd.available) out << "  sd " << f("%.4f", c.sd.inclination_deg);
-    out << "\ndeclination_deg   " << f("%.3f", c.vector->declination_deg) << "  (from the turntable's yaw zero)\n";
-    out << "misalignment_deg  " << vec(c.vector->misalignment_deg, "%8.3f") << "  (about sensor x, y, z)\n";
+    out << "\ndeclination_deg   " << f("%.3f", c.vector->declination_deg)
+        << "  (from the turntable's yaw zero)\n";
+    out << "misalignment_deg  " << vec(c.vector->misalignment_deg, "%8.3f")
+        << "  (about sensor x, y, z)\n";
   }
-  out << "residual_nT       rms " << f("%.2f", c.residual_rms_nT) << ", max " << f("%.2f", c.residual_max_nT) << "\n";
+  out << "residual_nT       rms " << f("%.2f", c.residual_rms_nT) << ", max "
+      << f("%.2f", c.residual_max_nT) << "\n";
   out << "noise_nT          " << f("%.2f", c.noise_nT) << " per axis (" << c.noise_source << ")\n";
   for (const auto& w : c.warnings) out << "warning: " << w << "\n";
 }
@@ -59,7 +65,8 @@ void print_table(const Calibration& c, std::ostream& out) {
 int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   const auto method = parse_method(args.method);
   if (!method) {
-    err << "magrigctl fit: --method " << args.method << ": unknown (use paper, ellipsoid or vector)\n";
+    err << "magrigctl fit: --method " << args.method
+        << ": unknown (use paper, ellipsoid or vector)\n";
     return kExitInput;
   }
   std::optional<SessionKind> session;
@@ -93,7 +100,8 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   }
   if (*method == Method::vector && table->scalar_form) {
     err << "magrigctl fit: " << args.file
-        << ": the vector method needs field vectors and attitudes; this file has total field only\n";
+        << ": the vector method needs field vectors and attitudes; this file has total field "
+           "only\n";
     return kExitInput;
   }
   std::set<std::string> sessions_seen;
@@ -115,12 +123,13 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   }
   if (sessions_seen.size() > 1) {
     err << "magrigctl fit: " << args.file
-        << ": the rows hold both sessions (without_iron and with_iron); choose one with --session\n";
+        << ": the rows hold both sessions (without_iron and with_iron); choose one with "
+           "--session\n";
     return kExitInput;
   }
   if (obs.empty()) {
-    err << "magrigctl fit: " << args.file << ": no rows " << (filters.empty() && !session ? "" : "match the selection ")
-        << "to fit\n";
+    err << "magrigctl fit: " << args.file << ": no rows "
+        << (filters.empty() && !session ? "" : "match the selection ") << "to fit\n";
     return kExitInput;
   }
   FitOptions options;

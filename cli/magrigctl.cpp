@@ -15,7 +15,8 @@ int main(int argc, char** argv) {
                       "known total field; fixes the magnitude convention to `reference`");
   fit_cmd->add_flag("--json", fit.json, "print one JSON object instead of a table");
   fit_cmd->add_option("--session", fit.session, "fit only this session: without_iron | with_iron");
-  fit_cmd->add_option("--select", fit.selections, "keep rows whose COLUMN equals VALUE (repeatable)");
+  fit_cmd->add_option("--select", fit.selections,
+                      "keep rows whose COLUMN equals VALUE (repeatable)");
   fit_cmd->add_option("FILE.csv", fit.file, "samples")->required();
   try {
     app.parse(argc, argv);

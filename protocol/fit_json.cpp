@@ -3,7 +3,9 @@
 namespace magrig::protocol {
 namespace {
 
-nlohmann::json vec(const Vec3& v) { return nlohmann::json::array({v.x(), v.y(), v.z()}); }
+nlohmann::json vec(const Vec3& v) {
+  return nlohmann::json::array({v.x(), v.y(), v.z()});
+}
 
 nlohmann::json rows(const Mat3& m) {
   auto out = nlohmann::json::array();
@@ -55,7 +57,9 @@ nlohmann::json to_json(const SessionComparison& s) {
     nlohmann::json row;
     if (r.pose >= 0) row["pose"] = r.pose;
     if (r.attitude)
-      row["attitude_deg"] = {{"yaw", r.attitude->yaw_deg}, {"pitch", r.attitude->pitch_deg}, {"roll", r.attitude->roll_deg}};
+      row["attitude_deg"] = {{"yaw", r.attitude->yaw_deg},
+                             {"pitch", r.attitude->pitch_deg},
+                             {"roll", r.attitude->roll_deg}};
     row["without_iron_total_nT"] = r.without_iron_total_nT;
     row["with_iron_total_nT"] = r.with_iron_total_nT;
     row["error_before_nT"] = r.error_before_nT;

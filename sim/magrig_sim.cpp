@@ -20,10 +20,13 @@ nlohmann::json mat(const Mat3& m) {
   for (int r = 0; r < 3; ++r) out.push_back({m(r, 0), m(r, 1), m(r, 2)});
   return out;
 }
-nlohmann::json vec(const Vec3& v) { return {v.x(), v.y(), v.z()}; }
+nlohmann::json vec(const Vec3& v) {
+  return {v.x(), v.y(), v.z()};
+}
 
-int generate(std::uint64_t seed, const std::string& schedule, int poses, double noise_nT, int readings,
-             const std::string& truth_file, const std::string& validation_file, sim::SiteField site) {
+int generate(std::uint64_t seed, const std::string& schedule, int poses, double noise_nT,
+             int readings, const std::string& truth_file, const std::string& validation_file,
+             sim::SiteField site) {
   std::mt19937_64 rng(seed);
   const Vec3 m = site.vector_lab_nT();
   std::vector<Attitude> attitudes;
@@ -34,7 +37,8 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
   else if (schedule == "spread")
     attitudes = spread_attitudes(poses, AttitudeLimits{60, 60}, m, seed);
   else {
-    std::cerr << "magrig-sim generate: --schedule " << schedule << ": use spread, paper-18 or paper-validation\n";
+    std::cerr << "magrig-sim generate: --schedule " << schedule
+              << ": use spread, paper-18 or paper-validation\n";
     return 2;
   }
   const auto sensor = sim::random_sensor(rng);
@@ -46,7 +50,8 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
     for (size_t i = 0; i < attitudes.size(); ++i) {
       SampleRow r;
       r.session = s;
-      r.observation = sim::measure_pose(model, m, attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
+      r.observation =
+          sim::measure_pose(model, m, attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
       rows.push_back(r);
     }
   }
@@ -58,8 +63,9 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
       for (size_t i = 0; i < v_attitudes.size(); ++i) {
         SampleRow r;
         r.session = s;
-        r.observation = sim::measure_pose(s == SessionKind::without_iron ? sensor : sensor_iron, m, v_attitudes[i],
-                                          noise_nT, readings, rng, static_cast<int>(i));
+        r.observation =
+            sim::measure_pose(s == SessionKind::without_iron ? sensor : sensor_iron, m,
+                              v_attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
         validation.push_back(r);
       }
     std::ofstream out(validation_file);
@@ -68,8 +74,8 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
       return 2;
     }
   }
-  std::cout << "# magrig-sim generate --seed " << seed << " --schedule " << schedule << " --noise-nT " << noise_nT
-            << " --readings " << readings << "\n"
+  std::cout << "# magrig-sim generate --seed " << seed << " --schedule " << schedule
+            << " --noise-nT " << noise_nT << " --readings " << readings << "\n"
             << write_sample_csv(rows);
   if (!truth_file.empty()) {
     auto session_truth = [&](const sim::SensorModel& s) {
@@ -78,15 +84,17 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
                             {"matrix", mat(s.sensor_matrix.inverse())},
                             {"field_det1_nT", m.norm() * std::cbrt(s.sensor_matrix.determinant())}};
     };
-    nlohmann::json t{{"seed", seed},
-                     {"field_nT", m.norm()},
-                     {"field_vector_nT", vec(m)},
-                     {"inclination_deg", site.inclination_deg},
-                     {"declination_deg", site.declination_deg},
-                     {"noise_nT", noise_nT},
-                     {"without_iron", session_truth(sensor)},
-                     {"with_iron", session_truth(sensor_iron)},
-                     {"iron_block", {{"soft_iron", mat(iron.soft_iron)}, {"hard_iron_nT", vec(iron.hard_iron_nT)}}}};
+    nlohmann::json t{
+        {"seed", seed},
+        {"field_nT", m.norm()},
+        {"field_vector_nT", vec(m)},
+        {"inclination_deg", site.inclination_deg},
+        {"declination_deg", site.declination_deg},
+        {"noise_nT", noise_nT},
+        {"without_iron", session_truth(sensor)},
+        {"with_iron", session_truth(sensor_iron)},
+        {"iron_block",
+         {{"soft_iron", mat(iron.soft_iron)}, {"hard_iron_nT", vec(iron.hard_iron_nT)}}}};
     std::ofstream out(truth_file);
     if (!(out << t.dump(2) << "\n")) {
       std::cerr << "magrig-sim generate: --truth " << truth_file << ": cannot write\n";
@@ -106,18 +114,29 @@ int main(int argc, char** argv) {
   int poses = 18, readings = 1;
   double noise_nT = 1.0;
   sim::SiteField site;
-  auto* gen = app.add_subcommand("generate", "write a simulated calibration data set (CSV on stdout)");
+  auto* gen =
+      app.add_subcommand("generate", "write a simulated calibration data set (CSV on stdout)");
   gen->add_option("--seed", seed, "random seed (same seed, same data)")->capture_default_str();
-  gen->add_option("--schedule", schedule, "spread | paper-18 | paper-validation")->capture_default_str();
-  gen->add_option("--poses", poses, "number of poses for the spread schedule")->check(CLI::Range(1, 100000))->capture_default_str();
-  gen->add_option("--noise-nT", noise_nT, "white noise per axis per reading")->check(CLI::NonNegativeNumber)->capture_default_str();
-  gen->add_option("--readings", readings, "readings averaged per pose")->check(CLI::Range(1, 100000))->capture_default_str();
+  gen->add_option("--schedule", schedule, "spread | paper-18 | paper-validation")
+      ->capture_default_str();
+  gen->add_option("--poses", poses, "number of poses for the spread schedule")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  gen->add_option("--noise-nT", noise_nT, "white noise per axis per reading")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  gen->add_option("--readings", readings, "readings averaged per pose")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
   gen->add_option("--field-nT", site.total_nT, "total field of the site")->capture_default_str();
-  gen->add_option("--inclination-deg", site.inclination_deg, "inclination of the site")->capture_default_str();
-  gen->add_option("--declination-deg", site.declination_deg, "declination of the site")->capture_default_str();
+  gen->add_option("--inclination-deg", site.inclination_deg, "inclination of the site")
+      ->capture_default_str();
+  gen->add_option("--declination-deg", site.declination_deg, "declination of the site")
+      ->capture_default_str();
   gen->add_option("--truth", truth_file, "write the true parameters here as JSON");
   std::string validation_file;
-  gen->add_option("--validation", validation_file, "also write both sessions at the 9 Table 5 attitudes here (CSV)");
+  gen->add_option("--validation", validation_file,
+                  "also write both sessions at the 9 Table 5 attitudes here (CSV)");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

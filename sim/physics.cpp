@@ -6,9 +6,12 @@
 
 namespace magrig::sim {
 
-Vec3 SiteField::vector_lab_nT() const { return field_vector_lab(total_nT, inclination_deg, declination_deg); }
+Vec3 SiteField::vector_lab_nT() const {
+  return field_vector_lab(total_nT, inclination_deg, declination_deg);
+}
 
-SensorModel random_sensor(std::mt19937_64& rng, double scale_pct, double max_angle_deg, double max_offset_nT) {
+SensorModel random_sensor(std::mt19937_64& rng, double scale_pct, double max_angle_deg,
+                          double max_offset_nT) {
   std::uniform_real_distribution<double> scale(-scale_pct / 100, scale_pct / 100),
       angle(-max_angle_deg, max_angle_deg), offset(-max_offset_nT, max_offset_nT);
   constexpr double kDeg = 3.14159265358979323846 / 180;
@@ -17,7 +20,8 @@ SensorModel random_sensor(std::mt19937_64& rng, double scale_pct, double max_ang
   non_orth(1, 0) = std::sin(angle(rng) * kDeg);
   non_orth(2, 0) = std::sin(angle(rng) * kDeg);
   non_orth(2, 1) = std::sin(angle(rng) * kDeg);
-  const Mat3 misalignment = frame_rotation_x(angle(rng)) * frame_rotation_y(angle(rng)) * frame_rotation_z(angle(rng));
+  const Mat3 misalignment =
+      frame_rotation_x(angle(rng)) * frame_rotation_y(angle(rng)) * frame_rotation_z(angle(rng));
   const Vec3 s(1 + scale(rng), 1 + scale(rng), 1 + scale(rng));
   SensorModel m;
   m.sensor_matrix = s.asDiagonal() * non_orth * misalignment;
@@ -40,15 +44,16 @@ IronBlock random_iron_block(std::mt19937_64& rng) {
 
 SensorModel with_iron(const SensorModel& sensor, const IronBlock& iron) {
   // h = A·(S·f + h_iron) + b = (A·S)·f + (A·h_iron + b), f the field in the sensor frame.
-  return {sensor.sensor_matrix * iron.soft_iron, sensor.sensor_matrix * iron.hard_iron_nT + sensor.offset_nT};
+  return {sensor.sensor_matrix * iron.soft_iron,
+          sensor.sensor_matrix * iron.hard_iron_nT + sensor.offset_nT};
 }
 
 Vec3 true_reading(const SensorModel& s, const Vec3& m, const Attitude& a) {
   return s.sensor_matrix * (sensor_from_lab(a) * m) + s.offset_nT;
 }
 
-Observation measure_pose(const SensorModel& s, const Vec3& m, const Attitude& a, double noise_nT, int readings,
-                         std::mt19937_64& rng, int pose) {
+Observation measure_pose(const SensorModel& s, const Vec3& m, const Attitude& a, double noise_nT,
+                         int readings, std::mt19937_64& rng, int pose) {
   std::normal_distribution<double> noise(0, noise_nT);
   const Vec3 truth = true_reading(s, m, a);
   Vec3 sum = Vec3::Zero(), sum_sq = Vec3::Zero();

@@ -21,7 +21,7 @@ struct IronBlock {
 };
 
 struct SiteField {
-  double total_nT = 46520;        // the seed's laboratory
+  double total_nT = 46520;  // the seed's laboratory
   double inclination_deg = 57.4;
   double declination_deg = -6.5;
   Vec3 vector_lab_nT() const;
@@ -42,7 +42,8 @@ SensorModel with_iron(const SensorModel& sensor, const IronBlock& iron);
 Vec3 true_reading(const SensorModel& sensor, const Vec3& field_lab_nT, const Attitude& attitude);
 
 // The mean of `readings` noisy readings with their per-axis spread, as a pose observation.
-Observation measure_pose(const SensorModel& sensor, const Vec3& field_lab_nT, const Attitude& attitude,
-                         double noise_nT, int readings, std::mt19937_64& rng, int pose = -1);
+Observation measure_pose(const SensorModel& sensor, const Vec3& field_lab_nT,
+                         const Attitude& attitude, double noise_nT, int readings,
+                         std::mt19937_64& rng, int pose = -1);
 
 }  // namespace magrig::sim

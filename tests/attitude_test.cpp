@@ -38,13 +38,16 @@ TEST(AttitudeConvention, RollRightWingDownSeesDownFieldOnPlusY) {
 
 TEST(AttitudeConvention, OrderIsYawThenPitchThenRoll) {
   const Attitude a{40, 25, -15};
-  const Mat3 expected = frame_rotation_x(a.roll_deg) * frame_rotation_y(a.pitch_deg) * frame_rotation_z(a.yaw_deg);
+  const Mat3 expected =
+      frame_rotation_x(a.roll_deg) * frame_rotation_y(a.pitch_deg) * frame_rotation_z(a.yaw_deg);
   EXPECT_TRUE(sensor_from_lab(a).isApprox(expected, kTol));
   // The composition is not commutative: a different order gives a different matrix.
-  EXPECT_FALSE(sensor_from_lab(a).isApprox(frame_rotation_z(a.yaw_deg) * frame_rotation_y(a.pitch_deg) *
-                                               frame_rotation_x(a.roll_deg), 1e-3));
+  EXPECT_FALSE(sensor_from_lab(a).isApprox(
+      frame_rotation_z(a.yaw_deg) * frame_rotation_y(a.pitch_deg) * frame_rotation_x(a.roll_deg),
+      1e-3));
   EXPECT_NEAR(sensor_from_lab(a).determinant(), 1, kTol);
-  EXPECT_TRUE((sensor_from_lab(a) * sensor_from_lab(a).transpose()).isApprox(Mat3::Identity(), kTol));
+  EXPECT_TRUE(
+      (sensor_from_lab(a) * sensor_from_lab(a).transpose()).isApprox(Mat3::Identity(), kTol));
 }
 
 TEST(AttitudeConvention, AnglesRoundTrip) {
@@ -58,7 +61,7 @@ TEST(FieldVector, InclinationAndDeclination) {
   const Vec3 m = field_vector_lab(46520, 57.4, -6.5);
   EXPECT_NEAR(m.norm(), 46520, 1e-8);
   EXPECT_NEAR(m.z(), 46520 * std::sin(57.4 * M_PI / 180), 1e-8);  // positive down
-  EXPECT_LT(m.y(), 0);                                              // declination west of north
+  EXPECT_LT(m.y(), 0);                                            // declination west of north
   EXPECT_NEAR(inclination_deg(m), 57.4, 1e-12);
   EXPECT_NEAR(declination_deg(m), -6.5, 1e-12);
 }

@@ -23,7 +23,8 @@ struct Case {
   std::vector<Observation> obs;
 };
 
-Case make_case(std::uint64_t seed, std::vector<Attitude> attitudes = spread18(), double sigma = kSigma) {
+Case make_case(std::uint64_t seed, std::vector<Attitude> attitudes = spread18(),
+               double sigma = kSigma) {
   std::mt19937_64 rng(seed);
   Case c;
   c.sensor = sim::random_sensor(rng);
@@ -48,7 +49,9 @@ FitOptions opts(Method m, std::optional<double> ref = {}) {
 }
 
 // |m|·det(A)^(1/3): the magnitude the det1 convention must report for this truth.
-double det1_field(const Case& c) { return c.m.norm() * std::cbrt(c.sensor.sensor_matrix.determinant()); }
+double det1_field(const Case& c) {
+  return c.m.norm() * std::cbrt(c.sensor.sensor_matrix.determinant());
+}
 
 }  // namespace
 
@@ -59,11 +62,13 @@ TEST_P(EllipsoidRecovery, OffsetAndFieldWithinPredictedSd) {
   auto cal = fit(c.obs, opts(Method::ellipsoid));
   ASSERT_TRUE(cal) << cal.error().message;
   const auto p = crb(c, Method::ellipsoid);
-  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
   EXPECT_EQ(cal->field_convention, FieldConvention::det1);
   EXPECT_NEAR(cal->field_nT, det1_field(c), kK * p.field_nT);
   // Corrected vectors are the field rotated by one fixed rotation: W·A is orthogonal up to noise.
-  const Mat3 wa = cal->matrix * c.sensor.sensor_matrix / std::cbrt(c.sensor.sensor_matrix.determinant());
+  const Mat3 wa =
+      cal->matrix * c.sensor.sensor_matrix / std::cbrt(c.sensor.sensor_matrix.determinant());
   EXPECT_LT((wa * wa.transpose() - Mat3::Identity()).norm(), 5e-4);
   // The fit's own sd agrees with the bound computed independently from the truth.
   ASSERT_TRUE(cal->sd.available);
@@ -111,7 +116,8 @@ TEST(Ellipsoid, OutlierPoseIsRejectedAndNamed) {
   Case k = c;
   k.attitudes = kept;
   const auto p = crb(k, Method::ellipsoid);
-  for (int i = 0; i < 3; ++i) EXPECT_NEAR(cal->offset_nT[i], c.sensor.offset_nT[i], kK * p.offset_nT[i]);
+  for (int i = 0; i < 3; ++i)
+    EXPECT_NEAR(cal->offset_nT[i], c.sensor.offset_nT[i], kK * p.offset_nT[i]);
 }
 
 class VectorRecovery : public ::testing::TestWithParam<int> {};
@@ -122,7 +128,8 @@ TEST_P(VectorRecovery, FullMatrixOffsetAndFieldVector) {
   ASSERT_TRUE(cal) << cal.error().message;
   ASSERT_TRUE(cal->vector);
   const auto p = crb(c, Method::vector, c.m.norm());
-  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]) << k;
   // With the magnitude given, W is A⁻¹ itself (misalignment included), element by element.
   const Mat3 w_true = c.sensor.sensor_matrix.inverse();
   for (int r = 0; r < 3; ++r)
@@ -132,7 +139,8 @@ TEST_P(VectorRecovery, FullMatrixOffsetAndFieldVector) {
   EXPECT_NEAR(cal->vector->declination_deg, -6.5, 0.05);
   // Corrected vectors, not only their magnitude, are right at every pose.
   for (size_t i = 0; i < c.obs.size(); ++i)
-    EXPECT_LT((cal->apply(c.obs[i].field_nT) - sensor_from_lab(c.attitudes[i]) * c.m).norm(), 8 * kSigma);
+    EXPECT_LT((cal->apply(c.obs[i].field_nT) - sensor_from_lab(c.attitudes[i]) * c.m).norm(),
+              8 * kSigma);
 }
 INSTANTIATE_TEST_SUITE_P(Seeds, VectorRecovery, ::testing::Range(0, 4));
 
@@ -156,7 +164,8 @@ TEST(Vector, WorksOnTheSeedAttitudesWithoutRoll) {
   auto cal = fit(c.obs, opts(Method::vector, c.m.norm()));
   ASSERT_TRUE(cal) << cal.error().message;
   const auto p = crb(c, Method::vector, c.m.norm());
-  for (int k = 0; k < 3; ++k) EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]);
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(cal->offset_nT[k], c.sensor.offset_nT[k], kK * p.offset_nT[k]);
 }
 
 TEST(Paper, RecoversNoiseFreeEllipsoid) {

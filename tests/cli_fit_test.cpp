@@ -2,15 +2,15 @@
 // truth it writes, exit statuses, stdout and stderr.
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
+#include <unistd.h>
+#include <algorithm>
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <sstream>
-#include <sys/wait.h>
-#include <unistd.h>
-#include <cmath>
-#include <algorithm>
 
 namespace fs = std::filesystem;
 
@@ -32,8 +32,9 @@ class CliFit : public ::testing::Test {
  protected:
   void SetUp() override {
     bin_ = MAGRIG_BIN_DIR;
-    dir_ = fs::temp_directory_path() / ("magrig-cli-" + std::to_string(::getpid()) + "-" +
-                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    dir_ = fs::temp_directory_path() /
+           ("magrig-cli-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
     fs::create_directories(dir_);
   }
   void TearDown() override { fs::remove_all(dir_); }
@@ -57,10 +58,14 @@ class CliFit : public ::testing::Test {
 
 TEST_F(CliFit, JsonMatchesSimulatorTruth) {
   const auto csv = dir_ / "data.csv", truth = dir_ / "truth.json";
-  ASSERT_EQ(std::system((sim() + " generate --seed 5 --readings 4 --truth " + truth.string() + " > " + csv.string()).c_str()), 0);
+  ASSERT_EQ(std::system((sim() + " generate --seed 5 --readings 4 --truth " + truth.string() +
+                         " > " + csv.string())
+                            .c_str()),
+            0);
   const auto t = nlohmann::json::parse(read(truth));
   for (const std::string method : {"ellipsoid", "vector"}) {
-    const ProcessRun r = run(ctl() + " fit --method " + method + " --json --session without_iron " + csv.string());
+    const ProcessRun r =
+        run(ctl() + " fit --method " + method + " --json --session without_iron " + csv.string());
     ASSERT_EQ(r.status, 0) << r.err;
     EXPECT_TRUE(r.err.empty()) << r.err;
     const auto j = nlohmann::json::parse(r.out);
@@ -68,20 +73,26 @@ TEST_F(CliFit, JsonMatchesSimulatorTruth) {
     EXPECT_EQ(j["poses"], 18);
     EXPECT_EQ(j["samples"], 72);
     EXPECT_EQ(j["field_convention"], "det1");
-    for (const char* key : {"offset_nT", "matrix", "field_nT", "residual_rms_nT", "residual_max_nT", "sd", "warnings"})
+    for (const char* key : {"offset_nT", "matrix", "field_nT", "residual_rms_nT", "residual_max_nT",
+                            "sd", "warnings"})
       EXPECT_TRUE(j.contains(key)) << key;
     for (int k = 0; k < 3; ++k) {
       const double sd = j["sd"]["offset_nT"][k];
-      EXPECT_NEAR(double(j["offset_nT"][k]), double(t["without_iron"]["offset_nT"][k]), 5 * sd + 0.01) << method << k;
+      EXPECT_NEAR(double(j["offset_nT"][k]), double(t["without_iron"]["offset_nT"][k]),
+                  5 * sd + 0.01)
+          << method << k;
     }
-    EXPECT_NEAR(double(j["field_nT"]), double(t["without_iron"]["field_det1_nT"]), 5 * double(j["sd"]["field_nT"]) + 0.01);
+    EXPECT_NEAR(double(j["field_nT"]), double(t["without_iron"]["field_det1_nT"]),
+                5 * double(j["sd"]["field_nT"]) + 0.01);
     if (method == "vector") {
-      EXPECT_NEAR(double(j["inclination_deg"]), 57.4, 5 * double(j["sd"]["inclination_deg"]) + 1e-4);
+      EXPECT_NEAR(double(j["inclination_deg"]), 57.4,
+                  5 * double(j["sd"]["inclination_deg"]) + 1e-4);
       EXPECT_TRUE(j.contains("misalignment_deg"));
       EXPECT_TRUE(j.contains("field_vector_nT"));
     }
   }
-  const ProcessRun ref = run(ctl() + " fit --json --reference-field-nT 46520 --session with_iron " + csv.string());
+  const ProcessRun ref =
+      run(ctl() + " fit --json --reference-field-nT 46520 --session with_iron " + csv.string());
   ASSERT_EQ(ref.status, 0) << ref.err;
   EXPECT_EQ(nlohmann::json::parse(ref.out)["field_convention"], "reference");
   const ProcessRun table = run(ctl() + " fit --session without_iron " + csv.string());
@@ -95,12 +106,12 @@ TEST_F(CliFit, InputErrorsExitTwoWithOneLineAndNoStdout) {
   struct Case {
     std::string args, expect;
   };
-  for (const Case& c : {Case{"fit " + missing.string(), "missing column bz_nT"},
-                        Case{"fit " + bad_number.string(), "bad.csv:3: column by_nT: cannot read 'x5'"},
-                        Case{"fit --method magic " + bad_number.string(), "unknown"},
-                        Case{"fit /nonexistent/file.csv", "cannot open"},
-                        Case{"fit", "FILE.csv"},
-                        Case{"fit --bogus x.csv", "bogus"}}) {
+  for (const Case& c :
+       {Case{"fit " + missing.string(), "missing column bz_nT"},
+        Case{"fit " + bad_number.string(), "bad.csv:3: column by_nT: cannot read 'x5'"},
+        Case{"fit --method magic " + bad_number.string(), "unknown"},
+        Case{"fit /nonexistent/file.csv", "cannot open"}, Case{"fit", "FILE.csv"},
+        Case{"fit --bogus x.csv", "bogus"}}) {
     const ProcessRun r = run(ctl() + " " + c.args);
     EXPECT_EQ(r.status, 2) << c.args << ": " << r.err;
     EXPECT_TRUE(r.out.empty()) << c.args;

@@ -8,12 +8,14 @@ using namespace magrig;
 using namespace magrig::testing;
 
 namespace {
-PoseSetTruth unit_truth() { return {seed_site().vector_lab_nT(), Mat3::Identity(), Vec3::Zero(), 1.0, 1}; }
+PoseSetTruth unit_truth() {
+  return {seed_site().vector_lab_nT(), Mat3::Identity(), Vec3::Zero(), 1.0, 1};
+}
 }  // namespace
 
 TEST(CramerRao, SphereWithKnownRadiusMatchesClosedForm) {
-  // A perfect sensor, known magnitude, N directions: the offset information is Σ uᵢuᵢᵀ/σ² summed over
-  // the normals — check against that closed form for the same directions. With W also free the
+  // A perfect sensor, known magnitude, N directions: the offset information is Σ uᵢuᵢᵀ/σ² summed
+  // over the normals — check against that closed form for the same directions. With W also free the
   // bound can only be larger.
   const auto attitudes = spread18();
   const auto truth = unit_truth();
@@ -59,11 +61,13 @@ TEST(CramerRao, FitWarnsAboutTheSeedAttitudes) {
   auto cal = fit(obs, {});
   ASSERT_TRUE(cal) << cal.error().message;
   bool warned = false;
-  for (const auto& w : cal->warnings) warned = warned || w.find("offset z is poorly determined") != std::string::npos;
+  for (const auto& w : cal->warnings)
+    warned = warned || w.find("offset z is poorly determined") != std::string::npos;
   EXPECT_TRUE(warned);
   auto good = fit(observe(sensor, seed_site().vector_lab_nT(), spread18(), 1.0, rng), {});
   ASSERT_TRUE(good);
-  for (const auto& w : good->warnings) EXPECT_EQ(w.find("poorly determined"), std::string::npos) << w;
+  for (const auto& w : good->warnings)
+    EXPECT_EQ(w.find("poorly determined"), std::string::npos) << w;
 }
 
 TEST(CramerRao, SingularPoseSetIsNamed) {

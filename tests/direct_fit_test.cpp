@@ -46,8 +46,8 @@ TEST(DirectFit, BlockedAccumulationEqualsDirectSum) {
   for (const Vec3& h : pts) {
     const Vec3 p = h / 2.0;
     Eigen::Matrix<double, 10, 1> d;
-    d << p.x() * p.x(), p.y() * p.y(), p.z() * p.z(), 2 * p.y() * p.z(), 2 * p.x() * p.z(), 2 * p.x() * p.y(),
-        2 * p.x(), 2 * p.y(), 2 * p.z(), 1;
+    d << p.x() * p.x(), p.y() * p.y(), p.z() * p.z(), 2 * p.y() * p.z(), 2 * p.x() * p.z(),
+        2 * p.x() * p.y(), 2 * p.x(), 2 * p.y(), 2 * p.z(), 1;
     direct += d * d.transpose();
   }
   EXPECT_EQ(acc.count(), 1537);

@@ -41,15 +41,16 @@ TEST(SampleCsv, ErrorsSayWhereAndWhy) {
     const char* text;
     const char* expect;
   };
-  for (const Bad& b : {Bad{"bx_nT,by_nT\n1,2\n", "f.csv:1: missing column bz_nT"},
-                       Bad{"bx_nT,by_nT,bz_nT\n1,2,3\n1,abc,3\n", "f.csv:3: column by_nT: cannot read 'abc' as a number"},
-                       Bad{"bx_nT,by_nT,bz_nT\n1,2\n", "f.csv:2: expected 3 fields, found 2"},
-                       Bad{"bx_nT,by_nT,bz_nT,yaw_deg\n", "attitude needs all of"},
-                       Bad{"# only comments\n", "no header row"},
-                       Bad{"bx_nT,by_nT,bz_nT,session\n1,2,3,iron\n", "f.csv:2: column session: 'iron'"},
-                       Bad{"a,b\n1,2\n", "no field columns"},
-                       Bad{"bx_nT,by_nT,bz_nT\n1,2,nan\n", "not finite"},
-                       Bad{"bx_nT,bx_nT,bz_nT\n", "twice"}}) {
+  for (const Bad& b :
+       {Bad{"bx_nT,by_nT\n1,2\n", "f.csv:1: missing column bz_nT"},
+        Bad{"bx_nT,by_nT,bz_nT\n1,2,3\n1,abc,3\n",
+            "f.csv:3: column by_nT: cannot read 'abc' as a number"},
+        Bad{"bx_nT,by_nT,bz_nT\n1,2\n", "f.csv:2: expected 3 fields, found 2"},
+        Bad{"bx_nT,by_nT,bz_nT,yaw_deg\n", "attitude needs all of"},
+        Bad{"# only comments\n", "no header row"},
+        Bad{"bx_nT,by_nT,bz_nT,session\n1,2,3,iron\n", "f.csv:2: column session: 'iron'"},
+        Bad{"a,b\n1,2\n", "no field columns"}, Bad{"bx_nT,by_nT,bz_nT\n1,2,nan\n", "not finite"},
+        Bad{"bx_nT,bx_nT,bz_nT\n", "twice"}}) {
     auto t = parse_sample_csv(b.text, "f.csv");
     ASSERT_FALSE(t) << b.text;
     EXPECT_EQ(t.error().code, Errc::bad_input);
