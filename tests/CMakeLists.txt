@@ -5,6 +5,6 @@ magrig_test(calib_tests
 
 # The command-line tools, run as processes.
 magrig_test(cli_tests
-  SOURCES cli_fit_test.cpp
+  SOURCES cli_fit_test.cpp docs_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(cli_tests magrigctl magrig-sim)

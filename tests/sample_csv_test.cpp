@@ -3,6 +3,8 @@
 #include "calib/attitude.hpp"
 #include "calib/sample_csv.hpp"
 
+#include <random>
+
 using namespace magrig;
 
 TEST(SampleCsv, VectorFormAnyColumnOrderWithComments) {
@@ -75,4 +77,28 @@ TEST(SampleCsv, WriteReadsBack) {
   EXPECT_EQ(*o.spread_nT, 1.25);
   EXPECT_EQ(o.pose, 3);
   EXPECT_EQ(t->rows[0].session, SessionKind::with_iron);
+}
+
+TEST(SampleCsv, GarbageNeverCrashesAndAlwaysExplains) {
+  // Deterministic random bytes and mutated valid files: each parse either succeeds or returns a
+  // bad_input error with a message (the sanitizer build checks there is no undefined behaviour).
+  std::mt19937_64 rng(77);
+  const std::string valid =
+      "bx_nT,by_nT,bz_nT,yaw_deg,pitch_deg,roll_deg\n1,2,3,4,5,6\n7,8,9,10,11,12\n";
+  std::uniform_int_distribution<int> byte(0, 255), pos(0, static_cast<int>(valid.size()) - 1);
+  for (int trial = 0; trial < 2000; ++trial) {
+    std::string text = valid;
+    if (trial % 2) {
+      for (int k = 0; k < 1 + trial % 5; ++k)
+        text[static_cast<size_t>(pos(rng))] = static_cast<char>(byte(rng));
+    } else {
+      text.assign(static_cast<size_t>(trial % 97), '\0');
+      for (char& c : text) c = static_cast<char>(byte(rng));
+    }
+    auto t = parse_sample_csv(text, "g.csv");
+    if (!t) {
+      EXPECT_EQ(t.error().code, Errc::bad_input);
+      EXPECT_EQ(t.error().message.rfind("g.csv", 0), 0u) << t.error().message;
+    }
+  }
 }
