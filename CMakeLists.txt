@@ -41,6 +41,7 @@ enable_testing()
 
 add_subdirectory(calib)
 add_subdirectory(protocol)
+add_subdirectory(drivers)
 add_subdirectory(cli)
 add_subdirectory(sim)
 add_subdirectory(tests)

@@ -8,3 +8,7 @@ magrig_test(cli_tests
   SOURCES cli_fit_test.cpp docs_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(cli_tests magrigctl magrig-sim)
+
+magrig_test(driver_tests
+  SOURCES hmr2300_codec_test.cpp
+  LIBS magrig_drivers)

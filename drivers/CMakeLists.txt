@@ -1,0 +1,2 @@
+add_library(magrig_drivers hmr2300_codec.cpp)
+target_link_libraries(magrig_drivers PUBLIC magrig_calib)
