@@ -70,6 +70,7 @@ std::optional<Reading> parse_ascii_record(std::string_view r) {
     if (i < r.size() && r[i] == '-') {
       negative = true;
       ++i;
+      while (i < r.size() && r[i] == ' ') ++i;  // the sign sits in a fixed column
     }
     long value = 0;
     int digits = 0;

@@ -1,6 +1,10 @@
 # Physics shared by magrig-sim and the tests' synthetic data (no wire formats here).
-add_library(magrig_sim_physics physics.cpp)
+add_library(magrig_sim_physics physics.cpp turntable_model.cpp)
 target_link_libraries(magrig_sim_physics PUBLIC magrig_calib)
-add_executable(magrig-sim magrig_sim.cpp)
-target_link_libraries(magrig-sim PRIVATE magrig_sim_physics CLI11::CLI11 nlohmann_json::nlohmann_json)
+
+# The simulator's servers: its own wire encoding, independent of drivers/.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(SIM_MODBUS REQUIRED IMPORTED_TARGET libmodbus)
+add_executable(magrig-sim magrig_sim.cpp rig_server.cpp)
+target_link_libraries(magrig-sim PRIVATE magrig_sim_physics CLI11::CLI11 nlohmann_json::nlohmann_json PkgConfig::SIM_MODBUS)
 install(TARGETS magrig-sim RUNTIME DESTINATION bin)

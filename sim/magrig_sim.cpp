@@ -2,6 +2,8 @@
 // (both sessions) as the CSV that `magrigctl fit` reads, and the truth behind it as JSON. The
 // Modbus turntable and the magnetometer ports come with the drivers.
 #include <CLI/CLI.hpp>
+#include <cerrno>
+#include <cstring>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -10,6 +12,12 @@
 #include "calib/pose_planning.hpp"
 #include "calib/sample_csv.hpp"
 #include "sim/physics.hpp"
+#include "sim/rig_server.hpp"
+
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
 
 using namespace magrig;
 
@@ -104,6 +112,30 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
   return 0;
 }
 
+// Sends one control line to a running `magrig-sim serve` and prints its reply.
+int control(int port, const std::vector<std::string>& words) {
+  std::string line;
+  for (const auto& w : words) line += (line.empty() ? "" : " ") + w;
+  const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  a.sin_port = htons(static_cast<uint16_t>(port));
+  if (fd < 0 || ::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0) {
+    std::cerr << "magrig-sim ctl: cannot connect to 127.0.0.1:" << port << ": "
+              << std::strerror(errno) << "\n";
+    return 2;
+  }
+  line += "\n";
+  if (::write(fd, line.data(), line.size()) != static_cast<ssize_t>(line.size())) return 2;
+  std::string reply;
+  char c;
+  while (::read(fd, &c, 1) == 1 && c != '\n') reply += c;
+  ::close(fd);
+  (reply.rfind("OK", 0) == 0 ? std::cout : std::cerr) << reply << "\n";
+  return reply.rfind("OK", 0) == 0 ? 0 : 1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -137,6 +169,29 @@ int main(int argc, char** argv) {
   std::string validation_file;
   gen->add_option("--validation", validation_file,
                   "also write both sessions at the 9 Table 5 attitudes here (CSV)");
+  sim::ServeOptions serve;
+  auto* srv = app.add_subcommand(
+      "serve", "run the rig: Modbus TCP turntable, HMR2300 on a pty and TCP, control port");
+  srv->add_option("--seed", serve.seed, "random seed (sensor, iron block, noise)")
+      ->capture_default_str();
+  srv->add_option("--modbus-port", serve.modbus_port, "0 = any free port")->capture_default_str();
+  srv->add_option("--magnetometer-port", serve.magnetometer_port, "0 = any free port")
+      ->capture_default_str();
+  srv->add_option("--ctl-port", serve.ctl_port, "0 = any free port")->capture_default_str();
+  srv->add_option("--noise-nT", serve.noise_nT, "white noise per axis")->capture_default_str();
+  srv->add_option("--drift-nT-per-s", serve.drift_nT_per_s, "slow drift on every axis")
+      ->capture_default_str();
+  srv->add_option("--motion-noise-nT", serve.motion_noise_nT, "extra noise while a motor moves")
+      ->capture_default_str();
+  srv->add_flag("--iron", serve.iron_mounted, "start with the iron block mounted");
+  srv->add_option("--truth", serve.truth_file, "write the true parameters here as JSON");
+  int ctl_port = 0;
+  std::vector<std::string> ctl_words;
+  auto* ctl = app.add_subcommand("ctl", "send a control command to a running magrig-sim serve");
+  ctl->add_option("--port", ctl_port, "its ctl_port")->required();
+  ctl->add_option("command", ctl_words,
+                  "e.g. iron on | axis stuck roll | modbus timeout on | state")
+      ->required();
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -144,5 +199,7 @@ int main(int argc, char** argv) {
     std::cerr << "magrig-sim: " << e.what() << "\n";
     return 2;
   }
+  if (*srv) return sim::serve(serve);
+  if (*ctl) return control(ctl_port, ctl_words);
   return generate(seed, schedule, poses, noise_nT, readings, truth_file, validation_file, site);
 }

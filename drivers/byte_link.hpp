@@ -1,0 +1,44 @@
+#pragma once
+// A byte stream to an instrument: a serial port (also a pty) or a TCP connection (serial device
+// servers such as ser2net), with a timeout on every operation. Boost.Asio underneath; one owner,
+// one thread.
+#include <chrono>
+#include <memory>
+#include <string>
+
+#include "drivers/device.hpp"
+
+namespace magrig::drivers {
+
+struct LinkConfig {
+  enum class Transport { serial, tcp };
+  Transport transport = Transport::serial;
+  std::string device;  // serial
+  int baud = 9600;
+  std::string host = "127.0.0.1";  // tcp
+  int port = 0;
+  std::string describe() const;
+};
+
+class ByteLink {
+ public:
+  explicit ByteLink(LinkConfig config);
+  ~ByteLink();
+  ByteLink(const ByteLink&) = delete;
+  ByteLink& operator=(const ByteLink&) = delete;
+
+  Status open(std::chrono::milliseconds timeout);
+  void close();
+  bool is_open() const;
+  Status write(const std::string& bytes, std::chrono::milliseconds timeout);
+  // Whatever arrives within the timeout (at least one byte), or "" when nothing did.
+  DeviceResult<std::string> read_some(std::chrono::milliseconds timeout);
+  const LinkConfig& config() const { return config_; }
+
+ private:
+  struct Impl;
+  LinkConfig config_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace magrig::drivers

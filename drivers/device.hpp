@@ -1,0 +1,144 @@
+#pragma once
+// What every device driver shares: named errors and the two device interfaces the job runner sees.
+// A Turntable commands; a Magnetometer only reads (ros2_control's actuator / sensor split).
+// Hardware objects are neither copyable nor movable: one owner per physical device.
+#include <array>
+#include <chrono>
+#include <cstdint>
+#include <string>
+#include <string_view>
+#include <variant>
+#include <vector>
+
+#include "calib/result.hpp"
+#include "calib/types.hpp"
+
+namespace magrig::drivers {
+
+enum class DeviceErrc {
+  not_connected,     // no link (yet, or given up after the configured attempts)
+  timeout,           // the device did not answer in time
+  connection_lost,   // the link broke (EPIPE, ECONNRESET, ...) and could not be restored
+  modbus_exception,  // the device answered with a Modbus exception
+  framing,           // bytes that are not a valid record
+  out_of_range,      // a command beyond a configured limit; nothing was sent
+  axis_fault,        // an axis reports a fault
+  limit_switch,      // an axis is on a hardware limit switch
+  stuck_axis,        // an axis did not reach its target in the time its motion needs
+  emergency_stop,    // the emergency stop is active
+  heartbeat_lost,    // the table stopped because our heartbeat lapsed
+  bad_config,        // a configuration value cannot work
+  io_error,          // any other operating-system error
+};
+
+constexpr std::string_view to_string(DeviceErrc c) {
+  switch (c) {
+    case DeviceErrc::not_connected:
+      return "not_connected";
+    case DeviceErrc::timeout:
+      return "timeout";
+    case DeviceErrc::connection_lost:
+      return "connection_lost";
+    case DeviceErrc::modbus_exception:
+      return "modbus_exception";
+    case DeviceErrc::framing:
+      return "framing";
+    case DeviceErrc::out_of_range:
+      return "out_of_range";
+    case DeviceErrc::axis_fault:
+      return "axis_fault";
+    case DeviceErrc::limit_switch:
+      return "limit_switch";
+    case DeviceErrc::stuck_axis:
+      return "stuck_axis";
+    case DeviceErrc::emergency_stop:
+      return "emergency_stop";
+    case DeviceErrc::heartbeat_lost:
+      return "heartbeat_lost";
+    case DeviceErrc::bad_config:
+      return "bad_config";
+    case DeviceErrc::io_error:
+      return "io_error";
+  }
+  return "?";
+}
+
+struct DeviceError {
+  DeviceErrc code;
+  std::string message;
+};
+
+template <typename T>
+using DeviceResult = Result<T, DeviceError>;
+using Status = DeviceResult<std::monostate>;
+inline Status ok() {
+  return std::monostate{};
+}
+inline DeviceError device_error(DeviceErrc code, std::string message) {
+  return {code, std::move(message)};
+}
+
+inline constexpr std::array<const char*, 3> kAxisNames = {"yaw", "pitch", "roll"};
+
+struct AxisState {
+  double position_deg = 0;
+  double velocity_deg_per_s = 0;
+  bool enabled = false, moving = false, in_position = false, homed = false, fault = false;
+  bool plus_limit = false, minus_limit = false, following_error = false;
+  int error_code = 0;
+};
+
+struct TurntableState {
+  std::array<AxisState, 3> axes;  // yaw (outer), pitch (middle), roll (inner)
+  bool emergency_stop = false, any_fault = false, all_in_position = false, heartbeat_lost = false,
+       remote = false;
+  Attitude attitude() const {
+    return {axes[0].position_deg, axes[1].position_deg, axes[2].position_deg};
+  }
+};
+
+// Lifecycle: configure() opens the link and reads state but moves nothing; activate() copies the
+// actual positions into the set-points and enables the drives, so enabling never jumps;
+// deactivate() disables them. move_to() needs an active table.
+class Turntable {
+ public:
+  Turntable() = default;
+  Turntable(const Turntable&) = delete;
+  Turntable& operator=(const Turntable&) = delete;
+  virtual ~Turntable() = default;
+
+  virtual Status configure() = 0;
+  virtual Status activate() = 0;
+  virtual Status deactivate() = 0;
+  virtual Status home() = 0;
+  // Synchronised move of all three axes; returns once every axis is in position, or an error
+  // (limits are checked before anything is written; a stuck axis halts the table).
+  virtual DeviceResult<TurntableState> move_to(const Attitude& target) = 0;
+  virtual DeviceResult<TurntableState> read_state() = 0;
+  virtual Status halt() = 0;
+  virtual Status emergency_stop() = 0;
+  virtual Status reset_faults() = 0;
+  virtual Status heartbeat() = 0;
+};
+
+struct FieldSample {
+  std::chrono::system_clock::time_point time;
+  Vec3 field_nT;
+};
+
+class Magnetometer {
+ public:
+  Magnetometer() = default;
+  Magnetometer(const Magnetometer&) = delete;
+  Magnetometer& operator=(const Magnetometer&) = delete;
+  virtual ~Magnetometer() = default;
+
+  virtual Status open() = 0;
+  virtual Status configure() = 0;
+  // n readings, the first `discard` of them dropped (settling after set/reset), within timeout.
+  virtual DeviceResult<std::vector<FieldSample>> read(int n, int discard,
+                                                      std::chrono::milliseconds timeout) = 0;
+  virtual void close() = 0;
+};
+
+}  // namespace magrig::drivers

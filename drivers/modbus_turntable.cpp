@@ -1,0 +1,447 @@
+#include "drivers/modbus_turntable.hpp"
+
+#include <modbus.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <sstream>
+#include <thread>
+
+namespace magrig::drivers {
+namespace {
+
+constexpr std::uint16_t kEnableAll = 1 << 0, kEstop = 1 << 1, kFaultReset = 1 << 2, kStart = 1 << 3;
+constexpr std::uint16_t kAxisHome = 1 << 1, kAxisHalt = 1 << 2;
+
+std::string fmt(double v, int precision = 3) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.*f", precision, v);
+  return buf;
+}
+
+bool is_exception(int e) {
+  return e >= EMBXILFUN && e <= EMBXGTAR;
+}
+bool is_protocol_error(int e) {
+  return e == EMBBADCRC || e == EMBBADDATA || e == EMBBADEXC || e == EMBUNKEXC || e == EMBMDATA ||
+         e == EMBBADSLAVE;
+}
+
+}  // namespace
+
+std::optional<std::string> ModbusTurntableConfig::validate() const {
+  std::ostringstream os;
+  if (transport == Transport::tcp && (port < 1 || port > 65535))
+    os << "turntable.port: must be 1–65535, got " << port;
+  else if (transport == Transport::rtu && device.empty())
+    os << "turntable.device: an RTU transport needs a serial device";
+  else if (unit_id < 0 || unit_id > 247)
+    os << "turntable.unit_id: must be 0–247, got " << unit_id;
+  else if (max_attempts < 1)
+    os << "turntable.max_attempts: must be ≥ 1, got " << max_attempts;
+  else if (response_timeout.count() <= 0 || poll_period.count() <= 0)
+    os << "turntable timeouts and poll period must be > 0 ms";
+  else if (!(map.angle_lsb_deg > 0) || !(map.velocity_lsb_deg_per_s > 0) ||
+           !(map.acceleration_lsb_deg_per_s2 > 0))
+    os << "turntable.register_map: scale factors must be > 0";
+  else {
+    for (int n = 0; n < 3; ++n) {
+      const auto& a = axes[n];
+      if (!(a.min_deg < a.max_deg)) {
+        os << "turntable.axes[" << n << "]: min_deg " << a.min_deg << " must be below max_deg "
+           << a.max_deg;
+        break;
+      }
+      if (!(a.rate_deg_per_s > 0) || !(a.acceleration_deg_per_s2 > 0)) {
+        os << "turntable.axes[" << n << "]: rate_deg_per_s and acceleration_deg_per_s2 must be > 0";
+        break;
+      }
+      if (std::max(std::abs(a.min_deg), std::abs(a.max_deg)) / map.angle_lsb_deg > 2147483647.0) {
+        os << "turntable.axes[" << n << "]: limits do not fit an int32 at " << map.angle_lsb_deg
+           << "° per count";
+        break;
+      }
+    }
+    if (os.str().empty()) return std::nullopt;
+  }
+  return os.str();
+}
+
+ModbusTurntable::ModbusTurntable(ModbusTurntableConfig config) : config_(std::move(config)) {}
+
+ModbusTurntable::~ModbusTurntable() {
+  disconnect();
+}
+
+Status ModbusTurntable::connect() {
+  disconnect();
+  if (auto why = config_.validate()) return device_error(DeviceErrc::bad_config, *why);
+  if (config_.transport == ModbusTurntableConfig::Transport::tcp)
+    ctx_ = modbus_new_tcp(config_.host.c_str(), config_.port);
+  else
+    ctx_ = modbus_new_rtu(config_.device.c_str(), config_.baud, config_.parity, config_.data_bits,
+                          config_.stop_bits);
+  if (!ctx_)
+    return device_error(
+        DeviceErrc::bad_config,
+        std::string("turntable: cannot create Modbus context: ") + modbus_strerror(errno));
+  modbus_set_slave(ctx_, config_.unit_id);
+  // Never MODBUS_ERROR_RECOVERY_LINK: libmodbus then retries forever inside a call.
+  modbus_set_error_recovery(ctx_, MODBUS_ERROR_RECOVERY_NONE);
+  const auto rt = config_.response_timeout.count(), bt = config_.byte_timeout.count();
+  modbus_set_response_timeout(ctx_, static_cast<uint32_t>(rt / 1000),
+                              static_cast<uint32_t>((rt % 1000) * 1000));
+  modbus_set_byte_timeout(ctx_, static_cast<uint32_t>(bt / 1000),
+                          static_cast<uint32_t>((bt % 1000) * 1000));
+  if (modbus_connect(ctx_) == -1) {
+    const int e = errno;
+    disconnect();
+    const std::string where = config_.transport == ModbusTurntableConfig::Transport::tcp
+                                  ? config_.host + ":" + std::to_string(config_.port)
+                                  : config_.device;
+    return device_error(DeviceErrc::not_connected,
+                        "turntable: cannot connect to " + where + ": " + modbus_strerror(e));
+  }
+  return ok();
+}
+
+void ModbusTurntable::disconnect() {
+  if (!ctx_) return;
+  modbus_close(ctx_);
+  modbus_free(ctx_);
+  ctx_ = nullptr;
+}
+
+// Runs one Modbus operation with the reconnect state machine: exceptions are final (the device
+// answered); protocol errors flush and retry; timeouts retry, and reconnect after two in a row;
+// link errors reconnect with a doubling backoff. Every failure ends as a named error.
+template <typename Op>
+Status ModbusTurntable::with_link(const char* what, Op op) {
+  auto backoff = config_.backoff_initial;
+  DeviceError last = device_error(DeviceErrc::not_connected,
+                                  std::string("turntable: ") + what + ": no connection");
+  int consecutive_timeouts = 0;
+  for (int attempt = 0; attempt < config_.max_attempts; ++attempt) {
+    if (attempt > 0) {
+      ++stats_.retries;
+      std::this_thread::sleep_for(backoff);
+      backoff = std::min(backoff * 2, config_.backoff_max);
+    }
+    if (!ctx_) {
+      if (auto c = connect(); !c) {
+        last = c.error();
+        continue;
+      }
+      if (attempt > 0) ++stats_.reconnects;
+    }
+    errno = 0;
+    if (op(ctx_) != -1) return ok();
+    const int e = errno;
+    const std::string text = std::string("turntable: ") + what + ": " + modbus_strerror(e);
+    if (is_exception(e)) {
+      ++stats_.exceptions;
+      return device_error(DeviceErrc::modbus_exception,
+                          text + " (exception " + std::to_string(e - MODBUS_ENOBASE) + ")");
+    }
+    if (e == ETIMEDOUT) {
+      ++stats_.timeouts;
+      last = device_error(DeviceErrc::timeout, text);
+      modbus_flush(ctx_);
+      if (++consecutive_timeouts >= 2) disconnect();
+    } else if (is_protocol_error(e)) {
+      last = device_error(DeviceErrc::framing, text);
+      modbus_flush(ctx_);
+    } else {
+      last = device_error(DeviceErrc::connection_lost, text);
+      disconnect();
+    }
+  }
+  last.message += " (after " + std::to_string(config_.max_attempts) + " attempts)";
+  return last;
+}
+
+Status ModbusTurntable::read_registers(int address, int count, std::uint16_t* out) {
+  const std::string what =
+      "reading registers " + std::to_string(address) + "–" + std::to_string(address + count - 1);
+  return with_link(what.c_str(),
+                   [&](_modbus* c) { return modbus_read_registers(c, address, count, out); });
+}
+
+Status ModbusTurntable::write_register(int address, std::uint16_t value) {
+  const std::string what = "writing register " + std::to_string(address);
+  return with_link(what.c_str(),
+                   [&](_modbus* c) { return modbus_write_register(c, address, value); });
+}
+
+Status ModbusTurntable::write_int32(int address, std::int32_t value) {
+  const auto u = static_cast<std::uint32_t>(value);
+  const std::uint16_t hi = static_cast<std::uint16_t>(u >> 16),
+                      lo = static_cast<std::uint16_t>(u & 0xFFFF);
+  const std::uint16_t regs[2] = {config_.map.high_word_first ? hi : lo,
+                                 config_.map.high_word_first ? lo : hi};
+  const std::string what =
+      "writing registers " + std::to_string(address) + "–" + std::to_string(address + 1);
+  return with_link(what.c_str(),
+                   [&](_modbus* c) { return modbus_write_registers(c, address, 2, regs); });
+}
+
+std::int32_t ModbusTurntable::int32_at(const std::uint16_t* r) const {
+  const std::uint32_t hi = config_.map.high_word_first ? r[0] : r[1];
+  const std::uint32_t lo = config_.map.high_word_first ? r[1] : r[0];
+  return static_cast<std::int32_t>((hi << 16) | lo);
+}
+
+DeviceResult<TurntableState> ModbusTurntable::read_state() {
+  const RegisterMap& m = config_.map;
+  const int global_lo = std::min({m.global_control, m.global_status, m.heartbeat_counter});
+  const int global_hi = std::max({m.global_control, m.global_status, m.heartbeat_counter});
+  std::vector<std::uint16_t> global(static_cast<size_t>(global_hi - global_lo + 1));
+  if (auto s = read_registers(global_lo, static_cast<int>(global.size()), global.data()); !s)
+    return s.error();
+  TurntableState st;
+  const std::uint16_t gs = global[static_cast<size_t>(m.global_status - global_lo)];
+  st.emergency_stop = gs & 1;
+  st.any_fault = gs & 2;
+  st.all_in_position = gs & 4;
+  st.heartbeat_lost = gs & 8;
+  st.remote = gs & 16;
+  const int block = m.axis_block_registers();
+  const int span = 2 * m.axis_stride + block;
+  std::vector<std::uint16_t> regs(static_cast<size_t>(3 * std::max(block, m.axis_stride)));
+  const bool one_read = m.axis_stride >= block && span <= 125;
+  if (one_read) {
+    regs.resize(static_cast<size_t>(span));
+    if (auto s = read_registers(m.axis_base, span, regs.data()); !s) return s.error();
+  }
+  for (int n = 0; n < 3; ++n) {
+    std::vector<std::uint16_t> own;
+    const std::uint16_t* a = nullptr;
+    if (one_read) {
+      a = regs.data() + n * m.axis_stride;
+    } else {
+      own.resize(static_cast<size_t>(block));
+      if (auto s = read_registers(axis_address(n, 0), block, own.data()); !s) return s.error();
+      a = own.data();
+    }
+    AxisState& ax = st.axes[static_cast<size_t>(n)];
+    const std::uint16_t s = a[m.axis_status];
+    ax.enabled = s & 1;
+    ax.moving = s & 2;
+    ax.in_position = s & 4;
+    ax.homed = s & 8;
+    ax.fault = s & 16;
+    ax.plus_limit = s & 32;
+    ax.minus_limit = s & 64;
+    ax.following_error = s & 128;
+    ax.error_code = a[m.axis_error];
+    ax.position_deg = int32_at(a + m.actual) * m.angle_lsb_deg;
+    ax.velocity_deg_per_s = int32_at(a + m.actual_velocity) * m.velocity_lsb_deg_per_s;
+  }
+  return st;
+}
+
+std::optional<DeviceError> ModbusTurntable::state_error(const TurntableState& s) const {
+  if (s.emergency_stop)
+    return device_error(DeviceErrc::emergency_stop, "turntable: emergency stop is active");
+  if (s.heartbeat_lost)
+    return device_error(DeviceErrc::heartbeat_lost,
+                        "turntable: the table halted because the heartbeat lapsed");
+  for (int n = 0; n < 3; ++n) {
+    const auto& a = s.axes[static_cast<size_t>(n)];
+    if (a.fault || a.following_error)
+      return device_error(DeviceErrc::axis_fault,
+                          std::string("turntable: ") + kAxisNames[n] + " axis fault, error code " +
+                              std::to_string(a.error_code) +
+                              (a.following_error ? " (following error)" : ""));
+    if (a.plus_limit || a.minus_limit)
+      return device_error(DeviceErrc::limit_switch,
+                          std::string("turntable: ") + kAxisNames[n] + " axis on its " +
+                              (a.plus_limit ? "+" : "−") + " limit switch at " +
+                              fmt(a.position_deg) + "°");
+  }
+  return std::nullopt;
+}
+
+Status ModbusTurntable::check_limits(const Attitude& t) const {
+  const double v[3] = {t.yaw_deg, t.pitch_deg, t.roll_deg};
+  for (int n = 0; n < 3; ++n) {
+    const auto& l = config_.axes[static_cast<size_t>(n)];
+    if (!std::isfinite(v[n]) || v[n] < l.min_deg || v[n] > l.max_deg)
+      return device_error(DeviceErrc::out_of_range,
+                          std::string("turntable: ") + kAxisNames[n] + " " + fmt(v[n], 2) +
+                              "° is outside its limits [" + fmt(l.min_deg, 1) + ", " +
+                              fmt(l.max_deg, 1) + "]°; nothing was moved");
+  }
+  return ok();
+}
+
+std::array<double, 3> ModbusTurntable::move_budget_s(const Attitude& from,
+                                                     const Attitude& to) const {
+  const double d[3] = {std::abs(to.yaw_deg - from.yaw_deg), std::abs(to.pitch_deg - from.pitch_deg),
+                       std::abs(to.roll_deg - from.roll_deg)};
+  std::array<double, 3> out{};
+  for (int n = 0; n < 3; ++n) {
+    const auto& l = config_.axes[static_cast<size_t>(n)];
+    const double v = l.rate_deg_per_s, a = l.acceleration_deg_per_s2;
+    const double t =
+        d[n] >= v * v / a ? d[n] / v + v / a : 2 * std::sqrt(d[n] / a);  // trapezoid or triangle
+    out[static_cast<size_t>(n)] = config_.move_time_margin * t +
+                                  std::chrono::duration<double>(config_.settle_allowance).count();
+  }
+  return out;
+}
+
+Status ModbusTurntable::configure() {
+  if (auto c = connect(); !c) return c;
+  const RegisterMap& m = config_.map;
+  std::uint16_t version = 0;
+  if (auto s = read_registers(m.map_version, 1, &version); !s) return s;
+  if (auto s = write_register(
+          m.heartbeat_timeout_ms,
+          static_cast<std::uint16_t>(std::min<long>(65535, config_.heartbeat_timeout.count())));
+      !s)
+    return s;
+  for (int n = 0; n < 3; ++n) {
+    const auto& l = config_.axes[static_cast<size_t>(n)];
+    for (auto [offset, value] :
+         {std::pair{m.velocity_limit, l.rate_deg_per_s / m.velocity_lsb_deg_per_s},
+          std::pair{m.acceleration, l.acceleration_deg_per_s2 / m.acceleration_lsb_deg_per_s2},
+          std::pair{m.soft_min, l.min_deg / m.angle_lsb_deg},
+          std::pair{m.soft_max, l.max_deg / m.angle_lsb_deg}})
+      if (auto s =
+              write_int32(axis_address(n, offset), static_cast<std::int32_t>(std::lround(value)));
+          !s)
+        return s;
+  }
+  auto st = read_state();
+  if (!st) return st.error();
+  return ok();
+}
+
+Status ModbusTurntable::activate() {
+  auto st = read_state();
+  if (!st) return st.error();
+  if (auto e = state_error(*st)) return *e;
+  // Set-points first, so that enabling holds the table where it is.
+  for (int n = 0; n < 3; ++n) {
+    const double p = st->axes[static_cast<size_t>(n)].position_deg;
+    if (auto s = write_int32(axis_address(n, config_.map.target),
+                             static_cast<std::int32_t>(std::lround(p / config_.map.angle_lsb_deg)));
+        !s)
+      return s;
+  }
+  control_ = kEnableAll;
+  return write_register(config_.map.global_control, control_);
+}
+
+Status ModbusTurntable::deactivate() {
+  control_ = 0;
+  return write_register(config_.map.global_control, control_);
+}
+
+Status ModbusTurntable::home() {
+  for (int n = 0; n < 3; ++n)
+    if (auto s = write_register(axis_address(n, config_.map.axis_control), kAxisHome); !s) return s;
+  auto first = read_state();
+  if (!first) return first.error();
+  const auto budget = move_budget_s(first->attitude(), Attitude{});
+  const auto start = std::chrono::steady_clock::now();
+  while (true) {
+    std::this_thread::sleep_for(config_.poll_period);
+    (void)heartbeat();
+    auto st = read_state();
+    if (!st) return st.error();
+    if (auto e = state_error(*st)) return *e;
+    if (std::all_of(st->axes.begin(), st->axes.end(),
+                    [](const AxisState& a) { return a.homed && !a.moving; }))
+      return ok();
+    const double elapsed =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    if (elapsed > *std::max_element(budget.begin(), budget.end())) {
+      (void)halt();
+      return device_error(DeviceErrc::stuck_axis,
+                          "turntable: homing did not finish in " + fmt(elapsed, 1) + " s");
+    }
+  }
+}
+
+DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
+  if (auto s = check_limits(target); !s) return s.error();
+  auto st = read_state();
+  if (!st) return st.error();
+  if (auto e = state_error(*st)) return *e;
+  const Attitude from = st->attitude();
+  const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
+  for (int n = 0; n < 3; ++n)
+    if (auto s = write_int32(
+            axis_address(n, config_.map.target),
+            static_cast<std::int32_t>(std::lround(goal[n] / config_.map.angle_lsb_deg)));
+        !s)
+      return s.error();
+  // Start all set-points together; the table clears the start bit itself.
+  if (auto s =
+          write_register(config_.map.global_control, static_cast<std::uint16_t>(control_ | kStart));
+      !s)
+    return s.error();
+  const auto budget = move_budget_s(from, target);
+  const auto start = std::chrono::steady_clock::now();
+  while (true) {
+    std::this_thread::sleep_for(config_.poll_period);
+    (void)heartbeat();  // the move blocks this thread: keep the table's watchdog fed meanwhile
+    st = read_state();
+    if (!st) {
+      (void)halt();
+      return st.error();
+    }
+    if (auto e = state_error(*st)) {
+      (void)halt();
+      return *e;
+    }
+    bool all_there = st->all_in_position;
+    for (int n = 0; n < 3; ++n)
+      all_there = all_there && std::abs(st->axes[static_cast<size_t>(n)].position_deg - goal[n]) <=
+                                   config_.in_position_window_deg;
+    if (all_there) return st;
+    const double elapsed =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    for (int n = 0; n < 3; ++n) {
+      const auto& a = st->axes[static_cast<size_t>(n)];
+      const bool there = std::abs(a.position_deg - goal[n]) <= config_.in_position_window_deg;
+      if (!there && elapsed > budget[static_cast<size_t>(n)]) {
+        (void)halt();
+        return device_error(DeviceErrc::stuck_axis,
+                            std::string("turntable: ") + kAxisNames[n] + " did not reach " +
+                                fmt(goal[n], 2) + "° in " + fmt(elapsed, 1) + " s (at " +
+                                fmt(a.position_deg, 3) + "°); table halted");
+      }
+    }
+  }
+}
+
+Status ModbusTurntable::halt() {
+  Status result = ok();
+  for (int n = 0; n < 3; ++n)
+    if (auto s = write_register(axis_address(n, config_.map.axis_control), kAxisHalt); !s && result)
+      result = s;
+  return result;
+}
+
+Status ModbusTurntable::emergency_stop() {
+  return write_register(config_.map.global_control, static_cast<std::uint16_t>(control_ | kEstop));
+}
+
+Status ModbusTurntable::reset_faults() {
+  if (auto s = write_register(config_.map.global_control,
+                              static_cast<std::uint16_t>((control_ & ~kEstop) | kFaultReset));
+      !s)
+    return s;
+  return write_register(config_.map.global_control, control_);
+}
+
+Status ModbusTurntable::heartbeat() {
+  return write_register(config_.map.heartbeat_counter, ++heartbeat_);
+}
+
+}  // namespace magrig::drivers

@@ -1,0 +1,131 @@
+#pragma once
+// The turntable over Modbus (libmodbus, TCP or RTU). The register map comes from configuration so
+// a lab can point it at its own PLC or servo drives; the default map is docs/register-map.md.
+// One instance owns one modbus_t and must be used from one thread (libmodbus contexts are not
+// thread-safe); the daemon gives it a thread of its own.
+#include <array>
+#include <chrono>
+#include <optional>
+#include <string>
+
+#include "drivers/device.hpp"
+
+struct _modbus;  // libmodbus' modbus_t
+
+namespace magrig::drivers {
+
+struct RegisterMap {
+  // Holding registers, 0-based.
+  int global_control = 0;  // bit0 enable all, bit1 e-stop (latched), bit2 fault reset, bit3 start
+  int global_status =
+      1;  // bit0 e-stop, bit1 any fault, bit2 all in position, bit3 heartbeat lost, bit4 remote
+  int heartbeat_counter = 2;     // incremented by the client
+  int heartbeat_timeout_ms = 3;  // on expiry the table halts and sets status bit3
+  int map_version = 4;
+  int axis_base = 100;  // axis n block at axis_base + n·axis_stride
+  int axis_stride = 20;
+  // Offsets within an axis block.
+  int axis_control = 0;  // bit0 enable, bit1 home, bit2 halt
+  int axis_status = 1;  // bit0 enabled, bit1 moving, bit2 in position, bit3 homed, bit4 fault, bit5
+                        // +limit, bit6 −limit, bit7 following error
+  int axis_error = 2;
+  int target = 4;  // int32, two registers
+  int actual = 6;
+  int velocity_limit = 8;
+  int actual_velocity = 10;
+  int acceleration = 12;
+  int soft_min = 14;
+  int soft_max = 16;
+  bool high_word_first = true;  // order of the two registers of an int32
+  double angle_lsb_deg = 1e-4;
+  double velocity_lsb_deg_per_s = 1e-3;
+  double acceleration_lsb_deg_per_s2 = 1e-2;
+  int axis_block_registers() const { return soft_max + 2; }
+};
+
+struct AxisLimits {
+  double min_deg = -60, max_deg = 60;
+  double rate_deg_per_s = 10;
+  double acceleration_deg_per_s2 = 20;
+};
+
+struct ModbusTurntableConfig {
+  enum class Transport { tcp, rtu };
+  Transport transport = Transport::tcp;
+  std::string host = "127.0.0.1";
+  int port = 502;
+  std::string device;  // RTU serial device
+  int baud = 115200;
+  char parity = 'N';
+  int data_bits = 8, stop_bits = 1;
+  int unit_id = 1;
+  std::chrono::milliseconds response_timeout{500};
+  std::chrono::milliseconds byte_timeout{100};
+  // Reconnection: attempts per operation, with a backoff doubling from initial up to max.
+  int max_attempts = 5;
+  std::chrono::milliseconds backoff_initial{50};
+  std::chrono::milliseconds backoff_max{2000};
+  std::chrono::milliseconds poll_period{20};
+  std::chrono::milliseconds heartbeat_timeout{
+      2000};  // written to the table; 0 disables its watchdog
+  double in_position_window_deg = 0.01;
+  // A move may take margin × its trapezoidal time plus the settle allowance before the axis
+  // counts as stuck.
+  double move_time_margin = 1.5;
+  std::chrono::milliseconds settle_allowance{3000};
+  RegisterMap map;
+  std::array<AxisLimits, 3> axes = {AxisLimits{-360, 360, 20, 40}, AxisLimits{-60, 60, 10, 20},
+                                    AxisLimits{-60, 60, 10, 20}};
+  std::optional<std::string> validate() const;
+};
+
+struct LinkStats {
+  long reconnects = 0;
+  long retries = 0;
+  long exceptions = 0;
+  long timeouts = 0;
+};
+
+class ModbusTurntable final : public Turntable {
+ public:
+  explicit ModbusTurntable(ModbusTurntableConfig config);
+  ~ModbusTurntable() override;
+
+  Status configure() override;
+  Status activate() override;
+  Status deactivate() override;
+  Status home() override;
+  DeviceResult<TurntableState> move_to(const Attitude& target) override;
+  DeviceResult<TurntableState> read_state() override;
+  Status halt() override;
+  Status emergency_stop() override;
+  Status reset_faults() override;
+  Status heartbeat() override;
+
+  const LinkStats& link_stats() const { return stats_; }
+  // Time a move from `from` to `to` may take before it counts as stuck, per axis.
+  std::array<double, 3> move_budget_s(const Attitude& from, const Attitude& to) const;
+
+ private:
+  Status connect();
+  void disconnect();
+  template <typename Op>
+  Status with_link(const char* what, Op op);
+  Status read_registers(int address, int count, std::uint16_t* out);
+  Status write_register(int address, std::uint16_t value);
+  Status write_int32(int address, std::int32_t value);
+  std::int32_t int32_at(const std::uint16_t* regs) const;
+  int axis_address(int axis, int offset) const {
+    return config_.map.axis_base + axis * config_.map.axis_stride + offset;
+  }
+  Status check_limits(const Attitude& target) const;
+  std::optional<DeviceError> state_error(const TurntableState& s) const;
+
+  ModbusTurntableConfig config_;
+  _modbus* ctx_ = nullptr;
+  LinkStats stats_;
+  std::uint16_t heartbeat_ = 0;
+  std::uint16_t control_ = 0;  // last global control word written (enable bit kept)
+};
+
+}  // namespace magrig::drivers

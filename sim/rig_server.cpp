@@ -1,0 +1,614 @@
+#include "sim/rig_server.hpp"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <modbus.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/prctl.h>
+#include <sys/socket.h>
+#include <termios.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+#include <thread>
+#include <vector>
+
+#include "calib/attitude.hpp"
+#include "sim/turntable_model.hpp"
+
+namespace magrig::sim {
+namespace {
+
+volatile std::sig_atomic_t g_stop = 0;
+void on_signal(int) {
+  g_stop = 1;
+}
+
+// The default register map (docs/register-map.md), written out independently of drivers/.
+constexpr int kRegisters = 200;
+constexpr int kControl = 0, kStatus = 1, kHeartbeat = 2, kHeartbeatTimeout = 3, kMapVersion = 4;
+constexpr int kAxisBase = 100, kAxisStride = 20;
+constexpr int kAxControl = 0, kAxStatus = 1, kAxError = 2, kAxTarget = 4, kAxActual = 6,
+              kAxVelLimit = 8, kAxActualVel = 10, kAxAccel = 12, kAxSoftMin = 14, kAxSoftMax = 16;
+constexpr double kAngleLsb = 1e-4, kVelLsb = 1e-3, kAccelLsb = 1e-2;
+
+// HMR2300: 15 000 counts per gauss (100 000 nT).
+constexpr double kCountsPerNanotesla = 15000.0 / 100000.0;
+
+int listen_loopback(int port, int* bound_port) {
+  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  if (fd < 0) return -1;
+  const int one = 1;
+  ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  a.sin_port = htons(static_cast<uint16_t>(port));
+  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 16) != 0) {
+    ::close(fd);
+    return -1;
+  }
+  socklen_t len = sizeof a;
+  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
+  *bound_port = ntohs(a.sin_port);
+  return fd;
+}
+
+void set_nonblocking(int fd) {
+  ::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK);
+}
+
+std::int32_t reg_int32(const uint16_t* r) {
+  return static_cast<std::int32_t>((static_cast<std::uint32_t>(r[0]) << 16) | r[1]);
+}
+void put_int32(uint16_t* r, double value) {
+  const auto u = static_cast<std::uint32_t>(static_cast<std::int32_t>(std::lround(value)));
+  r[0] = static_cast<uint16_t>(u >> 16);
+  r[1] = static_cast<uint16_t>(u & 0xFFFF);
+}
+
+struct MagPort {
+  int fd = -1;
+  bool is_pty = false;
+  std::string in;
+  bool binary = false, continuous = false, write_enabled = false;
+  int rate = 20;
+  double next_due_s = 0;
+};
+
+struct Faults {
+  int modbus_delay_ms = 0;
+  bool modbus_timeout = false;
+  int modbus_drop = 0;
+  int exception_code = 0, exception_count = 0;
+  int mag_garbage = 0;
+  bool mag_silence = false;
+  int mag_spikes = 0;
+};
+
+class RigServer {
+ public:
+  explicit RigServer(const ServeOptions& o)
+      : opt_(o), table_(o.seed), rng_(o.seed ^ 0x9E3779B97F4A7C15ull), m_(o.site.vector_lab_nT()) {
+    std::mt19937_64 rig(o.seed);  // same draws as `generate`: sensor, then block
+    sensor_ = random_sensor(rig);
+    iron_ = random_iron_block(rig);
+    iron_mounted_ = o.iron_mounted;
+  }
+
+  int run();
+
+ private:
+  double now_s() const {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now() - t0_).count();
+  }
+  void advance();
+  void publish();
+  void absorb();
+  void serve_modbus(size_t i);
+  void serve_magnetometer(MagPort& p);
+  void emit_reading(MagPort& p);
+  void mag_write(MagPort& p, const std::string& bytes);
+  std::string handle_ctl(const std::string& line);
+  bool write_truth() const;
+
+  ServeOptions opt_;
+  TurntableModel table_;
+  std::mt19937_64 rng_;
+  Vec3 m_;
+  SensorModel sensor_;
+  IronBlock iron_;
+  bool iron_mounted_ = false;
+  Faults faults_;
+  std::chrono::steady_clock::time_point t0_ = std::chrono::steady_clock::now();
+  double last_step_s_ = 0;
+  modbus_t* mb_ = nullptr;
+  modbus_mapping_t* map_ = nullptr;
+  uint16_t last_control_ = 0;
+  int last_heartbeat_timeout_ = 0;
+  std::vector<int> mb_clients_;
+  std::vector<MagPort> mag_;
+  struct Ctl {
+    int fd;
+    std::string in;
+  };
+  std::vector<Ctl> ctl_;
+  long readings_sent_ = 0;
+};
+
+void RigServer::advance() {
+  const double t = now_s();
+  table_.step(t - last_step_s_);
+  last_step_s_ = t;
+}
+
+void RigServer::publish() {
+  uint16_t* r = map_->tab_registers;
+  uint16_t gs = 0;
+  if (table_.estop()) gs |= 1;
+  if (table_.any_fault()) gs |= 2;
+  if (table_.all_in_position()) gs |= 4;
+  if (table_.heartbeat_lost()) gs |= 8;
+  gs |= 16;  // remote
+  r[kStatus] = gs;
+  r[kMapVersion] = 1;
+  for (int n = 0; n < 3; ++n) {
+    const SimAxis& a = table_.axis(n);
+    uint16_t* b = r + kAxisBase + n * kAxisStride;
+    uint16_t s = 0;
+    if (a.enabled) s |= 1;
+    if (a.moving) s |= 2;
+    if (a.in_position) s |= 4;
+    if (a.homed) s |= 8;
+    if (a.fault) s |= 16;
+    if (a.position_deg >= a.hard_max_deg) s |= 32;
+    if (a.position_deg <= a.hard_min_deg) s |= 64;
+    if (a.following_error) s |= 128;
+    b[kAxStatus] = s;
+    b[kAxError] = static_cast<uint16_t>(a.error_code);
+    put_int32(b + kAxActual, a.position_deg / kAngleLsb);  // the encoder: quantised to 1e-4°
+    put_int32(b + kAxActualVel, a.velocity_deg_per_s / kVelLsb);
+  }
+}
+
+void RigServer::absorb() {
+  uint16_t* r = map_->tab_registers;
+  const uint16_t c = r[kControl];
+  table_.set_enabled(c & 1);
+  if ((c & 2) && !(last_control_ & 2)) table_.emergency_stop(true);
+  if ((c & 4) && !(last_control_ & 4)) table_.reset_faults();
+  for (int n = 0; n < 3; ++n) {
+    SimAxis& a = table_.axis(n);
+    uint16_t* b = r + kAxisBase + n * kAxisStride;
+    a.target_deg = reg_int32(b + kAxTarget) * kAngleLsb;
+    if (reg_int32(b + kAxVelLimit) > 0) a.rate_deg_per_s = reg_int32(b + kAxVelLimit) * kVelLsb;
+    if (reg_int32(b + kAxAccel) > 0)
+      a.acceleration_deg_per_s2 = reg_int32(b + kAxAccel) * kAccelLsb;
+    const double lo = reg_int32(b + kAxSoftMin) * kAngleLsb,
+                 hi = reg_int32(b + kAxSoftMax) * kAngleLsb;
+    if (lo < hi) {
+      a.soft_min_deg = lo;
+      a.soft_max_deg = hi;
+    }
+    if (b[kAxControl] & 2) table_.home(n);
+    if (b[kAxControl] & 4) table_.halt(n);
+    b[kAxControl] &= static_cast<uint16_t>(~(2 | 4));  // home and halt are one-shot commands
+  }
+  if (c & 8) {
+    table_.start();
+    r[kControl] = static_cast<uint16_t>(c & ~8);  // the start bit clears itself
+  }
+  table_.heartbeat(r[kHeartbeat]);
+  if (r[kHeartbeatTimeout] != last_heartbeat_timeout_) {
+    last_heartbeat_timeout_ = r[kHeartbeatTimeout];
+    table_.set_heartbeat_timeout_ms(last_heartbeat_timeout_);
+  }
+  last_control_ = r[kControl];
+}
+
+void RigServer::serve_modbus(size_t i) {
+  const int fd = mb_clients_[i];
+  modbus_set_socket(mb_, fd);
+  uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
+  const int rc = modbus_receive(mb_, query);
+  if (rc == -1) {
+    ::close(fd);
+    mb_clients_[i] = -1;
+    return;
+  }
+  if (rc == 0) return;
+  advance();
+  publish();
+  if (faults_.modbus_drop > 0) {
+    --faults_.modbus_drop;
+    ::close(fd);
+    mb_clients_[i] = -1;
+    return;
+  }
+  if (faults_.modbus_timeout) return;  // swallow the request: the client times out
+  if (faults_.modbus_delay_ms > 0)
+    std::this_thread::sleep_for(std::chrono::milliseconds(faults_.modbus_delay_ms));
+  if (faults_.exception_count > 0) {
+    --faults_.exception_count;
+    modbus_reply_exception(mb_, query, static_cast<unsigned>(faults_.exception_code));
+    return;
+  }
+  modbus_reply(mb_, query, rc, map_);
+  const int function = query[modbus_get_header_length(mb_)];
+  if (function == 0x06 || function == 0x10 || function == 0x17) absorb();
+}
+
+void RigServer::mag_write(MagPort& p, const std::string& bytes) {
+  // Like a real serial line, output that nobody reads is lost rather than blocking the rig.
+  if (::write(p.fd, bytes.data(), bytes.size()) < 0 && errno != EAGAIN) {
+    // The peer went away; the port is reaped on its next read.
+  }
+}
+
+void RigServer::emit_reading(MagPort& p) {
+  if (faults_.mag_silence) return;
+  const SensorModel s = iron_mounted_ ? with_iron(sensor_, iron_) : sensor_;
+  const Attitude att{table_.axis(0).position_deg, table_.axis(1).position_deg,
+                     table_.axis(2).position_deg};
+  std::normal_distribution<double> noise(0, opt_.noise_nT), motion(0, opt_.motion_noise_nT);
+  Vec3 h = true_reading(s, m_, att);
+  for (int k = 0; k < 3; ++k)
+    h[k] +=
+        noise(rng_) + opt_.drift_nT_per_s * now_s() + (table_.any_moving() ? motion(rng_) : 0.0);
+  if (faults_.mag_spikes > 0) {
+    --faults_.mag_spikes;
+    h[static_cast<int>(rng_() % 3)] += 5000;
+  }
+  int counts[3];
+  for (int k = 0; k < 3; ++k)
+    counts[k] =
+        std::clamp(static_cast<int>(std::lround(h[k] * kCountsPerNanotesla)), -30000, 30000);
+  std::string out;
+  if (p.binary) {
+    for (int c : counts) {
+      const auto u = static_cast<uint16_t>(static_cast<int16_t>(c));
+      out += static_cast<char>(u >> 8);
+      out += static_cast<char>(u & 0xFF);
+    }
+    out += '\r';
+  } else {
+    // Per axis: sign column, counts with a thousands comma right-aligned in 6, two spaces.
+    for (int c : counts) {
+      const int a = std::abs(c);
+      char digits[24];
+      if (a >= 1000)
+        std::snprintf(digits, sizeof digits, "%d,%03d", a / 1000, a % 1000);
+      else
+        std::snprintf(digits, sizeof digits, "%d", a);
+      char field[40];
+      std::snprintf(field, sizeof field, "%c%6s  ", c < 0 ? '-' : ' ', digits);
+      out += field;
+    }
+    out += '\r';
+  }
+  if (faults_.mag_garbage > 0) {
+    std::string junk;
+    for (int i = 0; i < faults_.mag_garbage; ++i) junk += static_cast<char>(rng_() & 0xFF);
+    faults_.mag_garbage = 0;
+    out = junk + out;
+  }
+  ++readings_sent_;
+  mag_write(p, out);
+}
+
+void RigServer::serve_magnetometer(MagPort& p) {
+  char buf[256];
+  const ssize_t n = ::read(p.fd, buf, sizeof buf);
+  if (n <= 0) {
+    if (n < 0 && (errno == EAGAIN || errno == EIO) && p.is_pty) return;  // pty without a reader
+    if (n < 0 && errno == EAGAIN) return;
+    ::close(p.fd);
+    p.fd = -1;
+    return;
+  }
+  for (ssize_t i = 0; i < n; ++i) {
+    const char c = buf[i];
+    if (c == 0x1B) {  // ESC stops continuous output
+      p.continuous = false;
+      p.in.clear();
+      continue;
+    }
+    if (c == '\n') continue;
+    if (c != '\r') {
+      if (p.in.size() < 64) p.in += c;
+      continue;
+    }
+    std::string cmd;
+    cmd.swap(p.in);
+    if (cmd.size() < 3 || cmd[0] != '*' ||
+        !(cmd.compare(1, 2, "00") == 0 || cmd.compare(1, 2, "99") == 0)) {
+      mag_write(p, "Re-enter\r");
+      continue;
+    }
+    const std::string body = cmd.substr(3);
+    if (body == "WE") {
+      p.write_enabled = true;
+      mag_write(p, "OK\r");
+    } else if (body.rfind("R=", 0) == 0) {
+      if (!p.write_enabled) {
+        mag_write(p, "WE_OFF\r");
+        continue;
+      }
+      p.write_enabled = false;
+      const int rate = std::atoi(body.c_str() + 2);
+      const int valid[] = {10, 20, 25, 30, 40, 50, 60, 100, 123, 154};
+      if (std::find(std::begin(valid), std::end(valid), rate) == std::end(valid)) {
+        mag_write(p, "Re-enter\r");
+      } else {
+        p.rate = rate;
+        mag_write(p, "OK\r");
+      }
+    } else if (body == "A") {
+      p.binary = false;
+      mag_write(p, "ASCII ON\r");
+    } else if (body == "B") {
+      p.binary = true;
+      mag_write(p, "BINARY ON\r");
+    } else if (body == "P") {
+      advance();
+      emit_reading(p);
+    } else if (body == "C") {
+      p.continuous = true;
+      p.next_due_s = now_s();
+    } else if (body == "Q") {
+      mag_write(p, std::string(p.binary ? "BINARY" : "ASCII") + " ON, R=" + std::to_string(p.rate) +
+                       "\r");
+    } else if (body == "ID=") {
+      mag_write(p, "ID= 00\r");
+    } else {
+      mag_write(p, "Re-enter\r");
+    }
+  }
+}
+
+std::string RigServer::handle_ctl(const std::string& line) {
+  std::istringstream in(line);
+  std::string a, b, c;
+  in >> a >> b >> c;
+  auto on = [](const std::string& s) { return s == "on" || s == "1" || s == "true"; };
+  auto axis_index = [](const std::string& s) -> int {
+    for (int n = 0; n < 3; ++n)
+      if (s == std::to_string(n) ||
+          s == std::array<const char*, 3>{"yaw", "pitch", "roll"}[static_cast<size_t>(n)])
+        return n;
+    return -1;
+  };
+  if (a == "iron" && (b == "on" || b == "off")) {
+    iron_mounted_ = on(b);
+    return "OK iron " + b;
+  }
+  if (a == "modbus" && b == "delay") return faults_.modbus_delay_ms = std::atoi(c.c_str()), "OK";
+  if (a == "modbus" && b == "timeout") return faults_.modbus_timeout = on(c), "OK";
+  if (a == "modbus" && b == "drop")
+    return faults_.modbus_drop = std::max(1, std::atoi(c.c_str())), "OK";
+  if (a == "modbus" && b == "exception") {
+    std::string count;
+    in >> count;
+    faults_.exception_code = std::atoi(c.c_str());
+    faults_.exception_count = count.empty() ? 1 : std::atoi(count.c_str());
+    return faults_.exception_code > 0 ? "OK"
+                                      : "ERR modbus exception CODE [COUNT]: code must be 1–11";
+  }
+  if (a == "axis" && (b == "fault" || b == "stuck")) {
+    const int n = axis_index(c);
+    std::string d;
+    in >> d;
+    if (n < 0) return "ERR axis: name yaw, pitch, roll or 0–2";
+    if (b == "fault")
+      table_.inject_axis_fault(n, d.empty() ? 9 : std::atoi(d.c_str()));
+    else
+      table_.set_stuck(n, d.empty() || on(d));
+    return "OK";
+  }
+  if (a == "mag" && b == "garbage")
+    return faults_.mag_garbage = std::max(1, std::atoi(c.c_str())), "OK";
+  if (a == "mag" && b == "silence") return faults_.mag_silence = on(c), "OK";
+  if (a == "mag" && b == "spikes")
+    return faults_.mag_spikes = std::max(1, std::atoi(c.c_str())), "OK";
+  if (a == "clear") {
+    faults_ = Faults{};
+    for (int n = 0; n < 3; ++n) table_.set_stuck(n, false);
+    return "OK";
+  }
+  if (a == "state") {
+    advance();
+    nlohmann::json j{
+        {"attitude_deg",
+         {table_.axis(0).position_deg, table_.axis(1).position_deg, table_.axis(2).position_deg}},
+        {"iron_mounted", iron_mounted_},
+        {"estop", table_.estop()},
+        {"heartbeat_lost", table_.heartbeat_lost()},
+        {"readings_sent", readings_sent_}};
+    return "OK " + j.dump();
+  }
+  return "ERR unknown command '" + line +
+         "' (iron on|off, modbus delay MS|timeout on|off|drop N|exception CODE [N], "
+         "axis fault AXIS [CODE]|stuck AXIS [on|off], mag garbage N|silence on|off|spikes N, "
+         "clear, state)";
+}
+
+bool RigServer::write_truth() const {
+  auto mat = [](const Mat3& m) {
+    nlohmann::json out = nlohmann::json::array();
+    for (int r = 0; r < 3; ++r) out.push_back({m(r, 0), m(r, 1), m(r, 2)});
+    return out;
+  };
+  auto vec = [](const Vec3& v) { return nlohmann::json{v.x(), v.y(), v.z()}; };
+  auto session = [&](const SensorModel& s) {
+    return nlohmann::json{{"sensor_matrix", mat(s.sensor_matrix)},
+                          {"offset_nT", vec(s.offset_nT)},
+                          {"matrix", mat(s.sensor_matrix.inverse())},
+                          {"field_det1_nT", m_.norm() * std::cbrt(s.sensor_matrix.determinant())}};
+  };
+  nlohmann::json t{{"seed", opt_.seed},
+                   {"field_nT", m_.norm()},
+                   {"field_vector_nT", vec(m_)},
+                   {"inclination_deg", opt_.site.inclination_deg},
+                   {"declination_deg", opt_.site.declination_deg},
+                   {"noise_nT", opt_.noise_nT},
+                   {"nT_per_count", 1 / kCountsPerNanotesla},
+                   {"without_iron", session(sensor_)},
+                   {"with_iron", session(with_iron(sensor_, iron_))}};
+  std::ofstream out(opt_.truth_file);
+  return static_cast<bool>(out << t.dump(2) << "\n");
+}
+
+int RigServer::run() {
+  ::prctl(PR_SET_PDEATHSIG, SIGTERM);  // never outlive the test or demo that started us
+  std::signal(SIGINT, on_signal);
+  std::signal(SIGTERM, on_signal);
+  std::signal(SIGPIPE, SIG_IGN);
+  int mb_port = 0, mag_port = 0, ctl_port = 0;
+  const int mb_listen = listen_loopback(opt_.modbus_port, &mb_port);
+  const int mag_listen = listen_loopback(opt_.magnetometer_port, &mag_port);
+  const int ctl_listen = listen_loopback(opt_.ctl_port, &ctl_port);
+  if (mb_listen < 0 || mag_listen < 0 || ctl_listen < 0) {
+    std::cerr << "magrig-sim serve: cannot listen on loopback: " << std::strerror(errno) << "\n";
+    return 1;
+  }
+  mb_ = modbus_new_tcp("127.0.0.1", mb_port);
+  map_ = modbus_mapping_new(0, 0, kRegisters, 0);
+  if (!mb_ || !map_) {
+    std::cerr << "magrig-sim serve: libmodbus: " << modbus_strerror(errno) << "\n";
+    return 1;
+  }
+  for (int n = 0; n < 3; ++n) {  // power-on register values: the model's own limits and rates
+    uint16_t* b = map_->tab_registers + kAxisBase + n * kAxisStride;
+    put_int32(b + kAxVelLimit, table_.axis(n).rate_deg_per_s / kVelLsb);
+    put_int32(b + kAxAccel, table_.axis(n).acceleration_deg_per_s2 / kAccelLsb);
+    put_int32(b + kAxSoftMin, table_.axis(n).soft_min_deg / kAngleLsb);
+    put_int32(b + kAxSoftMax, table_.axis(n).soft_max_deg / kAngleLsb);
+  }
+  publish();
+  std::string pty_path;
+  if (opt_.magnetometer_pty) {
+    const int master = ::posix_openpt(O_RDWR | O_NOCTTY | O_CLOEXEC);
+    if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) {
+      std::cerr << "magrig-sim serve: cannot open a pty: " << std::strerror(errno) << "\n";
+      return 1;
+    }
+    pty_path = ::ptsname(master);
+    // Keep the slave open and raw, so the line discipline never cooks the binary records and the
+    // master does not read EIO before a client opens it.
+    const int slave = ::open(pty_path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
+    termios tio{};
+    ::tcgetattr(slave, &tio);
+    ::cfmakeraw(&tio);
+    ::tcsetattr(slave, TCSANOW, &tio);
+    set_nonblocking(master);
+    MagPort p;
+    p.fd = master;
+    p.is_pty = true;
+    mag_.push_back(p);
+  }
+  if (!opt_.truth_file.empty() && !write_truth()) {
+    std::cerr << "magrig-sim serve: --truth " << opt_.truth_file << ": cannot write\n";
+    return 1;
+  }
+  nlohmann::json ready{
+      {"modbus_tcp_port", mb_port}, {"magnetometer_tcp_port", mag_port}, {"ctl_port", ctl_port}};
+  if (!pty_path.empty()) ready["magnetometer_pty"] = pty_path;
+  std::cout << ready.dump() << std::endl;  // the line tests and the demo wait for
+
+  while (!g_stop) {
+    std::vector<pollfd> fds;
+    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl };
+    std::vector<std::pair<Kind, size_t>> what;
+    auto add = [&](int fd, Kind k, size_t i) {
+      fds.push_back({fd, POLLIN, 0});
+      what.emplace_back(k, i);
+    };
+    add(STDIN_FILENO, kStdin, 0);
+    add(mb_listen, kMbListen, 0);
+    for (size_t i = 0; i < mb_clients_.size(); ++i) add(mb_clients_[i], kMb, i);
+    add(mag_listen, kMagListen, 0);
+    for (size_t i = 0; i < mag_.size(); ++i) add(mag_[i].fd, kMag, i);
+    add(ctl_listen, kCtlListen, 0);
+    for (size_t i = 0; i < ctl_.size(); ++i) add(ctl_[i].fd, kCtl, i);
+    const int rc = ::poll(fds.data(), fds.size(), 2);
+    if (rc < 0 && errno != EINTR) break;
+    advance();
+    for (size_t k = 0; rc > 0 && k < fds.size(); ++k) {
+      if (!(fds[k].revents & (POLLIN | POLLHUP | POLLERR))) continue;
+      const auto [kind, i] = what[k];
+      if (kind == kStdin) {
+        char b[64];
+        if (::read(STDIN_FILENO, b, sizeof b) <= 0) g_stop = 1;  // parent closed our stdin
+      } else if (kind == kMbListen) {
+        const int c = ::accept4(mb_listen, nullptr, nullptr, SOCK_CLOEXEC);
+        if (c >= 0) mb_clients_.push_back(c);
+      } else if (kind == kMb) {
+        serve_modbus(i);
+      } else if (kind == kMagListen) {
+        const int c = ::accept4(mag_listen, nullptr, nullptr, SOCK_CLOEXEC);
+        if (c >= 0) {
+          set_nonblocking(c);
+          MagPort p;
+          p.fd = c;
+          mag_.push_back(p);
+        }
+      } else if (kind == kMag) {
+        if (fds[k].revents & POLLIN)
+          serve_magnetometer(mag_[i]);
+        else if (!mag_[i].is_pty) {
+          ::close(mag_[i].fd);
+          mag_[i].fd = -1;
+        }
+      } else if (kind == kCtlListen) {
+        const int c = ::accept4(ctl_listen, nullptr, nullptr, SOCK_CLOEXEC);
+        if (c >= 0) ctl_.push_back({c, {}});
+      } else if (kind == kCtl) {
+        char b[512];
+        const ssize_t n = ::read(ctl_[i].fd, b, sizeof b);
+        if (n <= 0) {
+          ::close(ctl_[i].fd);
+          ctl_[i].fd = -1;
+          continue;
+        }
+        ctl_[i].in.append(b, static_cast<size_t>(n));
+        size_t nl;
+        while ((nl = ctl_[i].in.find('\n')) != std::string::npos) {
+          const std::string reply = handle_ctl(ctl_[i].in.substr(0, nl)) + "\n";
+          ctl_[i].in.erase(0, nl + 1);
+          (void)!::write(ctl_[i].fd, reply.data(), reply.size());
+        }
+      }
+    }
+    const double t = now_s();
+    for (auto& p : mag_)
+      while (p.fd >= 0 && p.continuous && p.next_due_s <= t) {
+        emit_reading(p);
+        p.next_due_s += 1.0 / p.rate;
+      }
+    std::erase(mb_clients_, -1);
+    std::erase_if(mag_, [](const MagPort& p) { return p.fd < 0; });
+    std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });
+  }
+  for (int c : mb_clients_) ::close(c);
+  modbus_mapping_free(map_);
+  modbus_free(mb_);
+  return 0;
+}
+
+}  // namespace
+
+int serve(const ServeOptions& options) {
+  return RigServer(options).run();
+}
+
+}  // namespace magrig::sim

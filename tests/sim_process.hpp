@@ -1,0 +1,95 @@
+#pragma once
+// Starts `magrig-sim serve` for a test on free ports and a fresh pty, and waits for the line it
+// prints once it listens (no sleeps). Closing its stdin ends it; the destructor reaps it.
+#include <fcntl.h>
+#include <poll.h>
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+extern char** environ;
+
+namespace magrig::testing {
+
+class SimProcess {
+ public:
+  explicit SimProcess(std::vector<std::string> extra_args = {}) {
+    int in[2], out[2];
+    if (::pipe2(in, O_CLOEXEC) != 0 || ::pipe2(out, O_CLOEXEC) != 0)
+      throw std::runtime_error("pipe");
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_adddup2(&fa, in[0], STDIN_FILENO);
+    posix_spawn_file_actions_adddup2(&fa, out[1], STDOUT_FILENO);
+    std::vector<std::string> args = {std::string(MAGRIG_BIN_DIR) + "/magrig-sim", "serve"};
+    args.insert(args.end(), extra_args.begin(), extra_args.end());
+    std::vector<char*> argv;
+    for (auto& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
+    if (posix_spawn(&pid_, argv[0], &fa, nullptr, argv.data(), environ) != 0)
+      throw std::runtime_error("spawn magrig-sim");
+    posix_spawn_file_actions_destroy(&fa);
+    ::close(in[0]);
+    ::close(out[1]);
+    stdin_ = in[1];
+    stdout_ = out[0];
+    std::string line;
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+    while (line.find('\n') == std::string::npos) {
+      pollfd p{stdout_, POLLIN, 0};
+      const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+          deadline - std::chrono::steady_clock::now());
+      if (left.count() <= 0 || ::poll(&p, 1, static_cast<int>(left.count())) <= 0)
+        throw std::runtime_error("magrig-sim did not start");
+      char b[256];
+      const ssize_t n = ::read(stdout_, b, sizeof b);
+      if (n <= 0) throw std::runtime_error("magrig-sim exited before it was ready");
+      line.append(b, static_cast<size_t>(n));
+    }
+    info_ = nlohmann::json::parse(line.substr(0, line.find('\n')));
+  }
+  ~SimProcess() {
+    ::close(stdin_);
+    ::close(stdout_);
+    for (int i = 0; i < 500; ++i) {
+      if (::waitpid(pid_, nullptr, WNOHANG) == pid_) return;
+      ::usleep(10000);  // reaping, not synchronising: the sim exits on EOF within a poll period
+    }
+    ::kill(pid_, SIGKILL);
+    ::waitpid(pid_, nullptr, 0);
+  }
+  SimProcess(const SimProcess&) = delete;
+  SimProcess& operator=(const SimProcess&) = delete;
+
+  int modbus_port() const { return info_["modbus_tcp_port"]; }
+  int magnetometer_port() const { return info_["magnetometer_tcp_port"]; }
+  int ctl_port() const { return info_["ctl_port"]; }
+  std::string magnetometer_pty() const { return info_["magnetometer_pty"]; }
+
+  // Sends a control command (`magrig-sim ctl`); returns its reply line.
+  std::string ctl(const std::string& command) const {
+    const std::string cmd = std::string(MAGRIG_BIN_DIR) + "/magrig-sim ctl --port " +
+                            std::to_string(ctl_port()) + " " + command + " 2>&1";
+    FILE* p = ::popen(cmd.c_str(), "r");
+    std::string out;
+    char b[512];
+    while (p && std::fgets(b, sizeof b, p)) out += b;
+    if (p) ::pclose(p);
+    while (!out.empty() && out.back() == '\n') out.pop_back();
+    return out;
+  }
+
+ private:
+  pid_t pid_ = -1;
+  int stdin_ = -1, stdout_ = -1;
+  nlohmann::json info_;
+};
+
+}  // namespace magrig::testing
