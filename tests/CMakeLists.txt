@@ -10,6 +10,11 @@ magrig_test(cli_tests
 add_dependencies(cli_tests magrigctl magrig-sim)
 
 magrig_test(driver_tests
-  SOURCES hmr2300_codec_test.cpp turntable_driver_test.cpp
+  SOURCES hmr2300_codec_test.cpp turntable_driver_test.cpp magnetometer_driver_test.cpp
   LIBS magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(driver_tests magrig-sim)
+
+magrig_test(interop_tests
+  SOURCES interop_test.cpp
+  LIBS magrig_config magrig_drivers nlohmann_json::nlohmann_json)
+add_dependencies(interop_tests magrig-sim)

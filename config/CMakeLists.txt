@@ -1,0 +1,2 @@
+add_library(magrig_config json_reader.cpp turntable_config.cpp)
+target_link_libraries(magrig_config PUBLIC magrig_drivers nlohmann_json::nlohmann_json)

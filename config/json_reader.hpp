@@ -1,0 +1,48 @@
+#pragma once
+// Reading configuration objects with errors that name the key and the rule:
+//   turntable.axes[1].max_deg: must be ≤ 90, got 120
+// Every known key is read through a Reader; keys nobody read are reported as unknown (a typo in
+// a configuration must not pass silently).
+#include <chrono>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+namespace magrig::config {
+
+class Reader {
+ public:
+  Reader(const nlohmann::json& object, std::string path) : j_(object), path_(std::move(path)) {
+    if (!j_.is_object()) fail("", "must be an object");
+  }
+
+  const std::string& path() const { return path_; }
+  bool has(const std::string& key) const { return j_.contains(key); }
+  std::optional<std::string> error() const { return error_; }
+
+  void number(const std::string& key, double& out, double min, double max);
+  void integer(const std::string& key, int& out, long min, long max);
+  void boolean(const std::string& key, bool& out);
+  void text(const std::string& key, std::string& out);
+  void choice(const std::string& key, std::string& out, const std::vector<std::string>& allowed);
+  void millis(const std::string& key, std::chrono::milliseconds& out, long min, long max);
+  // A nested object (nullopt when absent) and an array of objects.
+  std::optional<Reader> object(const std::string& key);
+  std::vector<Reader> objects(const std::string& key, size_t exact_count);
+  // The first error, else a key present but never asked for; call after reading everything.
+  std::optional<std::string> finish() const;
+  void fail(const std::string& key, const std::string& rule);
+
+ private:
+  std::string where(const std::string& key) const {
+    return key.empty() ? path_ : path_ + "." + key;
+  }
+  const nlohmann::json& j_;
+  std::string path_;
+  std::set<std::string> seen_;
+  std::optional<std::string> error_;
+};
+
+}  // namespace magrig::config
