@@ -184,6 +184,9 @@ int main(int argc, char** argv) {
   srv->add_option("--motion-noise-nT", serve.motion_noise_nT, "extra noise while a motor moves")
       ->capture_default_str();
   srv->add_flag("--iron", serve.iron_mounted, "start with the iron block mounted");
+  srv->add_option("--magnetometer-protocol", serve.magnetometer_protocol, "hmr2300 | ascii-line")
+      ->check(CLI::IsMember({"hmr2300", "ascii-line"}))
+      ->capture_default_str();
   srv->add_option("--truth", serve.truth_file, "write the true parameters here as JSON");
   int ctl_port = 0;
   std::vector<std::string> ctl_words;

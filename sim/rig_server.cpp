@@ -84,6 +84,7 @@ struct MagPort {
   bool binary = false, continuous = false, write_enabled = false;
   int rate = 20;
   double next_due_s = 0;
+  bool ascii_line = false;  // the FVM-400-style line protocol instead of the HMR2300's
 };
 
 struct Faults {
@@ -269,32 +270,38 @@ void RigServer::emit_reading(MagPort& p) {
     --faults_.mag_spikes;
     h[static_cast<int>(rng_() % 3)] += 5000;
   }
-  int counts[3];
-  for (int k = 0; k < 3; ++k)
-    counts[k] =
-        std::clamp(static_cast<int>(std::lround(h[k] * kCountsPerNanotesla)), -30000, 30000);
   std::string out;
-  if (p.binary) {
-    for (int c : counts) {
-      const auto u = static_cast<uint16_t>(static_cast<int16_t>(c));
-      out += static_cast<char>(u >> 8);
-      out += static_cast<char>(u & 0xFF);
-    }
-    out += '\r';
+  if (p.ascii_line) {
+    char line[128];
+    std::snprintf(line, sizeof line, "%+.1f,%+.1f,%+.1f,%.1f\r\n", h.x(), h.y(), h.z(), h.norm());
+    out = line;
   } else {
-    // Per axis: sign column, counts with a thousands comma right-aligned in 6, two spaces.
-    for (int c : counts) {
-      const int a = std::abs(c);
-      char digits[24];
-      if (a >= 1000)
-        std::snprintf(digits, sizeof digits, "%d,%03d", a / 1000, a % 1000);
-      else
-        std::snprintf(digits, sizeof digits, "%d", a);
-      char field[40];
-      std::snprintf(field, sizeof field, "%c%6s  ", c < 0 ? '-' : ' ', digits);
-      out += field;
+    int counts[3];
+    for (int k = 0; k < 3; ++k)
+      counts[k] =
+          std::clamp(static_cast<int>(std::lround(h[k] * kCountsPerNanotesla)), -30000, 30000);
+    if (p.binary) {
+      for (int c : counts) {
+        const auto u = static_cast<uint16_t>(static_cast<int16_t>(c));
+        out += static_cast<char>(u >> 8);
+        out += static_cast<char>(u & 0xFF);
+      }
+      out += '\r';
+    } else {
+      // Per axis: sign column, counts with a thousands comma right-aligned in 6, two spaces.
+      for (int c : counts) {
+        const int a = std::abs(c);
+        char digits[24];
+        if (a >= 1000)
+          std::snprintf(digits, sizeof digits, "%d,%03d", a / 1000, a % 1000);
+        else
+          std::snprintf(digits, sizeof digits, "%d", a);
+        char field[40];
+        std::snprintf(field, sizeof field, "%c%6s  ", c < 0 ? '-' : ' ', digits);
+        out += field;
+      }
+      out += '\r';
     }
-    out += '\r';
   }
   if (faults_.mag_garbage > 0) {
     std::string junk;
@@ -321,6 +328,23 @@ void RigServer::serve_magnetometer(MagPort& p) {
     if (c == 0x1B) {  // ESC stops continuous output
       p.continuous = false;
       p.in.clear();
+      continue;
+    }
+    if (p.ascii_line && (c == '\r' || c == '\n')) {
+      std::string cmd;
+      cmd.swap(p.in);
+      if (cmd == "D") {
+        advance();
+        emit_reading(p);
+      } else if (cmd == "S1") {
+        p.continuous = true;
+        p.rate = 10;
+        p.next_due_s = now_s();
+      } else if (cmd == "S0") {
+        p.continuous = false;
+      } else if (!cmd.empty()) {
+        mag_write(p, "?\r\n");
+      }
       continue;
     }
     if (c == '\n') continue;
@@ -514,6 +538,7 @@ int RigServer::run() {
     MagPort p;
     p.fd = master;
     p.is_pty = true;
+    p.ascii_line = opt_.magnetometer_protocol == "ascii-line";
     mag_.push_back(p);
   }
   if (!opt_.truth_file.empty() && !write_truth()) {
@@ -560,6 +585,7 @@ int RigServer::run() {
           set_nonblocking(c);
           MagPort p;
           p.fd = c;
+          p.ascii_line = opt_.magnetometer_protocol == "ascii-line";
           mag_.push_back(p);
         }
       } else if (kind == kMag) {

@@ -18,6 +18,9 @@ struct ServeOptions {
   int magnetometer_port = 0;
   int ctl_port = 0;
   bool magnetometer_pty = true;
+  // "hmr2300", or "ascii-line": an FVM-400-style instrument printing "x,y,z,total" in nT per line,
+  // one line for "D", streaming at 10 lines/s after "S1" until "S0".
+  std::string magnetometer_protocol = "hmr2300";
   double noise_nT = 1.0;
   double drift_nT_per_s = 0.01;
   double motion_noise_nT = 25.0;  // extra disturbance while any motor moves

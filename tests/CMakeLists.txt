@@ -11,6 +11,7 @@ add_dependencies(cli_tests magrigctl magrig-sim)
 
 magrig_test(driver_tests
   SOURCES hmr2300_codec_test.cpp turntable_driver_test.cpp magnetometer_driver_test.cpp
+          ascii_line_test.cpp
   LIBS magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(driver_tests magrig-sim)
 
