@@ -117,6 +117,7 @@ class RigServer {
   void publish();
   void absorb();
   void serve_modbus(size_t i);
+  void serve_rtu();
   void serve_magnetometer(MagPort& p);
   void emit_reading(MagPort& p);
   void mag_write(MagPort& p, const std::string& bytes);
@@ -134,6 +135,7 @@ class RigServer {
   std::chrono::steady_clock::time_point t0_ = std::chrono::steady_clock::now();
   double last_step_s_ = 0;
   modbus_t* mb_ = nullptr;
+  modbus_t* rtu_ = nullptr;  // optional RTU server on a tty
   modbus_mapping_t* map_ = nullptr;
   uint16_t last_control_ = 0;
   int last_heartbeat_timeout_ = 0;
@@ -215,6 +217,26 @@ void RigServer::absorb() {
     table_.set_heartbeat_timeout_ms(last_heartbeat_timeout_);
   }
   last_control_ = r[kControl];
+}
+
+// One RTU request on the tty: same handling as TCP, minus connections to drop.
+void RigServer::serve_rtu() {
+  uint8_t query[MODBUS_RTU_MAX_ADU_LENGTH];
+  const int rc = modbus_receive(rtu_, query);
+  if (rc <= 0) return;  // garbage or a frame for another unit: nothing to answer
+  advance();
+  publish();
+  if (faults_.modbus_timeout) return;
+  if (faults_.modbus_delay_ms > 0)
+    std::this_thread::sleep_for(std::chrono::milliseconds(faults_.modbus_delay_ms));
+  if (faults_.exception_count > 0) {
+    --faults_.exception_count;
+    modbus_reply_exception(rtu_, query, static_cast<unsigned>(faults_.exception_code));
+    return;
+  }
+  modbus_reply(rtu_, query, rc, map_);
+  const int function = query[modbus_get_header_length(rtu_)];
+  if (function == 0x06 || function == 0x10 || function == 0x17) absorb();
 }
 
 void RigServer::serve_modbus(size_t i) {
@@ -519,6 +541,14 @@ int RigServer::run() {
     put_int32(b + kAxSoftMax, table_.axis(n).soft_max_deg / kAngleLsb);
   }
   publish();
+  if (!opt_.modbus_rtu_device.empty()) {
+    rtu_ = modbus_new_rtu(opt_.modbus_rtu_device.c_str(), 115200, 'N', 8, 1);
+    if (!rtu_ || modbus_set_slave(rtu_, 1) != 0 || modbus_connect(rtu_) != 0) {
+      std::cerr << "magrig-sim serve: --modbus-rtu " << opt_.modbus_rtu_device << ": "
+                << modbus_strerror(errno) << "\n";
+      return 1;
+    }
+  }
   std::string pty_path;
   if (opt_.magnetometer_pty) {
     const int master = ::posix_openpt(O_RDWR | O_NOCTTY | O_CLOEXEC);
@@ -552,13 +582,14 @@ int RigServer::run() {
 
   while (!g_stop) {
     std::vector<pollfd> fds;
-    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl };
+    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl, kRtu };
     std::vector<std::pair<Kind, size_t>> what;
     auto add = [&](int fd, Kind k, size_t i) {
       fds.push_back({fd, POLLIN, 0});
       what.emplace_back(k, i);
     };
     add(STDIN_FILENO, kStdin, 0);
+    if (rtu_) add(modbus_get_socket(rtu_), kRtu, 0);
     add(mb_listen, kMbListen, 0);
     for (size_t i = 0; i < mb_clients_.size(); ++i) add(mb_clients_[i], kMb, i);
     add(mag_listen, kMagListen, 0);
@@ -579,6 +610,8 @@ int RigServer::run() {
         if (c >= 0) mb_clients_.push_back(c);
       } else if (kind == kMb) {
         serve_modbus(i);
+      } else if (kind == kRtu) {
+        serve_rtu();
       } else if (kind == kMagListen) {
         const int c = ::accept4(mag_listen, nullptr, nullptr, SOCK_CLOEXEC);
         if (c >= 0) {
@@ -626,6 +659,10 @@ int RigServer::run() {
     std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });
   }
   for (int c : mb_clients_) ::close(c);
+  if (rtu_) {
+    modbus_close(rtu_);
+    modbus_free(rtu_);
+  }
   modbus_mapping_free(map_);
   modbus_free(mb_);
   return 0;

@@ -14,7 +14,8 @@ namespace magrig::sim {
 
 struct ServeOptions {
   std::uint64_t seed = 1;
-  int modbus_port = 0;  // 0: any free port (printed on stdout)
+  int modbus_port = 0;            // 0: any free port (printed on stdout)
+  std::string modbus_rtu_device;  // also serve Modbus RTU (unit 1, 115200 8N1) on this tty
   int magnetometer_port = 0;
   int ctl_port = 0;
   bool magnetometer_pty = true;

@@ -5,6 +5,7 @@
 
 #include <sys/wait.h>
 #include <unistd.h>
+#include <csignal>
 #include <cstdio>
 #include <map>
 #include <regex>
@@ -162,4 +163,51 @@ TEST(TurntableConfig, ErrorsNameTheKeyAndTheRule) {
       nlohmann::json::parse(R"({"register_map": {"word_order": "low_first"}})"));
   ASSERT_TRUE(good) << good.error();
   EXPECT_FALSE(good->map.high_word_first);
+}
+
+TEST(Interop, ModbusRtuOverALinkedPtyPair) {
+  // socat links two ptys; the simulator serves RTU on one, the driver talks RTU on the other.
+  const std::string dir = ::testing::TempDir() + "magrig-rtu-" + std::to_string(::getpid());
+  ASSERT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
+  int err[2];
+  ASSERT_EQ(::pipe(err), 0);
+  const pid_t socat = ::fork();
+  ASSERT_GE(socat, 0);
+  if (socat == 0) {
+    ::dup2(err[1], 2);
+    ::close(err[0]);
+    const std::string a = "pty,raw,echo=0,link=" + dir + "/sim",
+                      b = "pty,raw,echo=0,link=" + dir + "/drv";
+    ::execlp("socat", "socat", "-d", "-d", a.c_str(), b.c_str(), nullptr);
+    ::_exit(127);
+  }
+  ::close(err[1]);
+  std::string log;
+  char ch;
+  while (log.find("starting data transfer loop") == std::string::npos &&
+         ::read(err[0], &ch, 1) == 1)
+    log += ch;
+  ASSERT_NE(log.find("starting data transfer loop"), std::string::npos) << log;
+  {
+    SimProcess sim({"--modbus-rtu", dir + "/sim"});
+    ModbusTurntableConfig c;
+    c.transport = ModbusTurntableConfig::Transport::rtu;
+    c.device = dir + "/drv";
+    c.baud = 115200;
+    c.heartbeat_timeout = std::chrono::milliseconds(0);
+    c.axes = {AxisLimits{-360, 360, 90, 180}, AxisLimits{-60, 60, 60, 120},
+              AxisLimits{-60, 60, 60, 120}};
+    ModbusTurntable table(c);
+    auto s = table.configure();
+    ASSERT_TRUE(s) << s.error().message;
+    ASSERT_TRUE(table.activate());
+    auto st = table.move_to({-20, 10, 5});
+    ASSERT_TRUE(st) << st.error().message;
+    EXPECT_NEAR(st->axes[0].position_deg, -20, 0.01);
+    EXPECT_NEAR(st->axes[2].position_deg, 5, 0.01);
+  }
+  ::kill(socat, SIGTERM);
+  ::waitpid(socat, nullptr, 0);
+  ::close(err[0]);
+  std::system(("rm -rf " + dir).c_str());
 }
