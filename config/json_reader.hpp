@@ -19,7 +19,8 @@ class Reader {
   }
 
   const std::string& path() const { return path_; }
-  bool has(const std::string& key) const { return j_.contains(key); }
+  bool has(const std::string& key) const { return j_.is_object() && j_.contains(key); }
+  void known(const std::string& key) { seen_.insert(key); }  // read by other means
   std::optional<std::string> error() const { return error_; }
 
   void number(const std::string& key, double& out, double min, double max);

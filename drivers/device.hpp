@@ -3,6 +3,7 @@
 // A Turntable commands; a Magnetometer only reads (ros2_control's actuator / sensor split).
 // Hardware objects are neither copyable nor movable: one owner per physical device.
 #include <array>
+#include <atomic>
 #include <chrono>
 #include <cstdint>
 #include <string>
@@ -29,6 +30,7 @@ enum class DeviceErrc {
   heartbeat_lost,    // the table stopped because our heartbeat lapsed
   bad_config,        // a configuration value cannot work
   io_error,          // any other operating-system error
+  cancelled,         // the caller cancelled the operation (abort, emergency stop)
 };
 
 constexpr std::string_view to_string(DeviceErrc c) {
@@ -59,6 +61,8 @@ constexpr std::string_view to_string(DeviceErrc c) {
       return "bad_config";
     case DeviceErrc::io_error:
       return "io_error";
+    case DeviceErrc::cancelled:
+      return "cancelled";
   }
   return "?";
 }
@@ -119,6 +123,8 @@ class Turntable {
   virtual Status emergency_stop() = 0;
   virtual Status reset_faults() = 0;
   virtual Status heartbeat() = 0;
+  // While *flag is true a running move_to() halts the table and returns `cancelled`.
+  virtual void set_cancel_flag(const std::atomic<bool>* flag) = 0;
 };
 
 struct FieldSample {

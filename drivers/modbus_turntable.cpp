@@ -390,6 +390,10 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
   while (true) {
     std::this_thread::sleep_for(config_.poll_period);
     (void)heartbeat();  // the move blocks this thread: keep the table's watchdog fed meanwhile
+    if (cancel_ && cancel_->load()) {
+      (void)halt();
+      return device_error(DeviceErrc::cancelled, "turntable: move cancelled; table halted");
+    }
     st = read_state();
     if (!st) {
       (void)halt();

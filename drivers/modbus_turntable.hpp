@@ -101,6 +101,7 @@ class ModbusTurntable final : public Turntable {
   Status emergency_stop() override;
   Status reset_faults() override;
   Status heartbeat() override;
+  void set_cancel_flag(const std::atomic<bool>* flag) override { cancel_ = flag; }
 
   const LinkStats& link_stats() const { return stats_; }
   // Time a move from `from` to `to` may take before it counts as stuck, per axis.
@@ -125,7 +126,8 @@ class ModbusTurntable final : public Turntable {
   _modbus* ctx_ = nullptr;
   LinkStats stats_;
   std::uint16_t heartbeat_ = 0;
-  std::uint16_t control_ = 0;  // last global control word written (enable bit kept)
+  std::uint16_t control_ = 0;
+  const std::atomic<bool>* cancel_ = nullptr;  // last global control word written (enable bit kept)
 };
 
 }  // namespace magrig::drivers

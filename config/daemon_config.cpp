@@ -1,0 +1,120 @@
+#include "config/daemon_config.hpp"
+
+#include <deque>
+#include <fstream>
+#include <sstream>
+
+#include "config/json_reader.hpp"
+#include "config/turntable_config.hpp"
+
+namespace magrig::config {
+namespace {
+
+void read_link(Reader& r, drivers::LinkConfig& link) {
+  std::string transport = link.transport == drivers::LinkConfig::Transport::serial ? "serial" : "tcp";
+  r.choice("transport", transport, {"serial", "tcp"});
+  link.transport = transport == "serial" ? drivers::LinkConfig::Transport::serial : drivers::LinkConfig::Transport::tcp;
+  r.text("device", link.device);
+  r.integer("baud", link.baud, 300, 4000000);
+  r.text("host", link.host);
+  r.integer("port", link.port, 1, 65535);
+}
+
+}  // namespace
+
+Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
+  DaemonConfig c;
+  Reader root(j, "");
+  std::deque<Reader> children;  // stable addresses while readers are added
+  auto keep = [&](std::optional<Reader> r) -> Reader* {
+    if (!r) return nullptr;
+    children.push_back(*r);
+    return &children.back();
+  };
+  if (Reader* api = keep(root.object("api"))) {
+    api->text("unix_socket", c.api.unix_socket);
+    api->text("socket_group", c.api.socket_group);
+    int max_request = static_cast<int>(c.api.max_request_bytes);
+    api->integer("max_request_bytes", max_request, 1024, 16 * 1024 * 1024);
+    c.api.max_request_bytes = static_cast<std::size_t>(max_request);
+    if (Reader* tcp = keep(api->object("tcp"))) {
+      tcp->boolean("enabled", c.api.tcp_enabled);
+      tcp->text("address", c.api.tcp_address);
+      tcp->integer("port", c.api.tcp_port, 0, 65535);
+    }
+  }
+  std::optional<std::string> turntable_error;
+  root.known("turntable");  // parsed by its own reader
+  if (j.is_object() && j.contains("turntable")) {
+    auto t = parse_turntable(j["turntable"], "turntable");
+    if (t) c.turntable = *t;
+    else turntable_error = t.error();
+  }
+  if (Reader* mag = keep(root.object("magnetometer"))) {
+    mag->choice("driver", c.magnetometer.driver, {"hmr2300", "ascii-line"});
+    mag->integer("samples_per_pose", c.magnetometer.samples_per_pose, 1, 100000);
+    mag->integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
+    mag->millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
+    drivers::LinkConfig link;
+    read_link(*mag, link);
+    c.magnetometer.hmr2300.link = link;
+    c.magnetometer.ascii_line.link = link;
+    mag->integer("device_id", c.magnetometer.hmr2300.device_id, 0, 99);
+    mag->integer("rate_sps", c.magnetometer.hmr2300.rate_sps, 1, 1000);
+    std::string format = "binary";
+    mag->choice("format", format, {"binary", "ascii"});
+    c.magnetometer.hmr2300.format = format == "binary" ? drivers::hmr2300::Format::binary : drivers::hmr2300::Format::ascii;
+    mag->text("poll_command", c.magnetometer.ascii_line.poll_command);
+    mag->text("start_command", c.magnetometer.ascii_line.start_command);
+    mag->text("stop_command", c.magnetometer.ascii_line.stop_command);
+    std::string sep(1, c.magnetometer.ascii_line.separator);
+    mag->text("separator", sep);
+    if (sep.size() != 1) mag->fail("separator", "must be one character, got \"" + sep + "\"");
+    else c.magnetometer.ascii_line.separator = sep[0];
+    mag->number("scale_to_nT", c.magnetometer.ascii_line.scale_to_nT, -1e12, 1e12);
+    if (mag->has("columns")) {
+      const auto& cols = j["magnetometer"]["columns"];
+      if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() || !cols[1].is_number_integer() ||
+          !cols[2].is_number_integer())
+        mag->fail("columns", "must be three whole numbers (fields of x, y, z)");
+      else
+        for (int k = 0; k < 3; ++k) c.magnetometer.ascii_line.columns[static_cast<size_t>(k)] = cols[k].get<int>();
+    }
+    mag->known("columns");
+  }
+  if (Reader* site = keep(root.object("site"))) {
+    double f = 0;
+    site->number("field_nT", f, 1000, 100000);
+    if (site->has("field_nT")) c.site_field_nT = f;
+  }
+  if (Reader* store = keep(root.object("store"))) store->text("path", c.store_path);
+  root.text("schedules_dir", c.schedules_dir);
+  if (Reader* log = keep(root.object("logging"))) log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
+
+  if (auto e = root.finish()) return *e;
+  for (const auto& r : children)
+    if (auto e = r.finish()) return *e;
+  if (turntable_error) return *turntable_error;
+  if (c.api.unix_socket.empty() && !c.api.tcp_enabled) return std::string("api: neither a unix_socket nor tcp is configured");
+  const auto& mag = c.magnetometer;
+  if (auto e = mag.driver == "hmr2300" ? mag.hmr2300.validate() : mag.ascii_line.validate()) return *e;
+  return c;
+}
+
+Result<DaemonConfig, std::string> load_daemon_config(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return path + ": cannot open";
+  std::stringstream ss;
+  ss << in.rdbuf();
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(ss.str());
+  } catch (const nlohmann::json::parse_error& e) {
+    return path + ": not valid JSON: " + e.what();
+  }
+  auto c = parse_daemon_config(j);
+  if (!c) return path + ": " + c.error();
+  return c;
+}
+
+}  // namespace magrig::config

@@ -1,0 +1,8 @@
+find_package(Boost 1.74 REQUIRED)
+find_package(spdlog REQUIRED)
+find_package(SQLite3 REQUIRED)
+add_library(magrig_daemon store.cpp job_spec.cpp runner.cpp api_server.cpp daemon.cpp)
+target_link_libraries(magrig_daemon PUBLIC magrig_config magrig_protocol magrig_drivers spdlog::spdlog SQLite::SQLite3 Boost::headers)
+add_executable(magrigd magrigd.cpp)
+target_link_libraries(magrigd PRIVATE magrig_daemon CLI11::CLI11)
+install(TARGETS magrigd RUNTIME DESTINATION sbin)

@@ -1,0 +1,152 @@
+#include "daemon/api_server.hpp"
+
+#include <sys/socket.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <deque>
+
+namespace magrig::daemon {
+
+namespace asio = boost::asio;
+using local = asio::local::stream_protocol;
+
+class ApiSession : public std::enable_shared_from_this<ApiSession> {
+ public:
+  ApiSession(ApiServer& server, local::socket socket) : server_(server), socket_(std::move(socket)) {
+    ucred cred{};
+    socklen_t len = sizeof cred;
+    if (::getsockopt(socket_.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0) {
+      info_.uid = cred.uid;
+      info_.gid = cred.gid;
+      info_.pid = cred.pid;
+    }
+  }
+
+  void start() {
+    send(protocol::hello());
+    read();
+  }
+
+  void send(const nlohmann::json& message) {
+    if (closed_) return;
+    if (queue_.size() >= server_.max_queued_) {
+      close();  // a client that does not read is dropped, never waited for
+      return;
+    }
+    queue_.push_back(message.dump() + "\n");
+    if (queue_.size() == 1) write();
+  }
+
+  bool watching() const { return info_.watching; }
+
+  void close() {
+    if (closed_) return;
+    closed_ = true;
+    boost::system::error_code ignored;
+    socket_.shutdown(local::socket::shutdown_both, ignored);
+    socket_.close(ignored);
+    server_.sessions_.erase(shared_from_this());
+  }
+
+ private:
+  void read() {
+    auto self = shared_from_this();
+    asio::async_read_until(socket_, asio::dynamic_buffer(in_, server_.max_request_bytes_), '\n',
+                           [this, self](boost::system::error_code ec, std::size_t n) {
+                             if (closed_) return;
+                             if (ec == asio::error::not_found) {
+                               // Over the limit without a newline: say so, then hang up.
+                               send(protocol::error(nullptr, protocol::errc::too_long,
+                                                    "request longer than " + std::to_string(server_.max_request_bytes_) + " bytes"));
+                               closing_after_write_ = true;
+                               return;
+                             }
+                             if (ec) return close();
+                             std::string line = in_.substr(0, n - 1);
+                             in_.erase(0, n);
+                             if (!line.empty() && line.back() == '\r') line.pop_back();
+                             if (!line.empty()) handle(line);
+                             if (!closed_) read();
+                           });
+  }
+
+  void handle(const std::string& line) {
+    auto parsed = protocol::parse_request(line);
+    if (!parsed.request) return send(parsed.error);
+    nlohmann::json reply;
+    try {
+      reply = server_.handler_(*parsed.request, info_);
+    } catch (const std::exception& e) {  // a handler bug must not take the daemon down
+      reply = protocol::error(parsed.request->id, protocol::errc::bad_request, std::string("internal error: ") + e.what());
+    }
+    if (!reply.is_null()) send(reply);
+  }
+
+  void write() {
+    auto self = shared_from_this();
+    asio::async_write(socket_, asio::buffer(queue_.front()), [this, self](boost::system::error_code ec, std::size_t) {
+      if (closed_) return;
+      if (ec) return close();
+      queue_.pop_front();
+      if (!queue_.empty()) write();
+      else if (closing_after_write_) close();
+    });
+  }
+
+  ApiServer& server_;
+  local::socket socket_;
+  std::string in_;
+  std::deque<std::string> queue_;
+  ClientInfo info_;
+  bool closed_ = false, closing_after_write_ = false;
+};
+
+ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued, Handler handler)
+    : io_(io), max_request_bytes_(max_request_bytes), max_queued_(max_queued), handler_(std::move(handler)) {}
+
+ApiServer::~ApiServer() { close(); }
+
+Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& path) {
+  ::unlink(path.c_str());  // a stale socket of a previous run
+  boost::system::error_code ec;
+  acceptor_ = std::make_unique<local::acceptor>(io_);
+  acceptor_->open(local(), ec);
+  if (!ec) acceptor_->bind(local::endpoint(path), ec);
+  if (!ec) acceptor_->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return "api.unix_socket " + path + ": " + ec.message();
+  ::chmod(path.c_str(), 0660);
+  path_ = path;
+  accept();
+  return std::monostate{};
+}
+
+void ApiServer::accept() {
+  acceptor_->async_accept([this](boost::system::error_code ec, local::socket socket) {
+    if (ec) {
+      if (ec != asio::error::operation_aborted && acceptor_->is_open()) accept();
+      return;
+    }
+    auto s = std::make_shared<ApiSession>(*this, std::move(socket));
+    sessions_.insert(s);
+    s->start();
+    accept();
+  });
+}
+
+void ApiServer::broadcast(const nlohmann::json& event) {
+  const auto copy = sessions_;  // send() may drop a session
+  for (const auto& s : copy)
+    if (s->watching()) s->send(event);
+}
+
+void ApiServer::close() {
+  boost::system::error_code ignored;
+  if (acceptor_) acceptor_->close(ignored);
+  const auto copy = sessions_;
+  for (const auto& s : copy) s->close();
+  if (!path_.empty()) ::unlink(path_.c_str());
+  path_.clear();
+}
+
+}  // namespace magrig::daemon

@@ -1,0 +1,49 @@
+#pragma once
+// The API's transport: newline-delimited JSON over a Unix socket (Boost.Asio, one io thread).
+// Each client gets HELLO on connect; requests over the size limit get ERROR too_long and the
+// connection is closed; a client whose output queue fills (it does not read) is dropped, never
+// the daemon blocked. Handlers run on the io thread and must not touch devices.
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
+#include <boost/asio.hpp>
+#include <functional>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <string>
+
+#include "calib/result.hpp"
+#include "protocol/api.hpp"
+
+namespace magrig::daemon {
+
+class ApiSession;
+
+struct ClientInfo {
+  bool watching = false;
+  long uid = -1, gid = -1, pid = -1;  // from SO_PEERCRED
+};
+
+class ApiServer {
+ public:
+  // The handler gets the request and the client; it returns the reply (or null for none).
+  using Handler = std::function<nlohmann::json(const protocol::Request&, ClientInfo&)>;
+  ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued, Handler handler);
+  ~ApiServer();
+
+  Result<std::monostate, std::string> listen_unix(const std::string& path);
+  void broadcast(const nlohmann::json& event);  // to watching clients; io thread only
+  std::size_t clients() const { return sessions_.size(); }
+  void close();
+
+ private:
+  friend class ApiSession;
+  void accept();
+  boost::asio::io_context& io_;
+  std::size_t max_request_bytes_, max_queued_;
+  Handler handler_;
+  std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor_;
+  std::string path_;
+  std::set<std::shared_ptr<ApiSession>> sessions_;
+};
+
+}  // namespace magrig::daemon

@@ -1,0 +1,228 @@
+#include "daemon/daemon.hpp"
+
+#include <spdlog/spdlog.h>
+#include <unistd.h>
+
+#include <condition_variable>
+#include <cstdio>
+#include <thread>
+
+#include "drivers/ascii_line.hpp"
+#include "drivers/hmr2300.hpp"
+#include "protocol/fit_json.hpp"
+
+namespace magrig::daemon {
+
+namespace asio = boost::asio;
+
+double unix_now() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
+
+// The emergency stop has its own thread and Modbus connection, so it is not queued behind a
+// move that the runner's thread is blocked in.
+class EstopWorker {
+ public:
+  EstopWorker(const drivers::ModbusTurntableConfig& c, std::function<void(nlohmann::json)> sink) : table_(c), sink_(std::move(sink)) {
+    thread_ = std::thread([this] { loop(); });
+  }
+  ~EstopWorker() {
+    {
+      std::lock_guard lock(m_);
+      stop_ = true;
+    }
+    cv_.notify_all();
+    thread_.join();
+  }
+  void request() {
+    {
+      std::lock_guard lock(m_);
+      ++pending_;
+    }
+    cv_.notify_all();
+  }
+
+ private:
+  void loop() {
+    std::unique_lock lock(m_);
+    while (true) {
+      cv_.wait(lock, [&] { return stop_ || pending_ > 0; });
+      if (stop_) return;
+      pending_ = 0;
+      lock.unlock();
+      auto s = table_.emergency_stop();
+      if (!s) {  // not connected yet (or the link broke): connect and try once more
+        auto c = table_.configure();
+        s = c ? table_.emergency_stop() : c;
+      }
+      nlohmann::json e{{"class", "EVENT"}, {"event", "alarm"}, {"alarm", "emergency_stop"}, {"time", unix_now()}, {"ok", bool(s)}};
+      if (!s) e["error"] = s.error().message;
+      sink_(e);
+      lock.lock();
+    }
+  }
+  drivers::ModbusTurntable table_;
+  std::function<void(nlohmann::json)> sink_;
+  std::mutex m_;
+  std::condition_variable cv_;
+  int pending_ = 0;
+  bool stop_ = false;
+  std::thread thread_;
+};
+
+Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store, Schedules schedules)
+    : io_(io), config_(std::move(config)), store_(std::move(store)), schedules_(std::move(schedules)) {
+  auto estop_config = config_.turntable;
+  estop_config.heartbeat_timeout = std::chrono::milliseconds(0);  // this connection only stops
+  table_ = std::make_unique<drivers::ModbusTurntable>(config_.turntable);
+  if (config_.magnetometer.driver == "hmr2300")
+    magnetometer_ = std::make_unique<drivers::Hmr2300>(config_.magnetometer.hmr2300);
+  else
+    magnetometer_ = std::make_unique<drivers::AsciiLineMagnetometer>(config_.magnetometer.ascii_line);
+  // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
+  auto sink = [this](nlohmann::json e) {
+    if (e.value("event", "") != "progress") spdlog::info("{}", e.dump());
+    asio::post(io_, [this, e] {
+      if (server_) server_->broadcast(e);
+    });
+  };
+  estop_ = std::make_unique<EstopWorker>(estop_config, sink);
+  runner_ = std::make_unique<Runner>(config_, *store_, *table_, *magnetometer_, [this]() -> drivers::Status {
+    estop_->request();
+    return std::monostate{};
+  }, sink);
+  server_ = std::make_unique<ApiServer>(io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
+                                        [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
+}
+
+Daemon::~Daemon() { stop(); }
+
+Result<std::monostate, std::string> Daemon::start() {
+  started_ = unix_now();
+  if (!config_.api.unix_socket.empty())
+    if (auto s = server_->listen_unix(config_.api.unix_socket); !s) return s.error();
+  runner_->start();
+  spdlog::info("listening on {}", config_.api.unix_socket);
+  return std::monostate{};
+}
+
+void Daemon::stop() {
+  if (server_) server_->close();
+  if (runner_) runner_->stop();
+}
+
+void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
+  schedules_ = std::move(schedules);
+  spdlog::set_level(spdlog::level::from_str(fresh.log_level));
+  spdlog::info("reloaded schedules ({}) and logging level; other changes need a restart", schedules_.size());
+}
+
+nlohmann::json Daemon::job_json(long id) {
+  auto rec = store_->job(id);
+  if (!rec) return nullptr;
+  nlohmann::json j{{"job", rec->id}, {"state", rec->state}, {"created", rec->created}, {"updated", rec->updated},
+                   {"spec", nlohmann::json::parse(rec->spec)}};
+  if (!rec->reason.empty()) j["reason"] = rec->reason;
+  if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
+  auto poses = nlohmann::json::array();
+  for (const auto& p : store_->poses(id))
+    poses.push_back({{"session", p.session}, {"phase", p.phase}, {"pose", p.pose + 1},
+                     {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
+                     {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}}, {"total_nT", p.mean_nT.norm()},
+                     {"spread_nT", p.spread_nT}, {"samples", p.num_samples}, {"rejected", p.num_rejected}});
+  j["poses"] = poses;
+  j["samples_stored"] = store_->count_samples(id);
+  return j;
+}
+
+namespace {
+std::optional<long> job_id(const protocol::Request& r) {
+  if (!r.body.contains("job") || !r.body["job"].is_number_integer()) return std::nullopt;
+  return r.body["job"].get<long>();
+}
+}  // namespace
+
+nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
+  using namespace protocol;
+  auto need_job = [&]() -> std::optional<long> { return job_id(r); };
+  auto outcome = [&](const RequestResult& e, long job) {
+    return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", job}});
+  };
+  if (r.cls == "VERSION") return reply(r, "VERSION", {{"release", kRelease}, {"proto_major", kProtoMajor}, {"proto_minor", kProtoMinor}});
+  if (r.cls == "STATUS") {
+    auto s = runner_->status();
+    s["daemon"] = {{"pid", ::getpid()}, {"uptime_s", unix_now() - started_}, {"clients", server_->clients()}};
+    return reply(r, "STATUS", s);
+  }
+  if (r.cls == "SUBMIT") {
+    if (!r.body.contains("spec")) return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
+    auto spec = parse_job_spec(r.body["spec"], schedules_, config_);
+    if (!spec) return error(r.id, errc::invalid_spec, spec.error());
+    auto id = runner_->submit(*spec);
+    if (!id) return error(r.id, errc::store_error, id.error());
+    return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
+  }
+  if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" || r.cls == "EXPORT") {
+    const auto id = need_job();
+    if (!id) return error(r.id, errc::bad_request, r.cls + " needs \"job\": a job number");
+    if (r.cls == "CONFIRM") return outcome(runner_->confirm(*id), *id);
+    if (r.cls == "ABORT") return outcome(runner_->abort(*id), *id);
+    if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
+    auto j = job_json(*id);
+    if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
+    if (r.cls == "JOB") return reply(r, "JOB", j);
+    // EXPORT: the poses as the CSV `magrigctl fit` reads.
+    std::string csv = "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
+    char line[256];
+    for (const auto& p : store_->poses(*id)) {
+      std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n", p.session.c_str(), p.phase.c_str(), p.pose,
+                    p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z(),
+                    p.num_samples, p.spread_nT);
+      csv += line;
+    }
+    return reply(r, "EXPORT", {{"job", *id}, {"csv", csv}});
+  }
+  if (r.cls == "JOBS") {
+    auto list = nlohmann::json::array();
+    for (const auto& j : store_->jobs()) {
+      nlohmann::json e{{"job", j.id}, {"state", j.state}, {"created", j.created}, {"updated", j.updated}};
+      if (!j.reason.empty()) e["reason"] = j.reason;
+      e["schedule_name"] = nlohmann::json::parse(j.spec).value("schedule_name", "");
+      list.push_back(e);
+    }
+    return reply(r, "JOBS", {{"jobs", list}});
+  }
+  if (r.cls == "WATCH") {
+    client.watching = !r.body.contains("enable") || r.body["enable"] == true;
+    return reply(r, "WATCH", {{"enable", client.watching}});
+  }
+  if (r.cls == "ESTOP") {
+    (void)runner_->estop();
+    return reply(r, "OK", {{"estop", "requested"}});
+  }
+  if (r.cls == "FIT") {
+    if (!r.body.contains("samples") || !r.body["samples"].is_array()) return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
+    std::vector<Observation> obs;
+    for (size_t i = 0; i < r.body["samples"].size(); ++i) {
+      const auto& s = r.body["samples"][i];
+      auto num = [&](const char* k) { return s.is_object() && s.contains(k) && s[k].is_number(); };
+      if (!num("bx_nT") || !num("by_nT") || !num("bz_nT"))
+        return error(r.id, errc::bad_request, "samples[" + std::to_string(i) + "]: needs numbers bx_nT, by_nT, bz_nT");
+      Observation o;
+      o.field_nT = Vec3(s["bx_nT"].get<double>(), s["by_nT"].get<double>(), s["bz_nT"].get<double>());
+      if (num("yaw_deg") && num("pitch_deg") && num("roll_deg"))
+        o.attitude = Attitude{s["yaw_deg"].get<double>(), s["pitch_deg"].get<double>(), s["roll_deg"].get<double>()};
+      obs.push_back(o);
+    }
+    FitOptions opt;
+    const auto m = parse_method(r.body.value("method", std::string("ellipsoid")));
+    if (!m) return error(r.id, errc::bad_request, "method: use paper, ellipsoid or vector");
+    opt.method = *m;
+    if (r.body.contains("reference_field_nT") && r.body["reference_field_nT"].is_number())
+      opt.reference_field_nT = r.body["reference_field_nT"].get<double>();
+    auto cal = fit(obs, opt);
+    if (!cal) return error(r.id, errc::fit_error, std::string(to_string(cal.error().code)) + ": " + cal.error().message);
+    return reply(r, "FIT", protocol::to_json(*cal));
+  }
+  return error(r.id, errc::unknown_command, "unknown class \"" + r.cls + "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, FIT, EXPORT)");
+}
+
+}  // namespace magrig::daemon

@@ -1,0 +1,45 @@
+#pragma once
+// magrigd's parts wired together: configuration, store, devices, runner, API. The API handlers
+// run on the io thread; the devices are touched only by the runner's thread and the e-stop
+// worker's (each with its own Modbus connection).
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
+#include <boost/asio.hpp>
+#include <memory>
+#include <string>
+
+#include "config/daemon_config.hpp"
+#include "daemon/api_server.hpp"
+#include "daemon/job_spec.hpp"
+#include "daemon/runner.hpp"
+#include "daemon/store.hpp"
+#include "drivers/modbus_turntable.hpp"
+
+namespace magrig::daemon {
+
+class EstopWorker;
+
+class Daemon {
+ public:
+  Daemon(boost::asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store, Schedules schedules);
+  ~Daemon();
+  Result<std::monostate, std::string> start();  // listen, start the runner
+  void stop();
+  void reload(const config::DaemonConfig& fresh, Schedules schedules);  // SIGHUP: what is safe
+
+ private:
+  nlohmann::json handle(const protocol::Request& r, ClientInfo& client);
+  nlohmann::json job_json(long id);
+
+  boost::asio::io_context& io_;
+  config::DaemonConfig config_;
+  std::unique_ptr<Store> store_;
+  Schedules schedules_;
+  std::unique_ptr<drivers::Turntable> table_;
+  std::unique_ptr<drivers::Magnetometer> magnetometer_;
+  std::unique_ptr<EstopWorker> estop_;
+  std::unique_ptr<Runner> runner_;
+  std::unique_ptr<ApiServer> server_;
+  double started_ = 0;
+};
+
+}  // namespace magrig::daemon

@@ -1,0 +1,172 @@
+#include "daemon/job_spec.hpp"
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+
+#include "calib/pose_planning.hpp"
+#include "calib/attitude.hpp"
+#include "config/json_reader.hpp"
+
+#include <cmath>
+
+namespace magrig::daemon {
+namespace {
+
+nlohmann::json attitude_json(const Attitude& a) {
+  return {{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}};
+}
+
+Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a, const std::string& where) {
+  if (!a.is_array()) return where + ": must be a list of attitudes";
+  std::vector<Attitude> out;
+  for (size_t i = 0; i < a.size(); ++i) {
+    const auto& e = a[i];
+    const std::string at = where + "[" + std::to_string(i) + "]";
+    if (!e.is_object()) return at + ": must be an object {yaw_deg, pitch_deg, roll_deg}";
+    Attitude t;
+    for (auto [key, field] : {std::pair{"yaw_deg", &t.yaw_deg}, std::pair{"pitch_deg", &t.pitch_deg}, std::pair{"roll_deg", &t.roll_deg}}) {
+      if (!e.contains(key)) continue;  // an absent angle is 0
+      if (!e[key].is_number() || !std::isfinite(e[key].get<double>())) return at + "." + key + ": must be a number";
+      *field = e[key].get<double>();
+    }
+    for (auto it = e.begin(); it != e.end(); ++it)
+      if (it.key() != "yaw_deg" && it.key() != "pitch_deg" && it.key() != "roll_deg") return at + "." + it.key() + ": unknown key";
+    out.push_back(t);
+  }
+  return out;
+}
+
+Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v, const std::string& where, const Schedules& schedules,
+                                                   const config::DaemonConfig& config, std::string* name) {
+  if (v.is_string()) {
+    const auto it = schedules.find(v.get<std::string>());
+    if (it == schedules.end()) {
+      std::string known;
+      for (const auto& [n, _] : schedules) known += (known.empty() ? "" : ", ") + n;
+      return where + ": no schedule named \"" + v.get<std::string>() + "\" (known: " + (known.empty() ? "none" : known) + ")";
+    }
+    if (name) *name = it->first;
+    return it->second;
+  }
+  if (v.is_object()) {
+    if (!v.contains("count") || !v["count"].is_number_integer() || v["count"].get<int>() < 1 || v["count"].get<int>() > 1000)
+      return where + ".count: must be a whole number 1–1000";
+    const std::uint64_t seed = v.contains("seed") && v["seed"].is_number_unsigned() ? v["seed"].get<std::uint64_t>() : 1;
+    const auto& axes = config.turntable.axes;
+    AttitudeLimits limits{std::min(std::abs(axes[1].min_deg), std::abs(axes[1].max_deg)),
+                          std::min(std::abs(axes[2].min_deg), std::abs(axes[2].max_deg))};
+    auto a = spread_attitudes(v["count"].get<int>(), limits, field_vector_lab(1, 57.4, 0), seed);
+    // Keep yaw inside the table's range too.
+    for (auto& t : a)
+      if (t.yaw_deg > axes[0].max_deg) t.yaw_deg -= 360;
+    if (name) *name = "generated " + std::to_string(v["count"].get<int>());
+    return a;
+  }
+  if (name) *name = "explicit";
+  return attitude_list(v, where);
+}
+
+}  // namespace
+
+Result<Schedules, std::string> load_schedules(const std::string& dir) {
+  Schedules out;
+  std::error_code ec;
+  if (!std::filesystem::is_directory(dir, ec)) return out;  // none installed is not an error
+  for (const auto& entry : std::filesystem::directory_iterator(dir, ec)) {
+    if (entry.path().extension() != ".json") continue;
+    std::ifstream in(entry.path());
+    nlohmann::json j;
+    try {
+      j = nlohmann::json::parse(in);
+    } catch (const nlohmann::json::exception& e) {
+      return entry.path().string() + ": not valid JSON: " + e.what();
+    }
+    if (!j.is_object() || !j.contains("name") || !j["name"].is_string() || !j.contains("attitudes"))
+      return entry.path().string() + ": needs \"name\" and \"attitudes\"";
+    auto a = attitude_list(j["attitudes"], entry.path().filename().string() + ": attitudes");
+    if (!a) return a.error();
+    out[j["name"].get<std::string>()] = *a;
+  }
+  return out;
+}
+
+nlohmann::json JobSpec::to_json() const {
+  nlohmann::json j;
+  j["schedule_name"] = schedule_name;
+  j["schedule"] = nlohmann::json::array();
+  for (const auto& a : attitudes) j["schedule"].push_back(attitude_json(a));
+  j["sessions"] = nlohmann::json::array();
+  for (auto s : sessions) j["sessions"].push_back(std::string(to_string(s)));
+  j["validation"] = nlohmann::json::array();
+  for (const auto& a : validation) j["validation"].push_back(attitude_json(a));
+  j["samples_per_pose"] = samples_per_pose;
+  j["discard_per_pose"] = discard_per_pose;
+  j["settle_s"] = settle_s;
+  j["method"] = std::string(to_string(method));
+  if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
+  return j;
+}
+
+Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Schedules& schedules, const config::DaemonConfig& config) {
+  if (!j.is_object()) return std::string("spec: must be an object");
+  JobSpec s;
+  s.samples_per_pose = config.magnetometer.samples_per_pose;
+  s.discard_per_pose = config.magnetometer.discard_per_pose;
+  config::Reader r(j, "spec");
+  r.known("schedule");
+  r.known("validation");
+  r.known("sessions");
+  r.known("schedule_name");
+  r.integer("samples_per_pose", s.samples_per_pose, 1, 10000);
+  r.integer("discard_per_pose", s.discard_per_pose, 0, 10000);
+  r.number("settle_s", s.settle_s, 0, 600);
+  std::string method = "ellipsoid";
+  r.choice("method", method, {"paper", "ellipsoid", "vector"});
+  s.method = *parse_method(method);
+  double ref = 0;
+  r.number("reference_field_nT", ref, 1000, 100000);
+  if (r.has("reference_field_nT")) s.reference_field_nT = ref;
+  if (auto e = r.finish()) return *e;
+  if (!j.contains("schedule")) return std::string("spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");
+  auto a = resolve(j["schedule"], "spec.schedule", schedules, config, &s.schedule_name);
+  if (!a) return a.error();
+  s.attitudes = *a;
+  if (j.contains("validation")) {
+    auto v = resolve(j["validation"], "spec.validation", schedules, config, nullptr);
+    if (!v) return v.error();
+    s.validation = *v;
+  }
+  if (j.contains("sessions")) {
+    const auto& ss = j["sessions"];
+    if (!ss.is_array() || ss.empty() || ss.size() > 2) return std::string("spec.sessions: must list without_iron, with_iron or both");
+    s.sessions.clear();
+    for (const auto& e : ss) {
+      auto k = e.is_string() ? parse_session(e.get<std::string>()) : std::nullopt;
+      if (!k) return "spec.sessions: " + e.dump() + " is neither without_iron nor with_iron";
+      if (std::find(s.sessions.begin(), s.sessions.end(), *k) != s.sessions.end()) return "spec.sessions: " + e.dump() + " twice";
+      s.sessions.push_back(*k);
+    }
+    std::sort(s.sessions.begin(), s.sessions.end());  // without iron first: it is the reference
+  }
+  const int needed = s.method == Method::vector ? 6 : 9;
+  if (static_cast<int>(s.attitudes.size()) < needed)
+    return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method + " method needs at least " + std::to_string(needed);
+  auto check = [&](const std::vector<Attitude>& list, const std::string& where) -> std::optional<std::string> {
+    for (size_t i = 0; i < list.size(); ++i) {
+      const double v[3] = {list[i].yaw_deg, list[i].pitch_deg, list[i].roll_deg};
+      for (int n = 0; n < 3; ++n) {
+        const auto& l = config.turntable.axes[static_cast<size_t>(n)];
+        if (v[n] < l.min_deg || v[n] > l.max_deg)
+          return where + "[" + std::to_string(i) + "]: " + drivers::kAxisNames[static_cast<size_t>(n)] + " " + std::to_string(v[n]) +
+                 "° is beyond the turntable's limits [" + std::to_string(l.min_deg) + ", " + std::to_string(l.max_deg) + "]°";
+      }
+    }
+    return std::nullopt;
+  };
+  if (auto e = check(s.attitudes, "spec.schedule")) return *e;
+  if (auto e = check(s.validation, "spec.validation")) return *e;
+  return s;
+}
+
+}  // namespace magrig::daemon

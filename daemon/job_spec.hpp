@@ -1,0 +1,39 @@
+#pragma once
+// What a job asks for, validated at submit: nothing moves for a spec that cannot run.
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "calib/calibration.hpp"
+#include "calib/result.hpp"
+#include "config/daemon_config.hpp"
+
+namespace magrig::daemon {
+
+using Schedules = std::map<std::string, std::vector<Attitude>>;
+
+// Named schedules from the *.json files of a directory: {"name": ..., "attitudes": [{"yaw_deg":
+// ..., "pitch_deg": ..., "roll_deg": ...}, ...]}.
+Result<Schedules, std::string> load_schedules(const std::string& dir);
+
+struct JobSpec {
+  std::string schedule_name;  // for people; "explicit" or "generated N" when not named
+  std::vector<Attitude> attitudes;
+  std::vector<SessionKind> sessions = {SessionKind::without_iron, SessionKind::with_iron};
+  std::vector<Attitude> validation;
+  int samples_per_pose = 20;
+  int discard_per_pose = 3;
+  double settle_s = 0.5;
+  Method method = Method::ellipsoid;
+  std::optional<double> reference_field_nT;
+  nlohmann::json to_json() const;  // normalised: explicit attitudes, every field present
+};
+
+// Forms of "schedule" and "validation": a name, a list of attitudes, or {"count": N, "seed": S}
+// (well-spread attitudes within the axis limits). Errors name the field and the reason.
+Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& spec, const Schedules& schedules,
+                                            const config::DaemonConfig& config);
+
+}  // namespace magrig::daemon

@@ -1,0 +1,95 @@
+// magrigd: the calibration rig daemon. A short main: arguments, configuration, logging, the
+// parts, the io loop, the exit status.
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+
+#include <CLI/CLI.hpp>
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
+#include <boost/asio.hpp>
+#include <filesystem>
+#include <iostream>
+
+#include "config/daemon_config.hpp"
+#include "daemon/daemon.hpp"
+
+namespace {
+constexpr int kExitConfig = 78;  // EX_CONFIG
+constexpr int kExitCantCreate = 73;
+
+// Relative paths in the configuration are relative to the file's own directory.
+void resolve_paths(magrig::config::DaemonConfig& c, const std::filesystem::path& file) {
+  const auto dir = std::filesystem::absolute(file).parent_path();
+  for (std::string* p : {&c.store_path, &c.schedules_dir, &c.api.unix_socket})
+    if (!p->empty() && std::filesystem::path(*p).is_relative()) *p = (dir / *p).string();
+}
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"magrigd — magnetometer calibration rig daemon"};
+  std::string config_file = "/etc/magrigd/magrigd.json";
+  bool check_only = false;
+  app.add_option("--config", config_file, "configuration file")->capture_default_str();
+  app.add_flag("--check-config", check_only, "validate the configuration and exit");
+  app.set_version_flag("--version", std::string("magrigd ") + magrig::protocol::kRelease);
+  CLI11_PARSE(app, argc, argv);
+
+  auto sink = std::make_shared<spdlog::sinks::stderr_color_sink_mt>(spdlog::color_mode::automatic);
+  auto logger = std::make_shared<spdlog::logger>("magrigd", sink);
+  logger->set_pattern("%l: %v");  // journald adds the time
+  spdlog::set_default_logger(logger);
+
+  auto config = magrig::config::load_daemon_config(config_file);
+  if (!config) {
+    std::cerr << "magrigd: " << config.error() << "\n";
+    return kExitConfig;
+  }
+  resolve_paths(*config, config_file);
+  auto schedules = magrig::daemon::load_schedules(config->schedules_dir);
+  if (!schedules) {
+    std::cerr << "magrigd: " << schedules.error() << "\n";
+    return kExitConfig;
+  }
+  if (check_only) {
+    std::cout << "magrigd: " << config_file << " is valid (" << schedules->size() << " schedules)\n";
+    return 0;
+  }
+  spdlog::set_level(spdlog::level::from_str(config->log_level));
+  auto store = magrig::daemon::Store::open(config->store_path);
+  if (!store) {
+    spdlog::error("{}", store.error());
+    return kExitCantCreate;
+  }
+  for (long id : (*store)->mark_interrupted("magrigd stopped during the job; `resume` continues with the next pose"))
+    spdlog::warn("job {} was interrupted by a restart; its samples are kept", id);
+
+  boost::asio::io_context io;
+  magrig::daemon::Daemon daemon(io, *config, std::move(*store), std::move(*schedules));
+  if (auto s = daemon.start(); !s) {
+    spdlog::error("{}", s.error());
+    return kExitCantCreate;
+  }
+  boost::asio::signal_set stop(io, SIGINT, SIGTERM);
+  stop.async_wait([&](const boost::system::error_code&, int sig) {
+    spdlog::info("signal {}: stopping", sig);
+    daemon.stop();
+    io.stop();
+  });
+  boost::asio::signal_set hup(io, SIGHUP);
+  std::function<void()> wait_hup = [&] {
+    hup.async_wait([&](const boost::system::error_code& ec, int) {
+      if (ec) return;
+      auto fresh = magrig::config::load_daemon_config(config_file);
+      if (!fresh) spdlog::error("reload refused: {}", fresh.error());
+      else {
+        resolve_paths(*fresh, config_file);
+        auto s = magrig::daemon::load_schedules(fresh->schedules_dir);
+        if (!s) spdlog::error("reload refused: {}", s.error());
+        else daemon.reload(*fresh, std::move(*s));
+      }
+      wait_hup();
+    });
+  };
+  wait_hup();
+  io.run();
+  return 0;
+}

@@ -1,0 +1,203 @@
+#include "daemon/store.hpp"
+
+#include <sqlite3.h>
+
+#include <chrono>
+
+namespace magrig::daemon {
+namespace {
+
+double now_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+// A prepared statement that finalises itself.
+class Stmt {
+ public:
+  Stmt(sqlite3* db, const char* sql) : db_(db) { ok_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) == SQLITE_OK; }
+  ~Stmt() { sqlite3_finalize(s_); }
+  Stmt& bind(int i, long v) { sqlite3_bind_int64(s_, i, v); return *this; }
+  Stmt& bind(int i, int v) { sqlite3_bind_int(s_, i, v); return *this; }
+  Stmt& bind(int i, double v) { sqlite3_bind_double(s_, i, v); return *this; }
+  Stmt& bind(int i, const std::string& v) { sqlite3_bind_text(s_, i, v.c_str(), static_cast<int>(v.size()), SQLITE_TRANSIENT); return *this; }
+  int step() { return ok_ ? sqlite3_step(s_) : SQLITE_ERROR; }
+  double d(int c) const { return sqlite3_column_double(s_, c); }
+  long l(int c) const { return static_cast<long>(sqlite3_column_int64(s_, c)); }
+  std::string t(int c) const {
+    const auto* p = sqlite3_column_text(s_, c);
+    return p ? reinterpret_cast<const char*>(p) : "";
+  }
+  std::string error() const { return sqlite3_errmsg(db_); }
+
+ private:
+  sqlite3* db_;
+  sqlite3_stmt* s_ = nullptr;
+  bool ok_ = false;
+};
+
+constexpr const char* kSchema = R"(
+CREATE TABLE IF NOT EXISTS jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT NOT NULL,
+  reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT NULL, result TEXT NOT NULL DEFAULT '');
+CREATE TABLE IF NOT EXISTS poses(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
+  target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, pitch REAL, roll REAL,
+  bx REAL, by REAL, bz REAL, spread REAL, n INTEGER, rejected INTEGER, t_start REAL, t_end REAL,
+  PRIMARY KEY(job, session, phase, pose));
+CREATE TABLE IF NOT EXISTS samples(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
+  t REAL, bx REAL, by REAL, bz REAL, rejected INTEGER);
+CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose);
+)";
+
+}  // namespace
+
+Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path) {
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX, nullptr) != SQLITE_OK) {
+    std::string why = db ? sqlite3_errmsg(db) : "out of memory";
+    sqlite3_close(db);
+    return "store " + path + ": cannot open: " + why;
+  }
+  std::unique_ptr<Store> s(new Store(db));
+  sqlite3_busy_timeout(db, 2000);
+  // WAL survives a killed process; synchronous=FULL survives a power cut too.
+  for (const char* sql : {"PRAGMA journal_mode=WAL;", "PRAGMA synchronous=FULL;", kSchema})
+    if (auto r = s->exec(sql); !r) return "store " + path + ": " + r.error();
+  return s;
+}
+
+Store::~Store() { sqlite3_close(db_); }
+
+StoreStatus Store::exec(const std::string& sql) {
+  char* err = nullptr;
+  if (sqlite3_exec(db_, sql.c_str(), nullptr, nullptr, &err) != SQLITE_OK) {
+    std::string why = err ? err : sqlite3_errmsg(db_);
+    sqlite3_free(err);
+    return why;
+  }
+  return std::monostate{};
+}
+
+Result<long, std::string> Store::create_job(const std::string& spec) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "INSERT INTO jobs(spec, state, created, updated) VALUES(?, 'queued', ?, ?)");
+  const double t = now_s();
+  s.bind(1, spec).bind(2, t).bind(3, t);
+  if (s.step() != SQLITE_DONE) return "store: cannot create the job: " + s.error();
+  return static_cast<long>(sqlite3_last_insert_rowid(db_));
+}
+
+StoreStatus Store::set_state(long job, const std::string& state, const std::string& reason) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "UPDATE jobs SET state = ?, reason = ?, updated = ? WHERE id = ?");
+  s.bind(1, state).bind(2, reason).bind(3, now_s()).bind(4, job);
+  if (s.step() != SQLITE_DONE) return "store: cannot record state " + state + " of job " + std::to_string(job) + ": " + s.error();
+  return std::monostate{};
+}
+
+StoreStatus Store::set_result(long job, const std::string& result) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "UPDATE jobs SET result = ?, updated = ? WHERE id = ?");
+  s.bind(1, result).bind(2, now_s()).bind(3, job);
+  if (s.step() != SQLITE_DONE) return "store: cannot record the result of job " + std::to_string(job) + ": " + s.error();
+  return std::monostate{};
+}
+
+StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>& samples) {
+  std::lock_guard lock(mutex_);
+  if (auto r = exec("BEGIN IMMEDIATE"); !r) return "store: " + r.error();
+  auto fail = [&](const std::string& why) -> StoreStatus {
+    (void)exec("ROLLBACK");
+    return "store: cannot record pose " + std::to_string(p.pose) + " of job " + std::to_string(p.job) + ": " + why;
+  };
+  {
+    Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?)");
+    s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose);
+    s.bind(5, p.target.yaw_deg).bind(6, p.target.pitch_deg).bind(7, p.target.roll_deg);
+    s.bind(8, p.actual.yaw_deg).bind(9, p.actual.pitch_deg).bind(10, p.actual.roll_deg);
+    s.bind(11, p.mean_nT.x()).bind(12, p.mean_nT.y()).bind(13, p.mean_nT.z());
+    s.bind(14, p.spread_nT).bind(15, p.num_samples).bind(16, p.num_rejected).bind(17, p.t_start).bind(18, p.t_end);
+    if (s.step() != SQLITE_DONE) return fail(s.error());
+  }
+  {
+    Stmt del(db_, "DELETE FROM samples WHERE job = ? AND session = ? AND phase = ? AND pose = ?");
+    del.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose);
+    if (del.step() != SQLITE_DONE) return fail(del.error());
+  }
+  for (const auto& r : samples) {
+    Stmt s(db_, "INSERT INTO samples VALUES(?,?,?,?, ?,?,?,?, ?)");
+    s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose).bind(5, r.t);
+    s.bind(6, r.field_nT.x()).bind(7, r.field_nT.y()).bind(8, r.field_nT.z()).bind(9, r.rejected ? 1 : 0);
+    if (s.step() != SQLITE_DONE) return fail(s.error());
+  }
+  if (auto r = exec("COMMIT"); !r) return fail(r.error());
+  return std::monostate{};
+}
+
+std::optional<JobRecord> Store::job(long id) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT id, spec, state, reason, created, updated, result FROM jobs WHERE id = ?");
+  s.bind(1, id);
+  if (s.step() != SQLITE_ROW) return std::nullopt;
+  return JobRecord{s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)};
+}
+
+std::vector<JobRecord> Store::jobs() {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT id, spec, state, reason, created, updated, '' FROM jobs ORDER BY id");
+  std::vector<JobRecord> out;
+  while (s.step() == SQLITE_ROW) out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)});
+  return out;
+}
+
+std::vector<PoseRecord> Store::poses(long job) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, bx, by, bz, spread, n, "
+              "rejected, t_start, t_end FROM poses WHERE job = ? ORDER BY session DESC, phase, pose");
+  s.bind(1, job);
+  std::vector<PoseRecord> out;
+  while (s.step() == SQLITE_ROW) {
+    PoseRecord p;
+    p.job = job;
+    p.session = s.t(0);
+    p.phase = s.t(1);
+    p.pose = static_cast<int>(s.l(2));
+    p.target = {s.d(3), s.d(4), s.d(5)};
+    p.actual = {s.d(6), s.d(7), s.d(8)};
+    p.mean_nT = Vec3(s.d(9), s.d(10), s.d(11));
+    p.spread_nT = s.d(12);
+    p.num_samples = static_cast<int>(s.l(13));
+    p.num_rejected = static_cast<int>(s.l(14));
+    p.t_start = s.d(15);
+    p.t_end = s.d(16);
+    out.push_back(p);
+  }
+  return out;
+}
+
+std::vector<SampleRecord> Store::samples(long job, const std::string& session, const std::string& phase, int pose) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND session = ? AND phase = ? AND pose = ? ORDER BY rowid");
+  s.bind(1, job).bind(2, session).bind(3, phase).bind(4, pose);
+  std::vector<SampleRecord> out;
+  while (s.step() == SQLITE_ROW) out.push_back({s.d(0), Vec3(s.d(1), s.d(2), s.d(3)), s.l(4) != 0});
+  return out;
+}
+
+long Store::count_samples(long job) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT COUNT(*) FROM samples WHERE job = ?");
+  s.bind(1, job);
+  return s.step() == SQLITE_ROW ? s.l(0) : -1;
+}
+
+std::vector<long> Store::mark_interrupted(const std::string& reason) {
+  std::vector<long> ids;
+  {
+    std::lock_guard lock(mutex_);
+    Stmt s(db_, "SELECT id FROM jobs WHERE state IN ('running', 'awaiting_operator', 'fitting')");
+    while (s.step() == SQLITE_ROW) ids.push_back(s.l(0));
+  }
+  for (long id : ids) (void)set_state(id, "interrupted", reason);
+  return ids;
+}
+
+}  // namespace magrig::daemon

@@ -1,0 +1,76 @@
+#pragma once
+// The job store: SQLite in WAL mode in the state directory. Jobs, their specs, every raw reading,
+// every pose, the fits and the reports. A pose and its readings are written in one transaction,
+// so after a crash a pose is either complete or absent, and a resumed job continues with the
+// next pose. Errors (disk full, read-only store) are returned, never thrown: they fail the job,
+// not the daemon.
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "calib/result.hpp"
+#include "calib/types.hpp"
+
+struct sqlite3;
+
+namespace magrig::daemon {
+
+using StoreStatus = Result<std::monostate, std::string>;
+
+struct JobRecord {
+  long id = 0;
+  std::string spec;  // JSON text, as submitted (normalised)
+  std::string state;
+  std::string reason;
+  double created = 0, updated = 0;  // Unix seconds
+  std::string result;               // JSON text, empty until done
+};
+
+struct PoseRecord {
+  long job = 0;
+  std::string session;  // without_iron | with_iron
+  std::string phase;    // calibration | validation
+  int pose = 0;
+  Attitude target, actual;  // commanded and encoder attitude
+  Vec3 mean_nT = Vec3::Zero();
+  double spread_nT = 0;
+  int num_samples = 0, num_rejected = 0;
+  double t_start = 0, t_end = 0;
+};
+
+struct SampleRecord {
+  double t = 0;
+  Vec3 field_nT = Vec3::Zero();
+  bool rejected = false;
+};
+
+class Store {
+ public:
+  static Result<std::unique_ptr<Store>, std::string> open(const std::string& path);
+  ~Store();
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  Result<long, std::string> create_job(const std::string& spec_json);
+  StoreStatus set_state(long job, const std::string& state, const std::string& reason);
+  StoreStatus set_result(long job, const std::string& result_json);
+  StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
+  std::optional<JobRecord> job(long id);
+  std::vector<JobRecord> jobs();
+  std::vector<PoseRecord> poses(long job);
+  std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase, int pose);
+  long count_samples(long job);
+  // At start-up: jobs left running (or waiting for the operator, or fitting) by a crash become
+  // `interrupted`; returns their ids.
+  std::vector<long> mark_interrupted(const std::string& reason);
+
+ private:
+  explicit Store(sqlite3* db) : db_(db) {}
+  StoreStatus exec(const std::string& sql);
+  sqlite3* db_;
+  std::mutex mutex_;  // the runner thread writes, the API thread reads
+};
+
+}  // namespace magrig::daemon

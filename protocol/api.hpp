@@ -1,0 +1,48 @@
+#pragma once
+// The JSON socket API's framing and messages (docs/api.md): one JSON object per line, each with a
+// `class`; the client's `id` is echoed; errors are {"class":"ERROR","id":…,"code":…,"message":…}
+// with stable codes; unknown fields are ignored.
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <string_view>
+
+namespace magrig::protocol {
+
+inline constexpr int kProtoMajor = 1;
+inline constexpr int kProtoMinor = 0;
+inline constexpr const char* kRelease = "0.1.0";
+
+// Stable error codes for scripts.
+namespace errc {
+inline constexpr const char* bad_json = "bad_json";            // the line is not a JSON object
+inline constexpr const char* bad_request = "bad_request";      // a field is missing or wrong
+inline constexpr const char* unknown_command = "unknown_command";
+inline constexpr const char* not_found = "not_found";          // no such job
+inline constexpr const char* invalid_state = "invalid_state";  // e.g. confirm when nothing waits
+inline constexpr const char* invalid_spec = "invalid_spec";    // a job spec that cannot run
+inline constexpr const char* too_long = "too_long";            // request over the size limit
+inline constexpr const char* device_error = "device_error";
+inline constexpr const char* store_error = "store_error";
+inline constexpr const char* fit_error = "fit_error";
+inline constexpr const char* permission_denied = "permission_denied";
+}  // namespace errc
+
+struct Request {
+  std::string cls;     // upper case: VERSION, STATUS, SUBMIT, ...
+  nlohmann::json id;   // echoed; null when absent
+  nlohmann::json body;
+};
+
+nlohmann::json hello();
+nlohmann::json error(const nlohmann::json& id, std::string_view code, std::string_view message);
+nlohmann::json reply(const Request& request, std::string_view cls, nlohmann::json fields = nlohmann::json::object());
+
+// A request line → Request, or the ERROR reply to send.
+struct ParsedRequest {
+  std::optional<Request> request;
+  nlohmann::json error;  // set when request is empty
+};
+ParsedRequest parse_request(std::string_view line);
+
+}  // namespace magrig::protocol
