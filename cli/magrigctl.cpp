@@ -1,8 +1,9 @@
-// magrigctl: the command-line client. For now the offline `fit`; the daemon commands come with
-// magrigd.
+// magrigctl: the command-line client of magrigd, and the offline `fit`.
 #include <CLI/CLI.hpp>
+#include <cstdlib>
 #include <iostream>
 
+#include "cli/daemon_commands.hpp"
 #include "cli/fit_command.hpp"
 
 int main(int argc, char** argv) {
@@ -18,6 +19,52 @@ int main(int argc, char** argv) {
   fit_cmd->add_option("--select", fit.selections,
                       "keep rows whose COLUMN equals VALUE (repeatable)");
   fit_cmd->add_option("FILE.csv", fit.file, "samples")->required();
+  magrig::cli::DaemonArgs d;
+  const char* env_socket = std::getenv("MAGRIG_SOCKET");
+  d.socket = env_socket ? env_socket : "/run/magrigd/magrigd.sock";
+  app.add_option("--socket", d.socket, "magrigd's API socket (or MAGRIG_SOCKET)")
+      ->capture_default_str();
+  std::vector<std::pair<std::string, CLI::App*>> daemon_cmds;
+  auto add = [&](const char* name, const char* help) {
+    auto* c = app.add_subcommand(name, help);
+    daemon_cmds.emplace_back(name, c);
+    return c;
+  };
+  add("status", "daemon, devices and the current job")->add_flag("--json", d.json, "one JSON line");
+  add("jobs", "list the jobs")->add_flag("--json", d.json, "one JSON line");
+  add("estop", "emergency stop: all motion stops at once");
+  auto* submit = add("submit", "submit a calibration job; prints its number");
+  submit->add_option("SPEC.json", d.submit.spec_file, "job spec (options below override it)");
+  submit->add_option("--schedule", d.submit.schedule, "a named schedule, e.g. paper-18");
+  submit->add_option("--count", d.submit.count, "or: this many well-spread attitudes");
+  submit->add_option("--validation", d.submit.validation,
+                     "named validation attitudes, e.g. paper-validation");
+  submit->add_option("--sessions", d.submit.sessions, "without_iron,with_iron (default both)");
+  submit->add_option("--samples", d.submit.samples_per_pose, "readings per pose");
+  submit->add_option("--settle-s", d.submit.settle_s, "settle time after each move");
+  submit->add_option("--method", d.submit.method, "paper | ellipsoid | vector");
+  submit->add_option("--reference-field-nT", d.submit.reference_field_nT, "known total field");
+  submit->add_flag("--json", d.json, "print the SUBMITTED reply");
+  for (const char* name : {"job", "confirm", "abort", "resume", "watch", "wait", "export"}) {
+    auto* c = add(name, name == std::string("job")       ? "one job with its results"
+                        : name == std::string("confirm") ? "confirm the operator step of a job"
+                        : name == std::string("abort")   ? "abort a job (the table halts)"
+                        : name == std::string("resume")
+                            ? "resume an interrupted, failed or aborted job at its next pose"
+                        : name == std::string("watch")
+                            ? "print a job's events as JSON lines until it ends"
+                        : name == std::string("wait")
+                            ? "wait until a job ends: exit 0 done, 1 not done, 4 timeout"
+                            : "the job's poses as the CSV `magrigctl fit` reads");
+    c->add_option("JOB", d.job, "job number")->required(name != std::string("watch"));
+    if (name == std::string("job")) c->add_flag("--json", d.json, "the JOB reply as one JSON line");
+    if (name == std::string("wait"))
+      c->add_option("--timeout", d.timeout_s, "seconds (default: no limit)");
+    if (name == std::string("export")) {
+      c->add_option("--session", d.session, "without_iron | with_iron");
+      c->add_option("--phase", d.phase, "calibration | validation");
+    }
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -26,5 +73,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
+  for (const auto& [name, cmd] : daemon_cmds)
+    if (*cmd) return magrig::cli::run_daemon_command(name, d, std::cout, std::cerr);
   return 2;
 }

@@ -11,9 +11,11 @@ namespace magrig::config {
 namespace {
 
 void read_link(Reader& r, drivers::LinkConfig& link) {
-  std::string transport = link.transport == drivers::LinkConfig::Transport::serial ? "serial" : "tcp";
+  std::string transport =
+      link.transport == drivers::LinkConfig::Transport::serial ? "serial" : "tcp";
   r.choice("transport", transport, {"serial", "tcp"});
-  link.transport = transport == "serial" ? drivers::LinkConfig::Transport::serial : drivers::LinkConfig::Transport::tcp;
+  link.transport = transport == "serial" ? drivers::LinkConfig::Transport::serial
+                                         : drivers::LinkConfig::Transport::tcp;
   r.text("device", link.device);
   r.integer("baud", link.baud, 300, 4000000);
   r.text("host", link.host);
@@ -47,8 +49,10 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   root.known("turntable");  // parsed by its own reader
   if (j.is_object() && j.contains("turntable")) {
     auto t = parse_turntable(j["turntable"], "turntable");
-    if (t) c.turntable = *t;
-    else turntable_error = t.error();
+    if (t)
+      c.turntable = *t;
+    else
+      turntable_error = t.error();
   }
   if (Reader* mag = keep(root.object("magnetometer"))) {
     mag->choice("driver", c.magnetometer.driver, {"hmr2300", "ascii-line"});
@@ -63,22 +67,26 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     mag->integer("rate_sps", c.magnetometer.hmr2300.rate_sps, 1, 1000);
     std::string format = "binary";
     mag->choice("format", format, {"binary", "ascii"});
-    c.magnetometer.hmr2300.format = format == "binary" ? drivers::hmr2300::Format::binary : drivers::hmr2300::Format::ascii;
+    c.magnetometer.hmr2300.format =
+        format == "binary" ? drivers::hmr2300::Format::binary : drivers::hmr2300::Format::ascii;
     mag->text("poll_command", c.magnetometer.ascii_line.poll_command);
     mag->text("start_command", c.magnetometer.ascii_line.start_command);
     mag->text("stop_command", c.magnetometer.ascii_line.stop_command);
     std::string sep(1, c.magnetometer.ascii_line.separator);
     mag->text("separator", sep);
-    if (sep.size() != 1) mag->fail("separator", "must be one character, got \"" + sep + "\"");
-    else c.magnetometer.ascii_line.separator = sep[0];
+    if (sep.size() != 1)
+      mag->fail("separator", "must be one character, got \"" + sep + "\"");
+    else
+      c.magnetometer.ascii_line.separator = sep[0];
     mag->number("scale_to_nT", c.magnetometer.ascii_line.scale_to_nT, -1e12, 1e12);
     if (mag->has("columns")) {
       const auto& cols = j["magnetometer"]["columns"];
-      if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() || !cols[1].is_number_integer() ||
-          !cols[2].is_number_integer())
+      if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() ||
+          !cols[1].is_number_integer() || !cols[2].is_number_integer())
         mag->fail("columns", "must be three whole numbers (fields of x, y, z)");
       else
-        for (int k = 0; k < 3; ++k) c.magnetometer.ascii_line.columns[static_cast<size_t>(k)] = cols[k].get<int>();
+        for (int k = 0; k < 3; ++k)
+          c.magnetometer.ascii_line.columns[static_cast<size_t>(k)] = cols[k].get<int>();
     }
     mag->known("columns");
   }
@@ -89,15 +97,18 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   }
   if (Reader* store = keep(root.object("store"))) store->text("path", c.store_path);
   root.text("schedules_dir", c.schedules_dir);
-  if (Reader* log = keep(root.object("logging"))) log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
+  if (Reader* log = keep(root.object("logging")))
+    log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
 
   if (auto e = root.finish()) return *e;
   for (const auto& r : children)
     if (auto e = r.finish()) return *e;
   if (turntable_error) return *turntable_error;
-  if (c.api.unix_socket.empty() && !c.api.tcp_enabled) return std::string("api: neither a unix_socket nor tcp is configured");
+  if (c.api.unix_socket.empty() && !c.api.tcp_enabled)
+    return std::string("api: neither a unix_socket nor tcp is configured");
   const auto& mag = c.magnetometer;
-  if (auto e = mag.driver == "hmr2300" ? mag.hmr2300.validate() : mag.ascii_line.validate()) return *e;
+  if (auto e = mag.driver == "hmr2300" ? mag.hmr2300.validate() : mag.ascii_line.validate())
+    return *e;
   return c;
 }
 

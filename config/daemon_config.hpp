@@ -16,20 +16,20 @@ namespace magrig::config {
 
 struct ApiConfig {
   std::string unix_socket = "/run/magrigd/magrigd.sock";  // api.unix_socket
-  std::string socket_group;                              // api.socket_group: control allowed to this group
-  bool tcp_enabled = false;                              // api.tcp.enabled (off by default)
-  std::string tcp_address = "127.0.0.1";                 // api.tcp.address (loopback)
-  int tcp_port = 4470;                                   // api.tcp.port
-  std::size_t max_request_bytes = 65536;                 // requests beyond are an ERROR, then close
-  std::size_t max_queued_messages = 1024;                // a client whose output queue fills is dropped
+  std::string socket_group;                // api.socket_group: control allowed to this group
+  bool tcp_enabled = false;                // api.tcp.enabled (off by default)
+  std::string tcp_address = "127.0.0.1";   // api.tcp.address (loopback)
+  int tcp_port = 4470;                     // api.tcp.port
+  std::size_t max_request_bytes = 65536;   // requests beyond are an ERROR, then close
+  std::size_t max_queued_messages = 1024;  // a client whose output queue fills is dropped
 };
 
 struct MagnetometerConfig {
   std::string driver = "hmr2300";  // magnetometer.driver: hmr2300 | ascii-line
   drivers::Hmr2300Config hmr2300;
   drivers::AsciiLineConfig ascii_line;
-  int samples_per_pose = 20;       // magnetometer.samples_per_pose (a job may override)
-  int discard_per_pose = 3;        // magnetometer.discard_per_pose: readings dropped after settling
+  int samples_per_pose = 20;  // magnetometer.samples_per_pose (a job may override)
+  int discard_per_pose = 3;   // magnetometer.discard_per_pose: readings dropped after settling
   std::chrono::milliseconds read_timeout{10000};  // magnetometer.read_timeout_ms per pose
 };
 
@@ -37,10 +37,10 @@ struct DaemonConfig {
   ApiConfig api;
   drivers::ModbusTurntableConfig turntable;
   MagnetometerConfig magnetometer;
-  std::optional<double> site_field_nT;   // site.field_nT: the site's known total field
+  std::optional<double> site_field_nT;  // site.field_nT: the site's known total field
   std::string store_path = "/var/lib/magrigd/magrigd.db";  // store.path
   std::string schedules_dir = "/etc/magrigd/schedules";    // schedules_dir
-  std::string log_level = "info";        // logging.level
+  std::string log_level = "info";                          // logging.level
 };
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j);

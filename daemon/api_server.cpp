@@ -13,7 +13,8 @@ using local = asio::local::stream_protocol;
 
 class ApiSession : public std::enable_shared_from_this<ApiSession> {
  public:
-  ApiSession(ApiServer& server, local::socket socket) : server_(server), socket_(std::move(socket)) {
+  ApiSession(ApiServer& server, local::socket socket)
+      : server_(server), socket_(std::move(socket)) {
     ucred cred{};
     socklen_t len = sizeof cred;
     if (::getsockopt(socket_.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0) {
@@ -52,23 +53,25 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
  private:
   void read() {
     auto self = shared_from_this();
-    asio::async_read_until(socket_, asio::dynamic_buffer(in_, server_.max_request_bytes_), '\n',
-                           [this, self](boost::system::error_code ec, std::size_t n) {
-                             if (closed_) return;
-                             if (ec == asio::error::not_found) {
-                               // Over the limit without a newline: say so, then hang up.
-                               send(protocol::error(nullptr, protocol::errc::too_long,
-                                                    "request longer than " + std::to_string(server_.max_request_bytes_) + " bytes"));
-                               closing_after_write_ = true;
-                               return;
-                             }
-                             if (ec) return close();
-                             std::string line = in_.substr(0, n - 1);
-                             in_.erase(0, n);
-                             if (!line.empty() && line.back() == '\r') line.pop_back();
-                             if (!line.empty()) handle(line);
-                             if (!closed_) read();
-                           });
+    asio::async_read_until(
+        socket_, asio::dynamic_buffer(in_, server_.max_request_bytes_), '\n',
+        [this, self](boost::system::error_code ec, std::size_t n) {
+          if (closed_) return;
+          if (ec == asio::error::not_found) {
+            // Over the limit without a newline: say so, then hang up.
+            send(protocol::error(
+                nullptr, protocol::errc::too_long,
+                "request longer than " + std::to_string(server_.max_request_bytes_) + " bytes"));
+            closing_after_write_ = true;
+            return;
+          }
+          if (ec) return close();
+          std::string line = in_.substr(0, n - 1);
+          in_.erase(0, n);
+          if (!line.empty() && line.back() == '\r') line.pop_back();
+          if (!line.empty()) handle(line);
+          if (!closed_) read();
+        });
   }
 
   void handle(const std::string& line) {
@@ -78,20 +81,24 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
     try {
       reply = server_.handler_(*parsed.request, info_);
     } catch (const std::exception& e) {  // a handler bug must not take the daemon down
-      reply = protocol::error(parsed.request->id, protocol::errc::bad_request, std::string("internal error: ") + e.what());
+      reply = protocol::error(parsed.request->id, protocol::errc::bad_request,
+                              std::string("internal error: ") + e.what());
     }
     if (!reply.is_null()) send(reply);
   }
 
   void write() {
     auto self = shared_from_this();
-    asio::async_write(socket_, asio::buffer(queue_.front()), [this, self](boost::system::error_code ec, std::size_t) {
-      if (closed_) return;
-      if (ec) return close();
-      queue_.pop_front();
-      if (!queue_.empty()) write();
-      else if (closing_after_write_) close();
-    });
+    asio::async_write(socket_, asio::buffer(queue_.front()),
+                      [this, self](boost::system::error_code ec, std::size_t) {
+                        if (closed_) return;
+                        if (ec) return close();
+                        queue_.pop_front();
+                        if (!queue_.empty())
+                          write();
+                        else if (closing_after_write_)
+                          close();
+                      });
   }
 
   ApiServer& server_;
@@ -102,10 +109,16 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
   bool closed_ = false, closing_after_write_ = false;
 };
 
-ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued, Handler handler)
-    : io_(io), max_request_bytes_(max_request_bytes), max_queued_(max_queued), handler_(std::move(handler)) {}
+ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
+                     Handler handler)
+    : io_(io),
+      max_request_bytes_(max_request_bytes),
+      max_queued_(max_queued),
+      handler_(std::move(handler)) {}
 
-ApiServer::~ApiServer() { close(); }
+ApiServer::~ApiServer() {
+  close();
+}
 
 Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& path) {
   ::unlink(path.c_str());  // a stale socket of a previous run

@@ -3,13 +3,13 @@
 // Each client gets HELLO on connect; requests over the size limit get ERROR too_long and the
 // connection is closed; a client whose output queue fills (it does not read) is dropped, never
 // the daemon blocked. Handlers run on the io thread and must not touch devices.
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 #include <boost/asio.hpp>
 #include <functional>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 
 #include "calib/result.hpp"
 #include "protocol/api.hpp"
@@ -27,7 +27,8 @@ class ApiServer {
  public:
   // The handler gets the request and the client; it returns the reply (or null for none).
   using Handler = std::function<nlohmann::json(const protocol::Request&, ClientInfo&)>;
-  ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued, Handler handler);
+  ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
+            Handler handler);
   ~ApiServer();
 
   Result<std::monostate, std::string> listen_unix(const std::string& path);

@@ -15,13 +15,16 @@ namespace magrig::daemon {
 
 namespace asio = boost::asio;
 
-double unix_now() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
+double unix_now() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
 
 // The emergency stop has its own thread and Modbus connection, so it is not queued behind a
 // move that the runner's thread is blocked in.
 class EstopWorker {
  public:
-  EstopWorker(const drivers::ModbusTurntableConfig& c, std::function<void(nlohmann::json)> sink) : table_(c), sink_(std::move(sink)) {
+  EstopWorker(const drivers::ModbusTurntableConfig& c, std::function<void(nlohmann::json)> sink)
+      : table_(c), sink_(std::move(sink)) {
     thread_ = std::thread([this] { loop(); });
   }
   ~EstopWorker() {
@@ -53,7 +56,11 @@ class EstopWorker {
         auto c = table_.configure();
         s = c ? table_.emergency_stop() : c;
       }
-      nlohmann::json e{{"class", "EVENT"}, {"event", "alarm"}, {"alarm", "emergency_stop"}, {"time", unix_now()}, {"ok", bool(s)}};
+      nlohmann::json e{{"class", "EVENT"},
+                       {"event", "alarm"},
+                       {"alarm", "emergency_stop"},
+                       {"time", unix_now()},
+                       {"ok", bool(s)}};
       if (!s) e["error"] = s.error().message;
       sink_(e);
       lock.lock();
@@ -68,15 +75,20 @@ class EstopWorker {
   std::thread thread_;
 };
 
-Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store, Schedules schedules)
-    : io_(io), config_(std::move(config)), store_(std::move(store)), schedules_(std::move(schedules)) {
+Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store,
+               Schedules schedules)
+    : io_(io),
+      config_(std::move(config)),
+      store_(std::move(store)),
+      schedules_(std::move(schedules)) {
   auto estop_config = config_.turntable;
   estop_config.heartbeat_timeout = std::chrono::milliseconds(0);  // this connection only stops
   table_ = std::make_unique<drivers::ModbusTurntable>(config_.turntable);
   if (config_.magnetometer.driver == "hmr2300")
     magnetometer_ = std::make_unique<drivers::Hmr2300>(config_.magnetometer.hmr2300);
   else
-    magnetometer_ = std::make_unique<drivers::AsciiLineMagnetometer>(config_.magnetometer.ascii_line);
+    magnetometer_ =
+        std::make_unique<drivers::AsciiLineMagnetometer>(config_.magnetometer.ascii_line);
   // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
   auto sink = [this](nlohmann::json e) {
     if (e.value("event", "") != "progress") spdlog::info("{}", e.dump());
@@ -85,15 +97,21 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, std::unique_pt
     });
   };
   estop_ = std::make_unique<EstopWorker>(estop_config, sink);
-  runner_ = std::make_unique<Runner>(config_, *store_, *table_, *magnetometer_, [this]() -> drivers::Status {
-    estop_->request();
-    return std::monostate{};
-  }, sink);
-  server_ = std::make_unique<ApiServer>(io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
-                                        [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
+  runner_ = std::make_unique<Runner>(
+      config_, *store_, *table_, *magnetometer_,
+      [this]() -> drivers::Status {
+        estop_->request();
+        return std::monostate{};
+      },
+      sink);
+  server_ = std::make_unique<ApiServer>(
+      io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
+      [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
 }
 
-Daemon::~Daemon() { stop(); }
+Daemon::~Daemon() {
+  stop();
+}
 
 Result<std::monostate, std::string> Daemon::start() {
   started_ = unix_now();
@@ -112,22 +130,31 @@ void Daemon::stop() {
 void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
   schedules_ = std::move(schedules);
   spdlog::set_level(spdlog::level::from_str(fresh.log_level));
-  spdlog::info("reloaded schedules ({}) and logging level; other changes need a restart", schedules_.size());
+  spdlog::info("reloaded schedules ({}) and logging level; other changes need a restart",
+               schedules_.size());
 }
 
 nlohmann::json Daemon::job_json(long id) {
   auto rec = store_->job(id);
   if (!rec) return nullptr;
-  nlohmann::json j{{"job", rec->id}, {"state", rec->state}, {"created", rec->created}, {"updated", rec->updated},
+  nlohmann::json j{{"job", rec->id},
+                   {"state", rec->state},
+                   {"created", rec->created},
+                   {"updated", rec->updated},
                    {"spec", nlohmann::json::parse(rec->spec)}};
   if (!rec->reason.empty()) j["reason"] = rec->reason;
   if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
   auto poses = nlohmann::json::array();
   for (const auto& p : store_->poses(id))
-    poses.push_back({{"session", p.session}, {"phase", p.phase}, {"pose", p.pose + 1},
+    poses.push_back({{"session", p.session},
+                     {"phase", p.phase},
+                     {"pose", p.pose + 1},
                      {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
-                     {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}}, {"total_nT", p.mean_nT.norm()},
-                     {"spread_nT", p.spread_nT}, {"samples", p.num_samples}, {"rejected", p.num_rejected}});
+                     {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
+                     {"total_nT", p.mean_nT.norm()},
+                     {"spread_nT", p.spread_nT},
+                     {"samples", p.num_samples},
+                     {"rejected", p.num_rejected}});
   j["poses"] = poses;
   j["samples_stored"] = store_->count_samples(id);
   return j;
@@ -146,21 +173,27 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   auto outcome = [&](const RequestResult& e, long job) {
     return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", job}});
   };
-  if (r.cls == "VERSION") return reply(r, "VERSION", {{"release", kRelease}, {"proto_major", kProtoMajor}, {"proto_minor", kProtoMinor}});
+  if (r.cls == "VERSION")
+    return reply(
+        r, "VERSION",
+        {{"release", kRelease}, {"proto_major", kProtoMajor}, {"proto_minor", kProtoMinor}});
   if (r.cls == "STATUS") {
     auto s = runner_->status();
-    s["daemon"] = {{"pid", ::getpid()}, {"uptime_s", unix_now() - started_}, {"clients", server_->clients()}};
+    s["daemon"] = {
+        {"pid", ::getpid()}, {"uptime_s", unix_now() - started_}, {"clients", server_->clients()}};
     return reply(r, "STATUS", s);
   }
   if (r.cls == "SUBMIT") {
-    if (!r.body.contains("spec")) return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
+    if (!r.body.contains("spec"))
+      return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
     auto spec = parse_job_spec(r.body["spec"], schedules_, config_);
     if (!spec) return error(r.id, errc::invalid_spec, spec.error());
     auto id = runner_->submit(*spec);
     if (!id) return error(r.id, errc::store_error, id.error());
     return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
   }
-  if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" || r.cls == "EXPORT") {
+  if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" ||
+      r.cls == "EXPORT") {
     const auto id = need_job();
     if (!id) return error(r.id, errc::bad_request, r.cls + " needs \"job\": a job number");
     if (r.cls == "CONFIRM") return outcome(runner_->confirm(*id), *id);
@@ -170,12 +203,14 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
     if (r.cls == "JOB") return reply(r, "JOB", j);
     // EXPORT: the poses as the CSV `magrigctl fit` reads.
-    std::string csv = "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
+    std::string csv =
+        "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
     char line[256];
     for (const auto& p : store_->poses(*id)) {
-      std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n", p.session.c_str(), p.phase.c_str(), p.pose,
-                    p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z(),
-                    p.num_samples, p.spread_nT);
+      std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
+                    p.session.c_str(), p.phase.c_str(), p.pose, p.actual.yaw_deg,
+                    p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(),
+                    p.mean_nT.z(), p.num_samples, p.spread_nT);
       csv += line;
     }
     return reply(r, "EXPORT", {{"job", *id}, {"csv", csv}});
@@ -183,7 +218,8 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   if (r.cls == "JOBS") {
     auto list = nlohmann::json::array();
     for (const auto& j : store_->jobs()) {
-      nlohmann::json e{{"job", j.id}, {"state", j.state}, {"created", j.created}, {"updated", j.updated}};
+      nlohmann::json e{
+          {"job", j.id}, {"state", j.state}, {"created", j.created}, {"updated", j.updated}};
       if (!j.reason.empty()) e["reason"] = j.reason;
       e["schedule_name"] = nlohmann::json::parse(j.spec).value("schedule_name", "");
       list.push_back(e);
@@ -199,17 +235,21 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     return reply(r, "OK", {{"estop", "requested"}});
   }
   if (r.cls == "FIT") {
-    if (!r.body.contains("samples") || !r.body["samples"].is_array()) return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
+    if (!r.body.contains("samples") || !r.body["samples"].is_array())
+      return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
     std::vector<Observation> obs;
     for (size_t i = 0; i < r.body["samples"].size(); ++i) {
       const auto& s = r.body["samples"][i];
       auto num = [&](const char* k) { return s.is_object() && s.contains(k) && s[k].is_number(); };
       if (!num("bx_nT") || !num("by_nT") || !num("bz_nT"))
-        return error(r.id, errc::bad_request, "samples[" + std::to_string(i) + "]: needs numbers bx_nT, by_nT, bz_nT");
+        return error(r.id, errc::bad_request,
+                     "samples[" + std::to_string(i) + "]: needs numbers bx_nT, by_nT, bz_nT");
       Observation o;
-      o.field_nT = Vec3(s["bx_nT"].get<double>(), s["by_nT"].get<double>(), s["bz_nT"].get<double>());
+      o.field_nT =
+          Vec3(s["bx_nT"].get<double>(), s["by_nT"].get<double>(), s["bz_nT"].get<double>());
       if (num("yaw_deg") && num("pitch_deg") && num("roll_deg"))
-        o.attitude = Attitude{s["yaw_deg"].get<double>(), s["pitch_deg"].get<double>(), s["roll_deg"].get<double>()};
+        o.attitude = Attitude{s["yaw_deg"].get<double>(), s["pitch_deg"].get<double>(),
+                              s["roll_deg"].get<double>()};
       obs.push_back(o);
     }
     FitOptions opt;
@@ -219,10 +259,15 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (r.body.contains("reference_field_nT") && r.body["reference_field_nT"].is_number())
       opt.reference_field_nT = r.body["reference_field_nT"].get<double>();
     auto cal = fit(obs, opt);
-    if (!cal) return error(r.id, errc::fit_error, std::string(to_string(cal.error().code)) + ": " + cal.error().message);
+    if (!cal)
+      return error(r.id, errc::fit_error,
+                   std::string(to_string(cal.error().code)) + ": " + cal.error().message);
     return reply(r, "FIT", protocol::to_json(*cal));
   }
-  return error(r.id, errc::unknown_command, "unknown class \"" + r.cls + "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, FIT, EXPORT)");
+  return error(r.id, errc::unknown_command,
+               "unknown class \"" + r.cls +
+                   "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
+                   "FIT, EXPORT)");
 }
 
 }  // namespace magrig::daemon

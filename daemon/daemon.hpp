@@ -2,10 +2,10 @@
 // magrigd's parts wired together: configuration, store, devices, runner, API. The API handlers
 // run on the io thread; the devices are touched only by the runner's thread and the e-stop
 // worker's (each with its own Modbus connection).
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 #include <boost/asio.hpp>
 #include <memory>
 #include <string>
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 
 #include "config/daemon_config.hpp"
 #include "daemon/api_server.hpp"
@@ -20,7 +20,8 @@ class EstopWorker;
 
 class Daemon {
  public:
-  Daemon(boost::asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store, Schedules schedules);
+  Daemon(boost::asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store,
+         Schedules schedules);
   ~Daemon();
   Result<std::monostate, std::string> start();  // listen, start the runner
   void stop();

@@ -4,8 +4,8 @@
 #include <filesystem>
 #include <fstream>
 
-#include "calib/pose_planning.hpp"
 #include "calib/attitude.hpp"
+#include "calib/pose_planning.hpp"
 #include "config/json_reader.hpp"
 
 #include <cmath>
@@ -17,7 +17,8 @@ nlohmann::json attitude_json(const Attitude& a) {
   return {{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}};
 }
 
-Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a, const std::string& where) {
+Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a,
+                                                         const std::string& where) {
   if (!a.is_array()) return where + ": must be a list of attitudes";
   std::vector<Attitude> out;
   for (size_t i = 0; i < a.size(); ++i) {
@@ -25,34 +26,44 @@ Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a
     const std::string at = where + "[" + std::to_string(i) + "]";
     if (!e.is_object()) return at + ": must be an object {yaw_deg, pitch_deg, roll_deg}";
     Attitude t;
-    for (auto [key, field] : {std::pair{"yaw_deg", &t.yaw_deg}, std::pair{"pitch_deg", &t.pitch_deg}, std::pair{"roll_deg", &t.roll_deg}}) {
+    for (auto [key, field] :
+         {std::pair{"yaw_deg", &t.yaw_deg}, std::pair{"pitch_deg", &t.pitch_deg},
+          std::pair{"roll_deg", &t.roll_deg}}) {
       if (!e.contains(key)) continue;  // an absent angle is 0
-      if (!e[key].is_number() || !std::isfinite(e[key].get<double>())) return at + "." + key + ": must be a number";
+      if (!e[key].is_number() || !std::isfinite(e[key].get<double>()))
+        return at + "." + key + ": must be a number";
       *field = e[key].get<double>();
     }
     for (auto it = e.begin(); it != e.end(); ++it)
-      if (it.key() != "yaw_deg" && it.key() != "pitch_deg" && it.key() != "roll_deg") return at + "." + it.key() + ": unknown key";
+      if (it.key() != "yaw_deg" && it.key() != "pitch_deg" && it.key() != "roll_deg")
+        return at + "." + it.key() + ": unknown key";
     out.push_back(t);
   }
   return out;
 }
 
-Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v, const std::string& where, const Schedules& schedules,
-                                                   const config::DaemonConfig& config, std::string* name) {
+Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
+                                                   const std::string& where,
+                                                   const Schedules& schedules,
+                                                   const config::DaemonConfig& config,
+                                                   std::string* name) {
   if (v.is_string()) {
     const auto it = schedules.find(v.get<std::string>());
     if (it == schedules.end()) {
       std::string known;
       for (const auto& [n, _] : schedules) known += (known.empty() ? "" : ", ") + n;
-      return where + ": no schedule named \"" + v.get<std::string>() + "\" (known: " + (known.empty() ? "none" : known) + ")";
+      return where + ": no schedule named \"" + v.get<std::string>() +
+             "\" (known: " + (known.empty() ? "none" : known) + ")";
     }
     if (name) *name = it->first;
     return it->second;
   }
   if (v.is_object()) {
-    if (!v.contains("count") || !v["count"].is_number_integer() || v["count"].get<int>() < 1 || v["count"].get<int>() > 1000)
+    if (!v.contains("count") || !v["count"].is_number_integer() || v["count"].get<int>() < 1 ||
+        v["count"].get<int>() > 1000)
       return where + ".count: must be a whole number 1–1000";
-    const std::uint64_t seed = v.contains("seed") && v["seed"].is_number_unsigned() ? v["seed"].get<std::uint64_t>() : 1;
+    const std::uint64_t seed =
+        v.contains("seed") && v["seed"].is_number_unsigned() ? v["seed"].get<std::uint64_t>() : 1;
     const auto& axes = config.turntable.axes;
     AttitudeLimits limits{std::min(std::abs(axes[1].min_deg), std::abs(axes[1].max_deg)),
                           std::min(std::abs(axes[2].min_deg), std::abs(axes[2].max_deg))};
@@ -108,7 +119,8 @@ nlohmann::json JobSpec::to_json() const {
   return j;
 }
 
-Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Schedules& schedules, const config::DaemonConfig& config) {
+Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Schedules& schedules,
+                                            const config::DaemonConfig& config) {
   if (!j.is_object()) return std::string("spec: must be an object");
   JobSpec s;
   s.samples_per_pose = config.magnetometer.samples_per_pose;
@@ -128,7 +140,9 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   r.number("reference_field_nT", ref, 1000, 100000);
   if (r.has("reference_field_nT")) s.reference_field_nT = ref;
   if (auto e = r.finish()) return *e;
-  if (!j.contains("schedule")) return std::string("spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");
+  if (!j.contains("schedule"))
+    return std::string(
+        "spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");
   auto a = resolve(j["schedule"], "spec.schedule", schedules, config, &s.schedule_name);
   if (!a) return a.error();
   s.attitudes = *a;
@@ -139,27 +153,33 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   }
   if (j.contains("sessions")) {
     const auto& ss = j["sessions"];
-    if (!ss.is_array() || ss.empty() || ss.size() > 2) return std::string("spec.sessions: must list without_iron, with_iron or both");
+    if (!ss.is_array() || ss.empty() || ss.size() > 2)
+      return std::string("spec.sessions: must list without_iron, with_iron or both");
     s.sessions.clear();
     for (const auto& e : ss) {
       auto k = e.is_string() ? parse_session(e.get<std::string>()) : std::nullopt;
       if (!k) return "spec.sessions: " + e.dump() + " is neither without_iron nor with_iron";
-      if (std::find(s.sessions.begin(), s.sessions.end(), *k) != s.sessions.end()) return "spec.sessions: " + e.dump() + " twice";
+      if (std::find(s.sessions.begin(), s.sessions.end(), *k) != s.sessions.end())
+        return "spec.sessions: " + e.dump() + " twice";
       s.sessions.push_back(*k);
     }
     std::sort(s.sessions.begin(), s.sessions.end());  // without iron first: it is the reference
   }
   const int needed = s.method == Method::vector ? 6 : 9;
   if (static_cast<int>(s.attitudes.size()) < needed)
-    return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method + " method needs at least " + std::to_string(needed);
-  auto check = [&](const std::vector<Attitude>& list, const std::string& where) -> std::optional<std::string> {
+    return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method +
+           " method needs at least " + std::to_string(needed);
+  auto check = [&](const std::vector<Attitude>& list,
+                   const std::string& where) -> std::optional<std::string> {
     for (size_t i = 0; i < list.size(); ++i) {
       const double v[3] = {list[i].yaw_deg, list[i].pitch_deg, list[i].roll_deg};
       for (int n = 0; n < 3; ++n) {
         const auto& l = config.turntable.axes[static_cast<size_t>(n)];
         if (v[n] < l.min_deg || v[n] > l.max_deg)
-          return where + "[" + std::to_string(i) + "]: " + drivers::kAxisNames[static_cast<size_t>(n)] + " " + std::to_string(v[n]) +
-                 "° is beyond the turntable's limits [" + std::to_string(l.min_deg) + ", " + std::to_string(l.max_deg) + "]°";
+          return where + "[" + std::to_string(i) +
+                 "]: " + drivers::kAxisNames[static_cast<size_t>(n)] + " " + std::to_string(v[n]) +
+                 "° is beyond the turntable's limits [" + std::to_string(l.min_deg) + ", " +
+                 std::to_string(l.max_deg) + "]°";
       }
     }
     return std::nullopt;

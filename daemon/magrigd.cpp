@@ -4,10 +4,10 @@
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 #include <boost/asio.hpp>
 #include <filesystem>
 #include <iostream>
+#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 
 #include "config/daemon_config.hpp"
 #include "daemon/daemon.hpp"
@@ -50,7 +50,8 @@ int main(int argc, char** argv) {
     return kExitConfig;
   }
   if (check_only) {
-    std::cout << "magrigd: " << config_file << " is valid (" << schedules->size() << " schedules)\n";
+    std::cout << "magrigd: " << config_file << " is valid (" << schedules->size()
+              << " schedules)\n";
     return 0;
   }
   spdlog::set_level(spdlog::level::from_str(config->log_level));
@@ -59,7 +60,8 @@ int main(int argc, char** argv) {
     spdlog::error("{}", store.error());
     return kExitCantCreate;
   }
-  for (long id : (*store)->mark_interrupted("magrigd stopped during the job; `resume` continues with the next pose"))
+  for (long id : (*store)->mark_interrupted(
+           "magrigd stopped during the job; `resume` continues with the next pose"))
     spdlog::warn("job {} was interrupted by a restart; its samples are kept", id);
 
   boost::asio::io_context io;
@@ -79,12 +81,15 @@ int main(int argc, char** argv) {
     hup.async_wait([&](const boost::system::error_code& ec, int) {
       if (ec) return;
       auto fresh = magrig::config::load_daemon_config(config_file);
-      if (!fresh) spdlog::error("reload refused: {}", fresh.error());
+      if (!fresh)
+        spdlog::error("reload refused: {}", fresh.error());
       else {
         resolve_paths(*fresh, config_file);
         auto s = magrig::daemon::load_schedules(fresh->schedules_dir);
-        if (!s) spdlog::error("reload refused: {}", s.error());
-        else daemon.reload(*fresh, std::move(*s));
+        if (!s)
+          spdlog::error("reload refused: {}", s.error());
+        else
+          daemon.reload(*fresh, std::move(*s));
       }
       wait_hup();
     });

@@ -10,11 +10,14 @@
 namespace magrig::daemon {
 namespace {
 
-double now_s() { return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count(); }
+double now_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
 
 std::string prompt_for(SessionKind s) {
-  return s == SessionKind::with_iron ? "mount the iron block on the probe, then confirm"
-                                     : "remove the iron block from the probe (sensor alone), then confirm";
+  return s == SessionKind::with_iron
+             ? "mount the iron block on the probe, then confirm"
+             : "remove the iron block from the probe (sensor alone), then confirm";
 }
 
 double median(std::vector<double> v) {
@@ -34,7 +37,14 @@ PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings) {
     for (const auto& r : readings) x.push_back(r[k]);
     med[k] = median(x);
     for (double v : x) dev.push_back(std::abs(v - med[k]));
-    scale[k] = std::max(1.4826 * median(dev), 1.0);
+    // Floor: 1 nT, or the instrument's quantum (the smallest step between readings), since a
+    // quantised steady field has a MAD of zero and one count must not count as a spike.
+    std::sort(x.begin(), x.end());
+    double smallest = 0;
+    for (size_t i = 1; i < x.size(); ++i)
+      if (x[i] > x[i - 1] && (smallest == 0 || x[i] - x[i - 1] < smallest))
+        smallest = x[i] - x[i - 1];
+    scale[k] = std::max({1.4826 * median(dev), 1.0, smallest});
   }
   Vec3 sum = Vec3::Zero(), sq = Vec3::Zero();
   for (size_t i = 0; i < readings.size(); ++i) {
@@ -52,17 +62,26 @@ PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings) {
   return s;
 }
 
-Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table, drivers::Magnetometer& magnetometer,
-               EstopFn estop, EventSink sink)
-    : config_(config), store_(store), table_(table), magnetometer_(magnetometer), estop_fn_(std::move(estop)), sink_(std::move(sink)) {
+Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
+               drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink)
+    : config_(config),
+      store_(store),
+      table_(table),
+      magnetometer_(magnetometer),
+      estop_fn_(std::move(estop)),
+      sink_(std::move(sink)) {
   table_.set_cancel_flag(&abort_);
   for (const auto& j : store_.jobs())
     if (j.state == "queued") queue_.push_back(j.id);  // queued before a restart: still queued
 }
 
-Runner::~Runner() { stop(); }
+Runner::~Runner() {
+  stop();
+}
 
-void Runner::start() { thread_ = std::thread([this] { thread_main(); }); }
+void Runner::start() {
+  thread_ = std::thread([this] { thread_main(); });
+}
 
 void Runner::stop() {
   {
@@ -114,7 +133,8 @@ Result<long, std::string> Runner::submit(const JobSpec& spec) {
 RequestResult Runner::confirm(long job) {
   std::lock_guard lock(mutex_);
   if (progress_.job != job || progress_.state != "awaiting_operator")
-    return RequestError{"invalid_state", "job " + std::to_string(job) + " is not waiting for the operator"};
+    return RequestError{"invalid_state",
+                        "job " + std::to_string(job) + " is not waiting for the operator"};
   confirmed_ = true;
   cv_.notify_all();
   return std::nullopt;
@@ -133,18 +153,22 @@ RequestResult Runner::abort(long job, const std::string& why) {
   const auto it = std::find(queue_.begin(), queue_.end(), job);
   if (it != queue_.end()) {
     queue_.erase(it);
-    if (auto s = store_.set_state(job, "aborted", why); !s) return RequestError{"store_error", s.error()};
+    if (auto s = store_.set_state(job, "aborted", why); !s)
+      return RequestError{"store_error", s.error()};
     return std::nullopt;
   }
-  return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state + "; only queued or running jobs can be aborted"};
+  return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+                                           "; only queued or running jobs can be aborted"};
 }
 
 RequestResult Runner::resume(long job) {
   auto rec = store_.job(job);
   if (!rec) return RequestError{"not_found", "no job " + std::to_string(job)};
   if (rec->state != "interrupted" && rec->state != "failed" && rec->state != "aborted")
-    return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state + "; only interrupted, failed or aborted jobs resume"};
-  if (auto s = store_.set_state(job, "queued", "resumed"); !s) return RequestError{"store_error", s.error()};
+    return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+                                             "; only interrupted, failed or aborted jobs resume"};
+  if (auto s = store_.set_state(job, "queued", "resumed"); !s)
+    return RequestError{"store_error", s.error()};
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(job);
@@ -175,7 +199,9 @@ nlohmann::json Runner::status() const {
   j["turntable"] = {{"connected", table_ready_}};
   if (!table_error_.empty()) j["turntable"]["error"] = table_error_;
   if (last_attitude_)
-    j["turntable"]["attitude_deg"] = {{"yaw", last_attitude_->yaw_deg}, {"pitch", last_attitude_->pitch_deg}, {"roll", last_attitude_->roll_deg}};
+    j["turntable"]["attitude_deg"] = {{"yaw", last_attitude_->yaw_deg},
+                                      {"pitch", last_attitude_->pitch_deg},
+                                      {"roll", last_attitude_->roll_deg}};
   j["magnetometer"] = {{"connected", magnetometer_ready_}, {"driver", config_.magnetometer.driver}};
   if (!magnetometer_error_.empty()) j["magnetometer"]["error"] = magnetometer_error_;
   nlohmann::json p{{"state", progress_.state}};
@@ -226,7 +252,8 @@ void Runner::thread_main() {
     long job = 0;
     {
       std::unique_lock lock(mutex_);
-      cv_.wait_for(lock, std::chrono::milliseconds(500), [&] { return stopping_ || !queue_.empty(); });
+      cv_.wait_for(lock, std::chrono::milliseconds(500),
+                   [&] { return stopping_ || !queue_.empty(); });
       if (stopping_) return;
       if (!queue_.empty()) {
         job = queue_.front();
@@ -243,14 +270,17 @@ void Runner::thread_main() {
       if (ready) {
         auto st = table_.read_state();
         std::lock_guard lock(mutex_);
-        if (st) last_attitude_ = st->attitude();
+        if (st)
+          last_attitude_ = st->attitude();
         else {
           table_ready_ = false;
           table_error_ = st.error().message;
         }
       }
-      if (ready) (void)table_.heartbeat();
-      else ensure_devices();
+      if (ready)
+        (void)table_.heartbeat();
+      else
+        ensure_devices();
       continue;
     }
     run_job(job);
@@ -270,32 +300,41 @@ void Runner::run_job(long id) {
   auto fail = [&](const std::string& state, const std::string& reason) {
     (void)table_.halt();
     (void)store_.set_state(id, state, reason);
-    set_progress([&](Progress& p) { p = Progress{}; }, "state");
+    {
+      std::lock_guard lock(mutex_);
+      progress_ = Progress{};
+    }
     emit({{"event", "state"}, {"job", id}, {"state", state}, {"reason", reason}});
   };
   Schedules none;
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);
   if (!spec) return fail("failed", "stored spec no longer valid: " + spec.error());
-  set_progress([&](Progress& p) {
-    p = Progress{};
-    p.job = id;
-    p.state = "running";
-    p.reason = "connecting to the devices";
-  }, "state");
+  set_progress(
+      [&](Progress& p) {
+        p = Progress{};
+        p.job = id;
+        p.state = "running";
+        p.reason = "connecting to the devices";
+      },
+      "state");
   if (auto s = store_.set_state(id, "running", ""); !s) return fail("failed", s.error());
   if (!ensure_devices()) {
     std::string why = "devices unavailable:";
     {
       std::lock_guard lock(mutex_);
       if (!table_error_.empty()) why += " " + table_error_;
-      if (!magnetometer_error_.empty()) why += (table_error_.empty() ? " " : "; ") + magnetometer_error_;
+      if (!magnetometer_error_.empty())
+        why += (table_error_.empty() ? " " : "; ") + magnetometer_error_;
     }
     return fail("failed", why);
   }
   if (auto f = run_sessions(id, *spec)) return fail(f->aborted ? "aborted" : "failed", f->reason);
   if (auto f = fit_and_report(id, *spec)) return fail("failed", f->reason);
   (void)store_.set_state(id, "done", "");
-  set_progress([&](Progress& p) { p = Progress{}; }, "state");
+  {
+    std::lock_guard lock(mutex_);
+    progress_ = Progress{};
+  }
   emit({{"event", "state"}, {"job", id}, {"state", "done"}});
 }
 
@@ -306,14 +345,16 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     const std::string session(to_string(kind));
     // The operator step: the rig cannot know whether the block is on the probe.
     (void)store_.set_state(id, "awaiting_operator", prompt_for(kind));
-    set_progress([&](Progress& p) {
-      p.state = "awaiting_operator";
-      p.session = session;
-      p.phase.clear();
-      p.num_poses = 0;
-      p.reason.clear();
-      p.prompt = prompt_for(kind);
-    }, "operator");
+    set_progress(
+        [&](Progress& p) {
+          p.state = "awaiting_operator";
+          p.session = session;
+          p.phase.clear();
+          p.num_poses = 0;
+          p.reason.clear();
+          p.prompt = prompt_for(kind);
+        },
+        "operator");
     {
       std::unique_lock lock(mutex_);
       confirmed_ = false;
@@ -324,7 +365,8 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     for (const char* phase : {"calibration", "validation"}) {
       const auto& list = std::string(phase) == "calibration" ? spec.attitudes : spec.validation;
       for (size_t k = 0; k < list.size(); ++k) {
-        if (done.count({session, phase, static_cast<int>(k)})) continue;  // measured before an interruption
+        if (done.count({session, phase, static_cast<int>(k)}))
+          continue;  // measured before an interruption
         set_progress([&](Progress& p) {
           p.state = "running";
           p.prompt.clear();
@@ -340,16 +382,20 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
   return std::nullopt;
 }
 
-std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session, const std::string& phase, int k,
-                                                       const Attitude& target, const JobSpec& spec) {
+std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
+                                                       const std::string& phase, int k,
+                                                       const Attitude& target,
+                                                       const JobSpec& spec) {
   const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
   set_progress([&](Progress& p) { p.reason = "moving"; });
   auto st = table_.move_to(target);
   if (!st) {
     if (st.error().code == drivers::DeviceErrc::cancelled) return JobFailure{abort_reason_, true};
     std::lock_guard lock(mutex_);
-    table_ready_ = st.error().code != drivers::DeviceErrc::connection_lost && st.error().code != drivers::DeviceErrc::not_connected;
-    return JobFailure{where + ": " + std::string(drivers::to_string(st.error().code)) + ": " + st.error().message};
+    table_ready_ = st.error().code != drivers::DeviceErrc::connection_lost &&
+                   st.error().code != drivers::DeviceErrc::not_connected;
+    return JobFailure{where + ": " + std::string(drivers::to_string(st.error().code)) + ": " +
+                      st.error().message};
   }
   {
     std::lock_guard lock(mutex_);
@@ -362,7 +408,8 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   // Two tries: a reading burst spoilt by silence, garbage or spikes is measured once more.
   std::string last_error;
   for (int attempt = 0; attempt < 2; ++attempt) {
-    auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, config_.magnetometer.read_timeout);
+    auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose,
+                                config_.magnetometer.read_timeout);
     if (!r) {
       last_error = std::string(drivers::to_string(r.error().code)) + ": " + r.error().message;
       continue;
@@ -371,8 +418,8 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     for (const auto& s : *r) fields.push_back(s.field_nT);
     const auto stats = robust_pose_statistics(fields);
     if (stats.kept * 2 < static_cast<int>(fields.size())) {
-      last_error = std::to_string(fields.size() - static_cast<size_t>(stats.kept)) + " of " + std::to_string(fields.size()) +
-                   " readings were spikes";
+      last_error = std::to_string(fields.size() - static_cast<size_t>(stats.kept)) + " of " +
+                   std::to_string(fields.size()) + " readings were spikes";
       continue;
     }
     PoseRecord rec;
@@ -390,11 +437,18 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     rec.t_end = now_s();
     std::vector<SampleRecord> samples;
     for (size_t i = 0; i < r->size(); ++i)
-      samples.push_back({std::chrono::duration<double>((*r)[i].time.time_since_epoch()).count(), fields[i], stats.rejected[i]});
+      samples.push_back({std::chrono::duration<double>((*r)[i].time.time_since_epoch()).count(),
+                         fields[i], stats.rejected[i]});
     if (auto s = store_.add_pose(rec, samples); !s) return JobFailure{where + ": " + s.error()};
-    emit({{"event", "pose"}, {"job", id}, {"session", session}, {"phase", phase}, {"pose", k + 1},
-          {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}}, {"total_nT", rec.mean_nT.norm()},
-          {"samples", rec.num_samples}, {"rejected", rec.num_rejected}});
+    emit({{"event", "pose"},
+          {"job", id},
+          {"session", session},
+          {"phase", phase},
+          {"pose", k + 1},
+          {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
+          {"total_nT", rec.mean_nT.norm()},
+          {"samples", rec.num_samples},
+          {"rejected", rec.num_rejected}});
     return std::nullopt;
   }
   return JobFailure{where + ": magnetometer: " + last_error};
@@ -402,11 +456,13 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
 
 std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec& spec) {
   (void)store_.set_state(id, "fitting", "");
-  set_progress([&](Progress& p) {
-    p.state = "fitting";
-    p.reason.clear();
-    p.num_poses = 0;
-  }, "state");
+  set_progress(
+      [&](Progress& p) {
+        p.state = "fitting";
+        p.reason.clear();
+        p.num_poses = 0;
+      },
+      "state");
   std::map<std::string, std::vector<Observation>> calibration, validation;
   for (const auto& p : store_.poses(id)) {
     Observation o;
@@ -419,21 +475,27 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
   }
   nlohmann::json result;
   std::map<std::string, Calibration> fits;
-  std::optional<double> reference = spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
+  std::optional<double> reference =
+      spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
     FitOptions opt;
     opt.method = spec.method;
     opt.reference_field_nT = reference;
     if (kind == SessionKind::with_iron && fits.count("without_iron"))
-      opt.reference_field_nT = fits.at("without_iron").field_nT;  // the sensor alone is the reference
+      opt.reference_field_nT =
+          fits.at("without_iron").field_nT;  // the sensor alone is the reference
     auto cal = fit(calibration[session], opt);
-    if (!cal) return JobFailure{"fit of " + session + ": " + std::string(to_string(cal.error().code)) + ": " + cal.error().message};
+    if (!cal)
+      return JobFailure{"fit of " + session + ": " + std::string(to_string(cal.error().code)) +
+                        ": " + cal.error().message};
     fits[session] = *cal;
     result["sessions"][session] = protocol::to_json(*cal);
   }
-  if (fits.count("without_iron") && fits.count("with_iron") && !validation["without_iron"].empty()) {
-    auto table = compare_sessions(fits.at("without_iron"), fits.at("with_iron"), validation["without_iron"], validation["with_iron"]);
+  if (fits.count("without_iron") && fits.count("with_iron") &&
+      !validation["without_iron"].empty()) {
+    auto table = compare_sessions(fits.at("without_iron"), fits.at("with_iron"),
+                                  validation["without_iron"], validation["with_iron"]);
     if (table) result["comparison"] = protocol::to_json(*table);
   }
   if (auto s = store_.set_result(id, result.dump()); !s) return JobFailure{s.error()};

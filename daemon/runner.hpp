@@ -33,8 +33,8 @@ class Runner {
   using EventSink = std::function<void(const nlohmann::json&)>;  // called on the runner's threads
   using EstopFn = std::function<drivers::Status()>;              // on its own connection
 
-  Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table, drivers::Magnetometer& magnetometer,
-         EstopFn estop, EventSink sink);
+  Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
+         drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink);
   ~Runner();
   Runner(const Runner&) = delete;
   Runner& operator=(const Runner&) = delete;
@@ -63,8 +63,9 @@ class Runner {
   void thread_main();
   void run_job(long id);
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
-  std::optional<JobFailure> measure_pose(long id, const std::string& session, const std::string& phase, int k,
-                                         const Attitude& target, const JobSpec& spec);
+  std::optional<JobFailure> measure_pose(long id, const std::string& session,
+                                         const std::string& phase, int k, const Attitude& target,
+                                         const JobSpec& spec);
   std::optional<JobFailure> fit_and_report(long id, const JobSpec& spec);
   bool ensure_devices();
   void set_progress(const std::function<void(Progress&)>& change, const char* event = "progress");

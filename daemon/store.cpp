@@ -14,12 +14,26 @@ double now_s() {
 // A prepared statement that finalises itself.
 class Stmt {
  public:
-  Stmt(sqlite3* db, const char* sql) : db_(db) { ok_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) == SQLITE_OK; }
+  Stmt(sqlite3* db, const char* sql) : db_(db) {
+    ok_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr) == SQLITE_OK;
+  }
   ~Stmt() { sqlite3_finalize(s_); }
-  Stmt& bind(int i, long v) { sqlite3_bind_int64(s_, i, v); return *this; }
-  Stmt& bind(int i, int v) { sqlite3_bind_int(s_, i, v); return *this; }
-  Stmt& bind(int i, double v) { sqlite3_bind_double(s_, i, v); return *this; }
-  Stmt& bind(int i, const std::string& v) { sqlite3_bind_text(s_, i, v.c_str(), static_cast<int>(v.size()), SQLITE_TRANSIENT); return *this; }
+  Stmt& bind(int i, long v) {
+    sqlite3_bind_int64(s_, i, v);
+    return *this;
+  }
+  Stmt& bind(int i, int v) {
+    sqlite3_bind_int(s_, i, v);
+    return *this;
+  }
+  Stmt& bind(int i, double v) {
+    sqlite3_bind_double(s_, i, v);
+    return *this;
+  }
+  Stmt& bind(int i, const std::string& v) {
+    sqlite3_bind_text(s_, i, v.c_str(), static_cast<int>(v.size()), SQLITE_TRANSIENT);
+    return *this;
+  }
   int step() { return ok_ ? sqlite3_step(s_) : SQLITE_ERROR; }
   double d(int c) const { return sqlite3_column_double(s_, c); }
   long l(int c) const { return static_cast<long>(sqlite3_column_int64(s_, c)); }
@@ -51,7 +65,9 @@ CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose)
 
 Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path) {
   sqlite3* db = nullptr;
-  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX, nullptr) != SQLITE_OK) {
+  if (sqlite3_open_v2(path.c_str(), &db,
+                      SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
+                      nullptr) != SQLITE_OK) {
     std::string why = db ? sqlite3_errmsg(db) : "out of memory";
     sqlite3_close(db);
     return "store " + path + ": cannot open: " + why;
@@ -64,7 +80,9 @@ Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path)
   return s;
 }
 
-Store::~Store() { sqlite3_close(db_); }
+Store::~Store() {
+  sqlite3_close(db_);
+}
 
 StoreStatus Store::exec(const std::string& sql) {
   char* err = nullptr;
@@ -89,7 +107,9 @@ StoreStatus Store::set_state(long job, const std::string& state, const std::stri
   std::lock_guard lock(mutex_);
   Stmt s(db_, "UPDATE jobs SET state = ?, reason = ?, updated = ? WHERE id = ?");
   s.bind(1, state).bind(2, reason).bind(3, now_s()).bind(4, job);
-  if (s.step() != SQLITE_DONE) return "store: cannot record state " + state + " of job " + std::to_string(job) + ": " + s.error();
+  if (s.step() != SQLITE_DONE)
+    return "store: cannot record state " + state + " of job " + std::to_string(job) + ": " +
+           s.error();
   return std::monostate{};
 }
 
@@ -97,7 +117,8 @@ StoreStatus Store::set_result(long job, const std::string& result) {
   std::lock_guard lock(mutex_);
   Stmt s(db_, "UPDATE jobs SET result = ?, updated = ? WHERE id = ?");
   s.bind(1, result).bind(2, now_s()).bind(3, job);
-  if (s.step() != SQLITE_DONE) return "store: cannot record the result of job " + std::to_string(job) + ": " + s.error();
+  if (s.step() != SQLITE_DONE)
+    return "store: cannot record the result of job " + std::to_string(job) + ": " + s.error();
   return std::monostate{};
 }
 
@@ -106,7 +127,8 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
   if (auto r = exec("BEGIN IMMEDIATE"); !r) return "store: " + r.error();
   auto fail = [&](const std::string& why) -> StoreStatus {
     (void)exec("ROLLBACK");
-    return "store: cannot record pose " + std::to_string(p.pose) + " of job " + std::to_string(p.job) + ": " + why;
+    return "store: cannot record pose " + std::to_string(p.pose) + " of job " +
+           std::to_string(p.job) + ": " + why;
   };
   {
     Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?)");
@@ -114,7 +136,11 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
     s.bind(5, p.target.yaw_deg).bind(6, p.target.pitch_deg).bind(7, p.target.roll_deg);
     s.bind(8, p.actual.yaw_deg).bind(9, p.actual.pitch_deg).bind(10, p.actual.roll_deg);
     s.bind(11, p.mean_nT.x()).bind(12, p.mean_nT.y()).bind(13, p.mean_nT.z());
-    s.bind(14, p.spread_nT).bind(15, p.num_samples).bind(16, p.num_rejected).bind(17, p.t_start).bind(18, p.t_end);
+    s.bind(14, p.spread_nT)
+        .bind(15, p.num_samples)
+        .bind(16, p.num_rejected)
+        .bind(17, p.t_start)
+        .bind(18, p.t_end);
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   {
@@ -125,7 +151,10 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
   for (const auto& r : samples) {
     Stmt s(db_, "INSERT INTO samples VALUES(?,?,?,?, ?,?,?,?, ?)");
     s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose).bind(5, r.t);
-    s.bind(6, r.field_nT.x()).bind(7, r.field_nT.y()).bind(8, r.field_nT.z()).bind(9, r.rejected ? 1 : 0);
+    s.bind(6, r.field_nT.x())
+        .bind(7, r.field_nT.y())
+        .bind(8, r.field_nT.z())
+        .bind(9, r.rejected ? 1 : 0);
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   if (auto r = exec("COMMIT"); !r) return fail(r.error());
@@ -144,14 +173,17 @@ std::vector<JobRecord> Store::jobs() {
   std::lock_guard lock(mutex_);
   Stmt s(db_, "SELECT id, spec, state, reason, created, updated, '' FROM jobs ORDER BY id");
   std::vector<JobRecord> out;
-  while (s.step() == SQLITE_ROW) out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)});
+  while (s.step() == SQLITE_ROW)
+    out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)});
   return out;
 }
 
 std::vector<PoseRecord> Store::poses(long job) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "SELECT session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, bx, by, bz, spread, n, "
-              "rejected, t_start, t_end FROM poses WHERE job = ? ORDER BY session DESC, phase, pose");
+  Stmt s(db_,
+         "SELECT session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, "
+         "bx, by, bz, spread, n, "
+         "rejected, t_start, t_end FROM poses WHERE job = ? ORDER BY session DESC, phase, pose");
   s.bind(1, job);
   std::vector<PoseRecord> out;
   while (s.step() == SQLITE_ROW) {
@@ -173,9 +205,12 @@ std::vector<PoseRecord> Store::poses(long job) {
   return out;
 }
 
-std::vector<SampleRecord> Store::samples(long job, const std::string& session, const std::string& phase, int pose) {
+std::vector<SampleRecord> Store::samples(long job, const std::string& session,
+                                         const std::string& phase, int pose) {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND session = ? AND phase = ? AND pose = ? ORDER BY rowid");
+  Stmt s(db_,
+         "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND session = ? AND phase = ? "
+         "AND pose = ? ORDER BY rowid");
   s.bind(1, job).bind(2, session).bind(3, phase).bind(4, pose);
   std::vector<SampleRecord> out;
   while (s.step() == SQLITE_ROW) out.push_back({s.d(0), Vec3(s.d(1), s.d(2), s.d(3)), s.l(4) != 0});

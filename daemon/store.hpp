@@ -60,7 +60,8 @@ class Store {
   std::optional<JobRecord> job(long id);
   std::vector<JobRecord> jobs();
   std::vector<PoseRecord> poses(long job);
-  std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase, int pose);
+  std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase,
+                                    int pose);
   long count_samples(long job);
   // At start-up: jobs left running (or waiting for the operator, or fitting) by a crash become
   // `interrupted`; returns their ids.

@@ -6,7 +6,10 @@
 namespace magrig::protocol {
 
 nlohmann::json hello() {
-  return {{"class", "HELLO"}, {"release", kRelease}, {"proto_major", kProtoMajor}, {"proto_minor", kProtoMinor}};
+  return {{"class", "HELLO"},
+          {"release", kRelease},
+          {"proto_major", kProtoMajor},
+          {"proto_minor", kProtoMinor}};
 }
 
 nlohmann::json error(const nlohmann::json& id, std::string_view code, std::string_view message) {
@@ -38,7 +41,8 @@ ParsedRequest parse_request(std::string_view line) {
     return out;
   }
   std::string cls = j["class"].get<std::string>();
-  std::transform(cls.begin(), cls.end(), cls.begin(), [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
+  std::transform(cls.begin(), cls.end(), cls.begin(),
+                 [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
   out.request = Request{cls, id, j};
   return out;
 }

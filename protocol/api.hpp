@@ -15,8 +15,8 @@ inline constexpr const char* kRelease = "0.1.0";
 
 // Stable error codes for scripts.
 namespace errc {
-inline constexpr const char* bad_json = "bad_json";            // the line is not a JSON object
-inline constexpr const char* bad_request = "bad_request";      // a field is missing or wrong
+inline constexpr const char* bad_json = "bad_json";        // the line is not a JSON object
+inline constexpr const char* bad_request = "bad_request";  // a field is missing or wrong
 inline constexpr const char* unknown_command = "unknown_command";
 inline constexpr const char* not_found = "not_found";          // no such job
 inline constexpr const char* invalid_state = "invalid_state";  // e.g. confirm when nothing waits
@@ -29,14 +29,15 @@ inline constexpr const char* permission_denied = "permission_denied";
 }  // namespace errc
 
 struct Request {
-  std::string cls;     // upper case: VERSION, STATUS, SUBMIT, ...
-  nlohmann::json id;   // echoed; null when absent
+  std::string cls;    // upper case: VERSION, STATUS, SUBMIT, ...
+  nlohmann::json id;  // echoed; null when absent
   nlohmann::json body;
 };
 
 nlohmann::json hello();
 nlohmann::json error(const nlohmann::json& id, std::string_view code, std::string_view message);
-nlohmann::json reply(const Request& request, std::string_view cls, nlohmann::json fields = nlohmann::json::object());
+nlohmann::json reply(const Request& request, std::string_view cls,
+                     nlohmann::json fields = nlohmann::json::object());
 
 // A request line → Request, or the ERROR reply to send.
 struct ParsedRequest {

@@ -1,0 +1,36 @@
+#pragma once
+// magrigctl's commands that talk to magrigd. Exit statuses (docs/api.md): 0 success; 1 magrigd
+// answered with an ERROR (code and message on stderr), or the job ended failed / aborted /
+// interrupted; 2 usage; 4 `wait` timed out; 5 cannot reach magrigd.
+#include <iosfwd>
+#include <optional>
+#include <string>
+#include <vector>
+
+namespace magrig::cli {
+
+struct SubmitArgs {
+  std::string spec_file;
+  std::string schedule;
+  int count = 0;
+  std::string validation;
+  std::string sessions;  // comma-separated
+  std::optional<int> samples_per_pose;
+  std::optional<double> settle_s;
+  std::string method;
+  std::optional<double> reference_field_nT;
+};
+
+struct DaemonArgs {
+  std::string socket;
+  bool json = false;
+  long job = 0;
+  double timeout_s = 0;  // wait: 0 = forever
+  std::string session, phase;
+  SubmitArgs submit;
+};
+
+int run_daemon_command(const std::string& command, const DaemonArgs& args, std::ostream& out,
+                       std::ostream& err);
+
+}  // namespace magrig::cli
