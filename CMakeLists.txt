@@ -23,6 +23,8 @@ option(MAGRIG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitiz
 option(MAGRIG_BENCH "Build the benchmarks in bench/" ON)
 
 add_compile_options(-Wall -Wextra -Werror)
+# No Asio coroutines here; Boost 1.74's awaitable.hpp also misses <utility> under C++20.
+add_compile_definitions(BOOST_ASIO_DISABLE_CO_AWAIT)
 if(MAGRIG_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=address,undefined)

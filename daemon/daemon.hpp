@@ -5,7 +5,6 @@
 #include <boost/asio.hpp>
 #include <memory>
 #include <string>
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 
 #include "config/daemon_config.hpp"
 #include "daemon/api_server.hpp"

@@ -7,7 +7,6 @@
 #include <boost/asio.hpp>
 #include <filesystem>
 #include <iostream>
-#include <utility>  // before Asio: Boost 1.74's awaitable.hpp needs std::exchange
 
 #include "config/daemon_config.hpp"
 #include "daemon/daemon.hpp"
