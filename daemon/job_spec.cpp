@@ -165,10 +165,6 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     }
     std::sort(s.sessions.begin(), s.sessions.end());  // without iron first: it is the reference
   }
-  const int needed = s.method == Method::vector ? 6 : 9;
-  if (static_cast<int>(s.attitudes.size()) < needed)
-    return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method +
-           " method needs at least " + std::to_string(needed);
   auto check = [&](const std::vector<Attitude>& list,
                    const std::string& where) -> std::optional<std::string> {
     for (size_t i = 0; i < list.size(); ++i) {
@@ -186,6 +182,10 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   };
   if (auto e = check(s.attitudes, "spec.schedule")) return *e;
   if (auto e = check(s.validation, "spec.validation")) return *e;
+  const int needed = s.method == Method::vector ? 6 : 9;
+  if (static_cast<int>(s.attitudes.size()) < needed)
+    return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method +
+           " method needs at least " + std::to_string(needed);
   return s;
 }
 

@@ -19,3 +19,8 @@ magrig_test(interop_tests
   SOURCES interop_test.cpp
   LIBS magrig_config magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(interop_tests magrig-sim)
+
+magrig_test(daemon_tests
+  SOURCES daemon_test.cpp
+  LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
+add_dependencies(daemon_tests magrigd magrigctl magrig-sim)

@@ -1,0 +1,136 @@
+#pragma once
+// Runs magrigd for a test with a configuration pointing at a SimProcess, in a fresh directory.
+// Ready when its log says it listens (read from its stderr by a thread, which also keeps the
+// pipe drained); stopped with SIGTERM, or killed with SIGKILL when a test wants a crash.
+#include <signal.h>
+#include <spawn.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <condition_variable>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <nlohmann/json.hpp>
+#include <stdexcept>
+#include <string>
+#include <thread>
+
+#include "sim_process.hpp"
+
+namespace magrig::testing {
+
+inline nlohmann::json sim_daemon_config(const SimProcess& sim, const std::string& dir) {
+  return {{"api", {{"unix_socket", dir + "/magrigd.sock"}}},
+          {"turntable",
+           {{"port", sim.modbus_port()},
+            {"axes",
+             {{{"min_deg", -360},
+               {"max_deg", 360},
+               {"rate_deg_per_s", 360},
+               {"acceleration_deg_per_s2", 1500}},
+              {{"min_deg", -60},
+               {"max_deg", 60},
+               {"rate_deg_per_s", 240},
+               {"acceleration_deg_per_s2", 1200}},
+              {{"min_deg", -60},
+               {"max_deg", 60},
+               {"rate_deg_per_s", 240},
+               {"acceleration_deg_per_s2", 1200}}}}}},
+          {"magnetometer",
+           {{"driver", "hmr2300"},
+            {"transport", "tcp"},
+            {"port", sim.magnetometer_port()},
+            {"rate_sps", 154},
+            {"samples_per_pose", 8},
+            {"discard_per_pose", 2}}},
+          {"store", {{"path", dir + "/magrigd.db"}}},
+          {"schedules_dir", std::string(MAGRIG_SOURCE_DIR) + "/config/schedules"}};
+}
+
+class DaemonProcess {
+ public:
+  DaemonProcess(const nlohmann::json& config, const std::string& dir) : dir_(dir) {
+    std::ofstream(dir + "/magrigd.json") << config.dump(2);
+    start();
+  }
+  ~DaemonProcess() { stop(SIGTERM); }
+
+  std::string socket() const { return dir_ + "/magrigd.sock"; }
+  std::string log() {
+    std::lock_guard l(m_);
+    return log_;
+  }
+  void start() {
+    int err[2];
+    if (::pipe2(err, O_CLOEXEC) != 0) throw std::runtime_error("pipe");
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_adddup2(&fa, err[1], STDERR_FILENO);
+    std::string bin = std::string(MAGRIG_BIN_DIR) + "/magrigd", flag = "--config",
+                file = dir_ + "/magrigd.json";
+    char* argv[] = {bin.data(), flag.data(), file.data(), nullptr};
+    if (posix_spawn(&pid_, argv[0], &fa, nullptr, argv, environ) != 0)
+      throw std::runtime_error("spawn magrigd");
+    posix_spawn_file_actions_destroy(&fa);
+    ::close(err[1]);
+    {
+      std::lock_guard l(m_);
+      log_.clear();
+    }
+    reader_ = std::thread([this, fd = err[0]] {
+      char b[4096];
+      ssize_t n;
+      while ((n = ::read(fd, b, sizeof b)) > 0) {
+        std::lock_guard l(m_);
+        log_.append(b, static_cast<size_t>(n));
+        cv_.notify_all();
+      }
+      ::close(fd);
+      std::lock_guard l(m_);
+      eof_ = true;
+      cv_.notify_all();
+    });
+    std::unique_lock l(m_);
+    eof_ = false;
+    if (!cv_.wait_for(l, std::chrono::seconds(20),
+                      [&] { return eof_ || log_.find("listening on") != std::string::npos; }) ||
+        eof_)
+      throw std::runtime_error("magrigd did not start: " + log_);
+  }
+  // Ends the daemon (SIGTERM: clean; SIGKILL: a crash) and waits for it.
+  int stop(int sig) {
+    if (pid_ <= 0) return -1;
+    ::kill(pid_, sig);
+    int status = 0;
+    ::waitpid(pid_, &status, 0);
+    pid_ = -1;
+    if (reader_.joinable()) reader_.join();
+    return status;
+  }
+
+ private:
+  std::string dir_;
+  pid_t pid_ = -1;
+  std::thread reader_;
+  std::mutex m_;
+  std::condition_variable cv_;
+  std::string log_;
+  bool eof_ = false;
+};
+
+// A fresh directory for one test, removed afterwards.
+struct TempDir {
+  std::string path;
+  TempDir() {
+    path = std::filesystem::temp_directory_path() /
+           ("magrig-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    std::filesystem::remove_all(path);
+    std::filesystem::create_directories(path);
+  }
+  ~TempDir() { std::filesystem::remove_all(path); }
+};
+
+}  // namespace magrig::testing

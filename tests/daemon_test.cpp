@@ -1,0 +1,309 @@
+// magrigd end to end: the real daemon, the simulator, the socket API and magrigctl. Jobs run the
+// seed's procedure on the simulated rig; results are checked against the simulator's truth; bad
+// requests get coded errors; a SIGKILL in the middle of a job loses nothing and resume finishes it.
+#include <gtest/gtest.h>
+
+#include <sys/wait.h>
+#include <cstdio>
+#include <fstream>
+#include <thread>
+
+#include "cli/api_client.hpp"
+#include "daemon_process.hpp"
+#include "sim_process.hpp"
+
+using namespace magrig;
+using magrig::cli::ApiClient;
+using magrig::testing::DaemonProcess;
+using magrig::testing::SimProcess;
+using magrig::testing::TempDir;
+using nlohmann::json;
+
+namespace {
+
+constexpr auto kTimeout = std::chrono::seconds(10);
+
+json call(ApiClient& c, json request) {
+  std::string io;
+  auto r = c.request(std::move(request), kTimeout, &io);
+  EXPECT_FALSE(r.is_null()) << io;
+  return r;
+}
+
+std::unique_ptr<ApiClient> connect(const DaemonProcess& d) {
+  auto c = std::make_unique<ApiClient>();
+  auto e = c->connect(d.socket(), kTimeout);
+  EXPECT_FALSE(e) << *e;
+  return c;
+}
+
+json job(ApiClient& c, long id) {
+  return call(c, {{"class", "JOB"}, {"job", id}});
+}
+
+// Polls the job (bounded) until the predicate holds; returns the last JOB reply.
+template <typename Pred>
+json until(ApiClient& c, long id, Pred pred,
+           std::chrono::seconds limit = std::chrono::seconds(120)) {
+  const auto deadline = std::chrono::steady_clock::now() + limit;
+  json j = job(c, id);
+  while (!pred(j) && std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(
+        std::chrono::milliseconds(100));  // polling an observable state, bounded
+    j = job(c, id);
+  }
+  return j;
+}
+
+bool waiting_for(const json& j, const std::string& what) {
+  return j["state"] == "awaiting_operator" && j.value("reason", "").find(what) != std::string::npos;
+}
+
+json read_truth(const std::string& path) {
+  std::ifstream in(path);
+  return json::parse(in);
+}
+
+std::string run(const std::string& cmd) {
+  FILE* p = ::popen(cmd.c_str(), "r");
+  std::string out;
+  char b[4096];
+  while (p && std::fgets(b, sizeof b, p)) out += b;
+  if (p) ::pclose(p);
+  return out;
+}
+
+// A short job: 10 well-spread attitudes, 4 validation attitudes.
+json small_spec(bool both_sessions = true) {
+  json spec{{"schedule", {{"count", 10}, {"seed", 3}}},
+            {"validation", json::array({{{"yaw_deg", 20}, {"pitch_deg", 10}},
+                                        {{"yaw_deg", 140}, {"pitch_deg", -30}, {"roll_deg", 20}},
+                                        {{"yaw_deg", 250}, {"pitch_deg", 40}, {"roll_deg", -10}},
+                                        {{"yaw_deg", 300}, {"roll_deg", 45}}})},
+            {"settle_s", 0.1}};
+  if (!both_sessions) spec["sessions"] = {"without_iron"};
+  return spec;
+}
+
+}  // namespace
+
+TEST(Daemon, HelloVersionAndCodedErrors) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  EXPECT_EQ(c->hello()["class"], "HELLO");
+  EXPECT_EQ(c->hello()["proto_major"], 1);
+  EXPECT_TRUE(c->hello().contains("release"));
+  auto v = call(*c, {{"class", "VERSION"}});
+  EXPECT_EQ(v["class"], "VERSION");
+  EXPECT_EQ(v["id"], 1);
+  auto u = call(*c, {{"class", "FROBNICATE"}, {"extra", 1}});
+  EXPECT_EQ(u["class"], "ERROR");
+  EXPECT_EQ(u["code"], "unknown_command");
+  EXPECT_EQ(u["id"], 2);  // the client's id is echoed
+  auto nf = call(*c, {{"class", "JOB"}, {"job", 999}});
+  EXPECT_EQ(nf["code"], "not_found");
+  auto cf = call(*c, {{"class", "CONFIRM"}, {"job", 999}});
+  EXPECT_EQ(cf["code"], "invalid_state");
+  auto st = call(*c, {{"class", "STATUS"}});
+  EXPECT_EQ(st["class"], "STATUS");
+  EXPECT_TRUE(st.contains("turntable"));
+  EXPECT_EQ(st["current"]["state"], "idle");
+}
+
+TEST(Daemon, MalformedAndOversizedRequests) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  // Raw lines over a plain socket, as socat would send them.
+  const std::string sock = d.socket();
+  const std::string out =
+      run("printf 'this is not json\\n{\"no_class\":1,\"id\":7}\\n[1,2]\\n' | socat -t 2 - "
+          "UNIX-CONNECT:" +
+          sock);
+  EXPECT_NE(out.find("\"class\":\"HELLO\""), std::string::npos) << out;
+  EXPECT_NE(out.find("\"code\":\"bad_json\""), std::string::npos) << out;
+  EXPECT_NE(out.find("\"code\":\"bad_request\",\"id\":7"), std::string::npos) << out;
+  const std::string big(70000, 'x');
+  std::ofstream(dir.path + "/big") << "{\"class\":\"VERSION\",\"pad\":\"" << big << "\"}\n";
+  const std::string o2 = run("socat -t 2 - UNIX-CONNECT:" + sock + " < " + dir.path + "/big");
+  EXPECT_NE(o2.find("\"code\":\"too_long\""), std::string::npos) << o2.substr(0, 300);
+  // The daemon keeps answering others.
+  auto c = connect(d);
+  EXPECT_EQ(call(*c, {{"class", "VERSION"}})["class"], "VERSION");
+}
+
+TEST(Daemon, InvalidSpecsAreRejectedAndNothingMoves) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  struct Case {
+    json spec;
+    std::string expect;
+  };
+  for (const Case& k :
+       {Case{{{"schedule", json::array({{{"pitch_deg", 80}}})}}, "pitch"},
+        Case{{{"schedule", {{"count", 10}}}, {"method", "magic"}}, "spec.method: must be one of"},
+        Case{{{"schedule", "no-such-schedule"}}, "no schedule named \"no-such-schedule\""},
+        Case{{{"schedule", {{"count", 5}}}}, "5 poses; the ellipsoid method needs at least 9"},
+        Case{{{"settle_s", 1}}, "spec.schedule: required"},
+        Case{{{"schedule", "paper-18"}, {"sessions", {"with_iron", "with_iron"}}}, "twice"},
+        Case{{{"schedule", "paper-18"}, {"samples_per_pose", 0}},
+             "spec.samples_per_pose: must be ≥ 1"}}) {
+    auto r = call(*c, {{"class", "SUBMIT"}, {"spec", k.spec}});
+    EXPECT_EQ(r["class"], "ERROR") << k.spec.dump();
+    EXPECT_EQ(r["code"], "invalid_spec") << r.dump();
+    EXPECT_NE(r.value("message", "").find(k.expect), std::string::npos) << r.dump();
+  }
+  auto beyond =
+      call(*c, {{"class", "SUBMIT"}, {"spec", {{"schedule", json::array({{{"pitch_deg", 80}}})}}}});
+  EXPECT_NE(beyond.value("message", "").find("spec.schedule"), std::string::npos);
+  EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 0u);
+  const auto state = json::parse(sim.ctl("state").substr(3));
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(double(state["attitude_deg"][k]), 0, 1e-9);
+}
+
+TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
+  TempDir dir;
+  SimProcess sim({"--seed", "21", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0"});
+  const json truth = read_truth(dir.path + "/truth.json");
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  auto sub = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec()}});
+  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
+  const long id = sub["job"];
+  // The operator: sensor alone first, then the block on the probe.
+  auto j = until(*c, id, [](const json& j) { return waiting_for(j, "remove the iron block"); });
+  ASSERT_TRUE(waiting_for(j, "remove the iron block")) << j.dump();
+  EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  j = until(*c, id, [](const json& j) {
+    return waiting_for(j, "mount the iron block") || j["state"] == "failed";
+  });
+  ASSERT_TRUE(waiting_for(j, "mount the iron block")) << j.dump();
+  EXPECT_EQ(sim.ctl("iron on"), "OK iron on");
+  // magrigctl as a script uses it.
+  const std::string ctl = std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
+  EXPECT_EQ(std::system((ctl + " confirm " + std::to_string(id)).c_str()), 0);
+  EXPECT_EQ(std::system((ctl + " wait " + std::to_string(id) + " --timeout 120").c_str()), 0);
+  j = job(*c, id);
+  ASSERT_EQ(j["state"], "done") << j.dump();
+  EXPECT_EQ(j["poses"].size(), 2u * (10 + 4));
+  EXPECT_EQ(j["samples_stored"], 2 * (10 + 4) * 8);
+  const auto& fit0 = j["result"]["sessions"]["without_iron"];
+  for (int k = 0; k < 3; ++k) {
+    const double sd = fit0["sd"]["offset_nT"][k];
+    EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
+                6 * sd + 1.0)
+        << k;
+  }
+  EXPECT_EQ(j["result"]["sessions"]["with_iron"]["field_convention"], "reference");
+  const auto& cmp = j["result"]["comparison"];
+  EXPECT_GT(double(cmp["max_abs_error_before_nT"]), 100);  // the block disturbs by hundreds of nT
+  EXPECT_LT(double(cmp["max_abs_error_after_nT"]), 10);  // correction leaves noise and quantisation
+  // Exported poses fit offline to the same calibration.
+  const std::string csv = dir.path + "/export.csv";
+  ASSERT_EQ(std::system(
+                (ctl + " export " + std::to_string(id) + " --phase calibration > " + csv).c_str()),
+            0);
+  const json offline = json::parse(
+      run(std::string(MAGRIG_BIN_DIR) + "/magrigctl fit --json --session without_iron " + csv));
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(double(offline["offset_nT"][k]), double(fit0["offset_nT"][k]), 0.05);
+}
+
+TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
+  TempDir dir;
+  SimProcess sim({"--seed", "33", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0"});
+  const json truth = read_truth(dir.path + "/truth.json");
+  const json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  auto d = std::make_unique<DaemonProcess>(config, dir.path);
+  long id = 0;
+  json before;
+  {
+    auto c = connect(*d);
+    json spec = small_spec(false);
+    spec["schedule"]["count"] = 12;
+    id = call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["job"];
+    until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+    call(*c, {{"class", "CONFIRM"}, {"job", id}});
+    before = until(*c, id, [](const json& j) { return j["poses"].size() >= 5; });
+    ASSERT_GE(before["poses"].size(), 5u);
+  }
+  EXPECT_TRUE(WIFSIGNALED(d->stop(SIGKILL)));  // a crash in the middle of the job
+  d = std::make_unique<DaemonProcess>(config, dir.path);
+  auto c = connect(*d);
+  json after = job(*c, id);
+  EXPECT_EQ(after["state"], "interrupted") << after.dump();
+  ASSERT_GE(after["poses"].size(), before["poses"].size());
+  for (size_t i = 0; i < before["poses"].size(); ++i)
+    EXPECT_EQ(after["poses"][i], before["poses"][i]) << i;
+  EXPECT_EQ(after["samples_stored"], long(after["poses"].size()) * 8);
+  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  json done =
+      until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
+  ASSERT_EQ(done["state"], "done") << done.dump();
+  EXPECT_EQ(done["poses"].size(), 12u + 4u);
+  const auto& fit0 = done["result"]["sessions"]["without_iron"];
+  for (int k = 0; k < 3; ++k)
+    EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
+                6 * double(fit0["sd"]["offset_nT"][k]) + 1.0);
+}
+
+TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  EXPECT_EQ(sim.ctl("axis stuck pitch on"), "OK");
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  json j =
+      until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  EXPECT_EQ(j["state"], "failed");
+  EXPECT_NE(j.value("reason", "").find("stuck_axis"), std::string::npos) << j.dump();
+  EXPECT_NE(j.value("reason", "").find("pitch did not reach"), std::string::npos) << j.dump();
+  EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
+}
+
+TEST(Daemon, AbortHaltsAndEstopIsAcknowledged) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  until(*c, id, [](const json& j) { return j["poses"].size() >= 1; });
+  EXPECT_EQ(call(*c, {{"class", "ABORT"}, {"job", id}})["class"], "OK");
+  json j =
+      until(*c, id, [](const json& j) { return j["state"] == "aborted" || j["state"] == "done"; });
+  EXPECT_EQ(j["state"], "aborted");
+  EXPECT_EQ(j.value("reason", ""), "aborted by request");
+  EXPECT_EQ(call(*c, {{"class", "WATCH"}})["enable"], true);
+  EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
+  std::string io;
+  bool stopped = false;
+  for (int i = 0; i < 40 && !stopped; ++i) {
+    auto e = c->next_event(std::chrono::milliseconds(250), &io);
+    stopped = e && e->value("alarm", "") == "emergency_stop" && e->value("ok", false);
+  }
+  EXPECT_TRUE(stopped);
+  EXPECT_EQ(json::parse(sim.ctl("state").substr(3))["estop"], true);
+}
+
+TEST(Daemon, BadConfigurationExits78NamingTheKey) {
+  TempDir dir;
+  std::ofstream(dir.path + "/bad.json") << R"({"turntable": {"axes": [{}, {"max_deg": 120}, {}]}})";
+  const std::string cmd = std::string(MAGRIG_BIN_DIR) + "/magrigd --config " + dir.path +
+                          "/bad.json 2>" + dir.path + "/err";
+  const int rc = std::system(cmd.c_str());
+  EXPECT_EQ(WEXITSTATUS(rc), 78);
+  std::ifstream in(dir.path + "/err");
+  std::string err((std::istreambuf_iterator<char>(in)), {});
+  EXPECT_NE(err.find("turntable.axes[1].max_deg: must be ≤ 90, got 120"), std::string::npos) << err;
+}
