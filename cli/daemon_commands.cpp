@@ -10,7 +10,7 @@
 namespace magrig::cli {
 namespace {
 
-constexpr int kExitError = 1, kExitUsage = 2, kExitTimeout = 4, kExitUnreachable = 5;
+constexpr int kExitError = 1, kExitUsage = 2, kExitUnreachable = 4, kExitTimeout = 5;
 const std::chrono::milliseconds kRequestTimeout{10000};
 
 bool ended(const std::string& state) {
@@ -37,7 +37,9 @@ void print_job(const nlohmann::json& j, std::ostream& out) {
       << " validation; " << j["poses"].size() << " poses and " << j["samples_stored"]
       << " readings stored\n";
   if (!j.contains("result")) return;
-  for (const auto& [session, fit] : j["result"]["sessions"].items()) {
+  for (const char* session : {"without_iron", "with_iron"}) {
+    if (!j["result"]["sessions"].contains(session)) continue;
+    const auto& fit = j["result"]["sessions"][session];
     out << session << ": field " << f("%.1f", fit["field_nT"].get<double>()) << " nT ("
         << fit["field_convention"].get<std::string>() << "), offset ["
         << f("%.1f", fit["offset_nT"][0].get<double>()) << ", "
@@ -130,7 +132,7 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
             << (j.contains("reason") ? "  (" + j["reason"].get<std::string>() + ")" : "") << "\n";
       return 0;
     }
-    if (command == "estop" && !a.json) {
+    if (command == "estop" && !a.json) {  // the EVENT alarm reports the outcome
       out << "emergency stop requested\n";
       return 0;
     }
@@ -170,6 +172,10 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
     auto r = call({{"class", "EXPORT"}, {"job", a.job}});
     if (r.is_null()) return kExitUnreachable;
     if (r["class"] == "ERROR") return api_error(r, err);
+    if (a.json) {
+      out << r.dump() << "\n";
+      return 0;
+    }
     std::stringstream in(r["csv"].get<std::string>());
     std::string line;
     bool header = true;

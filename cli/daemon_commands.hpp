@@ -1,7 +1,8 @@
 #pragma once
-// magrigctl's commands that talk to magrigd. Exit statuses (docs/api.md): 0 success; 1 magrigd
-// answered with an ERROR (code and message on stderr), or the job ended failed / aborted /
-// interrupted; 2 usage; 4 `wait` timed out; 5 cannot reach magrigd.
+// magrigctl's commands that talk to magrigd. Exit statuses (docs/api.md): 0 success; 1 the job
+// ended failed / aborted / interrupted, or magrigd answered with an ERROR (code and message on
+// stderr); 2 usage; 3 data that cannot be fitted (`fit`); 4 magrigd unreachable; 5 `wait` timed
+// out.
 #include <iosfwd>
 #include <optional>
 #include <string>

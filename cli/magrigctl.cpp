@@ -32,7 +32,8 @@ int main(int argc, char** argv) {
   };
   add("status", "daemon, devices and the current job")->add_flag("--json", d.json, "one JSON line");
   add("jobs", "list the jobs")->add_flag("--json", d.json, "one JSON line");
-  add("estop", "emergency stop: all motion stops at once");
+  add("estop", "emergency stop: all motion stops at once")
+      ->add_flag("--json", d.json, "print the OK reply");
   auto* submit = add("submit", "submit a calibration job; prints its number");
   submit->add_option("SPEC.json", d.submit.spec_file, "job spec (options below override it)");
   submit->add_option("--schedule", d.submit.schedule, "a named schedule, e.g. paper-18");
@@ -45,8 +46,10 @@ int main(int argc, char** argv) {
   submit->add_option("--method", d.submit.method, "paper | ellipsoid | vector");
   submit->add_option("--reference-field-nT", d.submit.reference_field_nT, "known total field");
   submit->add_flag("--json", d.json, "print the SUBMITTED reply");
-  for (const char* name : {"job", "confirm", "abort", "resume", "watch", "wait", "export"}) {
+  for (const char* name :
+       {"job", "result", "confirm", "abort", "resume", "watch", "wait", "export"}) {
     auto* c = add(name, name == std::string("job")       ? "one job with its results"
+                        : name == std::string("result")  ? "a job's fits and Table 5 as JSON"
                         : name == std::string("confirm") ? "confirm the operator step of a job"
                         : name == std::string("abort")   ? "abort a job (the table halts)"
                         : name == std::string("resume")
@@ -57,7 +60,7 @@ int main(int argc, char** argv) {
                             ? "wait until a job ends: exit 0 done, 1 not done, 4 timeout"
                             : "the job's poses as the CSV `magrigctl fit` reads");
     c->add_option("JOB", d.job, "job number")->required(name != std::string("watch"));
-    if (name == std::string("job")) c->add_flag("--json", d.json, "the JOB reply as one JSON line");
+    if (name != std::string("watch")) c->add_flag("--json", d.json, "one JSON line for scripts");
     if (name == std::string("wait"))
       c->add_option("--timeout", d.timeout_s, "seconds (default: no limit)");
     if (name == std::string("export")) {

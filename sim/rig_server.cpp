@@ -295,7 +295,7 @@ void RigServer::emit_reading(MagPort& p) {
   std::string out;
   if (p.ascii_line) {
     char line[128];
-    std::snprintf(line, sizeof line, "%+.1f,%+.1f,%+.1f,%.1f\r\n", h.x(), h.y(), h.z(), h.norm());
+    std::snprintf(line, sizeof line, "%+.0f,%+.0f,%+.0f,%.0f\r\n", h.x(), h.y(), h.z(), h.norm());
     out = line;
   } else {
     int counts[3];
