@@ -5,22 +5,37 @@
 #include <unistd.h>
 
 #include <deque>
+#include <type_traits>
 
 namespace magrig::daemon {
 
 namespace asio = boost::asio;
 using local = asio::local::stream_protocol;
 
-class ApiSession : public std::enable_shared_from_this<ApiSession> {
+class SessionBase : public std::enable_shared_from_this<SessionBase> {
  public:
-  ApiSession(ApiServer& server, local::socket socket)
-      : server_(server), socket_(std::move(socket)) {
-    ucred cred{};
-    socklen_t len = sizeof cred;
-    if (::getsockopt(socket_.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0) {
-      info_.uid = cred.uid;
-      info_.gid = cred.gid;
-      info_.pid = cred.pid;
+  virtual ~SessionBase() = default;
+  virtual void send(const nlohmann::json& message) = 0;
+  virtual void close() = 0;
+  virtual bool watching() const = 0;
+};
+
+// One client, over a Unix or a TCP socket.
+template <typename Protocol>
+class ApiSession final : public SessionBase {
+ public:
+  using Socket = typename Protocol::socket;
+  ApiSession(ApiServer& server, Socket socket) : server_(server), socket_(std::move(socket)) {
+    if constexpr (std::is_same_v<Protocol, local>) {
+      ucred cred{};
+      socklen_t len = sizeof cred;
+      if (::getsockopt(socket_.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0) {
+        info_.uid = cred.uid;
+        info_.gid = cred.gid;
+        info_.pid = cred.pid;
+      }
+    } else {
+      info_.tcp = true;
     }
   }
 
@@ -29,7 +44,7 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
     read();
   }
 
-  void send(const nlohmann::json& message) {
+  void send(const nlohmann::json& message) override {
     if (closed_) return;
     if (queue_.size() >= server_.max_queued_) {
       close();  // a client that does not read is dropped, never waited for
@@ -39,13 +54,13 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
     if (queue_.size() == 1) write();
   }
 
-  bool watching() const { return info_.watching; }
+  bool watching() const override { return info_.watching; }
 
-  void close() {
+  void close() override {
     if (closed_) return;
     closed_ = true;
     boost::system::error_code ignored;
-    socket_.shutdown(local::socket::shutdown_both, ignored);
+    socket_.shutdown(Socket::shutdown_both, ignored);
     socket_.close(ignored);
     server_.sessions_.erase(shared_from_this());
   }
@@ -102,7 +117,7 @@ class ApiSession : public std::enable_shared_from_this<ApiSession> {
   }
 
   ApiServer& server_;
-  local::socket socket_;
+  Socket socket_;
   std::string in_;
   std::deque<std::string> queue_;
   ClientInfo info_;
@@ -140,10 +155,38 @@ void ApiServer::accept() {
       if (ec != asio::error::operation_aborted && acceptor_->is_open()) accept();
       return;
     }
-    auto s = std::make_shared<ApiSession>(*this, std::move(socket));
+    auto s = std::make_shared<ApiSession<local>>(*this, std::move(socket));
     sessions_.insert(s);
     s->start();
     accept();
+  });
+}
+
+Result<int, std::string> ApiServer::listen_tcp(const std::string& address, int port) {
+  boost::system::error_code ec;
+  const auto a = asio::ip::make_address(address, ec);
+  if (ec) return "api.tcp.address " + address + ": " + ec.message();
+  tcp_acceptor_ = std::make_unique<asio::ip::tcp::acceptor>(io_);
+  const asio::ip::tcp::endpoint ep(a, static_cast<unsigned short>(port));
+  tcp_acceptor_->open(ep.protocol(), ec);
+  if (!ec) tcp_acceptor_->set_option(asio::socket_base::reuse_address(true), ec);
+  if (!ec) tcp_acceptor_->bind(ep, ec);
+  if (!ec) tcp_acceptor_->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return "api.tcp " + address + ":" + std::to_string(port) + ": " + ec.message();
+  accept_tcp();
+  return static_cast<int>(tcp_acceptor_->local_endpoint().port());
+}
+
+void ApiServer::accept_tcp() {
+  tcp_acceptor_->async_accept([this](boost::system::error_code ec, asio::ip::tcp::socket socket) {
+    if (ec) {
+      if (ec != asio::error::operation_aborted && tcp_acceptor_->is_open()) accept_tcp();
+      return;
+    }
+    auto s = std::make_shared<ApiSession<asio::ip::tcp>>(*this, std::move(socket));
+    sessions_.insert(s);
+    s->start();
+    accept_tcp();
   });
 }
 
@@ -156,6 +199,7 @@ void ApiServer::broadcast(const nlohmann::json& event) {
 void ApiServer::close() {
   boost::system::error_code ignored;
   if (acceptor_) acceptor_->close(ignored);
+  if (tcp_acceptor_) tcp_acceptor_->close(ignored);
   const auto copy = sessions_;
   for (const auto& s : copy) s->close();
   if (!path_.empty()) ::unlink(path_.c_str());

@@ -15,11 +15,12 @@
 
 namespace magrig::daemon {
 
-class ApiSession;
+class SessionBase;
 
 struct ClientInfo {
   bool watching = false;
-  long uid = -1, gid = -1, pid = -1;  // from SO_PEERCRED
+  bool tcp = false;                   // came in over the TCP listener
+  long uid = -1, gid = -1, pid = -1;  // from SO_PEERCRED (Unix socket)
 };
 
 class ApiServer {
@@ -31,19 +32,24 @@ class ApiServer {
   ~ApiServer();
 
   Result<std::monostate, std::string> listen_unix(const std::string& path);
+  // Optional; off by default, and meant for the loopback. Returns the bound port.
+  Result<int, std::string> listen_tcp(const std::string& address, int port);
   void broadcast(const nlohmann::json& event);  // to watching clients; io thread only
   std::size_t clients() const { return sessions_.size(); }
   void close();
 
  private:
+  template <typename Protocol>
   friend class ApiSession;
   void accept();
+  void accept_tcp();
   boost::asio::io_context& io_;
   std::size_t max_request_bytes_, max_queued_;
   Handler handler_;
   std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor_;
+  std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;
   std::string path_;
-  std::set<std::shared_ptr<ApiSession>> sessions_;
+  std::set<std::shared_ptr<SessionBase>> sessions_;
 };
 
 }  // namespace magrig::daemon

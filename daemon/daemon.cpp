@@ -5,6 +5,7 @@
 
 #include <condition_variable>
 #include <cstdio>
+#include <set>
 #include <thread>
 
 #include "drivers/ascii_line.hpp"
@@ -117,6 +118,11 @@ Result<std::monostate, std::string> Daemon::start() {
   started_ = unix_now();
   if (!config_.api.unix_socket.empty())
     if (auto s = server_->listen_unix(config_.api.unix_socket); !s) return s.error();
+  if (config_.api.tcp_enabled) {
+    auto port = server_->listen_tcp(config_.api.tcp_address, config_.api.tcp_port);
+    if (!port) return port.error();
+    spdlog::info("listening on tcp {}:{} (read-only)", config_.api.tcp_address, *port);
+  }
   runner_->start();
   spdlog::info("listening on {}", config_.api.unix_socket);
   return std::monostate{};
@@ -173,6 +179,12 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   auto outcome = [&](const RequestResult& e, long job) {
     return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", job}});
   };
+  // The TCP listener is read-only: whoever reaches the port must not move the rig.
+  static const std::set<std::string> kControl = {"SUBMIT", "CONFIRM", "ABORT", "RESUME", "ESTOP"};
+  if (client.tcp && kControl.count(r.cls))
+    return error(
+        r.id, errc::permission_denied,
+        r.cls + " is a control command; the TCP listener is read-only (use the Unix socket)");
   if (r.cls == "VERSION")
     return reply(
         r, "VERSION",

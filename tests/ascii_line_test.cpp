@@ -66,7 +66,7 @@ TEST_P(AsciiLineSim, ReadingsMatchTruthAtTheHomeAttitude) {
   Vec3 mean = Vec3::Zero();
   for (const auto& s : *r) mean += s.field_nT / 25.0;
   const Vec3 expected = a * (sensor_from_lab(Attitude{}) * m) + b;  // the table rests at 0, 0, 0
-  const double sd = std::sqrt(1.0 + 1.0 / 12) / 5.0;  // noise 1 nT, printed to 1 nT
+  const double sd = std::sqrt(1.0 + 1.0 / 12) / 5.0;                // noise 1 nT, printed to 1 nT
   for (int k = 0; k < 3; ++k) EXPECT_NEAR(mean[k], expected[k], 6 * sd) << k;
   EXPECT_EQ(mag.lines_rejected(), 0);
 }

@@ -307,3 +307,30 @@ TEST(Daemon, BadConfigurationExits78NamingTheKey) {
   std::string err((std::istreambuf_iterator<char>(in)), {});
   EXPECT_NE(err.find("turntable.axes[1].max_deg: must be ≤ 90, got 120"), std::string::npos) << err;
 }
+
+TEST(Daemon, TcpListenerIsOffByDefaultAndReadOnlyWhenOn) {
+  TempDir dir;
+  SimProcess sim;
+  json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  {
+    DaemonProcess plain(config, dir.path);
+    EXPECT_EQ(plain.log().find("tcp"), std::string::npos);
+  }
+  config["api"]["tcp"] = {{"enabled", true}, {"address", "127.0.0.1"}, {"port", 0}};
+  DaemonProcess d(config, dir.path);
+  const std::string log = d.log();
+  const auto at = log.find("listening on tcp 127.0.0.1:");
+  ASSERT_NE(at, std::string::npos) << log;
+  const int port = std::stoi(log.substr(at + std::string("listening on tcp 127.0.0.1:").size()));
+  const std::string out =
+      run("printf "
+          "'{\"class\":\"VERSION\",\"id\":1}\\n{\"class\":\"SUBMIT\",\"id\":2,\"spec\":{"
+          "\"schedule\":\"paper-18\"}}\\n"
+          "{\"class\":\"ESTOP\",\"id\":3}\\n' | socat -t 2 - TCP:127.0.0.1:" +
+          std::to_string(port));
+  EXPECT_NE(out.find("\"class\":\"VERSION\""), std::string::npos) << out;
+  EXPECT_NE(out.find("\"code\":\"permission_denied\",\"id\":2"), std::string::npos) << out;
+  EXPECT_NE(out.find("\"code\":\"permission_denied\",\"id\":3"), std::string::npos) << out;
+  auto c = connect(d);
+  EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 0u);  // nothing was submitted
+}
