@@ -1,6 +1,7 @@
 #include "daemon/job_spec.hpp"
 
 #include <algorithm>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 
@@ -172,10 +173,12 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
       for (int n = 0; n < 3; ++n) {
         const auto& l = config.turntable.axes[static_cast<size_t>(n)];
         if (v[n] < l.min_deg || v[n] > l.max_deg)
-          return where + "[" + std::to_string(i) +
-                 "]: " + drivers::kAxisNames[static_cast<size_t>(n)] + " " + std::to_string(v[n]) +
-                 "° is beyond the turntable's limits [" + std::to_string(l.min_deg) + ", " +
-                 std::to_string(l.max_deg) + "]°";
+        {
+          char buf[160];
+          std::snprintf(buf, sizeof buf, "%s[%zu]: %s %.2f° is beyond the turntable's limits [%.1f, %.1f]°", where.c_str(), i,
+                        drivers::kAxisNames[static_cast<size_t>(n)], v[n], l.min_deg, l.max_deg);
+          return std::string(buf);
+        }
       }
     }
     return std::nullopt;
