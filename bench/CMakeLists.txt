@@ -4,3 +4,8 @@ add_executable(magrig_bench_accuracy accuracy.cpp)
 target_link_libraries(magrig_bench_accuracy PRIVATE magrig_calib magrig_sim_physics)
 # The accuracy figures are a statistical check, not a timing: run them with the tests.
 add_test(NAME accuracy_monte_carlo COMMAND magrig_bench_accuracy 500)
+# End-to-end figures (runs the simulator and magrigd; not part of the test suite).
+add_executable(magrig_bench_daemon daemon_load.cpp)
+target_link_libraries(magrig_bench_daemon PRIVATE magrig_cli_commands nlohmann_json::nlohmann_json)
+target_compile_definitions(magrig_bench_daemon PRIVATE MAGRIG_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGRIG_BIN_DIR="${CMAKE_BINARY_DIR}/bin")
+add_dependencies(magrig_bench_daemon magrigd magrig-sim)
