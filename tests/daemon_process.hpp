@@ -21,7 +21,18 @@
 
 namespace magrig::testing {
 
-inline nlohmann::json sim_daemon_config(const SimProcess& sim, const std::string& dir) {
+// ascii_line: the simulator must run `--magnetometer-protocol ascii-line` (a fluxgate with 1 nT
+// resolution); otherwise the HMR2300 (6.67 nT counts).
+inline nlohmann::json sim_daemon_config(const SimProcess& sim, const std::string& dir,
+                                        bool ascii_line = false) {
+  nlohmann::json magnetometer =
+      ascii_line
+          ? nlohmann::json{{"driver", "ascii-line"},          {"transport", "tcp"},
+                           {"port", sim.magnetometer_port()}, {"poll_command", "D\r\n"},
+                           {"samples_per_pose", 8},           {"discard_per_pose", 1}}
+          : nlohmann::json{
+                {"driver", "hmr2300"}, {"transport", "tcp"},    {"port", sim.magnetometer_port()},
+                {"rate_sps", 154},     {"samples_per_pose", 8}, {"discard_per_pose", 2}};
   return {{"api", {{"unix_socket", dir + "/magrigd.sock"}}},
           {"turntable",
            {{"port", sim.modbus_port()},
@@ -38,13 +49,7 @@ inline nlohmann::json sim_daemon_config(const SimProcess& sim, const std::string
                {"max_deg", 60},
                {"rate_deg_per_s", 240},
                {"acceleration_deg_per_s2", 1200}}}}}},
-          {"magnetometer",
-           {{"driver", "hmr2300"},
-            {"transport", "tcp"},
-            {"port", sim.magnetometer_port()},
-            {"rate_sps", 154},
-            {"samples_per_pose", 8},
-            {"discard_per_pose", 2}}},
+          {"magnetometer", magnetometer},
           {"store", {{"path", dir + "/magrigd.db"}}},
           {"schedules_dir", std::string(MAGRIG_SOURCE_DIR) + "/config/schedules"}};
 }

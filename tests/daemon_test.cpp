@@ -73,9 +73,10 @@ std::string run(const std::string& cmd) {
   return out;
 }
 
-// A short job: 10 well-spread attitudes, 4 validation attitudes.
+// A short job: 14 well-spread attitudes (5 degrees of freedom left for the noise), 4 validation
+// attitudes.
 json small_spec(bool both_sessions = true) {
-  json spec{{"schedule", {{"count", 10}, {"seed", 3}}},
+  json spec{{"schedule", {{"count", 14}, {"seed", 3}}},
             {"validation", json::array({{{"yaw_deg", 20}, {"pitch_deg", 10}},
                                         {{"yaw_deg", 140}, {"pitch_deg", -30}, {"roll_deg", 20}},
                                         {{"yaw_deg", 250}, {"pitch_deg", 40}, {"roll_deg", -10}},
@@ -167,9 +168,10 @@ TEST(Daemon, InvalidSpecsAreRejectedAndNothingMoves) {
 
 TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
   TempDir dir;
-  SimProcess sim({"--seed", "21", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0"});
+  SimProcess sim({"--seed", "21", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0",
+                  "--magnetometer-protocol", "ascii-line"});
   const json truth = read_truth(dir.path + "/truth.json");
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path, true), dir.path);
   auto c = connect(d);
   auto sub = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec()}});
   ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
@@ -189,8 +191,8 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
   EXPECT_EQ(std::system((ctl + " wait " + std::to_string(id) + " --timeout 120").c_str()), 0);
   j = job(*c, id);
   ASSERT_EQ(j["state"], "done") << j.dump();
-  EXPECT_EQ(j["poses"].size(), 2u * (10 + 4));
-  EXPECT_EQ(j["samples_stored"], 2 * (10 + 4) * 8);
+  EXPECT_EQ(j["poses"].size(), 2u * (14 + 4));
+  EXPECT_EQ(j["samples_stored"], 2 * (14 + 4) * 8);
   const auto& fit0 = j["result"]["sessions"]["without_iron"];
   for (int k = 0; k < 3; ++k) {
     const double sd = fit0["sd"]["offset_nT"][k];
@@ -215,16 +217,17 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
 
 TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
   TempDir dir;
-  SimProcess sim({"--seed", "33", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0"});
+  SimProcess sim({"--seed", "33", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0",
+                  "--magnetometer-protocol", "ascii-line"});
   const json truth = read_truth(dir.path + "/truth.json");
-  const json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  const json config = magrig::testing::sim_daemon_config(sim, dir.path, true);
   auto d = std::make_unique<DaemonProcess>(config, dir.path);
   long id = 0;
   json before;
   {
     auto c = connect(*d);
     json spec = small_spec(false);
-    spec["schedule"]["count"] = 12;
+    spec["schedule"]["count"] = 16;
     id = call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["job"];
     until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
     call(*c, {{"class", "CONFIRM"}, {"job", id}});
@@ -246,7 +249,7 @@ TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
   json done =
       until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
   ASSERT_EQ(done["state"], "done") << done.dump();
-  EXPECT_EQ(done["poses"].size(), 12u + 4u);
+  EXPECT_EQ(done["poses"].size(), 16u + 4u);
   const auto& fit0 = done["result"]["sessions"]["without_iron"];
   for (int k = 0; k < 3; ++k)
     EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
@@ -270,7 +273,7 @@ TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {
   EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
 }
 
-TEST(Daemon, AbortHaltsAndEstopIsAcknowledged) {
+TEST(Daemon, AbortHaltsTheJob) {
   TempDir dir;
   SimProcess sim;
   DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
@@ -284,16 +287,39 @@ TEST(Daemon, AbortHaltsAndEstopIsAcknowledged) {
       until(*c, id, [](const json& j) { return j["state"] == "aborted" || j["state"] == "done"; });
   EXPECT_EQ(j["state"], "aborted");
   EXPECT_EQ(j.value("reason", ""), "aborted by request");
+}
+
+TEST(Daemon, EstopDuringAMoveStopsTheTableAndAbortsTheJob) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  auto c = connect(d);
   EXPECT_EQ(call(*c, {{"class", "WATCH"}})["enable"], true);
-  EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
+  const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
   std::string io;
-  bool stopped = false;
+  bool moving = false, stopped = false;
+  for (int i = 0; i < 400 && !moving; ++i) {  // events, not time: confirm, then wait for a move
+    auto e = c->next_event(std::chrono::milliseconds(250), &io);
+    if (!e) continue;
+    if (e->value("event", "") == "operator") call(*c, {{"class", "CONFIRM"}, {"job", id}});
+    moving = e->value("event", "") == "progress" && e->value("reason", "") == "moving" &&
+             e->value("pose", 0) >= 2;
+  }
+  ASSERT_TRUE(moving);
+  EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
   for (int i = 0; i < 40 && !stopped; ++i) {
     auto e = c->next_event(std::chrono::milliseconds(250), &io);
     stopped = e && e->value("alarm", "") == "emergency_stop" && e->value("ok", false);
   }
   EXPECT_TRUE(stopped);
-  EXPECT_EQ(json::parse(sim.ctl("state").substr(3))["estop"], true);
+  json j = until(*c, id, [](const json& j) {
+    return j["state"] == "aborted" || j["state"] == "failed" || j["state"] == "done";
+  });
+  EXPECT_TRUE(j["state"] == "aborted" || j["state"] == "failed")
+      << j.dump();  // aborted, or failed on the latched stop
+  const auto state = json::parse(sim.ctl("state").substr(3));
+  EXPECT_EQ(state["estop"], true);
+  EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
 }
 
 TEST(Daemon, BadConfigurationExits78NamingTheKey) {
