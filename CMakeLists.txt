@@ -27,6 +27,9 @@ add_compile_options(-Wall -Wextra -Werror)
 add_compile_definitions(BOOST_ASIO_DISABLE_CO_AWAIT)
 if(MAGRIG_SANITIZE)
   add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  # GCC 12 reports false maybe-uninitialized warnings inside libstdc++ (std::regex, std::function)
+  # when instrumenting; the normal build keeps the warning.
+  add_compile_options(-Wno-maybe-uninitialized)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
