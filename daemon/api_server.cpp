@@ -149,6 +149,15 @@ Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& pa
   return std::monostate{};
 }
 
+Result<std::monostate, std::string> ApiServer::adopt_unix(int fd) {
+  boost::system::error_code ec;
+  acceptor_ = std::make_unique<local::acceptor>(io_);
+  acceptor_->assign(local(), fd, ec);
+  if (ec) return "activated socket (fd " + std::to_string(fd) + "): " + ec.message();
+  accept();
+  return std::monostate{};
+}
+
 void ApiServer::accept() {
   acceptor_->async_accept([this](boost::system::error_code ec, local::socket socket) {
     if (ec) {

@@ -32,6 +32,8 @@ class ApiServer {
   ~ApiServer();
 
   Result<std::monostate, std::string> listen_unix(const std::string& path);
+  // A listening Unix socket passed by systemd (socket activation); it is not unlinked on close.
+  Result<std::monostate, std::string> adopt_unix(int fd);
   // Optional; off by default, and meant for the loopback. Returns the bound port.
   Result<int, std::string> listen_tcp(const std::string& address, int port);
   void broadcast(const nlohmann::json& event);  // to watching clients; io thread only

@@ -8,6 +8,7 @@
 #include <set>
 #include <thread>
 
+#include "daemon/service_manager.hpp"
 #include "drivers/ascii_line.hpp"
 #include "drivers/hmr2300.hpp"
 #include "protocol/fit_json.hpp"
@@ -116,15 +117,20 @@ Daemon::~Daemon() {
 
 Result<std::monostate, std::string> Daemon::start() {
   started_ = unix_now();
-  if (!config_.api.unix_socket.empty())
+  if (const int fd = ServiceManager::activated_socket("api"); fd >= 0) {
+    if (auto s = server_->adopt_unix(fd); !s) return s.error();
+    listening_on_ = "the socket passed by systemd (api)";
+  } else if (!config_.api.unix_socket.empty()) {
     if (auto s = server_->listen_unix(config_.api.unix_socket); !s) return s.error();
+    listening_on_ = config_.api.unix_socket;
+  }
   if (config_.api.tcp_enabled) {
     auto port = server_->listen_tcp(config_.api.tcp_address, config_.api.tcp_port);
     if (!port) return port.error();
     spdlog::info("listening on tcp {}:{} (read-only)", config_.api.tcp_address, *port);
   }
   runner_->start();
-  spdlog::info("listening on {}", config_.api.unix_socket);
+  spdlog::info("listening on {}", listening_on_);
   return std::monostate{};
 }
 
@@ -138,6 +144,28 @@ void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
   spdlog::set_level(spdlog::level::from_str(fresh.log_level));
   spdlog::info("reloaded schedules ({}) and logging level; other changes need a restart",
                schedules_.size());
+}
+
+std::string Daemon::status_line() const {
+  const auto s = runner_->status();
+  const auto& cur = s["current"];
+  std::string line;
+  if (cur.contains("job")) {
+    line = "job " + std::to_string(cur["job"].get<long>()) + " " + cur["state"].get<std::string>();
+    if (cur.contains("session")) line += ": " + cur["session"].get<std::string>();
+    if (cur.contains("phase")) line += " " + cur["phase"].get<std::string>();
+    if (cur.contains("pose"))
+      line += " pose " + std::to_string(cur["pose"].get<int>()) + "/" +
+              std::to_string(cur["num_poses"].get<int>());
+    if (cur.contains("prompt")) line += " — " + cur["prompt"].get<std::string>();
+  } else {
+    line = "idle";
+  }
+  for (const char* device : {"turntable", "magnetometer"})
+    if (!s[device]["connected"].get<bool>())
+      line += std::string("; ") + device + " not connected" +
+              (s[device].contains("error") ? ": " + s[device]["error"].get<std::string>() : "");
+  return line;
 }
 
 nlohmann::json Daemon::job_json(long id) {

@@ -25,6 +25,9 @@ class Daemon {
   Result<std::monostate, std::string> start();  // listen, start the runner
   void stop();
   void reload(const config::DaemonConfig& fresh, Schedules schedules);  // SIGHUP: what is safe
+  // One line for systemd's STATUS=: the current job and any device that is not connected.
+  std::string status_line() const;
+  const std::string& listening_on() const { return listening_on_; }
 
  private:
   nlohmann::json handle(const protocol::Request& r, ClientInfo& client);
@@ -40,6 +43,7 @@ class Daemon {
   std::unique_ptr<Runner> runner_;
   std::unique_ptr<ApiServer> server_;
   double started_ = 0;
+  std::string listening_on_;
 };
 
 }  // namespace magrig::daemon

@@ -172,11 +172,12 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
       const double v[3] = {list[i].yaw_deg, list[i].pitch_deg, list[i].roll_deg};
       for (int n = 0; n < 3; ++n) {
         const auto& l = config.turntable.axes[static_cast<size_t>(n)];
-        if (v[n] < l.min_deg || v[n] > l.max_deg)
-        {
+        if (v[n] < l.min_deg || v[n] > l.max_deg) {
           char buf[160];
-          std::snprintf(buf, sizeof buf, "%s[%zu]: %s %.2f° is beyond the turntable's limits [%.1f, %.1f]°", where.c_str(), i,
-                        drivers::kAxisNames[static_cast<size_t>(n)], v[n], l.min_deg, l.max_deg);
+          std::snprintf(buf, sizeof buf,
+                        "%s[%zu]: %s %.2f° is beyond the turntable's limits [%.1f, %.1f]°",
+                        where.c_str(), i, drivers::kAxisNames[static_cast<size_t>(n)], v[n],
+                        l.min_deg, l.max_deg);
           return std::string(buf);
         }
       }

@@ -10,6 +10,7 @@
 
 #include "config/daemon_config.hpp"
 #include "daemon/daemon.hpp"
+#include "daemon/service_manager.hpp"
 
 namespace {
 constexpr int kExitConfig = 78;  // EX_CONFIG
@@ -69,9 +70,23 @@ int main(int argc, char** argv) {
     spdlog::error("{}", s.error());
     return kExitCantCreate;
   }
+  // Ready once configured and listening, whatever the hardware does; STATUS= follows the state.
+  magrig::daemon::ServiceManager service(io);
+  service.ready(daemon.status_line());
+  boost::asio::steady_timer status_timer(io);
+  std::function<void()> update_status = [&] {
+    service.status(daemon.status_line());
+    status_timer.expires_after(std::chrono::milliseconds(500));
+    status_timer.async_wait([&](const boost::system::error_code& ec) {
+      if (!ec) update_status();
+    });
+  };
+  update_status();
   boost::asio::signal_set stop(io, SIGINT, SIGTERM);
   stop.async_wait([&](const boost::system::error_code&, int sig) {
     spdlog::info("signal {}: stopping", sig);
+    service.stopping();
+    status_timer.cancel();
     daemon.stop();
     io.stop();
   });

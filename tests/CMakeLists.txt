@@ -24,3 +24,8 @@ magrig_test(daemon_tests
   SOURCES daemon_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
+
+magrig_test(systemd_tests
+  SOURCES systemd_test.cpp
+  LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
+add_dependencies(systemd_tests magrigd)
