@@ -4,6 +4,7 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <array>
 #include <deque>
 #include <type_traits>
 
@@ -102,6 +103,22 @@ class ApiSession final : public SessionBase {
     if (!reply.is_null()) send(reply);
   }
 
+  // After an ERROR that ends the connection: stop sending, then read and discard what the client
+  // still sends until it closes (bounded), so that closing does not reset the connection and lose
+  // the ERROR on its way (a lingering close).
+  void linger() {
+    boost::system::error_code ignored;
+    socket_.shutdown(Socket::shutdown_send, ignored);
+    auto self = shared_from_this();
+    socket_.async_read_some(asio::buffer(scratch_),
+                            [this, self](boost::system::error_code ec, std::size_t n) {
+                              if (closed_) return;
+                              discarded_ += n;
+                              if (ec || discarded_ > kMaxLingerBytes) return close();
+                              linger();
+                            });
+  }
+
   void write() {
     auto self = shared_from_this();
     asio::async_write(socket_, asio::buffer(queue_.front()),
@@ -112,7 +129,7 @@ class ApiSession final : public SessionBase {
                         if (!queue_.empty())
                           write();
                         else if (closing_after_write_)
-                          close();
+                          linger();
                       });
   }
 
@@ -122,6 +139,9 @@ class ApiSession final : public SessionBase {
   std::deque<std::string> queue_;
   ClientInfo info_;
   bool closed_ = false, closing_after_write_ = false;
+  static constexpr std::size_t kMaxLingerBytes = 16 << 20;
+  std::array<char, 8192> scratch_{};
+  std::size_t discarded_ = 0;
 };
 
 ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
