@@ -1,5 +1,6 @@
 #include "daemon/api_server.hpp"
 
+#include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -48,7 +49,10 @@ class ApiSession final : public SessionBase {
   void send(const nlohmann::json& message) override {
     if (closed_) return;
     if (queue_.size() >= server_.max_queued_) {
-      close();  // a client that does not read is dropped, never waited for
+      // A client that does not read is dropped, never waited for.
+      spdlog::warn("API client (pid {}) dropped: {} messages queued unread", info_.pid,
+                   queue_.size());
+      close();
       return;
     }
     queue_.push_back(message.dump() + "\n");

@@ -104,6 +104,12 @@ class DaemonProcess {
         eof_)
       throw std::runtime_error("magrigd did not start: " + log_);
   }
+  int signal(int sig) { return pid_ > 0 ? ::kill(pid_, sig) : -1; }
+  // Waits (bounded) until the daemon's log contains the text.
+  bool wait_for_log(const std::string& text, std::chrono::seconds limit) {
+    std::unique_lock l(m_);
+    return cv_.wait_for(l, limit, [&] { return log_.find(text) != std::string::npos; });
+  }
   // Ends the daemon (SIGTERM: clean; SIGKILL: a crash) and waits for it.
   int stop(int sig) {
     if (pid_ <= 0) return -1;

@@ -8,6 +8,7 @@
 #include <fstream>
 #include <thread>
 
+#include "calib/cramer_rao.hpp"
 #include "cli/api_client.hpp"
 #include "daemon_process.hpp"
 #include "sim_process.hpp"
@@ -71,6 +72,26 @@ std::string run(const std::string& cmd) {
   while (p && std::fgets(b, sizeof b, p)) out += b;
   if (p) ::pclose(p);
   return out;
+}
+
+// The Cramér–Rao sd of the offset for a job's calibration attitudes, the simulator's true sensor
+// (without iron) and its noise (1 nT per reading, printed to 1 nT, 8 readings per pose).
+Vec3 offset_bound(const json& spec, const json& truth) {
+  std::vector<Attitude> attitudes;
+  for (const auto& a : spec["schedule"])
+    attitudes.push_back({a["yaw_deg"], a["pitch_deg"], a["roll_deg"]});
+  PoseSetTruth t;
+  for (int r = 0; r < 3; ++r) {
+    for (int c = 0; c < 3; ++c)
+      t.sensor_matrix(r, c) = truth["without_iron"]["sensor_matrix"][r][c];
+    t.offset_nT[r] = truth["without_iron"]["offset_nT"][r];
+    t.field_lab_nT[r] = truth["field_vector_nT"][r];
+  }
+  t.noise_nT = std::sqrt(1.0 + 1.0 / 12);
+  t.readings_per_pose = 8;
+  auto p = predict_uncertainty(attitudes, t, Method::ellipsoid);
+  EXPECT_TRUE(p);
+  return p ? p->offset_nT : Vec3::Constant(1e9);
 }
 
 // A short job: 14 well-spread attitudes (5 degrees of freedom left for the noise), 4 validation
@@ -194,12 +215,13 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
   EXPECT_EQ(j["poses"].size(), 2u * (14 + 4));
   EXPECT_EQ(j["samples_stored"], 2 * (14 + 4) * 8);
   const auto& fit0 = j["result"]["sessions"]["without_iron"];
-  for (int k = 0; k < 3; ++k) {
-    const double sd = fit0["sd"]["offset_nT"][k];
+  // Tolerance from the noise, not from the fit's own (few-dof) estimate: the Cramér–Rao sd of these
+  // attitudes for the simulator's sensor and its 1 nT noise, 8 readings per pose.
+  const auto bound = offset_bound(j["spec"], truth);
+  for (int k = 0; k < 3; ++k)
     EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
-                6 * sd + 1.0)
-        << k;
-  }
+                5 * bound[k] + 0.3)
+        << k << " " << fit0.dump();
   EXPECT_EQ(j["result"]["sessions"]["with_iron"]["field_convention"], "reference");
   const auto& cmp = j["result"]["comparison"];
   EXPECT_GT(double(cmp["max_abs_error_before_nT"]), 100);  // the block disturbs by hundreds of nT
@@ -251,9 +273,11 @@ TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
   ASSERT_EQ(done["state"], "done") << done.dump();
   EXPECT_EQ(done["poses"].size(), 16u + 4u);
   const auto& fit0 = done["result"]["sessions"]["without_iron"];
+  const auto bound = offset_bound(done["spec"], truth);
   for (int k = 0; k < 3; ++k)
     EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
-                6 * double(fit0["sd"]["offset_nT"][k]) + 1.0);
+                5 * bound[k] + 0.3)
+        << k << " " << fit0.dump();
 }
 
 TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {

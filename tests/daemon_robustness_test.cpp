@@ -1,0 +1,94 @@
+// magrigd under clients that misbehave and a configuration that changes: a client that never
+// reads its replies is dropped without blocking anyone else; SIGHUP reloads the schedules, and
+// a reload with a broken file is refused while the daemon keeps running.
+#include <gtest/gtest.h>
+#include <sys/socket.h>
+#include <sys/un.h>
+
+#include <csignal>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "cli/api_client.hpp"
+#include "daemon_process.hpp"
+#include "sim_process.hpp"
+
+using namespace magrig;
+using magrig::testing::DaemonProcess;
+using magrig::testing::SimProcess;
+using magrig::testing::TempDir;
+using nlohmann::json;
+
+TEST(DaemonRobustness, AClientThatNeverReadsIsDroppedOthersAreServed) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  sockaddr_un a{};
+  a.sun_family = AF_UNIX;
+  std::strncpy(a.sun_path, d.socket().c_str(), sizeof a.sun_path - 1);
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+  // 20 000 requests, no reads: replies pile up past the 1024-message queue.
+  const std::string line = R"({"class":"STATUS"})"
+                           "\n";
+  std::string burst;
+  for (int i = 0; i < 1000; ++i) burst += line;
+  bool dropped = false;
+  for (int i = 0; i < 20 && !dropped; ++i) {
+    size_t sent = 0;
+    while (sent < burst.size()) {
+      const ssize_t n = ::send(fd, burst.data() + sent, burst.size() - sent, MSG_NOSIGNAL);
+      if (n <= 0) {
+        dropped = true;  // EPIPE / ECONNRESET: the daemon hung up on us
+        break;
+      }
+      sent += static_cast<size_t>(n);
+    }
+  }
+  // Whether or not our writes noticed yet, reading now ends in EOF or a reset, not in 20 000
+  // replies.
+  char b[65536];
+  long got = 0;
+  ssize_t n;
+  while ((n = ::recv(fd, b, sizeof b, 0)) > 0) got += n;
+  ::close(fd);
+  EXPECT_LT(got, 20000L * 200) << "the daemon kept queueing for a client that does not read";
+  magrig::cli::ApiClient other;
+  ASSERT_FALSE(other.connect(d.socket(), std::chrono::seconds(5)));
+  std::string io;
+  EXPECT_EQ(other.request({{"class", "VERSION"}}, std::chrono::seconds(5), &io)["class"],
+            "VERSION");
+  EXPECT_NE(d.log().find("dropped"), std::string::npos) << d.log().substr(0, 2000);
+}
+
+TEST(DaemonRobustness, SighupReloadsSchedulesAndRefusesABrokenFile) {
+  TempDir dir;
+  SimProcess sim;
+  std::filesystem::create_directories(dir.path + "/schedules");
+  json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  config["schedules_dir"] = dir.path + "/schedules";
+  DaemonProcess d(config, dir.path);
+  magrig::cli::ApiClient c;
+  ASSERT_FALSE(c.connect(d.socket(), std::chrono::seconds(5)));
+  std::string io;
+  const json spec{{"schedule", "nine"}};
+  EXPECT_EQ(c.request({{"class", "SUBMIT"}, {"spec", spec}}, std::chrono::seconds(5), &io)["code"],
+            "invalid_spec");
+  json nine{{"name", "nine"}, {"attitudes", json::array()}};
+  for (int i = 0; i < 9; ++i)
+    nine["attitudes"].push_back(
+        {{"yaw_deg", 40 * i}, {"pitch_deg", i % 2 ? 30 : -30}, {"roll_deg", i % 3 * 15}});
+  std::ofstream(dir.path + "/schedules/nine.json") << nine.dump();
+  ASSERT_EQ(d.signal(SIGHUP), 0);
+  // The reload is logged; wait for that line (bounded), then the new schedule is known.
+  ASSERT_TRUE(d.wait_for_log("reloaded schedules (1)", std::chrono::seconds(10))) << d.log();
+  const auto r = c.request({{"class", "SUBMIT"}, {"spec", spec}}, std::chrono::seconds(5), &io);
+  EXPECT_EQ(r["class"], "SUBMITTED") << r.dump();
+  c.request({{"class", "ABORT"}, {"job", r["job"]}}, std::chrono::seconds(5), &io);
+  // A broken file on the next SIGHUP: refused, logged, the daemon answers as before.
+  std::ofstream(dir.path + "/magrigd.json") << "{ not json";
+  ASSERT_EQ(d.signal(SIGHUP), 0);
+  ASSERT_TRUE(d.wait_for_log("reload refused", std::chrono::seconds(10))) << d.log();
+  EXPECT_EQ(c.request({{"class", "VERSION"}}, std::chrono::seconds(5), &io)["class"], "VERSION");
+}
