@@ -118,6 +118,7 @@ class RigServer {
   void absorb();
   void serve_modbus(size_t i);
   void serve_rtu();
+  void respond(modbus_t* ctx, const uint8_t* query, int length);
   void serve_magnetometer(MagPort& p);
   void emit_reading(MagPort& p);
   void mag_write(MagPort& p, const std::string& bytes);
@@ -220,23 +221,29 @@ void RigServer::absorb() {
 }
 
 // One RTU request on the tty: same handling as TCP, minus connections to drop.
+// Answers one received request on either transport, with the injected faults; writes are then
+// taken into the model.
+void RigServer::respond(modbus_t* ctx, const uint8_t* query, int length) {
+  if (faults_.modbus_timeout) return;  // swallow the request: the client times out
+  if (faults_.modbus_delay_ms > 0)
+    std::this_thread::sleep_for(std::chrono::milliseconds(faults_.modbus_delay_ms));
+  if (faults_.exception_count > 0) {
+    --faults_.exception_count;
+    modbus_reply_exception(ctx, query, static_cast<unsigned>(faults_.exception_code));
+    return;
+  }
+  modbus_reply(ctx, query, length, map_);
+  const int function = query[modbus_get_header_length(ctx)];
+  if (function == 0x06 || function == 0x10 || function == 0x17) absorb();
+}
+
 void RigServer::serve_rtu() {
   uint8_t query[MODBUS_RTU_MAX_ADU_LENGTH];
   const int rc = modbus_receive(rtu_, query);
   if (rc <= 0) return;  // garbage or a frame for another unit: nothing to answer
   advance();
   publish();
-  if (faults_.modbus_timeout) return;
-  if (faults_.modbus_delay_ms > 0)
-    std::this_thread::sleep_for(std::chrono::milliseconds(faults_.modbus_delay_ms));
-  if (faults_.exception_count > 0) {
-    --faults_.exception_count;
-    modbus_reply_exception(rtu_, query, static_cast<unsigned>(faults_.exception_code));
-    return;
-  }
-  modbus_reply(rtu_, query, rc, map_);
-  const int function = query[modbus_get_header_length(rtu_)];
-  if (function == 0x06 || function == 0x10 || function == 0x17) absorb();
+  respond(rtu_, query, rc);
 }
 
 void RigServer::serve_modbus(size_t i) {
@@ -252,23 +259,13 @@ void RigServer::serve_modbus(size_t i) {
   if (rc == 0) return;
   advance();
   publish();
-  if (faults_.modbus_drop > 0) {
+  if (faults_.modbus_drop > 0) {  // a dropped connection exists on TCP only
     --faults_.modbus_drop;
     ::close(fd);
     mb_clients_[i] = -1;
     return;
   }
-  if (faults_.modbus_timeout) return;  // swallow the request: the client times out
-  if (faults_.modbus_delay_ms > 0)
-    std::this_thread::sleep_for(std::chrono::milliseconds(faults_.modbus_delay_ms));
-  if (faults_.exception_count > 0) {
-    --faults_.exception_count;
-    modbus_reply_exception(mb_, query, static_cast<unsigned>(faults_.exception_code));
-    return;
-  }
-  modbus_reply(mb_, query, rc, map_);
-  const int function = query[modbus_get_header_length(mb_)];
-  if (function == 0x06 || function == 0x10 || function == 0x17) absorb();
+  respond(mb_, query, rc);
 }
 
 void RigServer::mag_write(MagPort& p, const std::string& bytes) {
