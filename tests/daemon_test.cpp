@@ -42,6 +42,17 @@ json job(ApiClient& c, long id) {
   return call(c, {{"class", "JOB"}, {"job", id}});
 }
 
+// The usual set-up: a simulator, a daemon configured for it in a fresh directory, a client.
+struct Rig {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess daemon;
+  std::unique_ptr<ApiClient> client;
+  Rig()
+      : daemon(magrig::testing::sim_daemon_config(sim, dir.path), dir.path),
+        client(connect(daemon)) {}
+};
+
 // Polls the job (bounded) until the predicate holds; returns the last JOB reply.
 template <typename Pred>
 json until(ApiClient& c, long id, Pred pred,
@@ -110,10 +121,8 @@ json small_spec(bool both_sessions = true) {
 }  // namespace
 
 TEST(Daemon, HelloVersionAndCodedErrors) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  auto c = connect(d);
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
   EXPECT_EQ(c->hello()["class"], "HELLO");
   EXPECT_EQ(c->hello()["proto_major"], 1);
   EXPECT_TRUE(c->hello().contains("release"));
@@ -157,10 +166,8 @@ TEST(Daemon, MalformedAndOversizedRequests) {
 }
 
 TEST(Daemon, InvalidSpecsAreRejectedAndNothingMoves) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  auto c = connect(d);
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
   struct Case {
     json spec;
     std::string expect;
@@ -281,10 +288,8 @@ TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
 }
 
 TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  auto c = connect(d);
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
   const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
   until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
   EXPECT_EQ(sim.ctl("axis stuck pitch on"), "OK");
@@ -298,10 +303,8 @@ TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {
 }
 
 TEST(Daemon, AbortHaltsTheJob) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  auto c = connect(d);
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
   const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
   until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
   call(*c, {{"class", "CONFIRM"}, {"job", id}});
@@ -314,10 +317,8 @@ TEST(Daemon, AbortHaltsTheJob) {
 }
 
 TEST(Daemon, EstopDuringAMoveStopsTheTableAndAbortsTheJob) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  auto c = connect(d);
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
   EXPECT_EQ(call(*c, {{"class", "WATCH"}})["enable"], true);
   const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
   std::string io;
