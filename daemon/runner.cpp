@@ -100,20 +100,28 @@ void Runner::emit(nlohmann::json event) {
   if (sink_) sink_(event);
 }
 
+// The fields a progress event and the STATUS snapshot share.
+nlohmann::json Runner::progress_json(const Progress& p) {
+  nlohmann::json j{{"state", p.state}};
+  if (!p.reason.empty()) j["reason"] = p.reason;
+  if (!p.session.empty()) j["session"] = p.session;
+  if (!p.phase.empty()) j["phase"] = p.phase;
+  if (p.num_poses) {
+    j["pose"] = p.pose;
+    j["num_poses"] = p.num_poses;
+  }
+  if (!p.prompt.empty()) j["prompt"] = p.prompt;
+  return j;
+}
+
 void Runner::set_progress(const std::function<void(Progress&)>& change, const char* event) {
   nlohmann::json e;
   {
     std::lock_guard lock(mutex_);
     change(progress_);
-    e = {{"event", event}, {"job", progress_.job}, {"state", progress_.state}};
-    if (!progress_.reason.empty()) e["reason"] = progress_.reason;
-    if (!progress_.session.empty()) e["session"] = progress_.session;
-    if (!progress_.phase.empty()) e["phase"] = progress_.phase;
-    if (progress_.num_poses) {
-      e["pose"] = progress_.pose;
-      e["num_poses"] = progress_.num_poses;
-    }
-    if (!progress_.prompt.empty()) e["prompt"] = progress_.prompt;
+    e = progress_json(progress_);
+    e["event"] = event;
+    e["job"] = progress_.job;
   }
   emit(e);
 }
@@ -204,16 +212,8 @@ nlohmann::json Runner::status() const {
                                       {"roll", last_attitude_->roll_deg}};
   j["magnetometer"] = {{"connected", magnetometer_ready_}, {"driver", config_.magnetometer.driver}};
   if (!magnetometer_error_.empty()) j["magnetometer"]["error"] = magnetometer_error_;
-  nlohmann::json p{{"state", progress_.state}};
+  nlohmann::json p = progress_json(progress_);
   if (progress_.job) p["job"] = progress_.job;
-  if (!progress_.reason.empty()) p["reason"] = progress_.reason;
-  if (!progress_.session.empty()) p["session"] = progress_.session;
-  if (!progress_.phase.empty()) p["phase"] = progress_.phase;
-  if (progress_.num_poses) {
-    p["pose"] = progress_.pose;
-    p["num_poses"] = progress_.num_poses;
-  }
-  if (!progress_.prompt.empty()) p["prompt"] = progress_.prompt;
   j["current"] = p;
   j["queued"] = std::vector<long>(queue_.begin(), queue_.end());
   return j;

@@ -60,6 +60,7 @@ class Runner {
     bool aborted = false;
   };
 
+  static nlohmann::json progress_json(const Progress& p);
   void thread_main();
   void run_job(long id);
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
