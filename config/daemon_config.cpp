@@ -1,5 +1,7 @@
 #include "config/daemon_config.hpp"
 
+#include <sys/stat.h>
+
 #include <deque>
 #include <fstream>
 #include <sstream>
@@ -35,7 +37,8 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   };
   if (Reader* api = keep(root.object("api"))) {
     api->text("unix_socket", c.api.unix_socket);
-    api->text("socket_group", c.api.socket_group);
+    api->text("read_only_socket", c.api.read_only_socket);
+    api->text("control_group", c.api.control_group);
     int max_request = static_cast<int>(c.api.max_request_bytes);
     api->integer("max_request_bytes", max_request, 1024, 16 * 1024 * 1024);
     c.api.max_request_bytes = static_cast<std::size_t>(max_request);
@@ -43,6 +46,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
       tcp->boolean("enabled", c.api.tcp_enabled);
       tcp->text("address", c.api.tcp_address);
       tcp->integer("port", c.api.tcp_port, 0, 65535);
+      tcp->text("token_file", c.api.tcp_token_file);
     }
   }
   std::optional<std::string> turntable_error;
@@ -126,6 +130,20 @@ Result<DaemonConfig, std::string> load_daemon_config(const std::string& path) {
   auto c = parse_daemon_config(j);
   if (!c) return path + ": " + c.error();
   return c;
+}
+
+Result<ControlToken, std::string> load_token_file(const std::string& path) {
+  const std::string where = "api.tcp.token_file " + path + ": ";
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0) return where + "cannot open";
+  if (st.st_mode & S_IROTH) return where + "readable by others (chmod o-r)";
+  std::ifstream in(path);
+  std::string token;
+  if (!in || !std::getline(in, token)) return where + "cannot read";
+  while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
+  if (token.size() < 16)
+    return where + "the token must be at least 16 characters, got " + std::to_string(token.size());
+  return ControlToken{token};
 }
 
 }  // namespace magrig::config

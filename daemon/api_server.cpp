@@ -27,18 +27,11 @@ template <typename Protocol>
 class ApiSession final : public SessionBase {
  public:
   using Socket = typename Protocol::socket;
-  ApiSession(ApiServer& server, Socket socket) : server_(server), socket_(std::move(socket)) {
-    if constexpr (std::is_same_v<Protocol, local>) {
-      ucred cred{};
-      socklen_t len = sizeof cred;
-      if (::getsockopt(socket_.native_handle(), SOL_SOCKET, SO_PEERCRED, &cred, &len) == 0) {
-        info_.uid = cred.uid;
-        info_.gid = cred.gid;
-        info_.pid = cred.pid;
-      }
-    } else {
-      info_.tcp = true;
-    }
+  ApiSession(ApiServer& server, Socket socket, Listener kind)
+      : server_(server), socket_(std::move(socket)) {
+    info_.listener = kind;
+    if constexpr (std::is_same_v<Protocol, local>)
+      info_.peer = peer_credentials(socket_.native_handle());
   }
 
   void start() {
@@ -50,7 +43,7 @@ class ApiSession final : public SessionBase {
     if (closed_) return;
     if (queue_.size() >= server_.max_queued_) {
       // A client that does not read is dropped, never waited for.
-      spdlog::warn("API client (pid {}) dropped: {} messages queued unread", info_.pid,
+      spdlog::warn("API client (pid {}) dropped: {} messages queued unread", info_.peer.pid,
                    queue_.size());
       close();
       return;
@@ -159,39 +152,44 @@ ApiServer::~ApiServer() {
   close();
 }
 
-Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& path) {
+Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& path, Listener kind,
+                                                           unsigned mode) {
   ::unlink(path.c_str());  // a stale socket of a previous run
   boost::system::error_code ec;
-  acceptor_ = std::make_unique<local::acceptor>(io_);
-  acceptor_->open(local(), ec);
-  if (!ec) acceptor_->bind(local::endpoint(path), ec);
-  if (!ec) acceptor_->listen(asio::socket_base::max_listen_connections, ec);
-  if (ec) return "api.unix_socket " + path + ": " + ec.message();
-  ::chmod(path.c_str(), 0660);
-  path_ = path;
-  accept();
+  auto l = std::make_unique<UnixListener>(
+      UnixListener{std::make_unique<local::acceptor>(io_), kind, {}});
+  l->acceptor->open(local(), ec);
+  if (!ec) l->acceptor->bind(local::endpoint(path), ec);
+  if (!ec) l->acceptor->listen(asio::socket_base::max_listen_connections, ec);
+  if (ec) return path + ": " + ec.message();
+  ::chmod(path.c_str(), mode);
+  l->path = path;
+  accept(*l);
+  unix_.push_back(std::move(l));
   return std::monostate{};
 }
 
-Result<std::monostate, std::string> ApiServer::adopt_unix(int fd) {
+Result<std::monostate, std::string> ApiServer::adopt_unix(int fd, Listener kind) {
   boost::system::error_code ec;
-  acceptor_ = std::make_unique<local::acceptor>(io_);
-  acceptor_->assign(local(), fd, ec);
+  auto l = std::make_unique<UnixListener>(
+      UnixListener{std::make_unique<local::acceptor>(io_), kind, {}});
+  l->acceptor->assign(local(), fd, ec);
   if (ec) return "activated socket (fd " + std::to_string(fd) + "): " + ec.message();
-  accept();
+  accept(*l);
+  unix_.push_back(std::move(l));
   return std::monostate{};
 }
 
-void ApiServer::accept() {
-  acceptor_->async_accept([this](boost::system::error_code ec, local::socket socket) {
+void ApiServer::accept(UnixListener& l) {
+  l.acceptor->async_accept([this, &l](boost::system::error_code ec, local::socket socket) {
     if (ec) {
-      if (ec != asio::error::operation_aborted && acceptor_->is_open()) accept();
+      if (ec != asio::error::operation_aborted && l.acceptor->is_open()) accept(l);
       return;
     }
-    auto s = std::make_shared<ApiSession<local>>(*this, std::move(socket));
+    auto s = std::make_shared<ApiSession<local>>(*this, std::move(socket), l.kind);
     sessions_.insert(s);
     s->start();
-    accept();
+    accept(l);
   });
 }
 
@@ -216,7 +214,7 @@ void ApiServer::accept_tcp() {
       if (ec != asio::error::operation_aborted && tcp_acceptor_->is_open()) accept_tcp();
       return;
     }
-    auto s = std::make_shared<ApiSession<asio::ip::tcp>>(*this, std::move(socket));
+    auto s = std::make_shared<ApiSession<asio::ip::tcp>>(*this, std::move(socket), Listener::tcp);
     sessions_.insert(s);
     s->start();
     accept_tcp();
@@ -231,12 +229,14 @@ void ApiServer::broadcast(const nlohmann::json& event) {
 
 void ApiServer::close() {
   boost::system::error_code ignored;
-  if (acceptor_) acceptor_->close(ignored);
+  for (auto& l : unix_) {
+    l->acceptor->close(ignored);
+    if (!l->path.empty()) ::unlink(l->path.c_str());
+    l->path.clear();
+  }
   if (tcp_acceptor_) tcp_acceptor_->close(ignored);
   const auto copy = sessions_;
   for (const auto& s : copy) s->close();
-  if (!path_.empty()) ::unlink(path_.c_str());
-  path_.clear();
 }
 
 }  // namespace magrig::daemon

@@ -9,8 +9,10 @@
 #include <nlohmann/json.hpp>
 #include <set>
 #include <string>
+#include <vector>
 
 #include "calib/result.hpp"
+#include "daemon/access.hpp"
 #include "protocol/api.hpp"
 
 namespace magrig::daemon {
@@ -19,8 +21,8 @@ class SessionBase;
 
 struct ClientInfo {
   bool watching = false;
-  bool tcp = false;                   // came in over the TCP listener
-  long uid = -1, gid = -1, pid = -1;  // from SO_PEERCRED (Unix socket)
+  Listener listener = Listener::control_unix;  // which socket it came in on
+  PeerCredentials peer;                        // Unix sockets: from the kernel
 };
 
 class ApiServer {
@@ -31,9 +33,11 @@ class ApiServer {
             Handler handler);
   ~ApiServer();
 
-  Result<std::monostate, std::string> listen_unix(const std::string& path);
+  // mode: 0660 for the control socket (the group's), 0666 for a read-only one.
+  Result<std::monostate, std::string> listen_unix(const std::string& path, Listener kind,
+                                                  unsigned mode);
   // A listening Unix socket passed by systemd (socket activation); it is not unlinked on close.
-  Result<std::monostate, std::string> adopt_unix(int fd);
+  Result<std::monostate, std::string> adopt_unix(int fd, Listener kind);
   // Optional; off by default, and meant for the loopback. Returns the bound port.
   Result<int, std::string> listen_tcp(const std::string& address, int port);
   void broadcast(const nlohmann::json& event);  // to watching clients; io thread only
@@ -43,14 +47,18 @@ class ApiServer {
  private:
   template <typename Protocol>
   friend class ApiSession;
-  void accept();
+  struct UnixListener {
+    std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor;
+    Listener kind;
+    std::string path;  // unlinked on close; empty when systemd owns it
+  };
+  void accept(UnixListener& l);
   void accept_tcp();
   boost::asio::io_context& io_;
   std::size_t max_request_bytes_, max_queued_;
   Handler handler_;
-  std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor_;
+  std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;
-  std::string path_;
   std::set<std::shared_ptr<SessionBase>> sessions_;
 };
 

@@ -77,10 +77,11 @@ class EstopWorker {
   std::thread thread_;
 };
 
-Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store,
-               Schedules schedules)
+Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy access,
+               std::unique_ptr<Store> store, Schedules schedules)
     : io_(io),
       config_(std::move(config)),
+      access_(std::move(access)),
       store_(std::move(store)),
       schedules_(std::move(schedules)) {
   auto estop_config = config_.turntable;
@@ -118,16 +119,28 @@ Daemon::~Daemon() {
 Result<std::monostate, std::string> Daemon::start() {
   started_ = unix_now();
   if (const int fd = ServiceManager::activated_socket("api"); fd >= 0) {
-    if (auto s = server_->adopt_unix(fd); !s) return s.error();
+    if (auto s = server_->adopt_unix(fd, Listener::control_unix); !s) return s.error();
     listening_on_ = "the socket passed by systemd (api)";
   } else if (!config_.api.unix_socket.empty()) {
-    if (auto s = server_->listen_unix(config_.api.unix_socket); !s) return s.error();
+    if (auto s = server_->listen_unix(config_.api.unix_socket, Listener::control_unix, 0660); !s)
+      return "api.unix_socket " + s.error();
     listening_on_ = config_.api.unix_socket;
+  }
+  spdlog::info("control commands: uid 0, the daemon's user and group {}", access_.group_name);
+  if (const int fd = ServiceManager::activated_socket("api-ro"); fd >= 0) {
+    if (auto s = server_->adopt_unix(fd, Listener::read_only_unix); !s) return s.error();
+    spdlog::info("listening read-only on the socket passed by systemd (api-ro)");
+  } else if (!config_.api.read_only_socket.empty()) {
+    if (auto s = server_->listen_unix(config_.api.read_only_socket, Listener::read_only_unix, 0666);
+        !s)
+      return "api.read_only_socket " + s.error();
+    spdlog::info("listening read-only on {}", config_.api.read_only_socket);
   }
   if (config_.api.tcp_enabled) {
     auto port = server_->listen_tcp(config_.api.tcp_address, config_.api.tcp_port);
     if (!port) return port.error();
-    spdlog::info("listening on tcp {}:{} (read-only)", config_.api.tcp_address, *port);
+    spdlog::info("listening on tcp {}:{} ({})", config_.api.tcp_address, *port,
+                 access_.tcp_token.empty() ? "read-only" : "control with the token");
   }
   runner_->start();
   spdlog::info("listening on {}", listening_on_);
@@ -207,12 +220,18 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   auto outcome = [&](const RequestResult& e, long job) {
     return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", job}});
   };
-  // The TCP listener is read-only: whoever reaches the port must not move the rig.
-  static const std::set<std::string> kControl = {"SUBMIT", "CONFIRM", "ABORT", "RESUME", "ESTOP"};
-  if (client.tcp && kControl.count(r.cls))
-    return error(
-        r.id, errc::permission_denied,
-        r.cls + " is a control command; the TCP listener is read-only (use the Unix socket)");
+  // Whoever reaches a socket may read; only the service's group (or the TCP token) may move
+  // the rig or change a job.
+  const std::string* token = nullptr;
+  if (r.body.contains("token") && r.body["token"].is_string())
+    token = r.body["token"].get_ptr<const std::string*>();
+  if (auto refusal = control_refusal(access_, client.listener, client.peer, r.cls, token)) {
+    spdlog::warn("refused {} from {}: {}", r.cls,
+                 client.listener == Listener::tcp ? std::string("tcp")
+                                                  : "pid " + std::to_string(client.peer.pid),
+                 *refusal);
+    return error(r.id, errc::permission_denied, *refusal);
+  }
   if (r.cls == "VERSION")
     return reply(
         r, "VERSION",

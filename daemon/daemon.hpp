@@ -19,8 +19,8 @@ class EstopWorker;
 
 class Daemon {
  public:
-  Daemon(boost::asio::io_context& io, config::DaemonConfig config, std::unique_ptr<Store> store,
-         Schedules schedules);
+  Daemon(boost::asio::io_context& io, config::DaemonConfig config, AccessPolicy access,
+         std::unique_ptr<Store> store, Schedules schedules);
   ~Daemon();
   Result<std::monostate, std::string> start();  // listen, start the runner
   void stop();
@@ -35,6 +35,7 @@ class Daemon {
 
   boost::asio::io_context& io_;
   config::DaemonConfig config_;
+  AccessPolicy access_;
   std::unique_ptr<Store> store_;
   Schedules schedules_;
   std::unique_ptr<drivers::Turntable> table_;

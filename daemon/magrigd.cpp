@@ -19,7 +19,8 @@ constexpr int kExitCantCreate = 73;
 // Relative paths in the configuration are relative to the file's own directory.
 void resolve_paths(magrig::config::DaemonConfig& c, const std::filesystem::path& file) {
   const auto dir = std::filesystem::absolute(file).parent_path();
-  for (std::string* p : {&c.store_path, &c.schedules_dir, &c.api.unix_socket})
+  for (std::string* p : {&c.store_path, &c.schedules_dir, &c.api.unix_socket,
+                         &c.api.read_only_socket, &c.api.tcp_token_file})
     if (!p->empty() && std::filesystem::path(*p).is_relative()) *p = (dir / *p).string();
 }
 }  // namespace
@@ -49,6 +50,22 @@ int main(int argc, char** argv) {
     std::cerr << "magrigd: " << schedules.error() << "\n";
     return kExitConfig;
   }
+  // Who may control the rig: the group must exist and the token file be readable now, not
+  // at the first control request.
+  std::string token;
+  if (config->api.tcp_enabled && !config->api.tcp_token_file.empty()) {
+    auto t = magrig::config::load_token_file(config->api.tcp_token_file);
+    if (!t) {
+      std::cerr << "magrigd: " << t.error() << "\n";
+      return kExitConfig;
+    }
+    token = t->value;
+  }
+  auto access = magrig::daemon::make_access_policy(config->api.control_group, token);
+  if (!access) {
+    std::cerr << "magrigd: " << access.error() << "\n";
+    return kExitConfig;
+  }
   if (check_only) {
     std::cout << "magrigd: " << config_file << " is valid (" << schedules->size()
               << " schedules)\n";
@@ -65,7 +82,7 @@ int main(int argc, char** argv) {
     spdlog::warn("job {} was interrupted by a restart; its samples are kept", id);
 
   boost::asio::io_context io;
-  magrig::daemon::Daemon daemon(io, *config, std::move(*store), std::move(*schedules));
+  magrig::daemon::Daemon daemon(io, *config, *access, std::move(*store), std::move(*schedules));
   if (auto s = daemon.start(); !s) {
     spdlog::error("{}", s.error());
     return kExitCantCreate;

@@ -345,8 +345,11 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     const std::string session(to_string(kind));
     // The operator step: the rig cannot know whether the block is on the probe.
     (void)store_.set_state(id, "awaiting_operator", prompt_for(kind));
+    // The flag is cleared under the same lock that publishes the prompt: a CONFIRM sent the
+    // moment the event arrives must not be wiped out afterwards.
     set_progress(
         [&](Progress& p) {
+          confirmed_ = false;
           p.state = "awaiting_operator";
           p.session = session;
           p.phase.clear();
@@ -357,7 +360,6 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
         "operator");
     {
       std::unique_lock lock(mutex_);
-      confirmed_ = false;
       cv_.wait(lock, [&] { return confirmed_ || abort_.load(); });
       if (abort_) return JobFailure{abort_reason_, true};
     }
