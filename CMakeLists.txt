@@ -21,6 +21,7 @@ endif()
 
 option(MAGRIG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(MAGRIG_BENCH "Build the benchmarks in bench/" ON)
+option(MAGRIG_FUZZ "Build only the libFuzzer harnesses in tests/fuzz (needs clang++)" OFF)
 
 add_compile_options(-Wall -Wextra -Werror)
 # No Asio coroutines here; Boost 1.74's awaitable.hpp also misses <utility> under C++20.
@@ -41,6 +42,14 @@ find_package(nlohmann_json 3.10 REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(GTest REQUIRED)
 
+if(MAGRIG_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "MAGRIG_FUZZ needs clang++ (libFuzzer): -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  add_subdirectory(tests/fuzz)
+  return()
+endif()
+
 include(cmake/MagrigHelpers.cmake)
 enable_testing()
 
@@ -52,7 +61,7 @@ add_subdirectory(daemon)
 add_subdirectory(cli)
 add_subdirectory(sim)
 add_subdirectory(tests)
-if(MAGRIG_BENCH AND NOT MAGRIG_SANITIZE)
+if(MAGRIG_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
 endif()

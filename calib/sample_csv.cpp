@@ -133,15 +133,15 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
     if (column.count("pose")) {
       auto v = number("pose");
       if (!v) return v.error();
-      if (*v < 0 || *v != std::floor(*v))
-        return fail(line_no, "column pose: must be a whole number ≥ 0");
+      if (!(*v >= 0 && *v <= 1e6) || *v != std::floor(*v))
+        return fail(line_no, "column pose: must be a whole number 0–1000000");
       o.pose = static_cast<int>(*v);
     }
     if (column.count("num_samples")) {
       auto v = number("num_samples");
       if (!v) return v.error();
-      if (*v < 1 || *v != std::floor(*v))
-        return fail(line_no, "column num_samples: must be a whole number ≥ 1");
+      if (!(*v >= 1 && *v <= 1e9) || *v != std::floor(*v))
+        return fail(line_no, "column num_samples: must be a whole number 1–1000000000");
       o.num_samples = static_cast<int>(*v);
     }
     if (column.count("spread_nT")) {
@@ -174,30 +174,33 @@ Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view sou
 
 std::string write_sample_csv(const std::vector<SampleRow>& rows) {
   // Optional columns are written only when every row has them, so the file reads back as it was.
-  bool attitudes = !rows.empty(), spreads = !rows.empty();
+  bool attitudes = !rows.empty(), spreads = !rows.empty(), poses = !rows.empty();
   for (const auto& r : rows) {
     attitudes = attitudes && r.observation.attitude.has_value();
+    poses = poses && r.observation.pose >= 0;  // -1: the source had no pose column
     spreads = spreads && r.observation.spread_nT.has_value();
   }
   std::ostringstream os;
-  os << "session,pose," << (attitudes ? "yaw_deg,pitch_deg,roll_deg," : "")
+  os << "session," << (poses ? "pose," : "") << (attitudes ? "yaw_deg,pitch_deg,roll_deg," : "")
      << "bx_nT,by_nT,bz_nT,num_samples" << (spreads ? ",spread_nT" : "") << "\n";
-  char buf[128];
+  // Fixed point (readable, 0.001 nT), as long as the number needs: no buffer to overflow.
+  auto fixed = [](double v, int decimals) {
+    const int n = std::snprintf(nullptr, 0, "%.*f", decimals, v);
+    std::string out(static_cast<std::size_t>(n) + 1, '\0');
+    std::snprintf(out.data(), out.size(), "%.*f", decimals, v);
+    out.pop_back();
+    return out;
+  };
   for (const auto& r : rows) {
     const auto& o = r.observation;
-    os << to_string(r.session.value_or(SessionKind::without_iron)) << ',' << o.pose << ',';
-    if (attitudes) {
-      std::snprintf(buf, sizeof buf, "%.4f,%.4f,%.4f,", o.attitude->yaw_deg, o.attitude->pitch_deg,
-                    o.attitude->roll_deg);
-      os << buf;
-    }
-    std::snprintf(buf, sizeof buf, "%.3f,%.3f,%.3f,%d", o.field_nT.x(), o.field_nT.y(),
-                  o.field_nT.z(), o.num_samples);
-    os << buf;
-    if (spreads) {
-      std::snprintf(buf, sizeof buf, ",%.3f", *o.spread_nT);
-      os << buf;
-    }
+    os << to_string(r.session.value_or(SessionKind::without_iron)) << ',';
+    if (poses) os << o.pose << ',';
+    if (attitudes)
+      os << fixed(o.attitude->yaw_deg, 4) << ',' << fixed(o.attitude->pitch_deg, 4) << ','
+         << fixed(o.attitude->roll_deg, 4) << ',';
+    os << fixed(o.field_nT.x(), 3) << ',' << fixed(o.field_nT.y(), 3) << ','
+       << fixed(o.field_nT.z(), 3) << ',' << o.num_samples;
+    if (spreads) os << ',' << fixed(*o.spread_nT, 3);
     os << '\n';
   }
   return os.str();

@@ -95,6 +95,7 @@ void Decoder::set_format(Format f) {
   format_ = f;
   buffer_.clear();
   in_sync_ = false;
+  skipping_line_ = false;
 }
 
 std::vector<Reading> Decoder::feed(std::string_view bytes) {
@@ -154,23 +155,32 @@ std::vector<Reading> Decoder::feed_ascii() {
     const auto cr = buffer_.find(kCr, start);
     if (cr == std::string::npos) break;
     std::string_view record(buffer_.data() + start, cr - start);
-    while (!record.empty() && record.front() == '\n') record.remove_prefix(1);
-    if (!record.empty()) {
-      if (auto r = parse_ascii_record(record))
-        out.push_back(*r);
-      else {
-        ++rejected_;
-        discarded_ += record.size();
-      }
-    }
     start = cr + 1;
+    if (skipping_line_) {  // the rest of an overlong line dropped earlier
+      skipping_line_ = false;
+      discarded_ += record.size();
+      continue;
+    }
+    const bool overlong = record.size() > kMaxAsciiLine;  // counted as the bytes arrived
+    while (!record.empty() && record.front() == '\n') record.remove_prefix(1);
+    if (record.empty()) continue;
+    std::optional<Reading> r;
+    if (!overlong) r = parse_ascii_record(record);
+    if (r) {
+      out.push_back(*r);
+    } else {
+      ++rejected_;
+      discarded_ += record.size();
+    }
   }
   buffer_.erase(0, start);
-  // A line longer than any record is garbage: drop it rather than grow without bound.
-  if (buffer_.size() > 4 * kAsciiRecordBytes) {
+  // A line longer than any record is garbage: drop it rather than grow without bound, and skip
+  // its rest up to the next CR, so that where reads happen to split the stream changes nothing.
+  if (buffer_.size() > kMaxAsciiLine) {
     discarded_ += buffer_.size();
-    ++rejected_;
+    if (!skipping_line_) ++rejected_;
     buffer_.clear();
+    skipping_line_ = true;
   }
   return out;
 }

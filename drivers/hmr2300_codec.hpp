@@ -16,8 +16,10 @@ inline constexpr double kNanoteslaPerGauss = 100000.0;
 inline constexpr double kNanoteslaPerCount = kNanoteslaPerGauss / kCountsPerGauss;  // 6.67
 inline constexpr int kMaxCounts = 30000;              // ±2 gauss full scale
 inline constexpr std::size_t kBinaryRecordBytes = 7;  // X, Y, Z big-endian int16, then CR
-inline constexpr std::size_t kAsciiRecordBytes =
-    28;                                // 3 × (sign, 6 digits with comma, 2 spaces), CR
+inline constexpr std::size_t kAsciiRecordBytes = 28;
+inline constexpr std::size_t kMaxAsciiLine =
+    4 * kAsciiRecordBytes;  // longer: garbage                                // 3 × (sign, 6 digits
+                            // with comma, 2 spaces), CR
 inline constexpr char kEscape = 0x1B;  // stops continuous output
 
 // Commands, addressed to device `dd` (00–98; 99 addresses all). Each ends with CR.
@@ -61,6 +63,7 @@ class Decoder {
   Format format_;
   std::string buffer_;
   bool in_sync_ = false;
+  bool skipping_line_ = false;  // ASCII: inside an overlong line, until its CR
   std::uint64_t discarded_ = 0, rejected_ = 0;
 };
 

@@ -41,6 +41,10 @@ ParsedRequest parse_request(std::string_view line) {
     return out;
   }
   std::string cls = j["class"].get<std::string>();
+  if (cls.empty()) {
+    out.error = error(id, errc::bad_request, "\"class\" is empty");
+    return out;
+  }
   std::transform(cls.begin(), cls.end(), cls.begin(),
                  [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
   out.request = Request{cls, id, j};

@@ -96,6 +96,22 @@ TEST(Hmr2300, AsciiRecords) {
   EXPECT_EQ(d.records_rejected(), 2u + 1u);
 }
 
+// Found by fuzzing: an overlong ASCII line was dropped only when it arrived in pieces, and its
+// tail then decoded as a reading; now it is garbage up to its CR however reads split it.
+TEST(Hmr2300, OverlongAsciiLineIsGarbageWhereverReadsSplitIt) {
+  const std::string stream = std::string(3 * kAsciiRecordBytes, ' ') + std::string(90, ' ') +
+                             " 3  -3   1  \r  1,000    2,000    3,000  \r";
+  for (std::size_t piece : {stream.size(), std::size_t{1}, std::size_t{7}, std::size_t{64}}) {
+    Decoder d(Format::ascii);
+    std::vector<Reading> all;
+    for (std::size_t at = 0; at < stream.size(); at += piece)
+      for (const auto& r : d.feed(std::string_view(stream).substr(at, piece))) all.push_back(r);
+    ASSERT_EQ(all.size(), 1u) << "piece " << piece;
+    EXPECT_EQ(all[0].counts[0], 1000);
+    EXPECT_EQ(d.records_rejected(), 1u) << "piece " << piece;
+  }
+}
+
 TEST(Hmr2300, RandomBytesNeverCrash) {
   std::mt19937_64 rng(5);
   std::uniform_int_distribution<int> byte(0, 255);

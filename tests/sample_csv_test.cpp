@@ -79,6 +79,29 @@ TEST(SampleCsv, WriteReadsBack) {
   EXPECT_EQ(t->rows[0].session, SessionKind::with_iron);
 }
 
+// Found by fuzzing (tests/fuzz): rows without a pose column were written back with pose -1,
+// which the reader refuses; a number wider than a fixed buffer was cut off mid-line; and a huge
+// pose was converted to int (undefined behaviour).
+TEST(SampleCsv, WriteReadsBackWithoutPosesAndWithHugeNumbers) {
+  auto t = parse_sample_csv("bx_nT,by_nT,bz_nT\n1,2,3\n8.5e120,-2,4\n", "p.csv");
+  ASSERT_TRUE(t) << t.error().message;
+  auto again = parse_sample_csv(write_sample_csv(t->rows), "again.csv");
+  ASSERT_TRUE(again) << again.error().message;
+  ASSERT_EQ(again->rows.size(), 2u);
+  EXPECT_EQ(again->rows[0].observation.pose, -1);
+  EXPECT_NEAR(again->rows[1].observation.field_nT.x() / 8.5e120, 1.0, 1e-12);
+  EXPECT_EQ(again->rows[1].observation.field_nT.z(), 4.0);
+}
+
+TEST(SampleCsv, PoseAndSampleCountOutOfRangeAreErrors) {
+  auto pose = parse_sample_csv("bx_nT,by_nT,bz_nT,pose\n1,2,3,1e300\n", "p.csv");
+  ASSERT_FALSE(pose);
+  EXPECT_EQ(pose.error().message, "p.csv:2: column pose: must be a whole number 0–1000000");
+  auto n = parse_sample_csv("bx_nT,by_nT,bz_nT,num_samples\n1,2,3,1e19\n", "p.csv");
+  ASSERT_FALSE(n);
+  EXPECT_NE(n.error().message.find("column num_samples"), std::string::npos);
+}
+
 TEST(SampleCsv, GarbageNeverCrashesAndAlwaysExplains) {
   // Deterministic random bytes and mutated valid files: each parse either succeeds or returns a
   // bad_input error with a message (the sanitizer build checks there is no undefined behaviour).

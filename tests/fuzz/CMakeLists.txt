@@ -1,0 +1,34 @@
+# libFuzzer harnesses for every parser of outside input (clang only: cmake -DMAGRIG_FUZZ=ON with
+# CMAKE_CXX_COMPILER=clang++). Each harness compiles just the sources it exercises, so this build
+# stays small; scripts/fuzz runs each for a bounded time from the seed corpus in corpus/NAME.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus)
+find_package(Boost 1.74 REQUIRED)
+
+set(FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
+add_library(magrig_fuzz_drivers OBJECT
+  ${PROJECT_SOURCE_DIR}/drivers/hmr2300_codec.cpp ${PROJECT_SOURCE_DIR}/drivers/modbus_turntable.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/byte_link.cpp ${PROJECT_SOURCE_DIR}/drivers/hmr2300.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/ascii_line.cpp ${PROJECT_SOURCE_DIR}/calib/attitude.cpp)
+target_include_directories(magrig_fuzz_drivers PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(magrig_fuzz_drivers PUBLIC Eigen3::Eigen Boost::headers PkgConfig::MODBUS
+                                                 nlohmann_json::nlohmann_json)
+target_compile_options(magrig_fuzz_drivers PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
+
+add_custom_target(magrig_fuzzers)
+function(magrig_fuzzer name)
+  add_executable(fuzz_${name} fuzz_${name}.cpp ${ARGN})
+  target_include_directories(fuzz_${name} PRIVATE ${PROJECT_SOURCE_DIR})
+  target_link_libraries(fuzz_${name} PRIVATE magrig_fuzz_drivers)
+  target_compile_options(fuzz_${name} PRIVATE ${FUZZ_FLAGS})
+  target_link_options(fuzz_${name} PRIVATE ${FUZZ_FLAGS})
+  add_dependencies(magrig_fuzzers fuzz_${name})
+endfunction()
+
+magrig_fuzzer(api_request ${PROJECT_SOURCE_DIR}/protocol/api.cpp)
+magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
+              ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
+              ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
+magrig_fuzzer(hmr2300)
+magrig_fuzzer(ascii_line)
+magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
