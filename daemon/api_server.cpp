@@ -48,7 +48,8 @@ class ApiSession final : public SessionBase {
       close();
       return;
     }
-    queue_.push_back(message.dump() + "\n");
+    // replace: a string that is not UTF-8 must not throw out of the io loop.
+    queue_.push_back(message.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
     if (queue_.size() == 1) write();
   }
 

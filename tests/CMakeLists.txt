@@ -21,7 +21,7 @@ magrig_test(interop_tests
 add_dependencies(interop_tests magrig-sim)
 
 magrig_test(daemon_tests
-  SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp
+  SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp torture_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 

@@ -105,6 +105,7 @@ class DaemonProcess {
       throw std::runtime_error("magrigd did not start: " + log_);
   }
   int signal(int sig) { return pid_ > 0 ? ::kill(pid_, sig) : -1; }
+  pid_t pid() const { return pid_; }
   // Waits (bounded) until the daemon's log contains the text.
   bool wait_for_log(const std::string& text, std::chrono::seconds limit) {
     std::unique_lock l(m_);
