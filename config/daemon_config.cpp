@@ -63,6 +63,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     mag->integer("samples_per_pose", c.magnetometer.samples_per_pose, 1, 100000);
     mag->integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
     mag->millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
+    mag->integer("pose_attempts", c.magnetometer.pose_attempts, 1, 100);
     drivers::LinkConfig link;
     read_link(*mag, link);
     c.magnetometer.hmr2300.link = link;
@@ -83,6 +84,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     else
       c.magnetometer.ascii_line.separator = sep[0];
     mag->number("scale_to_nT", c.magnetometer.ascii_line.scale_to_nT, -1e12, 1e12);
+    mag->number("resolution_nT", c.magnetometer.ascii_line.resolution_nT, 1e-6, 1e6);
     if (mag->has("columns")) {
       const auto& cols = j["magnetometer"]["columns"];
       if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() ||

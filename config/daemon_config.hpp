@@ -33,6 +33,7 @@ struct MagnetometerConfig {
   int samples_per_pose = 20;  // magnetometer.samples_per_pose (a job may override)
   int discard_per_pose = 3;   // magnetometer.discard_per_pose: readings dropped after settling
   std::chrono::milliseconds read_timeout{10000};  // magnetometer.read_timeout_ms per pose
+  int pose_attempts = 3;  // magnetometer.pose_attempts: a spoilt burst is re-sampled, in all
 };
 
 struct DaemonConfig {

@@ -24,6 +24,7 @@ Result<drivers::ModbusTurntableConfig, std::string> parse_turntable(const nlohma
   r.millis("response_timeout_ms", c.response_timeout, 1, 60000);
   r.millis("byte_timeout_ms", c.byte_timeout, 1, 60000);
   r.integer("max_attempts", c.max_attempts, 1, 100);
+  r.integer("pose_attempts", c.pose_attempts, 1, 100);
   r.millis("backoff_initial_ms", c.backoff_initial, 1, 60000);
   r.millis("backoff_max_ms", c.backoff_max, 1, 600000);
   r.millis("poll_period_ms", c.poll_period, 1, 10000);

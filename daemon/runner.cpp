@@ -1,5 +1,7 @@
 #include "daemon/runner.hpp"
 
+#include <spdlog/spdlog.h>
+
 #include <algorithm>
 #include <cmath>
 #include <set>
@@ -9,6 +11,14 @@
 
 namespace magrig::daemon {
 namespace {
+
+// Errors of the link to the table rather than of the table: worth issuing the move again.
+bool is_link_error(drivers::DeviceErrc c) {
+  using drivers::DeviceErrc;
+  return c == DeviceErrc::timeout || c == DeviceErrc::connection_lost ||
+         c == DeviceErrc::not_connected || c == DeviceErrc::modbus_exception ||
+         c == DeviceErrc::framing || c == DeviceErrc::io_error;
+}
 
 double now_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -27,7 +37,7 @@ double median(std::vector<double> v) {
 
 }  // namespace
 
-PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings) {
+PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings, double resolution_nT) {
   PoseStatistics s;
   s.rejected.assign(readings.size(), false);
   if (readings.empty()) return s;
@@ -37,14 +47,10 @@ PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings) {
     for (const auto& r : readings) x.push_back(r[k]);
     med[k] = median(x);
     for (double v : x) dev.push_back(std::abs(v - med[k]));
-    // Floor: 1 nT, or the instrument's quantum (the smallest step between readings), since a
-    // quantised steady field has a MAD of zero and one count must not count as a spike.
-    std::sort(x.begin(), x.end());
-    double smallest = 0;
-    for (size_t i = 1; i < x.size(); ++i)
-      if (x[i] > x[i - 1] && (smallest == 0 || x[i] - x[i - 1] < smallest))
-        smallest = x[i] - x[i - 1];
-    scale[k] = std::max({1.4826 * median(dev), 1.0, smallest});
+    // Floor: the instrument's quantum, since a quantised steady field has a MAD of zero and one
+    // step must not count as a spike. (Not the smallest step seen: when most readings are equal
+    // that step is the spike itself.)
+    scale[k] = std::max(1.4826 * median(dev), resolution_nT);
   }
   Vec3 sum = Vec3::Zero(), sq = Vec3::Zero();
   for (size_t i = 0; i < readings.size(); ++i) {
@@ -390,14 +396,28 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
                                                        const JobSpec& spec) {
   const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
   set_progress([&](Progress& p) { p.reason = "moving"; });
+  // A move that failed on the link is issued again (the driver has already reconnected with
+  // backoff); a fault of the table itself (axis fault, stuck, limit, e-stop, heartbeat) is not.
+  const int attempts = config_.turntable.pose_attempts;
   auto st = table_.move_to(target);
+  for (int attempt = 1; !st && attempt < attempts && is_link_error(st.error().code) && !abort_;
+       ++attempt) {
+    const std::string why =
+        std::string(drivers::to_string(st.error().code)) + ": " + st.error().message;
+    spdlog::warn("{}: re-issuing the pose ({} of {}) after {}", where, attempt + 1, attempts, why);
+    set_progress([&](Progress& p) { p.reason = "re-issuing the move after " + why; });
+    st = table_.move_to(target);
+  }
   if (!st) {
     if (st.error().code == drivers::DeviceErrc::cancelled) return JobFailure{abort_reason_, true};
     std::lock_guard lock(mutex_);
     table_ready_ = st.error().code != drivers::DeviceErrc::connection_lost &&
                    st.error().code != drivers::DeviceErrc::not_connected;
-    return JobFailure{where + ": " + std::string(drivers::to_string(st.error().code)) + ": " +
-                      st.error().message};
+    const bool retried = is_link_error(st.error().code) && attempts > 1;
+    return JobFailure{
+        where + ": " + std::string(drivers::to_string(st.error().code)) + ": " +
+        st.error().message +
+        (retried ? " (the move was issued " + std::to_string(attempts) + " times)" : "")};
   }
   {
     std::lock_guard lock(mutex_);
@@ -407,18 +427,43 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   if (!wait_interruptible(spec.settle_s)) return JobFailure{abort_reason_, true};
   set_progress([&](Progress& p) { p.reason = "sampling"; });
   const double t_start = now_s();
-  // Two tries: a reading burst spoilt by silence, garbage or spikes is measured once more.
+  // A reading burst spoilt by silence, garbage, spikes or a dropped link is measured again
+  // (the driver resynchronises or reconnects first), up to magnetometer.pose_attempts in all.
   std::string last_error;
-  for (int attempt = 0; attempt < 2; ++attempt) {
+  const int mag_attempts = config_.magnetometer.pose_attempts;
+  bool link_broken = false;
+  for (int attempt = 0; attempt < mag_attempts && !abort_; ++attempt) {
+    if (attempt > 0) {
+      spdlog::warn("{}: re-sampling ({} of {}) after {}", where, attempt + 1, mag_attempts,
+                   last_error);
+      set_progress([&](Progress& p) { p.reason = "re-sampling after " + last_error; });
+    }
+    if (link_broken) {  // reconnect before sampling again
+      magnetometer_.close();
+      auto s = magnetometer_.open();
+      if (s) s = magnetometer_.configure();
+      if (!s) {
+        last_error = "reconnecting: " + std::string(drivers::to_string(s.error().code)) + ": " +
+                     s.error().message;
+        if (!wait_interruptible(0.2 * (attempt + 1))) break;
+        continue;
+      }
+      link_broken = false;
+      spdlog::info("{}: magnetometer reconnected", where);
+    }
     auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose,
                                 config_.magnetometer.read_timeout);
     if (!r) {
       last_error = std::string(drivers::to_string(r.error().code)) + ": " + r.error().message;
+      using drivers::DeviceErrc;
+      link_broken = r.error().code == DeviceErrc::connection_lost ||
+                    r.error().code == DeviceErrc::not_connected ||
+                    r.error().code == DeviceErrc::io_error;
       continue;
     }
     std::vector<Vec3> fields;
     for (const auto& s : *r) fields.push_back(s.field_nT);
-    const auto stats = robust_pose_statistics(fields);
+    const auto stats = robust_pose_statistics(fields, magnetometer_.resolution_nT());
     if (stats.kept * 2 < static_cast<int>(fields.size())) {
       last_error = std::to_string(fields.size() - static_cast<size_t>(stats.kept)) + " of " +
                    std::to_string(fields.size()) + " readings were spikes";
@@ -453,7 +498,14 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
           {"rejected", rec.num_rejected}});
     return std::nullopt;
   }
-  return JobFailure{where + ": magnetometer: " + last_error};
+  if (link_broken) {  // the next job reconnects first
+    std::lock_guard lock(mutex_);
+    magnetometer_ready_ = false;
+    magnetometer_error_ = last_error;
+  }
+  if (abort_) return JobFailure{abort_reason_, true};
+  return JobFailure{where + ": magnetometer: " + last_error + " (sampled " +
+                    std::to_string(mag_attempts) + " times)"};
 }
 
 std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec& spec) {

@@ -102,6 +102,8 @@ struct PoseStatistics {
   std::vector<bool> rejected;
   int kept = 0;
 };
-PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings);
+// Readings further than 5 robust sd (MAD, floored at the instrument's resolution) from the
+// per-axis median are spikes.
+PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings, double resolution_nT);
 
 }  // namespace magrig::daemon

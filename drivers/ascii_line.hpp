@@ -19,6 +19,7 @@ struct AsciiLineConfig {
   char separator = ',';       // ' ' means any run of blanks or tabs
   std::array<int, 3> columns = {0, 1, 2};  // fields holding x, y, z (0-based)
   double scale_to_nT = 1.0;                // field value × scale = nT
+  double resolution_nT = 1.0;              // the instrument's smallest step, in nT
   std::chrono::milliseconds reply_timeout{1000};
   std::optional<std::string> validate() const;
 };
@@ -32,6 +33,7 @@ class AsciiLineMagnetometer final : public Magnetometer {
   ~AsciiLineMagnetometer() override;
   Status open() override;
   Status configure() override;
+  double resolution_nT() const override { return config_.resolution_nT; }
   DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                               std::chrono::milliseconds timeout) override;
   void close() override;

@@ -141,6 +141,9 @@ class Magnetometer {
 
   virtual Status open() = 0;
   virtual Status configure() = 0;
+  // The smallest step between two readings (the instrument's quantum): a spread of one step is
+  // noise, not a spike.
+  virtual double resolution_nT() const = 0;
   // n readings, the first `discard` of them dropped (settling after set/reset), within timeout.
   virtual DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                                       std::chrono::milliseconds timeout) = 0;

@@ -32,6 +32,7 @@ class Hmr2300 final : public Magnetometer {
 
   Status open() override;
   Status configure() override;
+  double resolution_nT() const override { return hmr2300::kNanoteslaPerCount; }
   DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                               std::chrono::milliseconds timeout) override;
   void close() override;

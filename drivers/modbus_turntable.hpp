@@ -63,6 +63,9 @@ struct ModbusTurntableConfig {
   std::chrono::milliseconds byte_timeout{100};
   // Reconnection: attempts per operation, with a backoff doubling from initial up to max.
   int max_attempts = 5;
+  // A move that fails on the link (timeout, dropped connection, exception reply, framing) is
+  // re-issued by the job runner up to this many times in all; then the job fails.
+  int pose_attempts = 3;
   std::chrono::milliseconds backoff_initial{50};
   std::chrono::milliseconds backoff_max{2000};
   std::chrono::milliseconds poll_period{20};

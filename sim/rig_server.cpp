@@ -461,6 +461,16 @@ std::string RigServer::handle_ctl(const std::string& line) {
   if (a == "mag" && b == "garbage")
     return faults_.mag_garbage = std::max(1, std::atoi(c.c_str())), "OK";
   if (a == "mag" && b == "silence") return faults_.mag_silence = on(c), "OK";
+  if (a == "mag" && b == "drop") {  // the TCP link to the magnetometer breaks (a cable pulled)
+    int dropped = 0;
+    for (auto& p : mag_)
+      if (!p.is_pty && p.fd >= 0) {
+        ::close(p.fd);
+        p.fd = -1;
+        ++dropped;
+      }
+    return "OK dropped " + std::to_string(dropped);
+  }
   if (a == "mag" && b == "spikes")
     return faults_.mag_spikes = std::max(1, std::atoi(c.c_str())), "OK";
   if (a == "clear") {
@@ -481,7 +491,7 @@ std::string RigServer::handle_ctl(const std::string& line) {
   }
   return "ERR unknown command '" + line +
          "' (iron on|off, modbus delay MS|timeout on|off|drop N|exception CODE [N], "
-         "axis fault AXIS [CODE]|stuck AXIS [on|off], mag garbage N|silence on|off|spikes N, "
+         "axis fault AXIS [CODE]|stuck AXIS [on|off], mag garbage N|silence on|off|spikes N|drop, "
          "clear, state)";
 }
 

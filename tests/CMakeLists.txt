@@ -21,8 +21,9 @@ magrig_test(interop_tests
 add_dependencies(interop_tests magrig-sim)
 
 magrig_test(daemon_tests
-  SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp torture_test.cpp
-  LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
+  SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp torture_test.cpp faults_test.cpp
+          pose_statistics_test.cpp
+  LIBS magrig_daemon magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 
 magrig_test(systemd_tests

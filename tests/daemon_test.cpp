@@ -8,6 +8,7 @@
 #include <fstream>
 #include <thread>
 
+#include "api_test_helpers.hpp"
 #include "calib/cramer_rao.hpp"
 #include "cli/api_client.hpp"
 #include "daemon_process.hpp"
@@ -19,57 +20,9 @@ using magrig::testing::DaemonProcess;
 using magrig::testing::SimProcess;
 using magrig::testing::TempDir;
 using nlohmann::json;
+using namespace magrig::testing;
 
 namespace {
-
-constexpr auto kTimeout = std::chrono::seconds(10);
-
-json call(ApiClient& c, json request) {
-  std::string io;
-  auto r = c.request(std::move(request), kTimeout, &io);
-  EXPECT_FALSE(r.is_null()) << io;
-  return r;
-}
-
-std::unique_ptr<ApiClient> connect(const DaemonProcess& d) {
-  auto c = std::make_unique<ApiClient>();
-  auto e = c->connect(d.socket(), kTimeout);
-  EXPECT_FALSE(e) << *e;
-  return c;
-}
-
-json job(ApiClient& c, long id) {
-  return call(c, {{"class", "JOB"}, {"job", id}});
-}
-
-// The usual set-up: a simulator, a daemon configured for it in a fresh directory, a client.
-struct Rig {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess daemon;
-  std::unique_ptr<ApiClient> client;
-  Rig()
-      : daemon(magrig::testing::sim_daemon_config(sim, dir.path), dir.path),
-        client(connect(daemon)) {}
-};
-
-// Polls the job (bounded) until the predicate holds; returns the last JOB reply.
-template <typename Pred>
-json until(ApiClient& c, long id, Pred pred,
-           std::chrono::seconds limit = std::chrono::seconds(120)) {
-  const auto deadline = std::chrono::steady_clock::now() + limit;
-  json j = job(c, id);
-  while (!pred(j) && std::chrono::steady_clock::now() < deadline) {
-    std::this_thread::sleep_for(
-        std::chrono::milliseconds(100));  // polling an observable state, bounded
-    j = job(c, id);
-  }
-  return j;
-}
-
-bool waiting_for(const json& j, const std::string& what) {
-  return j["state"] == "awaiting_operator" && j.value("reason", "").find(what) != std::string::npos;
-}
 
 json read_truth(const std::string& path) {
   std::ifstream in(path);
@@ -103,19 +56,6 @@ Vec3 offset_bound(const json& spec, const json& truth) {
   auto p = predict_uncertainty(attitudes, t, Method::ellipsoid);
   EXPECT_TRUE(p);
   return p ? p->offset_nT : Vec3::Constant(1e9);
-}
-
-// A short job: 14 well-spread attitudes (5 degrees of freedom left for the noise), 4 validation
-// attitudes.
-json small_spec(bool both_sessions = true) {
-  json spec{{"schedule", {{"count", 14}, {"seed", 3}}},
-            {"validation", json::array({{{"yaw_deg", 20}, {"pitch_deg", 10}},
-                                        {{"yaw_deg", 140}, {"pitch_deg", -30}, {"roll_deg", 20}},
-                                        {{"yaw_deg", 250}, {"pitch_deg", 40}, {"roll_deg", -10}},
-                                        {{"yaw_deg", 300}, {"roll_deg", 45}}})},
-            {"settle_s", 0.1}};
-  if (!both_sessions) spec["sessions"] = {"without_iron"};
-  return spec;
 }
 
 }  // namespace
