@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <cstdio>
 #include <fstream>
+#include <random>
 #include <thread>
 
 #include "api_test_helpers.hpp"
@@ -225,6 +226,89 @@ TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
     EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
                 5 * bound[k] + 0.3)
         << k << " " << fit0.dump();
+}
+
+// The crash campaign: SIGKILL at 20 random moments of one job (waiting for the operator,
+// moving, settling, sampling, storing, fitting). After each restart the job is interrupted and
+// every sample stored before the kill is still there; resumed to the end, its result agrees with
+// an uninterrupted run of the same job within the noise.
+TEST(Daemon, TwentyKillsAtRandomPointsLoseNothingAndTheResultMatchesAnUninterruptedRun) {
+  TempDir dir;
+  SimProcess sim({"--seed", "34", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0",
+                  "--magnetometer-protocol", "ascii-line"});
+  const json truth = read_truth(dir.path + "/truth.json");
+  const json config = magrig::testing::sim_daemon_config(sim, dir.path, true);
+  json spec = small_spec(false);
+  spec["schedule"]["count"] = 16;
+  std::mt19937 rng(20261213);
+  std::uniform_int_distribution<int> delay_ms(30, 900);
+  auto d = std::make_unique<DaemonProcess>(config, dir.path);
+  long id = 0;
+  {
+    auto c = connect(*d);
+    id = call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["job"];
+  }
+  int kills = 0, resumes = 0;
+  json seen;  // the job as last read before a kill
+  while (kills < 20) {
+    auto c = connect(*d);
+    json j = job(*c, id);
+    if (kills > 0) {
+      ASSERT_EQ(j["state"], "interrupted") << "after kill " << kills << ": " << j.dump();
+      // Every pose and sample stored before the kill is still there, unchanged.
+      ASSERT_GE(j["poses"].size(), seen["poses"].size()) << "after kill " << kills;
+      for (size_t i = 0; i < seen["poses"].size(); ++i)
+        ASSERT_EQ(j["poses"][i], seen["poses"][i]) << "kill " << kills << " pose " << i;
+      ASSERT_EQ(j["samples_stored"], long(j["poses"].size()) * 8) << "after kill " << kills;
+      ASSERT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+      ++resumes;
+    }
+    j = until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+    if (j["state"] == "done") break;
+    call(*c, {{"class", "CONFIRM"}, {"job", id}});
+    // Run a random while, then kill; what was stored just before must survive.
+    std::this_thread::sleep_for(std::chrono::milliseconds(delay_ms(rng)));  // the random point
+    seen = job(*c, id);
+    if (seen["state"] == "done") break;
+    EXPECT_TRUE(WIFSIGNALED(d->stop(SIGKILL)));
+    ++kills;
+    d = std::make_unique<DaemonProcess>(config, dir.path);
+  }
+  EXPECT_EQ(kills, 20) << "the job finished before 20 kills; make it longer";
+  auto c = connect(*d);
+  if (job(*c, id)["state"] == "interrupted") {
+    call(*c, {{"class", "RESUME"}, {"job", id}});
+    ++resumes;
+    until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+    call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  }
+  const json interrupted =
+      until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
+  ASSERT_EQ(interrupted["state"], "done") << interrupted.dump();
+  EXPECT_EQ(interrupted["poses"].size(), 16u + 4u);
+  EXPECT_EQ(interrupted["samples_stored"], (16 + 4) * 8);
+  // The same job again, uninterrupted.
+  const long again = call(*c, {{"class", "SUBMIT"}, {"spec", interrupted["spec"]}})["job"];
+  until(*c, again, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", again}});
+  const json plain = until(
+      *c, again, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
+  ASSERT_EQ(plain["state"], "done") << plain.dump();
+  const auto& a = interrupted["result"]["sessions"]["without_iron"];
+  const auto& b = plain["result"]["sessions"]["without_iron"];
+  const auto bound = offset_bound(interrupted["spec"], truth);
+  for (int k = 0; k < 3; ++k)  // two independent estimates: sd of the difference √2 × bound
+    EXPECT_NEAR(double(a["offset_nT"][k]), double(b["offset_nT"][k]),
+                5 * std::sqrt(2.0) * bound[k] + 0.3)
+        << k << "\n"
+        << a.dump() << "\n"
+        << b.dump();
+  EXPECT_NEAR(double(a["field_nT"]), double(b["field_nT"]), 3.0);
+  std::cout << "kill campaign: " << kills << " kills, " << resumes
+            << " resumes, 0 samples lost; offset difference to the uninterrupted run (nT): "
+            << double(a["offset_nT"][0]) - double(b["offset_nT"][0]) << " "
+            << double(a["offset_nT"][1]) - double(b["offset_nT"][1]) << " "
+            << double(a["offset_nT"][2]) - double(b["offset_nT"][2]) << "\n";
 }
 
 TEST(Daemon, StuckAxisFailsTheJobWithItsNameAndTheDaemonStaysUp) {

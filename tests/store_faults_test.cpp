@@ -1,0 +1,67 @@
+// The store's disk fills up during a job (a real filesystem: a small tmpfs in a private mount
+// namespace): the job fails naming the store, the daemon keeps serving what is stored, and once
+// space is freed the job resumes and finishes with nothing lost.
+#include <gtest/gtest.h>
+#include <sched.h>
+#include <sys/mount.h>
+#include <sys/statvfs.h>
+
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+
+#include "api_test_helpers.hpp"
+
+using namespace magrig::testing;
+using nlohmann::json;
+
+TEST(StoreFaults, DiskFullFailsTheJobNotTheDaemonAndResumeFinishesAfterSpaceIsFreed) {
+  // Before any thread exists: a mount namespace of our own, so the tmpfs vanishes with us.
+  if (::unshare(CLONE_NEWNS) != 0 || ::mount("none", "/", nullptr, MS_REC | MS_PRIVATE, nullptr))
+    GTEST_SKIP() << "needs a private mount namespace (root): " << std::strerror(errno);
+  TempDir dir;
+  const std::string store_dir = dir.path + "/store";
+  std::filesystem::create_directories(store_dir);
+  if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0)
+    GTEST_SKIP() << "cannot mount a tmpfs: " << std::strerror(errno);
+  struct Unmount {  // before the directory is removed, after the daemon has gone
+    std::string path;
+    ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
+  } unmount{store_dir};
+  SimProcess sim;
+  json config = sim_daemon_config(sim, dir.path);
+  config["store"]["path"] = store_dir + "/magrigd.db";
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  // Leave a little room: a few poses fit, the rest of the job does not.
+  struct statvfs fs {};
+  ASSERT_EQ(::statvfs(store_dir.c_str(), &fs), 0);
+  const long free_bytes = static_cast<long>(fs.f_bavail * fs.f_bsize);
+  const std::string filler = store_dir + "/filler";
+  {
+    std::ofstream f(filler, std::ios::binary);
+    const std::string block(4096, 'x');
+    for (long n = 0; n + 4096 <= free_bytes - 48 * 1024; n += 4096) f << block;
+  }
+  const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  json j =
+      until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  ASSERT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.value("reason", "").find("disk is full"), std::string::npos) << j.dump();
+  const auto measured = j["poses"].size();
+  EXPECT_GE(measured, 1u);
+  EXPECT_LT(measured, 18u);
+  EXPECT_EQ(j["samples_stored"], long(measured) * 8);
+  EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");  // the daemon is up
+
+  std::filesystem::remove(filler);
+  ASSERT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  j = until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  ASSERT_EQ(j["state"], "done") << j.dump();
+  EXPECT_EQ(j["poses"].size(), 18u);
+  EXPECT_EQ(j["samples_stored"], 18 * 8);
+}
