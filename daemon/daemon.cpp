@@ -240,6 +240,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     auto s = runner_->status();
     s["daemon"] = {
         {"pid", ::getpid()}, {"uptime_s", unix_now() - started_}, {"clients", server_->clients()}};
+    s["store"] = {{"path", config_.store_path}, {"read_only", store_->read_only()}};
     return reply(r, "STATUS", s);
   }
   if (r.cls == "SUBMIT") {

@@ -77,6 +77,9 @@ int main(int argc, char** argv) {
     spdlog::error("{}", store.error());
     return kExitCantCreate;
   }
+  if ((*store)->read_only())
+    spdlog::error("store {} is read-only ({}): stored jobs are served, new jobs are refused",
+                  config->store_path, (*store)->read_only_reason());
   for (long id : (*store)->mark_interrupted(
            "magrigd stopped during the job; `resume` continues with the next pose"))
     spdlog::warn("job {} was interrupted by a restart; its samples are kept", id);

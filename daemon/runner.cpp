@@ -302,7 +302,13 @@ bool Runner::wait_interruptible(double seconds) {
 void Runner::run_job(long id) {
   auto rec = store_.job(id);
   if (!rec) return;
-  abort_ = false;
+  {
+    // Under the lock, and not once stopping: a stop() that came just before must not be undone
+    // (the job would then wait for an operator while stop() waits for the thread).
+    std::lock_guard lock(mutex_);
+    if (stopping_) return;
+    abort_ = false;
+  }
   auto fail = [&](const std::string& state, const std::string& reason) {
     (void)table_.halt();
     (void)store_.set_state(id, state, reason);

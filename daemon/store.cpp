@@ -1,5 +1,10 @@
 #include "daemon/store.hpp"
 
+#include <unistd.h>
+#include <cctype>
+#include <cstdio>
+#include <cstring>
+
 #include <sqlite3.h>
 
 #include <chrono>
@@ -65,18 +70,61 @@ CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose)
 
 Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path) {
   sqlite3* db = nullptr;
+  std::string why;
   if (sqlite3_open_v2(path.c_str(), &db,
                       SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_FULLMUTEX,
+                      nullptr) == SQLITE_OK) {
+    std::unique_ptr<Store> s(new Store(db));
+    s->path_ = path;
+    sqlite3_busy_timeout(db, 2000);
+    // WAL survives a killed process; synchronous=FULL survives a power cut too.
+    std::optional<std::string> failed;
+    for (const char* sql : {"PRAGMA journal_mode=WAL;", "PRAGMA synchronous=FULL;", kSchema})
+      if (auto r = s->exec(sql); !r) {
+        failed = r.error();
+        break;
+      }
+    if (!failed) return s;
+    why = *failed;
+  } else {
+    why = db ? sqlite3_errmsg(db) : "out of memory";
+    sqlite3_close(db);
+  }
+  if (::access(path.c_str(), F_OK) == 0) return open_read_only(path, why);
+  return "store " + path + ": cannot open: " + why;
+}
+
+Result<std::unique_ptr<Store>, std::string> Store::open_read_only(
+    const std::string& path, const std::string& why_not_writable) {
+  // A WAL database on a read-only filesystem can be opened only as immutable (its -shm file
+  // cannot be created); nothing can change it there anyway.
+  std::string uri = "file:";
+  for (unsigned char ch : path) {
+    if (std::isalnum(ch) || std::strchr("/-._~", ch)) {
+      uri += static_cast<char>(ch);
+    } else {
+      char hex[4];
+      std::snprintf(hex, sizeof hex, "%%%02X", ch);
+      uri += hex;
+    }
+  }
+  uri += "?immutable=1";
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(uri.c_str(), &db,
+                      SQLITE_OPEN_READONLY | SQLITE_OPEN_FULLMUTEX | SQLITE_OPEN_URI,
                       nullptr) != SQLITE_OK) {
     std::string why = db ? sqlite3_errmsg(db) : "out of memory";
     sqlite3_close(db);
-    return "store " + path + ": cannot open: " + why;
+    return "store " + path + ": cannot open (" + why_not_writable + "; read-only: " + why + ")";
   }
   std::unique_ptr<Store> s(new Store(db));
+  s->path_ = path;
+  s->read_only_ = true;
+  s->read_only_reason_ = why_not_writable;
   sqlite3_busy_timeout(db, 2000);
-  // WAL survives a killed process; synchronous=FULL survives a power cut too.
-  for (const char* sql : {"PRAGMA journal_mode=WAL;", "PRAGMA synchronous=FULL;", kSchema})
-    if (auto r = s->exec(sql); !r) return "store " + path + ": " + r.error();
+  if (auto r = s->exec("SELECT count(*) FROM jobs;"); !r)
+    return "store " + path + ": cannot open (" + why_not_writable + "; read-only: " + r.error() +
+           ")";
   return s;
 }
 
@@ -95,6 +143,9 @@ StoreStatus Store::exec(const std::string& sql) {
 }
 
 Result<long, std::string> Store::create_job(const std::string& spec) {
+  if (read_only_)
+    return "store " + path_ + " is read-only (" + read_only_reason_ +
+           "): stored jobs can be read, no job can be run";
   std::lock_guard lock(mutex_);
   Stmt s(db_, "INSERT INTO jobs(spec, state, created, updated) VALUES(?, 'queued', ?, ?)");
   const double t = now_s();

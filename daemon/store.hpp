@@ -48,7 +48,11 @@ struct SampleRecord {
 
 class Store {
  public:
+  // Read-write; if the file exists but cannot be written (a read-only filesystem or file), it is
+  // opened read-only: stored jobs can still be read and exported, new ones are refused.
   static Result<std::unique_ptr<Store>, std::string> open(const std::string& path);
+  bool read_only() const { return read_only_; }
+  const std::string& read_only_reason() const { return read_only_reason_; }
   ~Store();
   Store(const Store&) = delete;
   Store& operator=(const Store&) = delete;
@@ -68,8 +72,12 @@ class Store {
   std::vector<long> mark_interrupted(const std::string& reason);
 
  private:
+  bool read_only_ = false;
+  std::string path_, read_only_reason_;
   explicit Store(sqlite3* db) : db_(db) {}
   StoreStatus exec(const std::string& sql);
+  static Result<std::unique_ptr<Store>, std::string> open_read_only(
+      const std::string& path, const std::string& why_not_writable);
   sqlite3* db_;
   std::mutex mutex_;  // the runner thread writes, the API thread reads
 };

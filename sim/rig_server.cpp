@@ -175,8 +175,8 @@ void RigServer::publish() {
     if (a.in_position) s |= 4;
     if (a.homed) s |= 8;
     if (a.fault) s |= 16;
-    if (a.position_deg >= a.hard_max_deg) s |= 32;
-    if (a.position_deg <= a.hard_min_deg) s |= 64;
+    if (a.position_deg >= a.hard_max_deg || a.limit_switch > 0) s |= 32;
+    if (a.position_deg <= a.hard_min_deg || a.limit_switch < 0) s |= 64;
     if (a.following_error) s |= 128;
     b[kAxStatus] = s;
     b[kAxError] = static_cast<uint16_t>(a.error_code);
@@ -447,13 +447,15 @@ std::string RigServer::handle_ctl(const std::string& line) {
     return faults_.exception_code > 0 ? "OK"
                                       : "ERR modbus exception CODE [COUNT]: code must be 1–11";
   }
-  if (a == "axis" && (b == "fault" || b == "stuck")) {
+  if (a == "axis" && (b == "fault" || b == "stuck" || b == "limit")) {
     const int n = axis_index(c);
     std::string d;
     in >> d;
     if (n < 0) return "ERR axis: name yaw, pitch, roll or 0–2";
     if (b == "fault")
       table_.inject_axis_fault(n, d.empty() ? 9 : std::atoi(d.c_str()));
+    else if (b == "limit")
+      table_.trip_limit_switch(n, d == "-" ? -1 : d == "off" ? 0 : 1);
     else
       table_.set_stuck(n, d.empty() || on(d));
     return "OK";
@@ -475,7 +477,10 @@ std::string RigServer::handle_ctl(const std::string& line) {
     return faults_.mag_spikes = std::max(1, std::atoi(c.c_str())), "OK";
   if (a == "clear") {
     faults_ = Faults{};
-    for (int n = 0; n < 3; ++n) table_.set_stuck(n, false);
+    for (int n = 0; n < 3; ++n) {
+      table_.set_stuck(n, false);
+      table_.trip_limit_switch(n, 0);
+    }
     return "OK";
   }
   if (a == "state") {
@@ -491,7 +496,8 @@ std::string RigServer::handle_ctl(const std::string& line) {
   }
   return "ERR unknown command '" + line +
          "' (iron on|off, modbus delay MS|timeout on|off|drop N|exception CODE [N], "
-         "axis fault AXIS [CODE]|stuck AXIS [on|off], mag garbage N|silence on|off|spikes N|drop, "
+         "axis fault AXIS [CODE]|stuck AXIS [on|off]|limit AXIS [+|-|off], mag garbage N|silence "
+         "on|off|spikes N|drop, "
          "clear, state)";
 }
 

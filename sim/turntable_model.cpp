@@ -116,6 +116,12 @@ void TurntableModel::set_stuck(int n, bool stuck) {
   axis(n).stuck = stuck;
 }
 
+void TurntableModel::trip_limit_switch(int n, int direction) {
+  auto& a = axis(n);
+  a.limit_switch = direction;
+  a.stuck = direction != 0;  // the switch cuts the drive: the axis stays where it is
+}
+
 void TurntableModel::move_axis(SimAxis& a, double dt) {
   const bool may_move = a.enabled && !a.fault && !estop_ && !heartbeat_lost_ && !a.stuck;
   double& p = a.ideal_position_deg;

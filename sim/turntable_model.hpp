@@ -2,7 +2,7 @@
 // The simulated three-axis turntable's mechanics, independent of any wire format: trapezoidal
 // motion per axis (rate and acceleration limits), settling with a small decaying overshoot, a
 // little positioning error, soft and hard limits, homing, halt, emergency stop, heartbeat
-// watchdog and injectable faults (axis fault, stuck axis).
+// watchdog and injectable faults (axis fault, stuck axis, limit switch).
 #include <array>
 #include <cstdint>
 #include <random>
@@ -19,6 +19,7 @@ struct SimAxis {
   double hard_min_deg = -370, hard_max_deg = 370;
   bool enabled = false, moving = false, in_position = true, homed = false, fault = false;
   bool following_error = false, stuck = false, halting = false, homing = false;
+  int limit_switch = 0;  // +1 / −1: a limit switch tripped (ctl `axis limit`); the axis stops
   int error_code = 0;
   // Settling: after arrival the position rings as A·e^(−t/τ)·cos(2πft) around the goal.
   double settle_time_s = 10, settle_amplitude_deg = 0;
@@ -39,6 +40,7 @@ class TurntableModel {
   void set_heartbeat_timeout_ms(int ms);
   void inject_axis_fault(int axis, int code);
   void set_stuck(int axis, bool stuck);
+  void trip_limit_switch(int axis, int direction);  // 0 clears
 
   SimAxis& axis(int n) { return axes_[static_cast<size_t>(n)]; }
   const SimAxis& axis(int n) const { return axes_[static_cast<size_t>(n)]; }

@@ -121,6 +121,23 @@ class DaemonProcess {
     if (reader_.joinable()) reader_.join();
     return status;
   }
+  // As stop(), but a daemon that has not exited within `limit` is killed: returns false then.
+  bool stop_within(int sig, std::chrono::milliseconds limit, int* status) {
+    if (pid_ <= 0) return false;
+    ::kill(pid_, sig);
+    const auto deadline = std::chrono::steady_clock::now() + limit;
+    pid_t done = 0;
+    while ((done = ::waitpid(pid_, status, WNOHANG)) == 0 &&
+           std::chrono::steady_clock::now() < deadline)
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));  // bounded poll of the exit
+    if (done == 0) {
+      ::kill(pid_, SIGKILL);
+      ::waitpid(pid_, status, 0);
+    }
+    pid_ = -1;
+    if (reader_.joinable()) reader_.join();
+    return done == pid_ || done > 0;
+  }
 
  private:
   std::string dir_;

@@ -92,3 +92,25 @@ TEST(DaemonRobustness, SighupReloadsSchedulesAndRefusesABrokenFile) {
   ASSERT_TRUE(d.wait_for_log("reload refused", std::chrono::seconds(10))) << d.log();
   EXPECT_EQ(c.request({{"class", "VERSION"}}, std::chrono::seconds(5), &io)["class"], "VERSION");
 }
+
+// Found when a test ended right after a SUBMIT: a stop that landed between taking a job from the
+// queue and starting it was undone, the job waited for the operator and the daemon never exited.
+TEST(DaemonRobustness, SigtermRightAfterASubmitStopsPromptly) {
+  TempDir dir;
+  SimProcess sim;
+  const json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  for (int trial = 0; trial < 10; ++trial) {
+    DaemonProcess d(config, dir.path);
+    magrig::cli::ApiClient c;
+    ASSERT_FALSE(c.connect(d.socket(), std::chrono::seconds(10)));
+    std::string io;
+    json spec = {{"schedule", {{"count", 9}, {"seed", trial}}}, {"sessions", {"without_iron"}}};
+    ASSERT_EQ(
+        c.request({{"class", "SUBMIT"}, {"spec", spec}}, std::chrono::seconds(10), &io)["class"],
+        "SUBMITTED");
+    int status = 0;
+    ASSERT_TRUE(d.stop_within(SIGTERM, std::chrono::seconds(15), &status))
+        << "trial " << trial << ": magrigd did not exit on SIGTERM";
+    EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "trial " << trial;
+  }
+}

@@ -201,3 +201,51 @@ TEST(Faults, MagnetometerSilenceIsResampledThenFailsNamed) {
   EXPECT_EQ(j["samples_stored"], sum_samples(j));
   EXPECT_LT(max_status_ms, 1000);
 }
+
+TEST(Faults, LimitSwitchHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
+  auto trip_at = once_at(4, "moving");
+  double max_status_ms = 0;
+  const json j = drive_job(
+      d, one_session_spec(),
+      [&](const json& e) {
+        if (trip_at(e)) {
+          EXPECT_EQ(sim.ctl("axis limit pitch -"), "OK");
+        }
+      },
+      &max_status_ms);
+  ASSERT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.value("reason", "").find("limit_switch: turntable: pitch axis on its − limit switch"),
+            std::string::npos)
+      << j.dump();
+  EXPECT_GE(j["poses"].size(), 3u);
+  EXPECT_EQ(j["samples_stored"], sum_samples(j));
+  EXPECT_EQ(d.log().find("re-issuing"), std::string::npos) << "a table fault is not re-issued";
+}
+
+TEST(Faults, HeartbeatLossStopsTheTableAndFailsTheJobNamed) {
+  TempDir dir;
+  SimProcess sim;
+  json config = sim_daemon_config(sim, dir.path);
+  config["turntable"]["heartbeat_timeout_ms"] = 300;
+  config["turntable"]["response_timeout_ms"] = 2000;
+  DaemonProcess d(config, dir.path);
+  auto slow_at = once_at(3, "moving");
+  double max_status_ms = 0;
+  const json j = drive_job(
+      d, one_session_spec(),
+      [&](const json& e) {
+        if (slow_at(e)) {  // every reply now takes longer than the table's watchdog allows
+          EXPECT_EQ(sim.ctl("modbus delay 400"), "OK");
+        }
+      },
+      &max_status_ms);
+  ASSERT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.value("reason", "").find("heartbeat_lost"), std::string::npos) << j.dump();
+  EXPECT_GE(j["poses"].size(), 2u);
+  EXPECT_EQ(j["samples_stored"], sum_samples(j));
+  EXPECT_LT(max_status_ms, 1000);
+  EXPECT_EQ(sim.ctl("modbus delay 0"), "OK");
+  EXPECT_EQ(json::parse(sim.ctl("state").substr(3))["heartbeat_lost"], true);
+}

@@ -65,3 +65,42 @@ TEST(StoreFaults, DiskFullFailsTheJobNotTheDaemonAndResumeFinishesAfterSpaceIsFr
   EXPECT_EQ(j["poses"].size(), 18u);
   EXPECT_EQ(j["samples_stored"], 18 * 8);
 }
+
+TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) {
+  if (::unshare(CLONE_NEWNS) != 0 || ::mount("none", "/", nullptr, MS_REC | MS_PRIVATE, nullptr))
+    GTEST_SKIP() << "needs a private mount namespace (root): " << std::strerror(errno);
+  TempDir dir;
+  const std::string store_dir = dir.path + "/store";
+  std::filesystem::create_directories(store_dir);
+  SimProcess sim;
+  json config = sim_daemon_config(sim, dir.path);
+  config["store"]["path"] = store_dir + "/magrigd.db";
+  long id = 0;
+  {  // one stored job, then a clean stop
+    DaemonProcess d(config, dir.path);
+    auto c = connect(d);
+    id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
+    until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+    call(*c, {{"class", "ABORT"}, {"job", id}});
+    until(*c, id, [](const json& j) { return j["state"] == "aborted"; });
+  }
+  // The store's filesystem becomes read-only (a bind mount remounted ro).
+  if (::mount(store_dir.c_str(), store_dir.c_str(), nullptr, MS_BIND, nullptr) != 0 ||
+      ::mount(nullptr, store_dir.c_str(), nullptr, MS_REMOUNT | MS_BIND | MS_RDONLY, nullptr) != 0)
+    GTEST_SKIP() << "cannot remount read-only: " << std::strerror(errno);
+  struct Unmount {
+    std::string path;
+    ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
+  } unmount{store_dir};
+  DaemonProcess d(config, dir.path);
+  EXPECT_NE(d.log().find("is read-only"), std::string::npos) << d.log();
+  auto c = connect(d);
+  const json st = call(*c, {{"class", "STATUS"}});
+  EXPECT_EQ(st["store"]["read_only"], true) << st.dump();
+  EXPECT_EQ(job(*c, id)["state"], "aborted");  // what was stored is served
+  const json refused = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}});
+  EXPECT_EQ(refused["code"], "store_error") << refused.dump();
+  EXPECT_NE(refused.value("message", "").find("is read-only"), std::string::npos) << refused.dump();
+  EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 1u);
+  EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
+}
