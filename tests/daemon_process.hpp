@@ -83,6 +83,7 @@ class DaemonProcess {
     {
       std::lock_guard l(m_);
       log_.clear();
+      eof_ = false;
     }
     reader_ = std::thread([this, fd = err[0]] {
       char b[4096];
@@ -98,11 +99,14 @@ class DaemonProcess {
       cv_.notify_all();
     });
     std::unique_lock l(m_);
-    eof_ = false;
     if (!cv_.wait_for(l, std::chrono::seconds(20),
                       [&] { return eof_ || log_.find("listening on") != std::string::npos; }) ||
-        eof_)
-      throw std::runtime_error("magrigd did not start: " + log_);
+        eof_) {
+      const std::string log = log_;
+      l.unlock();
+      stop(SIGKILL);  // no thread left running: the exception reaches the test, not terminate()
+      throw std::runtime_error("magrigd did not start: " + log);
+    }
   }
   int signal(int sig) { return pid_ > 0 ? ::kill(pid_, sig) : -1; }
   pid_t pid() const { return pid_; }

@@ -185,49 +185,6 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
     EXPECT_NEAR(double(offline["offset_nT"][k]), double(fit0["offset_nT"][k]), 0.05);
 }
 
-TEST(Daemon, KillDuringAJobLosesNothingAndResumeFinishesIt) {
-  TempDir dir;
-  SimProcess sim({"--seed", "33", "--truth", dir.path + "/truth.json", "--drift-nT-per-s", "0",
-                  "--magnetometer-protocol", "ascii-line"});
-  const json truth = read_truth(dir.path + "/truth.json");
-  const json config = magrig::testing::sim_daemon_config(sim, dir.path, true);
-  auto d = std::make_unique<DaemonProcess>(config, dir.path);
-  long id = 0;
-  json before;
-  {
-    auto c = connect(*d);
-    json spec = small_spec(false);
-    spec["schedule"]["count"] = 16;
-    id = call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["job"];
-    until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
-    call(*c, {{"class", "CONFIRM"}, {"job", id}});
-    before = until(*c, id, [](const json& j) { return j["poses"].size() >= 5; });
-    ASSERT_GE(before["poses"].size(), 5u);
-  }
-  EXPECT_TRUE(WIFSIGNALED(d->stop(SIGKILL)));  // a crash in the middle of the job
-  d = std::make_unique<DaemonProcess>(config, dir.path);
-  auto c = connect(*d);
-  json after = job(*c, id);
-  EXPECT_EQ(after["state"], "interrupted") << after.dump();
-  ASSERT_GE(after["poses"].size(), before["poses"].size());
-  for (size_t i = 0; i < before["poses"].size(); ++i)
-    EXPECT_EQ(after["poses"][i], before["poses"][i]) << i;
-  EXPECT_EQ(after["samples_stored"], long(after["poses"].size()) * 8);
-  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
-  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
-  call(*c, {{"class", "CONFIRM"}, {"job", id}});
-  json done =
-      until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
-  ASSERT_EQ(done["state"], "done") << done.dump();
-  EXPECT_EQ(done["poses"].size(), 16u + 4u);
-  const auto& fit0 = done["result"]["sessions"]["without_iron"];
-  const auto bound = offset_bound(done["spec"], truth);
-  for (int k = 0; k < 3; ++k)
-    EXPECT_NEAR(double(fit0["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
-                5 * bound[k] + 0.3)
-        << k << " " << fit0.dump();
-}
-
 // The crash campaign: SIGKILL at 20 random moments of one job (waiting for the operator,
 // moving, settling, sampling, storing, fitting). After each restart the job is interrupted and
 // every sample stored before the kill is still there; resumed to the end, its result agrees with
@@ -304,6 +261,10 @@ TEST(Daemon, TwentyKillsAtRandomPointsLoseNothingAndTheResultMatchesAnUninterrup
         << a.dump() << "\n"
         << b.dump();
   EXPECT_NEAR(double(a["field_nT"]), double(b["field_nT"]), 3.0);
+  for (int k = 0; k < 3; ++k)  // and both agree with the simulator's truth
+    EXPECT_NEAR(double(a["offset_nT"][k]), double(truth["without_iron"]["offset_nT"][k]),
+                5 * bound[k] + 0.3)
+        << k << " " << a.dump();
   std::cout << "kill campaign: " << kills << " kills, " << resumes
             << " resumes, 0 samples lost; offset difference to the uninterrupted run (nT): "
             << double(a["offset_nT"][0]) - double(b["offset_nT"][0]) << " "

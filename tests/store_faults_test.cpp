@@ -15,19 +15,31 @@
 using namespace magrig::testing;
 using nlohmann::json;
 
+namespace {
+// A mount namespace of our own (before any thread exists), so what the test mounts vanishes
+// with it. False, with the reason, where that is not allowed.
+bool private_mounts(std::string* why) {
+  if (::unshare(CLONE_NEWNS) == 0 &&
+      ::mount("none", "/", nullptr, MS_REC | MS_PRIVATE, nullptr) == 0)
+    return true;
+  *why = std::string("needs a private mount namespace (root): ") + std::strerror(errno);
+  return false;
+}
+
+struct Unmount {  // before the directory is removed, after the daemon has gone
+  std::string path;
+  ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
+};
+}  // namespace
+
 TEST(StoreFaults, DiskFullFailsTheJobNotTheDaemonAndResumeFinishesAfterSpaceIsFreed) {
-  // Before any thread exists: a mount namespace of our own, so the tmpfs vanishes with us.
-  if (::unshare(CLONE_NEWNS) != 0 || ::mount("none", "/", nullptr, MS_REC | MS_PRIVATE, nullptr))
-    GTEST_SKIP() << "needs a private mount namespace (root): " << std::strerror(errno);
+  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
   TempDir dir;
   const std::string store_dir = dir.path + "/store";
   std::filesystem::create_directories(store_dir);
   if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0)
     GTEST_SKIP() << "cannot mount a tmpfs: " << std::strerror(errno);
-  struct Unmount {  // before the directory is removed, after the daemon has gone
-    std::string path;
-    ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
-  } unmount{store_dir};
+  Unmount unmount{store_dir};
   SimProcess sim;
   json config = sim_daemon_config(sim, dir.path);
   config["store"]["path"] = store_dir + "/magrigd.db";
@@ -67,8 +79,7 @@ TEST(StoreFaults, DiskFullFailsTheJobNotTheDaemonAndResumeFinishesAfterSpaceIsFr
 }
 
 TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) {
-  if (::unshare(CLONE_NEWNS) != 0 || ::mount("none", "/", nullptr, MS_REC | MS_PRIVATE, nullptr))
-    GTEST_SKIP() << "needs a private mount namespace (root): " << std::strerror(errno);
+  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
   TempDir dir;
   const std::string store_dir = dir.path + "/store";
   std::filesystem::create_directories(store_dir);
@@ -88,10 +99,7 @@ TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) 
   if (::mount(store_dir.c_str(), store_dir.c_str(), nullptr, MS_BIND, nullptr) != 0 ||
       ::mount(nullptr, store_dir.c_str(), nullptr, MS_REMOUNT | MS_BIND | MS_RDONLY, nullptr) != 0)
     GTEST_SKIP() << "cannot remount read-only: " << std::strerror(errno);
-  struct Unmount {
-    std::string path;
-    ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
-  } unmount{store_dir};
+  Unmount unmount{store_dir};
   DaemonProcess d(config, dir.path);
   EXPECT_NE(d.log().find("is read-only"), std::string::npos) << d.log();
   auto c = connect(d);
