@@ -1,5 +1,6 @@
 #include "cli/api_client.hpp"
 
+#include <netdb.h>
 #include <poll.h>
 #include <sys/socket.h>
 #include <sys/un.h>
@@ -24,10 +25,42 @@ std::optional<std::string> ApiClient::connect(const std::string& path,
   if (::connect(fd_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0)
     return "cannot connect to " + path + ": " + std::strerror(errno) +
            " (is magrigd running? --socket or MAGRIG_SOCKET)";
+  return read_hello(path, timeout);
+}
+
+std::optional<std::string> ApiClient::connect_tcp(const std::string& host_port,
+                                                  std::chrono::milliseconds timeout) {
+  const auto colon = host_port.rfind(':');
+  if (colon == std::string::npos || colon == 0 || colon + 1 == host_port.size())
+    return "--tcp " + host_port + ": give HOST:PORT";
+  const std::string host = host_port.substr(0, colon), port = host_port.substr(colon + 1);
+  addrinfo hints{};
+  hints.ai_family = AF_UNSPEC;
+  hints.ai_socktype = SOCK_STREAM;
+  addrinfo* found = nullptr;
+  if (const int rc = ::getaddrinfo(host.c_str(), port.c_str(), &hints, &found); rc != 0)
+    return "--tcp " + host_port + ": " + ::gai_strerror(rc);
+  std::string why = "no address";
+  for (addrinfo* ai = found; ai; ai = ai->ai_next) {
+    fd_ = ::socket(ai->ai_family, ai->ai_socktype | SOCK_CLOEXEC, ai->ai_protocol);
+    if (fd_ >= 0 && ::connect(fd_, ai->ai_addr, ai->ai_addrlen) == 0) break;
+    why = std::strerror(errno);
+    if (fd_ >= 0) ::close(fd_);
+    fd_ = -1;
+  }
+  ::freeaddrinfo(found);
+  if (fd_ < 0)
+    return "cannot connect to " + host_port + ": " + why +
+           " (is magrigd's TCP listener on? api.tcp.enabled)";
+  return read_hello(host_port, timeout);
+}
+
+std::optional<std::string> ApiClient::read_hello(const std::string& where,
+                                                 std::chrono::milliseconds timeout) {
   std::string err;
   auto h = read_message(timeout, &err);
   if (!h || h->value("class", "") != "HELLO")
-    return "no HELLO from " + path + (err.empty() ? "" : ": " + err);
+    return "no HELLO from " + where + (err.empty() ? "" : ": " + err);
   hello_ = *h;
   return std::nullopt;
 }
@@ -64,6 +97,7 @@ nlohmann::json ApiClient::request(nlohmann::json m, std::chrono::milliseconds ti
                                   std::string* io_error) {
   const long id = next_id_++;
   m["id"] = id;
+  if (!token_.empty()) m["token"] = token_;
   const std::string line = m.dump() + "\n";
   size_t sent = 0;
   while (sent < line.size()) {

@@ -15,6 +15,11 @@ class ApiClient {
   // Connects to a Unix socket; the error says which path and why.
   std::optional<std::string> connect(const std::string& socket_path,
                                      std::chrono::milliseconds timeout);
+  // Connects to magrigd's TCP listener ("HOST:PORT").
+  std::optional<std::string> connect_tcp(const std::string& host_port,
+                                         std::chrono::milliseconds timeout);
+  // Sent with every request from now on: control over TCP needs it (api.tcp.token_file).
+  void set_token(std::string token) { token_ = std::move(token); }
   const nlohmann::json& hello() const { return hello_; }
   // Sends a request and returns the reply with the same id (or an error text on I/O failure).
   nlohmann::json request(nlohmann::json message, std::chrono::milliseconds timeout,
@@ -26,6 +31,9 @@ class ApiClient {
  private:
   std::optional<nlohmann::json> read_message(std::chrono::milliseconds timeout,
                                              std::string* io_error);
+  std::optional<std::string> read_hello(const std::string& where,
+                                        std::chrono::milliseconds timeout);
+  std::string token_;
   int fd_ = -1;
   std::string buffer_;
   std::deque<nlohmann::json> events_;

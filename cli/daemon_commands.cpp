@@ -110,7 +110,18 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
   std::optional<nlohmann::json> spec;
   if (command == "submit" && !(spec = build_spec(a.submit, err))) return kExitUsage;
   ApiClient client;
-  if (auto e = client.connect(a.socket, std::chrono::seconds(5))) {
+  if (!a.token_file.empty()) {
+    std::ifstream in(a.token_file);
+    std::string token;
+    if (!in || !std::getline(in, token) || token.empty()) {
+      err << "magrigctl: --token-file " << a.token_file << ": cannot read a token\n";
+      return kExitUsage;
+    }
+    while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
+    client.set_token(token);
+  }
+  if (auto e = a.tcp.empty() ? client.connect(a.socket, std::chrono::seconds(5))
+                             : client.connect_tcp(a.tcp, std::chrono::seconds(5))) {
     err << "magrigctl: " << *e << "\n";
     return kExitUnreachable;
   }

@@ -24,6 +24,8 @@ struct SubmitArgs {
 
 struct DaemonArgs {
   std::string socket;
+  std::string tcp;         // HOST:PORT: the TCP listener instead of the socket
+  std::string token_file;  // control over TCP: the token's file (api.tcp.token_file)
   bool json = false;
   long job = 0;
   double timeout_s = 0;  // wait: 0 = forever

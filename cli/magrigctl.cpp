@@ -24,6 +24,9 @@ int main(int argc, char** argv) {
   d.socket = env_socket ? env_socket : "/run/magrigd/magrigd.sock";
   app.add_option("--socket", d.socket, "magrigd's API socket (or MAGRIG_SOCKET)")
       ->capture_default_str();
+  app.add_option("--tcp", d.tcp, "HOST:PORT: magrigd's TCP listener instead of the socket");
+  app.add_option("--token-file", d.token_file,
+                 "control over TCP: the file holding magrigd's token (api.tcp.token_file)");
   std::vector<std::pair<std::string, CLI::App*>> daemon_cmds;
   auto add = [&](const char* name, const char* help) {
     auto* c = app.add_subcommand(name, help);

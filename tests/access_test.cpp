@@ -164,4 +164,20 @@ TEST(Access, TcpControlNeedsTheTokenFromTheFile) {
   const auto accepted = over_tcp({right.dump()});
   ASSERT_EQ(accepted.size(), 1u);
   EXPECT_EQ(parse(accepted[0])["class"], "SUBMITTED") << accepted[0];
+
+  // magrigctl over TCP: reading needs nothing, control needs --token-file.
+  const std::string job = std::to_string(parse(accepted[0]).value("job", 0));
+  const std::string ctl =
+      std::string(MAGRIG_BIN_DIR) + "/magrigctl --tcp 127.0.0.1:" + std::to_string(port);
+  auto run = [](const std::string& cmd, std::string* output) {
+    FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
+    char b[1024];
+    while (std::fgets(b, sizeof b, p)) *output += b;
+    return WEXITSTATUS(::pclose(p));
+  };
+  std::string status, refused_abort, abort;
+  EXPECT_EQ(run(ctl + " status --json", &status), 0) << status;
+  EXPECT_EQ(run(ctl + " abort " + job, &refused_abort), 1) << refused_abort;
+  EXPECT_NE(refused_abort.find("permission_denied"), std::string::npos) << refused_abort;
+  EXPECT_EQ(run(ctl + " --token-file " + token_file + " abort " + job, &abort), 0) << abort;
 }
