@@ -17,24 +17,6 @@
 
 namespace magrig {
 
-std::string_view to_string(Method m) {
-  switch (m) {
-    case Method::paper:
-      return "paper";
-    case Method::ellipsoid:
-      return "ellipsoid";
-    case Method::vector:
-      return "vector";
-  }
-  return "?";
-}
-
-std::optional<Method> parse_method(std::string_view s) {
-  for (Method m : {Method::paper, Method::ellipsoid, Method::vector})
-    if (s == to_string(m)) return m;
-  return std::nullopt;
-}
-
 std::string_view to_string(FieldConvention c) {
   switch (c) {
     case FieldConvention::reference:

@@ -17,8 +17,23 @@ enum class Method {
   ellipsoid,  // Li–Griffiths direct fit, then robust maximum-likelihood refinement (default)
   vector,     // uses encoder attitudes: full A, offset and the lab-frame field vector
 };
-std::string_view to_string(Method m);
-std::optional<Method> parse_method(std::string_view s);
+// Inline, so that code that only names methods (job specs) needs no Ceres.
+constexpr std::string_view to_string(Method m) {
+  switch (m) {
+    case Method::paper:
+      return "paper";
+    case Method::ellipsoid:
+      return "ellipsoid";
+    case Method::vector:
+      return "vector";
+  }
+  return "?";
+}
+constexpr std::optional<Method> parse_method(std::string_view s) {
+  for (Method m : {Method::paper, Method::ellipsoid, Method::vector})
+    if (s == to_string(m)) return m;
+  return std::nullopt;
+}
 
 // How the field magnitude (not observable from an ellipsoid alone) was fixed.
 enum class FieldConvention {

@@ -32,3 +32,8 @@ magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
 magrig_fuzzer(hmr2300)
 magrig_fuzzer(ascii_line)
 magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
+magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
+              ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp
+              ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
+              ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
+              ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
