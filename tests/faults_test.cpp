@@ -99,6 +99,9 @@ TEST(Faults, TableThatStopsAnsweringFailsTheJobNamedAfterTheConfiguredAttempts) 
   config["turntable"]["response_timeout_ms"] = 150;
   config["turntable"]["max_attempts"] = 2;
   config["turntable"]["pose_attempts"] = 2;
+  // Short enough that the lapse is certain before the test clears the fault (the failing
+  // attempts and the halt take about 2 s).
+  config["turntable"]["heartbeat_timeout_ms"] = 500;
   DaemonProcess d(config, dir.path);
   auto silence_at = once_at(4, "moving");
   double max_status_ms = 0;
