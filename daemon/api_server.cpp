@@ -157,28 +157,30 @@ Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& pa
                                                            unsigned mode) {
   ::unlink(path.c_str());  // a stale socket of a previous run
   boost::system::error_code ec;
-  auto l = std::make_unique<UnixListener>(
-      UnixListener{std::make_unique<local::acceptor>(io_), kind, {}});
-  l->acceptor->open(local(), ec);
-  if (!ec) l->acceptor->bind(local::endpoint(path), ec);
-  if (!ec) l->acceptor->listen(asio::socket_base::max_listen_connections, ec);
+  auto acceptor = std::make_unique<local::acceptor>(io_);
+  acceptor->open(local(), ec);
+  if (!ec) acceptor->bind(local::endpoint(path), ec);
+  if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
   if (ec) return path + ": " + ec.message();
   ::chmod(path.c_str(), mode);
-  l->path = path;
-  accept(*l);
-  unix_.push_back(std::move(l));
+  serve_unix(std::move(acceptor), kind, path);
   return std::monostate{};
 }
 
 Result<std::monostate, std::string> ApiServer::adopt_unix(int fd, Listener kind) {
   boost::system::error_code ec;
-  auto l = std::make_unique<UnixListener>(
-      UnixListener{std::make_unique<local::acceptor>(io_), kind, {}});
-  l->acceptor->assign(local(), fd, ec);
+  auto acceptor = std::make_unique<local::acceptor>(io_);
+  acceptor->assign(local(), fd, ec);
   if (ec) return "activated socket (fd " + std::to_string(fd) + "): " + ec.message();
-  accept(*l);
-  unix_.push_back(std::move(l));
+  serve_unix(std::move(acceptor), kind, "");
   return std::monostate{};
+}
+
+void ApiServer::serve_unix(std::unique_ptr<local::acceptor> acceptor, Listener kind,
+                           std::string path) {
+  unix_.push_back(
+      std::make_unique<UnixListener>(UnixListener{std::move(acceptor), kind, std::move(path)}));
+  accept(*unix_.back());
 }
 
 void ApiServer::accept(UnixListener& l) {

@@ -52,6 +52,8 @@ class ApiServer {
     Listener kind;
     std::string path;  // unlinked on close; empty when systemd owns it
   };
+  void serve_unix(std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor,
+                  Listener kind, std::string path);
   void accept(UnixListener& l);
   void accept_tcp();
   boost::asio::io_context& io_;

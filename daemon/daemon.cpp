@@ -118,24 +118,29 @@ Daemon::~Daemon() {
 
 Result<std::monostate, std::string> Daemon::start() {
   started_ = unix_now();
-  if (const int fd = ServiceManager::activated_socket("api"); fd >= 0) {
-    if (auto s = server_->adopt_unix(fd, Listener::control_unix); !s) return s.error();
-    listening_on_ = "the socket passed by systemd (api)";
-  } else if (!config_.api.unix_socket.empty()) {
-    if (auto s = server_->listen_unix(config_.api.unix_socket, Listener::control_unix, 0660); !s)
-      return "api.unix_socket " + s.error();
-    listening_on_ = config_.api.unix_socket;
-  }
+  // A socket systemd passed under `name`, else our own at `path` (none when empty). Sets `where`
+  // to where it listens ("" for none); returns the error, if any.
+  auto open_unix = [&](const char* name, const std::string& path, const char* key, Listener kind,
+                       unsigned mode, std::string& where) -> std::optional<std::string> {
+    if (const int fd = ServiceManager::activated_socket(name); fd >= 0) {
+      if (auto s = server_->adopt_unix(fd, kind); !s) return s.error();
+      where = std::string("the socket passed by systemd (") + name + ")";
+    } else if (!path.empty()) {
+      if (auto s = server_->listen_unix(path, kind, mode); !s)
+        return std::string(key) + " " + s.error();
+      where = path;
+    }
+    return std::nullopt;
+  };
+  if (auto e = open_unix("api", config_.api.unix_socket, "api.unix_socket", Listener::control_unix,
+                         0660, listening_on_))
+    return *e;
   spdlog::info("control commands: uid 0, the daemon's user and group {}", access_.group_name);
-  if (const int fd = ServiceManager::activated_socket("api-ro"); fd >= 0) {
-    if (auto s = server_->adopt_unix(fd, Listener::read_only_unix); !s) return s.error();
-    spdlog::info("listening read-only on the socket passed by systemd (api-ro)");
-  } else if (!config_.api.read_only_socket.empty()) {
-    if (auto s = server_->listen_unix(config_.api.read_only_socket, Listener::read_only_unix, 0666);
-        !s)
-      return "api.read_only_socket " + s.error();
-    spdlog::info("listening read-only on {}", config_.api.read_only_socket);
-  }
+  std::string read_only;
+  if (auto e = open_unix("api-ro", config_.api.read_only_socket, "api.read_only_socket",
+                         Listener::read_only_unix, 0666, read_only))
+    return *e;
+  if (!read_only.empty()) spdlog::info("listening read-only on {}", read_only);
   if (config_.api.tcp_enabled) {
     auto port = server_->listen_tcp(config_.api.tcp_address, config_.api.tcp_port);
     if (!port) return port.error();

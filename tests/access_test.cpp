@@ -116,13 +116,12 @@ TEST(Access, TcpControlNeedsTheTokenFromTheFile) {
   // A token anyone can read protects nothing: refused at start, naming the file.
   ASSERT_EQ(::chmod(token_file.c_str(), 0644), 0);
   std::ofstream(dir.path + "/magrigd.json") << config.dump();
-  const std::string check = std::string(MAGRIG_BIN_DIR) + "/magrigd --check-config --config " +
-                            dir.path + "/magrigd.json 2>&1";
-  FILE* p = ::popen(check.c_str(), "r");
-  std::string out;
-  char b[512];
-  while (std::fgets(b, sizeof b, p)) out += b;
-  EXPECT_EQ(WEXITSTATUS(::pclose(p)), 78);
+  int check_status = 0;
+  const std::string out = magrig::testing::run_command(std::string(MAGRIG_BIN_DIR) +
+                                                           "/magrigd --check-config --config " +
+                                                           dir.path + "/magrigd.json 2>&1",
+                                                       &check_status);
+  EXPECT_EQ(check_status, 78);
   EXPECT_NE(out.find("api.tcp.token_file " + token_file + ": readable by others"),
             std::string::npos)
       << out;
@@ -136,15 +135,7 @@ TEST(Access, TcpControlNeedsTheTokenFromTheFile) {
   const json before = json::parse(sim.ctl("state").substr(3))["attitude_deg"];
 
   auto over_tcp = [&](const std::vector<std::string>& requests) {
-    const int fd = magrig::testing::connect_tcp(port);
-    std::string rest;
-    magrig::testing::read_lines(fd, 1, std::chrono::seconds(10), &rest);  // HELLO
-    std::string all;
-    for (const auto& r : requests) all += r + "\n";
-    magrig::testing::send_all(fd, all);
-    auto lines = magrig::testing::read_lines(fd, requests.size(), std::chrono::seconds(10), &rest);
-    ::close(fd);
-    return lines;
+    return magrig::testing::exchange(magrig::testing::connect_tcp(port), requests);
   };
   json wrong = json::parse(kSubmit);
   wrong["token"] = token.substr(0, 31) + "b";  // all but the last character right
@@ -170,10 +161,9 @@ TEST(Access, TcpControlNeedsTheTokenFromTheFile) {
   const std::string ctl =
       std::string(MAGRIG_BIN_DIR) + "/magrigctl --tcp 127.0.0.1:" + std::to_string(port);
   auto run = [](const std::string& cmd, std::string* output) {
-    FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
-    char b[1024];
-    while (std::fgets(b, sizeof b, p)) *output += b;
-    return WEXITSTATUS(::pclose(p));
+    int status = -1;
+    *output = magrig::testing::run_command(cmd + " 2>&1", &status);
+    return status;
   };
   std::string status, refused_abort, abort;
   EXPECT_EQ(run(ctl + " status --json", &status), 0) << status;

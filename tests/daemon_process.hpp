@@ -9,6 +9,7 @@
 
 #include <chrono>
 #include <condition_variable>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <mutex>
@@ -152,6 +153,18 @@ class DaemonProcess {
   std::string log_;
   bool eof_ = false;
 };
+
+// Runs a shell command; returns its standard output (append " 2>&1" for errors too) and, if
+// asked, its exit status (-1 when it did not exit normally).
+inline std::string run_command(const std::string& cmd, int* exit_status = nullptr) {
+  FILE* p = ::popen(cmd.c_str(), "r");
+  std::string out;
+  char b[4096];
+  while (p && std::fgets(b, sizeof b, p)) out += b;
+  const int rc = p ? ::pclose(p) : -1;
+  if (exit_status) *exit_status = rc != -1 && WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  return out;
+}
 
 // A fresh directory for one test, removed afterwards.
 struct TempDir {

@@ -2,16 +2,14 @@
 // reads its replies is dropped without blocking anyone else; SIGHUP reloads the schedules, and
 // a reload with a broken file is refused while the daemon keeps running.
 #include <gtest/gtest.h>
-#include <sys/socket.h>
-#include <sys/un.h>
 
 #include <csignal>
-#include <cstring>
 #include <filesystem>
 #include <fstream>
 
 #include "cli/api_client.hpp"
 #include "daemon_process.hpp"
+#include "raw_client.hpp"
 #include "sim_process.hpp"
 
 using namespace magrig;
@@ -24,34 +22,19 @@ TEST(DaemonRobustness, AClientThatNeverReadsIsDroppedOthersAreServed) {
   TempDir dir;
   SimProcess sim;
   DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
-  const int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  sockaddr_un a{};
-  a.sun_family = AF_UNIX;
-  std::strncpy(a.sun_path, d.socket().c_str(), sizeof a.sun_path - 1);
-  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+  const int fd = magrig::testing::connect_unix(d.socket());
+  ASSERT_GE(fd, 0);
   // 20 000 requests, no reads: replies pile up past the 1024-message queue.
   const std::string line = R"({"class":"STATUS"})"
                            "\n";
   std::string burst;
   for (int i = 0; i < 1000; ++i) burst += line;
-  bool dropped = false;
-  for (int i = 0; i < 20 && !dropped; ++i) {
-    size_t sent = 0;
-    while (sent < burst.size()) {
-      const ssize_t n = ::send(fd, burst.data() + sent, burst.size() - sent, MSG_NOSIGNAL);
-      if (n <= 0) {
-        dropped = true;  // EPIPE / ECONNRESET: the daemon hung up on us
-        break;
-      }
-      sent += static_cast<size_t>(n);
-    }
+  // A failed send is EPIPE / ECONNRESET: the daemon hung up on us.
+  for (int i = 0; i < 20 && magrig::testing::send_all(fd, burst); ++i) {
   }
   // Whether or not our writes noticed yet, reading now ends in EOF or a reset, not in 20 000
   // replies.
-  char b[65536];
-  long got = 0;
-  ssize_t n;
-  while ((n = ::recv(fd, b, sizeof b, 0)) > 0) got += n;
+  const long got = magrig::testing::drain(fd);
   ::close(fd);
   EXPECT_LT(got, 20000L * 200) << "the daemon kept queueing for a client that does not read";
   magrig::cli::ApiClient other;

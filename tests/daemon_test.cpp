@@ -30,15 +30,6 @@ json read_truth(const std::string& path) {
   return json::parse(in);
 }
 
-std::string run(const std::string& cmd) {
-  FILE* p = ::popen(cmd.c_str(), "r");
-  std::string out;
-  char b[4096];
-  while (p && std::fgets(b, sizeof b, p)) out += b;
-  if (p) ::pclose(p);
-  return out;
-}
-
 // The Cramér–Rao sd of the offset for a job's calibration attitudes, the simulator's true sensor
 // (without iron) and its noise (1 nT per reading, printed to 1 nT, 8 readings per pose).
 Vec3 offset_bound(const json& spec, const json& truth) {
@@ -90,16 +81,17 @@ TEST(Daemon, MalformedAndOversizedRequests) {
   DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
   // Raw lines over a plain socket, as socat would send them.
   const std::string sock = d.socket();
-  const std::string out =
-      run("printf 'this is not json\\n{\"no_class\":1,\"id\":7}\\n[1,2]\\n' | socat -t 2 - "
-          "UNIX-CONNECT:" +
-          sock);
+  const std::string out = run_command(
+      "printf 'this is not json\\n{\"no_class\":1,\"id\":7}\\n[1,2]\\n' | socat -t 2 - "
+      "UNIX-CONNECT:" +
+      sock);
   EXPECT_NE(out.find("\"class\":\"HELLO\""), std::string::npos) << out;
   EXPECT_NE(out.find("\"code\":\"bad_json\""), std::string::npos) << out;
   EXPECT_NE(out.find("\"code\":\"bad_request\",\"id\":7"), std::string::npos) << out;
   const std::string big(70000, 'x');
   std::ofstream(dir.path + "/big") << "{\"class\":\"VERSION\",\"pad\":\"" << big << "\"}\n";
-  const std::string o2 = run("socat -t 2 - UNIX-CONNECT:" + sock + " < " + dir.path + "/big");
+  const std::string o2 =
+      run_command("socat -t 2 - UNIX-CONNECT:" + sock + " < " + dir.path + "/big");
   EXPECT_NE(o2.find("\"code\":\"too_long\""), std::string::npos) << o2.substr(0, 300);
   // The daemon keeps answering others.
   auto c = connect(d);
@@ -179,8 +171,8 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
   ASSERT_EQ(std::system(
                 (ctl + " export " + std::to_string(id) + " --phase calibration > " + csv).c_str()),
             0);
-  const json offline = json::parse(
-      run(std::string(MAGRIG_BIN_DIR) + "/magrigctl fit --json --session without_iron " + csv));
+  const json offline = json::parse(run_command(
+      std::string(MAGRIG_BIN_DIR) + "/magrigctl fit --json --session without_iron " + csv));
   for (int k = 0; k < 3; ++k)
     EXPECT_NEAR(double(offline["offset_nT"][k]), double(fit0["offset_nT"][k]), 0.05);
 }
@@ -358,12 +350,12 @@ TEST(Daemon, TcpListenerIsOffByDefaultAndReadOnlyWhenOn) {
   const auto at = log.find("listening on tcp 127.0.0.1:");
   ASSERT_NE(at, std::string::npos) << log;
   const int port = std::stoi(log.substr(at + std::string("listening on tcp 127.0.0.1:").size()));
-  const std::string out =
-      run("printf "
-          "'{\"class\":\"VERSION\",\"id\":1}\\n{\"class\":\"SUBMIT\",\"id\":2,\"spec\":{"
-          "\"schedule\":\"paper-18\"}}\\n"
-          "{\"class\":\"ESTOP\",\"id\":3}\\n' | socat -t 2 - TCP:127.0.0.1:" +
-          std::to_string(port));
+  const std::string out = run_command(
+      "printf "
+      "'{\"class\":\"VERSION\",\"id\":1}\\n{\"class\":\"SUBMIT\",\"id\":2,\"spec\":{"
+      "\"schedule\":\"paper-18\"}}\\n"
+      "{\"class\":\"ESTOP\",\"id\":3}\\n' | socat -t 2 - TCP:127.0.0.1:" +
+      std::to_string(port));
   EXPECT_NE(out.find("\"class\":\"VERSION\""), std::string::npos) << out;
   EXPECT_NE(out.find("\"code\":\"permission_denied\",\"id\":2"), std::string::npos) << out;
   EXPECT_NE(out.find("\"code\":\"permission_denied\",\"id\":3"), std::string::npos) << out;

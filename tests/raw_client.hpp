@@ -79,17 +79,36 @@ inline std::vector<std::string> read_lines(int fd, size_t count, std::chrono::mi
   return lines;
 }
 
-// Connects to a Unix socket, reads HELLO, sends each request line and returns the replies (one
-// per line), all in a child process running as `uid` (and gid = uid) with exactly the supplementary
-// `groups` (the test must run as root). The kernel, not the test, then tells the daemon who is
-// asking.
+// On a fresh connection (closed afterwards): reads HELLO, sends each request line, returns the
+// reply lines (one per request; fewer if the daemon did not answer or HELLO never came).
+inline std::vector<std::string> exchange(int fd, const std::vector<std::string>& requests) {
+  std::vector<std::string> replies;
+  std::string rest, payload;
+  for (const auto& r : requests) payload += r + "\n";
+  if (fd >= 0 && read_lines(fd, 1, std::chrono::seconds(10), &rest).size() == 1 &&
+      send_all(fd, payload))
+    replies = read_lines(fd, requests.size(), std::chrono::seconds(10), &rest);
+  if (fd >= 0) ::close(fd);
+  return replies;
+}
+
+// Drains a connection until the daemon closes or resets it; returns the bytes that came.
+inline long drain(int fd) {
+  char b[65536];
+  long got = 0;
+  ssize_t n;
+  while ((n = ::recv(fd, b, sizeof b, 0)) > 0) got += n;
+  return got;
+}
+
+// As exchange() on a Unix socket, in a child process running as `uid` (and gid = uid) with exactly
+// the supplementary `groups` (the test must run as root). The kernel, not the test, then tells the
+// daemon who is asking.
 inline std::vector<std::string> exchange_as(uid_t uid, std::vector<gid_t> groups,
                                             const std::string& socket_path,
                                             const std::vector<std::string>& requests) {
   int out[2];
   if (::pipe(out) != 0) return {"pipe failed"};
-  std::string payload;
-  for (const auto& r : requests) payload += r + "\n";
   const pid_t pid = ::fork();
   if (pid == 0) {
     ::close(out[0]);
@@ -97,10 +116,7 @@ inline std::vector<std::string> exchange_as(uid_t uid, std::vector<gid_t> groups
       ::_exit(2);
     const int fd = connect_unix(socket_path);
     if (fd < 0) ::_exit(3);
-    std::string rest;
-    if (read_lines(fd, 1, std::chrono::seconds(10), &rest).empty()) ::_exit(4);  // HELLO
-    send_all(fd, payload);
-    const auto lines = read_lines(fd, requests.size(), std::chrono::seconds(10), &rest);
+    const auto lines = exchange(fd, requests);
     std::string all;
     for (const auto& l : lines) all += l + "\n";
     for (size_t done = 0; done < all.size();) {  // a pipe: write(), not send()

@@ -19,31 +19,14 @@
 #include <thread>
 
 #include "cli/api_client.hpp"
+#include "daemon_process.hpp"
 
 extern char** environ;
 
+using magrig::testing::run_command;
+using magrig::testing::TempDir;
+
 namespace {
-
-std::string run(const std::string& cmd, int* status = nullptr) {
-  FILE* p = ::popen((cmd + " 2>&1").c_str(), "r");
-  std::string out;
-  char b[4096];
-  while (p && std::fgets(b, sizeof b, p)) out += b;
-  const int rc = p ? ::pclose(p) : -1;
-  if (status) *status = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  return out;
-}
-
-struct Dir {
-  std::string path;
-  Dir() {
-    path = std::filesystem::temp_directory_path() /
-           ("magrig-sd-" + std::to_string(::getpid()) + "-" +
-            ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    std::filesystem::create_directories(path);
-  }
-  ~Dir() { std::filesystem::remove_all(path); }
-};
 
 // A configuration whose turntable and magnetometer are absent (port 1 of the loopback).
 std::string write_config(const std::string& dir) {
@@ -86,7 +69,7 @@ pid_t spawn(const std::vector<std::string>& args, const std::vector<std::string>
 }  // namespace
 
 TEST(Systemd, UnitsVerify) {
-  Dir dir;
+  TempDir dir;
   std::ifstream in(std::string(MAGRIG_SOURCE_DIR) + "/systemd/magrigd.service");
   std::stringstream ss;
   ss << in.rdbuf();
@@ -97,16 +80,17 @@ TEST(Systemd, UnitsVerify) {
   std::filesystem::copy_file(std::string(MAGRIG_SOURCE_DIR) + "/systemd/magrigd.socket",
                              dir.path + "/magrigd.socket");
   int status = -1;
-  const std::string out = run("systemd-analyze verify --man=no " + dir.path + "/magrigd.service " +
-                                  dir.path + "/magrigd.socket",
-                              &status);
+  const std::string out = run_command("systemd-analyze verify --man=no " + dir.path +
+                                          "/magrigd.service " + dir.path + "/magrigd.socket 2>&1",
+                                      &status);
   EXPECT_EQ(status, 0) << out;
   EXPECT_EQ(out.find("rror"), std::string::npos) << out;
 }
 
 TEST(Systemd, HardeningExposureAtMostTwo) {
-  const std::string out = run("systemd-analyze security --offline=true " +
-                              std::string(MAGRIG_SOURCE_DIR) + "/systemd/magrigd.service");
+  const std::string out =
+      run_command("systemd-analyze security --offline=true " + std::string(MAGRIG_SOURCE_DIR) +
+                  "/systemd/magrigd.service 2>&1");
   std::smatch m;
   ASSERT_TRUE(std::regex_search(
       out, m, std::regex(R"(Overall exposure level for magrigd.service: ([0-9.]+))")))
@@ -115,7 +99,7 @@ TEST(Systemd, HardeningExposureAtMostTwo) {
 }
 
 TEST(Systemd, ReadyStatusAndWatchdogOnTheNotifySocket) {
-  Dir dir;
+  TempDir dir;
   const std::string notify = dir.path + "/notify";
   const int fd = ::socket(AF_UNIX, SOCK_DGRAM | SOCK_CLOEXEC, 0);
   sockaddr_un a{};
@@ -154,7 +138,7 @@ TEST(Systemd, ReadyStatusAndWatchdogOnTheNotifySocket) {
 }
 
 TEST(Systemd, SocketActivationUsesThePassedSocket) {
-  Dir dir;
+  TempDir dir;
   const std::string activated = dir.path + "/activated.sock";
   int err = -1;
   const pid_t pid =

@@ -107,11 +107,8 @@ RoundResult torture_round(const std::string& socket, std::mt19937_64& rng) {
       if (fd < 0) continue;
       magrig::testing::send_all(fd, burst);  // fails once the daemon drops us
       // Only now look: the daemon has hung up (EOF or reset), it did not keep 20 000 replies.
-      char b[65536];
-      long got = 0;
-      ssize_t n;
-      while ((n = ::recv(fd, b, sizeof b, 0)) > 0) got += n;
-      EXPECT_LT(got, 20000L * 200) << "a client that does not read was not dropped";
+      EXPECT_LT(magrig::testing::drain(fd), 20000L * 200)
+          << "a client that does not read was not dropped";
       ::close(fd);
     }
   });
