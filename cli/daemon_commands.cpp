@@ -1,5 +1,7 @@
 #include "cli/daemon_commands.hpp"
 
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -29,17 +31,14 @@ std::string f(const char* format, double v) {
   return b;
 }
 
-void print_job(const nlohmann::json& j, std::ostream& out) {
-  out << "job " << j["job"] << ": " << j["state"].get<std::string>();
-  if (j.contains("reason")) out << " (" << j["reason"].get<std::string>() << ")";
-  out << "\nschedule " << j["spec"].value("schedule_name", "") << ", "
-      << j["spec"]["schedule"].size() << " poses, " << j["spec"]["validation"].size()
-      << " validation; " << j["poses"].size() << " poses and " << j["samples_stored"]
-      << " readings stored\n";
-  if (!j.contains("result")) return;
+// The fits, each session's fit error, and Table 5 of a job's result.
+void print_result(const nlohmann::json& result, std::ostream& out) {
   for (const char* session : {"without_iron", "with_iron"}) {
-    if (!j["result"]["sessions"].contains(session)) continue;
-    const auto& fit = j["result"]["sessions"][session];
+    if (result.contains("fit_errors") && result["fit_errors"].contains(session))
+      out << session << ": fit failed: " << result["fit_errors"][session].value("code", "")
+          << ": " << result["fit_errors"][session].value("message", "") << "\n";
+    if (!result.contains("sessions") || !result["sessions"].contains(session)) continue;
+    const auto& fit = result["sessions"][session];
     out << session << ": field " << f("%.1f", fit["field_nT"].get<double>()) << " nT ("
         << fit["field_convention"].get<std::string>() << "), offset ["
         << f("%.1f", fit["offset_nT"][0].get<double>()) << ", "
@@ -48,8 +47,8 @@ void print_job(const nlohmann::json& j, std::ostream& out) {
         << f("%.2f", fit["residual_rms_nT"].get<double>()) << " nT\n";
     for (const auto& w : fit["warnings"]) out << "  warning: " << w.get<std::string>() << "\n";
   }
-  if (j["result"].contains("comparison")) {
-    const auto& c = j["result"]["comparison"];
+  if (result.contains("comparison")) {
+    const auto& c = result["comparison"];
     out << "validation (total field, nT):\n   yaw  pitch   roll   without      with    error  "
            "corr.w/o corr.with   error\n";
     for (const auto& r : c["rows"]) {
@@ -67,6 +66,69 @@ void print_job(const nlohmann::json& j, std::ostream& out) {
         << " nT before correction, " << f("%.1f", c["max_abs_error_after_nT"].get<double>())
         << " nT after\n";
   }
+}
+
+void print_job(const nlohmann::json& j, std::ostream& out) {
+  out << "job " << j["job"] << ": " << j["state"].get<std::string>();
+  if (j.contains("reason")) out << " (" << j["reason"].get<std::string>() << ")";
+  out << "\nschedule " << j["spec"].value("schedule_name", "") << ", "
+      << j["spec"]["schedule"].size() << " poses, " << j["spec"]["validation"].size()
+      << " validation; " << j["poses"].size() << " poses and " << j["samples_stored"]
+      << " readings stored\n";
+  if (j.contains("result")) print_result(j["result"], out);
+}
+
+std::string duration(double s) {
+  const long t = std::lround(std::max(0.0, s));
+  char b[32];
+  if (t >= 3600)
+    std::snprintf(b, sizeof b, "%ldh%02ldm", t / 3600, t / 60 % 60);
+  else if (t >= 60)
+    std::snprintf(b, sizeof b, "%ldm%02lds", t / 60, t % 60);
+  else
+    std::snprintf(b, sizeof b, "%lds", t);
+  return b;
+}
+
+// One event as a line for people (magrigctl watch without --json).
+std::string human_event(const nlohmann::json& e) {
+  const std::string kind = e.value("event", "");
+  const std::string job = e.contains("job") ? "job " + std::to_string(e["job"].get<long>()) : "";
+  std::string line;
+  if (kind == "alarm") {
+    line = "ALARM " + e.value("alarm", "") +
+           (e.value("ok", false) ? ": written" : ": FAILED: " + e.value("error", ""));
+  } else if (kind == "reset") {
+    line = e.value("ok", false) ? "reset: the latched faults are cleared"
+                                : "reset failed: " + e.value("error", "");
+  } else if (kind == "operator" || e.contains("prompt")) {
+    line = job + " waits for the operator: " + e.value("prompt", "") +
+           (e.value("operator_steps", "") == "auto"
+                ? " (operator_steps auto: not waited for)"
+                : " (magrigctl confirm " + std::to_string(e.value("job", 0L)) + ")");
+  } else if (kind == "pose") {
+    line = job + ": " + e.value("session", "") + " " + e.value("phase", "") + " pose " +
+           std::to_string(e.value("pose", 0)) + ": |B| " + f("%.1f", e.value("total_nT", 0.0)) +
+           " nT (" + std::to_string(e.value("samples", 0)) + " readings, " +
+           std::to_string(e.value("rejected", 0)) + " rejected)";
+  } else {
+    line = job + ": " + e.value("state", "");
+    if (e.contains("session")) line += ", " + e["session"].get<std::string>();
+    if (e.contains("phase")) line += " " + e["phase"].get<std::string>();
+    if (e.contains("pose"))
+      line += " pose " + std::to_string(e["pose"].get<int>()) + "/" +
+              std::to_string(e["num_poses"].get<int>());
+    if (e.contains("reason")) line += " — " + e["reason"].get<std::string>();
+    if (e.contains("elapsed_s")) {
+      line += "  [" + duration(e["elapsed_s"].get<double>());
+      if (e.contains("poses_total"))
+        line += ", " + std::to_string(e.value("poses_done", 0)) + "/" +
+                std::to_string(e["poses_total"].get<int>()) + " poses";
+      if (e.contains("remaining_s")) line += ", about " + duration(e["remaining_s"]) + " left";
+      line += "]";
+    }
+  }
+  return line;
 }
 
 std::optional<nlohmann::json> build_spec(const SubmitArgs& a, std::ostream& err) {
@@ -160,6 +222,52 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
       out << r["job"] << "\n";
     return 0;
   }
+  if (command == "reset") {
+    // RESET is done on the runner's thread; its outcome comes as a `reset` event.
+    auto w = call({{"class", "WATCH"}, {"enable", true}});
+    if (w.is_null()) return kExitUnreachable;
+    auto r = call({{"class", "RESET"}});
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while (std::chrono::steady_clock::now() < deadline) {
+      auto e = client.next_event(std::chrono::milliseconds(500), &io);
+      if (!e) {
+        if (!io.empty()) {
+          err << "magrigctl: " << io << "\n";
+          return kExitUnreachable;
+        }
+        continue;
+      }
+      if (e->value("event", "") != "reset") continue;
+      if (a.json)
+        out << e->dump() << "\n";
+      else if (e->value("ok", false))
+        out << "the turntable's latched faults are cleared\n";
+      if (!e->value("ok", false)) {
+        err << "magrigctl: reset: " << e->value("error", "") << "\n";
+        return kExitError;
+      }
+      return 0;
+    }
+    err << "magrigctl: no outcome of the reset within 60 s\n";
+    return kExitTimeout;
+  }
+  if (command == "result") {
+    auto r = call({{"class", "JOB"}, {"job", a.job}});
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    if (!r.contains("result")) {
+      err << "magrigctl: job " << a.job << " has no result (it is "
+          << r["state"].get<std::string>() << ")\n";
+      return kExitError;
+    }
+    if (a.json)
+      out << r["result"].dump() << "\n";
+    else
+      print_result(r["result"], out);
+    return r["state"] == "done" ? 0 : kExitError;
+  }
   if (command == "confirm" || command == "abort" || command == "resume") {
     std::string cls = command;
     for (auto& c : cls) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
@@ -200,34 +308,13 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
     return 0;
   }
   if (command == "watch" || command == "wait") {
-    auto w = call({{"class", "WATCH"}, {"enable", true}});
+    // WATCH with the job sends its present state first: a prompt already pending, or a job
+    // already ended (also a queued one that was aborted), is seen at once.
+    nlohmann::json watch{{"class", "WATCH"}, {"enable", true}};
+    if (a.job) watch["job"] = a.job;
+    auto w = call(watch);
     if (w.is_null()) return kExitUnreachable;
-    auto state_of = [&]() -> std::optional<nlohmann::json> {
-      auto r = call({{"class", "JOB"}, {"job", a.job}});
-      if (r.is_null() || r["class"] == "ERROR") {
-        if (!r.is_null()) api_error(r, err);
-        return std::nullopt;
-      }
-      return r;
-    };
-    if (a.job) {
-      auto j = state_of();
-      if (!j) return kExitError;
-      if (ended((*j)["state"])) {
-        if (command == "watch")
-          out << nlohmann::json{{"class", "EVENT"},
-                                {"event", "state"},
-                                {"job", a.job},
-                                {"state", (*j)["state"]}}
-                     .dump()
-              << "\n";
-        const bool done = (*j)["state"] == "done";
-        if (!done)
-          err << "magrigctl: job " << a.job << " " << (*j)["state"].get<std::string>() << ": "
-              << j->value("reason", "") << "\n";
-        return done ? 0 : kExitError;
-      }
-    }
+    if (w["class"] == "ERROR") return api_error(w, err);
     const auto deadline = a.timeout_s > 0
                               ? std::chrono::steady_clock::now() +
                                     std::chrono::duration_cast<std::chrono::steady_clock::duration>(
@@ -247,12 +334,11 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
         }
         continue;
       }
-      if (a.job && e->value("job", 0L) != a.job) continue;
-      if (command == "watch") out << e->dump() << std::endl;
+      if (a.job && e->value("job", 0L) != a.job && e->value("event", "") != "alarm") continue;
+      if (command == "watch") out << (a.json ? e->dump() : human_event(*e)) << std::endl;
       if (command == "wait" && e->contains("prompt") && (*e)["prompt"] != last_prompt) {
         last_prompt = (*e)["prompt"];
-        err << "job " << a.job << " waits for the operator: " << last_prompt
-            << " (magrigctl confirm " << a.job << ")\n";
+        err << human_event(*e) << "\n";
       }
       if (a.job && e->value("event", "") == "state" && ended(e->value("state", ""))) {
         const bool done = (*e)["state"] == "done";

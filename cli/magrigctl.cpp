@@ -5,10 +5,12 @@
 
 #include "cli/daemon_commands.hpp"
 #include "cli/fit_command.hpp"
+#include "protocol/api.hpp"
 
 int main(int argc, char** argv) {
   CLI::App app{"magrigctl — magnetometer calibration rig client"};
   app.require_subcommand(1);
+  app.set_version_flag("--version", std::string("magrigctl ") + magrig::protocol::kRelease);
   magrig::cli::FitArgs fit;
   auto* fit_cmd = app.add_subcommand("fit", "fit a CSV of samples offline (no daemon needed)");
   fit_cmd->add_option("--method", fit.method, "paper | ellipsoid | vector")->capture_default_str();
@@ -37,6 +39,9 @@ int main(int argc, char** argv) {
   add("jobs", "list the jobs")->add_flag("--json", d.json, "one JSON line");
   add("estop", "emergency stop: all motion stops at once")
       ->add_flag("--json", d.json, "print the OK reply");
+  add("reset",
+      "clear the table's latched faults (e-stop, axis fault, limit) after checking the rig")
+      ->add_flag("--json", d.json, "print the reset event");
   auto* submit = add("submit", "submit a calibration job; prints its number");
   submit->add_option("SPEC.json", d.submit.spec_file, "job spec (options below override it)");
   submit->add_option("--schedule", d.submit.schedule, "a named schedule, e.g. paper-18");
@@ -52,18 +57,19 @@ int main(int argc, char** argv) {
   for (const char* name :
        {"job", "result", "confirm", "abort", "resume", "watch", "wait", "export"}) {
     auto* c = add(name, name == std::string("job")       ? "one job with its results"
-                        : name == std::string("result")  ? "a job's fits and Table 5 as JSON"
+                        : name == std::string("result")  ? "a job's fits and Table 5"
                         : name == std::string("confirm") ? "confirm the operator step of a job"
                         : name == std::string("abort")   ? "abort a job (the table halts)"
                         : name == std::string("resume")
                             ? "resume an interrupted, failed or aborted job at its next pose"
                         : name == std::string("watch")
-                            ? "print a job's events as JSON lines until it ends"
+                            ? "follow a job (or, without JOB, the rig) as it goes, until it ends"
                         : name == std::string("wait")
-                            ? "wait until a job ends: exit 0 done, 1 not done, 4 timeout"
+                            ? "wait until a job ends: exit 0 done, 1 not done, 5 timeout"
                             : "the job's poses as the CSV `magrigctl fit` reads");
     c->add_option("JOB", d.job, "job number")->required(name != std::string("watch"));
-    if (name != std::string("watch")) c->add_flag("--json", d.json, "one JSON line for scripts");
+    c->add_flag("--json", d.json,
+                name == std::string("watch") ? "the events as JSON lines" : "JSON for scripts");
     if (name == std::string("wait"))
       c->add_option("--timeout", d.timeout_s, "seconds (default: no limit)");
     if (name == std::string("export")) {
@@ -71,6 +77,8 @@ int main(int argc, char** argv) {
       c->add_option("--phase", d.phase, "calibration | validation");
     }
   }
+  // Global options (--socket, --tcp, --token-file) after the subcommand too.
+  for (auto* sub : app.get_subcommands({})) sub->fallthrough();
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

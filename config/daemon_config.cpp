@@ -64,6 +64,8 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     mag->integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
     mag->millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
     mag->integer("pose_attempts", c.magnetometer.pose_attempts, 1, 100);
+    mag->millis("retry_backoff_ms", c.magnetometer.retry_backoff, 0, 600000);
+    mag->millis("retry_backoff_max_ms", c.magnetometer.retry_backoff_max, 0, 600000);
     drivers::LinkConfig link;
     read_link(*mag, link);
     c.magnetometer.hmr2300.link = link;
@@ -113,6 +115,8 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   if (c.api.unix_socket.empty() && !c.api.tcp_enabled)
     return std::string("api: neither a unix_socket nor tcp is configured");
   const auto& mag = c.magnetometer;
+  if (mag.retry_backoff_max < mag.retry_backoff)
+    return std::string("magnetometer.retry_backoff_max_ms: must be ≥ retry_backoff_ms");
   if (auto e = mag.driver == "hmr2300" ? mag.hmr2300.validate() : mag.ascii_line.validate())
     return *e;
   return c;

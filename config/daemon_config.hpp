@@ -34,6 +34,10 @@ struct MagnetometerConfig {
   int discard_per_pose = 3;   // magnetometer.discard_per_pose: readings dropped after settling
   std::chrono::milliseconds read_timeout{10000};  // magnetometer.read_timeout_ms per pose
   int pose_attempts = 3;  // magnetometer.pose_attempts: a spoilt burst is re-sampled, in all
+  // magnetometer.retry_backoff_ms / retry_backoff_max_ms: the pause before a re-sample, doubling
+  // from the first up to the second (a device that takes seconds to come back is waited for).
+  std::chrono::milliseconds retry_backoff{500};
+  std::chrono::milliseconds retry_backoff_max{5000};
 };
 
 struct DaemonConfig {

@@ -99,6 +99,8 @@ class ApiSession final : public SessionBase {
                               std::string("internal error: ") + e.what());
     }
     if (!reply.is_null()) send(reply);
+    for (auto& m : info_.follow_ups) send(m);
+    info_.follow_ups.clear();
   }
 
   // After an ERROR that ends the connection: stop sending, then read and discard what the client

@@ -23,6 +23,7 @@ struct ClientInfo {
   bool watching = false;
   Listener listener = Listener::control_unix;  // which socket it came in on
   PeerCredentials peer;                        // Unix sockets: from the kernel
+  std::vector<nlohmann::json> follow_ups;      // sent right after the handler's reply
 };
 
 class ApiServer {

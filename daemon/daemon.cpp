@@ -22,7 +22,9 @@ double unix_now() {
 }
 
 // The emergency stop has its own thread and Modbus connection, so it is not queued behind a
-// move that the runner's thread is blocked in.
+// move that the runner's thread is blocked in. It only stops: it connects (if it must) and
+// writes the e-stop bit, never the table's configuration; one `alarm` event per request, sent
+// after the write with its real outcome.
 class EstopWorker {
  public:
   EstopWorker(const drivers::ModbusTurntableConfig& c, std::function<void(nlohmann::json)> sink)
@@ -51,13 +53,9 @@ class EstopWorker {
     while (true) {
       cv_.wait(lock, [&] { return stop_ || pending_ > 0; });
       if (stop_) return;
-      pending_ = 0;
+      --pending_;
       lock.unlock();
-      auto s = table_.emergency_stop();
-      if (!s) {  // not connected yet (or the link broke): connect and try once more
-        auto c = table_.configure();
-        s = c ? table_.emergency_stop() : c;
-      }
+      auto s = table_.emergency_stop();  // connects by itself when there is no link yet
       nlohmann::json e{{"class", "EVENT"},
                        {"event", "alarm"},
                        {"alarm", "emergency_stop"},
@@ -84,8 +82,6 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       access_(std::move(access)),
       store_(std::move(store)),
       schedules_(std::move(schedules)) {
-  auto estop_config = config_.turntable;
-  estop_config.heartbeat_timeout = std::chrono::milliseconds(0);  // this connection only stops
   table_ = std::make_unique<drivers::ModbusTurntable>(config_.turntable);
   if (config_.magnetometer.driver == "hmr2300")
     magnetometer_ = std::make_unique<drivers::Hmr2300>(config_.magnetometer.hmr2300);
@@ -99,14 +95,9 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       if (server_) server_->broadcast(e);
     });
   };
-  estop_ = std::make_unique<EstopWorker>(estop_config, sink);
+  estop_ = std::make_unique<EstopWorker>(config_.turntable, sink);
   runner_ = std::make_unique<Runner>(
-      config_, *store_, *table_, *magnetometer_,
-      [this]() -> drivers::Status {
-        estop_->request();
-        return std::monostate{};
-      },
-      sink);
+      config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
       [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
@@ -114,6 +105,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
 
 Daemon::~Daemon() {
   stop();
+  if (server_) server_->close();
 }
 
 Result<std::monostate, std::string> Daemon::start() {
@@ -148,13 +140,39 @@ Result<std::monostate, std::string> Daemon::start() {
                  access_.tcp_token.empty() ? "read-only" : "control with the token");
   }
   runner_->start();
+  beat_io();
+  // The table's watchdog is fed while the io loop and the runner both show signs of life.
+  keepalive_ = std::make_unique<Keepalive>(
+      *table_, keepalive_period(config_.turntable.heartbeat_timeout), [this] { return stalled(); });
   spdlog::info("listening on {}", listening_on_);
   return std::monostate{};
 }
 
+// The io loop's sign of life: a timer on the loop itself.
+void Daemon::beat_io() {
+  io_liveness_.beat();
+  io_timer_.expires_after(std::chrono::milliseconds(100));
+  io_timer_.async_wait([this](const boost::system::error_code& ec) {
+    if (!ec) beat_io();
+  });
+}
+
+std::string Daemon::stalled() const {
+  constexpr auto kStale = std::chrono::seconds(1);
+  if (!io_liveness_.alive(kStale))
+    return "the io loop has not run for " + std::to_string(io_liveness_.silent_s()) + " s";
+  if (!runner_->liveness().alive(kStale))
+    return "the runner has not reported for " + std::to_string(runner_->liveness().silent_s()) +
+           " s";
+  return "";
+}
+
+// The API stays up until the io loop ends (the destructor closes it), so the job's last events
+// still reach the clients that watch.
 void Daemon::stop() {
-  if (server_) server_->close();
-  if (runner_) runner_->stop();
+  keepalive_.reset();
+  if (runner_) runner_->stop();  // a running job becomes `interrupted`, the table halted
+  io_timer_.cancel();
 }
 
 void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
@@ -254,7 +272,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     auto spec = parse_job_spec(r.body["spec"], schedules_, config_);
     if (!spec) return error(r.id, errc::invalid_spec, spec.error());
     auto id = runner_->submit(*spec);
-    if (!id) return error(r.id, errc::store_error, id.error());
+    if (!id) return error(r.id, id.error().code, id.error().message);
     return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
   }
   if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" ||
@@ -293,11 +311,25 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   }
   if (r.cls == "WATCH") {
     client.watching = !r.body.contains("enable") || r.body["enable"] == true;
-    return reply(r, "WATCH", {{"enable", client.watching}});
+    nlohmann::json body{{"enable", client.watching}};
+    if (r.body.contains("job")) {
+      // The present first: a watcher that attaches late still sees the pending prompt.
+      const auto id = need_job();
+      if (!id) return error(r.id, errc::bad_request, "WATCH: \"job\" must be a job number");
+      auto e = runner_->snapshot_event(*id);
+      if (e.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
+      body["job"] = *id;
+      client.follow_ups.push_back(e);
+    }
+    return reply(r, "WATCH", body);
   }
   if (r.cls == "ESTOP") {
-    (void)runner_->estop();
+    runner_->estop();
     return reply(r, "OK", {{"estop", "requested"}});
+  }
+  if (r.cls == "RESET") {
+    if (auto e = runner_->reset()) return error(r.id, e->code, e->message);
+    return reply(r, "OK", {{"reset", "requested"}});
   }
   if (r.cls == "FIT") {
     if (!r.body.contains("samples") || !r.body["samples"].is_array())
@@ -332,7 +364,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +
                    "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
-                   "FIT, EXPORT)");
+                   "RESET, FIT, EXPORT)");
 }
 
 }  // namespace magrig::daemon

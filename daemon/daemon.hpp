@@ -27,10 +27,14 @@ class Daemon {
   void reload(const config::DaemonConfig& fresh, Schedules schedules);  // SIGHUP: what is safe
   // One line for systemd's STATUS=: the current job and any device that is not connected.
   std::string status_line() const;
+  // The daemon's parts are alive (for systemd's watchdog).
+  bool alive() const { return stalled().empty(); }
   const std::string& listening_on() const { return listening_on_; }
 
  private:
   nlohmann::json handle(const protocol::Request& r, ClientInfo& client);
+  void beat_io();
+  std::string stalled() const;  // "" while the io loop and the runner are alive
   nlohmann::json job_json(long id);
 
   boost::asio::io_context& io_;
@@ -43,6 +47,9 @@ class Daemon {
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
   std::unique_ptr<ApiServer> server_;
+  Liveness io_liveness_;
+  boost::asio::steady_timer io_timer_{io_};
+  std::unique_ptr<Keepalive> keepalive_;
   double started_ = 0;
   std::string listening_on_;
 };

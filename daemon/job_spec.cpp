@@ -117,6 +117,7 @@ nlohmann::json JobSpec::to_json() const {
   j["settle_s"] = settle_s;
   j["method"] = std::string(to_string(method));
   if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
+  j["operator_steps"] = operator_steps_auto ? "auto" : "wait";
   return j;
 }
 
@@ -137,6 +138,9 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   std::string method = "ellipsoid";
   r.choice("method", method, {"paper", "ellipsoid", "vector"});
   s.method = *parse_method(method);
+  std::string steps = "wait";
+  r.choice("operator_steps", steps, {"wait", "auto"});
+  s.operator_steps_auto = steps == "auto";
   double ref = 0;
   r.number("reference_field_nT", ref, 1000, 100000);
   if (r.has("reference_field_nT")) s.reference_field_nT = ref;

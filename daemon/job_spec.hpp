@@ -28,6 +28,9 @@ struct JobSpec {
   double settle_s = 0.5;
   Method method = Method::ellipsoid;
   std::optional<double> reference_field_nT;
+  // spec.operator_steps: "wait" (a person confirms each step) or "auto" (a script or fixture
+  // mounts the block: the prompt is still sent as an event, and the job goes on at once).
+  bool operator_steps_auto = false;
   nlohmann::json to_json() const;  // normalised: explicit attitudes, every field present
 };
 

@@ -10,6 +10,7 @@
 
 #include "config/daemon_config.hpp"
 #include "daemon/daemon.hpp"
+#include "daemon/instance_lock.hpp"
 #include "daemon/service_manager.hpp"
 
 namespace {
@@ -72,6 +73,13 @@ int main(int argc, char** argv) {
     return 0;
   }
   spdlog::set_level(spdlog::level::from_str(config->log_level));
+  // Before anything is touched: a second magrigd on the same store must not take the socket,
+  // mark the first one's job interrupted, or move the rig.
+  auto lock = magrig::daemon::InstanceLock::acquire(config->store_path);
+  if (!lock) {
+    std::cerr << "magrigd: " << lock.error() << "\n";
+    return kExitCantCreate;
+  }
   auto store = magrig::daemon::Store::open(config->store_path);
   if (!store) {
     spdlog::error("{}", store.error());
@@ -92,6 +100,7 @@ int main(int argc, char** argv) {
   }
   // Ready once configured and listening, whatever the hardware does; STATUS= follows the state.
   magrig::daemon::ServiceManager service(io);
+  service.set_alive_check([&] { return daemon.alive(); });
   service.ready(daemon.status_line());
   boost::asio::steady_timer status_timer(io);
   std::function<void()> update_status = [&] {
@@ -102,15 +111,19 @@ int main(int argc, char** argv) {
     });
   };
   update_status();
+  boost::asio::signal_set hup(io, SIGHUP);
   boost::asio::signal_set stop(io, SIGINT, SIGTERM);
+  boost::asio::steady_timer flush_timer(io);
   stop.async_wait([&](const boost::system::error_code&, int sig) {
     spdlog::info("signal {}: stopping", sig);
     service.stopping();
     status_timer.cancel();
-    daemon.stop();
-    io.stop();
+    hup.cancel();
+    daemon.stop();  // the job `interrupted`, the table halted; its last events are queued
+    // A moment for those events to reach the watching clients, then out.
+    flush_timer.expires_after(std::chrono::milliseconds(200));
+    flush_timer.async_wait([&](const boost::system::error_code&) { io.stop(); });
   });
-  boost::asio::signal_set hup(io, SIGHUP);
   std::function<void()> wait_hup = [&] {
     hup.async_wait([&](const boost::system::error_code& ec, int) {
       if (ec) return;

@@ -6,67 +6,26 @@
 #include <cmath>
 #include <set>
 
-#include "calib/compensation.hpp"
-#include "protocol/fit_json.hpp"
-
 namespace magrig::daemon {
 namespace {
-
-// Errors of the link to the table rather than of the table: worth issuing the move again.
-bool is_link_error(drivers::DeviceErrc c) {
-  using drivers::DeviceErrc;
-  return c == DeviceErrc::timeout || c == DeviceErrc::connection_lost ||
-         c == DeviceErrc::not_connected || c == DeviceErrc::modbus_exception ||
-         c == DeviceErrc::framing || c == DeviceErrc::io_error;
-}
 
 double now_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-std::string prompt_for(SessionKind s) {
+std::string prompt_for(SessionKind s, bool resuming) {
+  if (resuming)  // once, for the steps not yet done: the rig must be as it was
+    return s == SessionKind::with_iron
+               ? "resuming the with-iron session: check that the iron block is still mounted as "
+                 "before, then confirm"
+               : "resuming the without-iron session: check that the sensor is still alone (no "
+                 "iron block), as before, then confirm";
   return s == SessionKind::with_iron
              ? "mount the iron block on the probe, then confirm"
              : "remove the iron block from the probe (sensor alone), then confirm";
 }
 
-double median(std::vector<double> v) {
-  std::nth_element(v.begin(), v.begin() + static_cast<long>(v.size() / 2), v.end());
-  return v[v.size() / 2];
-}
-
 }  // namespace
-
-PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings, double resolution_nT) {
-  PoseStatistics s;
-  s.rejected.assign(readings.size(), false);
-  if (readings.empty()) return s;
-  Vec3 med, scale;
-  for (int k = 0; k < 3; ++k) {
-    std::vector<double> x, dev;
-    for (const auto& r : readings) x.push_back(r[k]);
-    med[k] = median(x);
-    for (double v : x) dev.push_back(std::abs(v - med[k]));
-    // Floor: the instrument's quantum, since a quantised steady field has a MAD of zero and one
-    // step must not count as a spike. (Not the smallest step seen: when most readings are equal
-    // that step is the spike itself.)
-    scale[k] = std::max(1.4826 * median(dev), resolution_nT);
-  }
-  Vec3 sum = Vec3::Zero(), sq = Vec3::Zero();
-  for (size_t i = 0; i < readings.size(); ++i) {
-    for (int k = 0; k < 3; ++k)
-      if (std::abs(readings[i][k] - med[k]) > 5 * scale[k]) s.rejected[i] = true;
-    if (s.rejected[i]) continue;
-    sum += readings[i];
-    ++s.kept;
-  }
-  if (s.kept == 0) return s;
-  s.mean_nT = sum / s.kept;
-  for (size_t i = 0; i < readings.size(); ++i)
-    if (!s.rejected[i]) sq += (readings[i] - s.mean_nT).cwiseAbs2();
-  s.spread_nT = s.kept > 1 ? std::sqrt((sq / (s.kept - 1)).mean()) : 0.0;
-  return s;
-}
 
 Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
                drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink)
@@ -77,6 +36,7 @@ Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turnta
       estop_fn_(std::move(estop)),
       sink_(std::move(sink)) {
   table_.set_cancel_flag(&abort_);
+  table_.set_poll_hook([this] { liveness_.beat(); });  // a move in progress is a live runner
   for (const auto& j : store_.jobs())
     if (j.state == "queued") queue_.push_back(j.id);  // queued before a restart: still queued
 }
@@ -106,7 +66,7 @@ void Runner::emit(nlohmann::json event) {
   if (sink_) sink_(event);
 }
 
-// The fields a progress event and the STATUS snapshot share.
+// The fields a progress event, the STATUS snapshot and WATCH's first event share.
 nlohmann::json Runner::progress_json(const Progress& p) {
   nlohmann::json j{{"state", p.state}};
   if (!p.reason.empty()) j["reason"] = p.reason;
@@ -117,6 +77,15 @@ nlohmann::json Runner::progress_json(const Progress& p) {
     j["num_poses"] = p.num_poses;
   }
   if (!p.prompt.empty()) j["prompt"] = p.prompt;
+  if (p.job && p.started_s > 0) {
+    const double elapsed = now_s() - p.started_s;
+    j["elapsed_s"] = elapsed;
+    j["poses_done"] = p.poses_done;
+    j["poses_total"] = p.poses_total;
+    // From this run's own pace (operator waits included, so it errs long).
+    if (p.measured_this_run > 0)
+      j["remaining_s"] = elapsed / p.measured_this_run * (p.poses_total - p.poses_done);
+  }
   return j;
 }
 
@@ -132,9 +101,21 @@ void Runner::set_progress(const std::function<void(Progress&)>& change, const ch
   emit(e);
 }
 
-Result<long, std::string> Runner::submit(const JobSpec& spec) {
+Result<long, RequestError> Runner::submit(const JobSpec& spec) {
+  {
+    std::lock_guard lock(mutex_);
+    std::vector<std::string> faults;
+    for (const auto& f : latched_faults_locked())
+      if (f != "heartbeat_lost") faults.push_back(f);  // ours: cleared when the job starts
+    if (!faults.empty()) {
+      std::string list;
+      for (const auto& f : faults) list += (list.empty() ? "" : ", ") + f;
+      return RequestError{"rig_fault", "the turntable has latched faults (" + list +
+                                           "); check the rig, then RESET (magrigctl reset)"};
+    }
+  }
   auto id = store_.create_job(spec.to_json().dump());
-  if (!id) return id.error();
+  if (!id) return RequestError{"store_error", id.error()};
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(*id);
@@ -157,22 +138,24 @@ RequestResult Runner::confirm(long job) {
 RequestResult Runner::abort(long job, const std::string& why) {
   auto rec = store_.job(job);
   if (!rec) return RequestError{"not_found", "no job " + std::to_string(job)};
-  std::lock_guard lock(mutex_);
-  if (progress_.job == job && progress_.state != "idle") {
-    abort_reason_ = why;
-    abort_ = true;
-    cv_.notify_all();
-    return std::nullopt;
-  }
-  const auto it = std::find(queue_.begin(), queue_.end(), job);
-  if (it != queue_.end()) {
+  {
+    std::lock_guard lock(mutex_);
+    if (progress_.job == job && progress_.state != "idle") {
+      abort_reason_ = why;
+      abort_ = true;
+      cv_.notify_all();
+      return std::nullopt;
+    }
+    const auto it = std::find(queue_.begin(), queue_.end(), job);
+    if (it == queue_.end())
+      return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+                                               "; only queued or running jobs can be aborted"};
     queue_.erase(it);
-    if (auto s = store_.set_state(job, "aborted", why); !s)
-      return RequestError{"store_error", s.error()};
-    return std::nullopt;
   }
-  return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
-                                           "; only queued or running jobs can be aborted"};
+  if (auto s = store_.set_state(job, "aborted", why); !s)
+    return RequestError{"store_error", s.error()};
+  emit({{"event", "state"}, {"job", job}, {"state", "aborted"}, {"reason", why}});
+  return std::nullopt;
 }
 
 RequestResult Runner::resume(long job) {
@@ -192,25 +175,38 @@ RequestResult Runner::resume(long job) {
   return std::nullopt;
 }
 
-RequestResult Runner::estop() {
+void Runner::estop() {
   {
     std::lock_guard lock(mutex_);
+    estop_requested_ = true;  // latched for us too, until a RESET finds it released
     if (progress_.state != "idle") {
       abort_reason_ = "emergency stop";
       abort_ = true;
     }
   }
   cv_.notify_all();
-  auto s = estop_fn_ ? estop_fn_() : drivers::Status(std::monostate{});
-  emit({{"event", "alarm"}, {"alarm", "emergency_stop"}, {"ok", static_cast<bool>(s)}});
-  if (!s) return RequestError{"device_error", s.error().message};
+  if (estop_fn_) estop_fn_();  // its worker sends the one `alarm` event, after the write
+}
+
+RequestResult Runner::reset() {
+  std::lock_guard lock(mutex_);
+  if (progress_.state != "idle")
+    return RequestError{"invalid_state", "job " + std::to_string(progress_.job) + " is " +
+                                             progress_.state +
+                                             "; RESET only when no job runs (abort it first)"};
+  reset_requested_ = true;
+  cv_.notify_all();
   return std::nullopt;
 }
 
 nlohmann::json Runner::status() const {
   std::lock_guard lock(mutex_);
   nlohmann::json j;
-  j["turntable"] = {{"connected", table_ready_}};
+  j["turntable"] = {{"connected", table_connected_},
+                    {"faults", latched_faults_locked()},
+                    {"estop", estop_requested_ ||
+                                  std::count(table_faults_.begin(), table_faults_.end(),
+                                             "emergency_stop") > 0}};
   if (!table_error_.empty()) j["turntable"]["error"] = table_error_;
   if (last_attitude_)
     j["turntable"]["attitude_deg"] = {{"yaw", last_attitude_->yaw_deg},
@@ -225,78 +221,101 @@ nlohmann::json Runner::status() const {
   return j;
 }
 
-bool Runner::ensure_devices() {
-  bool t, m;
+nlohmann::json Runner::snapshot_event(long job) const {
+  nlohmann::json e;
   {
     std::lock_guard lock(mutex_);
-    t = table_ready_;
-    m = magnetometer_ready_;
+    if (progress_.job == job && progress_.state != "idle") e = progress_json(progress_);
   }
-  std::string terr, merr;
-  if (!t) {
-    auto s = table_.configure();
-    if (s) s = table_.activate();
-    t = static_cast<bool>(s);
-    if (!s) terr = s.error().message;
+  if (e.is_null()) {
+    auto rec = store_.job(job);
+    if (!rec) return nullptr;
+    e = {{"state", rec->state}};
+    if (!rec->reason.empty()) e["reason"] = rec->reason;
   }
-  if (!m) {
-    auto s = magnetometer_.open();
-    if (s) s = magnetometer_.configure();
-    m = static_cast<bool>(s);
-    if (!s) merr = s.error().message;
-  }
-  std::lock_guard lock(mutex_);
-  table_ready_ = t;
-  magnetometer_ready_ = m;
-  table_error_ = terr;
-  magnetometer_error_ = merr;
-  return t && m;
+  e["class"] = "EVENT";
+  e["event"] = "state";
+  e["job"] = job;
+  e["snapshot"] = true;  // the present, not a change
+  e["time"] = now_s();
+  return e;
 }
 
 void Runner::thread_main() {
+  auto next_connect = std::chrono::steady_clock::now();
   while (true) {
+    liveness_.beat();
     long job = 0;
+    bool reset = false;
     {
       std::unique_lock lock(mutex_);
-      cv_.wait_for(lock, std::chrono::milliseconds(500),
-                   [&] { return stopping_ || !queue_.empty(); });
+      cv_.wait_for(lock, std::chrono::milliseconds(250),
+                   [&] { return stopping_ || !queue_.empty() || reset_requested_; });
       if (stopping_) return;
-      if (!queue_.empty()) {
+      if (reset_requested_) {
+        reset_requested_ = false;
+        reset = true;
+      } else if (!queue_.empty()) {
         job = queue_.front();
         queue_.pop_front();
       }
     }
-    if (!job) {
-      // Idle: keep the link (and the table's heartbeat watchdog) alive, reconnect if needed.
-      bool ready;
-      {
-        std::lock_guard lock(mutex_);
-        ready = table_ready_;
-      }
-      if (ready) {
-        auto st = table_.read_state();
-        std::lock_guard lock(mutex_);
-        if (st)
-          last_attitude_ = st->attitude();
-        else {
-          table_ready_ = false;
-          table_error_ = st.error().message;
-        }
-      }
-      if (ready)
-        (void)table_.heartbeat();
-      else
-        ensure_devices();
+    liveness_.beat();
+    if (reset) {
+      do_reset();
       continue;
     }
-    run_job(job);
+    if (job) {
+      run_job(job);
+      continue;
+    }
+    // Idle: watch the table (attitude, latched faults); reconnect what is down, not too often.
+    bool table_up, mag_up;
+    {
+      std::lock_guard lock(mutex_);
+      table_up = table_connected_;
+      mag_up = magnetometer_ready_;
+    }
+    if (table_up) refresh_table_state();
+    if ((!table_up || !mag_up) && std::chrono::steady_clock::now() >= next_connect) {
+      if (!table_up) connect_table();
+      if (!mag_up) connect_magnetometer();
+      next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+    }
   }
 }
 
 bool Runner::wait_interruptible(double seconds) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                                                            std::chrono::duration<double>(seconds));
   std::unique_lock lock(mutex_);
-  cv_.wait_for(lock, std::chrono::duration<double>(seconds), [&] { return abort_.load(); });
+  while (!abort_ && std::chrono::steady_clock::now() < until) {
+    cv_.wait_until(lock, std::min(until, std::chrono::steady_clock::now() +
+                                             std::chrono::milliseconds(100)));
+    liveness_.beat();
+  }
   return !abort_;
+}
+
+std::optional<Runner::JobFailure> Runner::aborted() const {
+  std::lock_guard lock(mutex_);
+  return JobFailure{abort_reason_, true};
+}
+
+void Runner::end_job(long id, const std::string& state, const std::string& reason) {
+  if (state != "done") {
+    (void)table_.halt();
+    refresh_table_state();  // the fault that ended it, for STATUS and the next SUBMIT
+  }
+  if (auto s = store_.set_state(id, state, reason); !s)
+    spdlog::error("job {}: could not store its state {}: {}", id, state, s.error());
+  {
+    std::lock_guard lock(mutex_);
+    progress_ = Progress{};
+  }
+  nlohmann::json e{{"event", "state"}, {"job", id}, {"state", state}};
+  if (!reason.empty()) e["reason"] = reason;
+  emit(e);
 }
 
 void Runner::run_job(long id) {
@@ -309,45 +328,79 @@ void Runner::run_job(long id) {
     if (stopping_) return;
     abort_ = false;
   }
-  auto fail = [&](const std::string& state, const std::string& reason) {
-    (void)table_.halt();
-    (void)store_.set_state(id, state, reason);
-    {
-      std::lock_guard lock(mutex_);
-      progress_ = Progress{};
-    }
-    emit({{"event", "state"}, {"job", id}, {"state", state}, {"reason", reason}});
-  };
   Schedules none;
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);
-  if (!spec) return fail("failed", "stored spec no longer valid: " + spec.error());
+  if (!spec) return end_job(id, "failed", "stored spec no longer valid: " + spec.error());
+  int total = 0, done = 0;
+  for (SessionKind k : spec->sessions) {
+    total += static_cast<int>(spec->attitudes.size() + spec->validation.size());
+    for (const auto& p : store_.poses(id)) done += p.session == to_string(k);
+  }
   set_progress(
       [&](Progress& p) {
         p = Progress{};
         p.job = id;
         p.state = "running";
         p.reason = "connecting to the devices";
+        p.poses_total = total;
+        p.poses_done = done;
+        p.started_s = now_s();
       },
       "state");
-  if (auto s = store_.set_state(id, "running", ""); !s) return fail("failed", s.error());
-  if (!ensure_devices()) {
-    std::string why = "devices unavailable:";
-    {
-      std::lock_guard lock(mutex_);
-      if (!table_error_.empty()) why += " " + table_error_;
-      if (!magnetometer_error_.empty())
-        why += (table_error_.empty() ? " " : "; ") + magnetometer_error_;
-    }
-    return fail("failed", why);
-  }
-  if (auto f = run_sessions(id, *spec)) return fail(f->aborted ? "aborted" : "failed", f->reason);
-  if (auto f = fit_and_report(id, *spec)) return fail("failed", f->reason);
-  (void)store_.set_state(id, "done", "");
+  if (auto s = store_.set_state(id, "running", ""); !s) return end_job(id, "failed", s.error());
+  if (auto why = ensure_devices(); !why.empty())
+    return end_job(id, "failed", "devices unavailable: " + why);
+  auto f = run_sessions(id, *spec);
+  if (!f) f = fit_and_report(id, *spec);
+  if (!f) return end_job(id, "done", "");
+  bool stopping;
   {
     std::lock_guard lock(mutex_);
-    progress_ = Progress{};
+    stopping = stopping_;
   }
-  emit({{"event", "state"}, {"job", id}, {"state", "done"}});
+  if (stopping && f->aborted)
+    return end_job(id, "interrupted",
+                   "magrigd stopped during the job; RESUME continues with the next pose");
+  end_job(id, f->aborted ? "aborted" : "failed", f->reason);
+}
+
+std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kind, bool resuming,
+                                                        const JobSpec& spec) {
+  const std::string session(to_string(kind)), prompt = prompt_for(kind, resuming);
+  if (spec.operator_steps_auto) {  // a fixture or script does it: say so, do not wait
+    emit({{"event", "operator"},
+          {"job", id},
+          {"session", session},
+          {"prompt", prompt},
+          {"operator_steps", "auto"}});
+    return std::nullopt;
+  }
+  // The rig cannot know whether the block is on the probe: a person says so.
+  (void)store_.set_state(id, "awaiting_operator", prompt);
+  // The flag is cleared under the same lock that publishes the prompt: a CONFIRM sent the
+  // moment the event arrives must not be wiped out afterwards.
+  set_progress(
+      [&](Progress& p) {
+        confirmed_ = false;
+        p.state = "awaiting_operator";
+        p.session = session;
+        p.phase.clear();
+        p.num_poses = 0;
+        p.reason.clear();
+        p.prompt = prompt;
+      },
+      "operator");
+  {
+    // A person may take minutes or hours: wake to show the runner is alive meanwhile.
+    std::unique_lock lock(mutex_);
+    while (!confirmed_ && !abort_) {
+      cv_.wait_for(lock, std::chrono::milliseconds(100));
+      liveness_.beat();
+    }
+  }
+  if (abort_) return aborted();
+  (void)store_.set_state(id, "running", "");
+  return std::nullopt;
 }
 
 std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& spec) {
@@ -355,27 +408,11 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
   for (const auto& p : store_.poses(id)) done.insert({p.session, p.phase, p.pose});
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
-    // The operator step: the rig cannot know whether the block is on the probe.
-    (void)store_.set_state(id, "awaiting_operator", prompt_for(kind));
-    // The flag is cleared under the same lock that publishes the prompt: a CONFIRM sent the
-    // moment the event arrives must not be wiped out afterwards.
-    set_progress(
-        [&](Progress& p) {
-          confirmed_ = false;
-          p.state = "awaiting_operator";
-          p.session = session;
-          p.phase.clear();
-          p.num_poses = 0;
-          p.reason.clear();
-          p.prompt = prompt_for(kind);
-        },
-        "operator");
-    {
-      std::unique_lock lock(mutex_);
-      cv_.wait(lock, [&] { return confirmed_ || abort_.load(); });
-      if (abort_) return JobFailure{abort_reason_, true};
-    }
-    (void)store_.set_state(id, "running", "");
+    const size_t in_session = spec.attitudes.size() + spec.validation.size();
+    size_t done_here = 0;
+    for (const auto& d : done) done_here += std::get<0>(d) == session;
+    if (done_here >= in_session) continue;  // measured before an interruption: nothing to ask
+    if (auto f = operator_step(id, kind, done_here > 0, spec)) return f;
     for (const char* phase : {"calibration", "validation"}) {
       const auto& list = std::string(phase) == "calibration" ? spec.attitudes : spec.validation;
       for (size_t k = 0; k < list.size(); ++k) {
@@ -383,182 +420,22 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
           continue;  // measured before an interruption
         set_progress([&](Progress& p) {
           p.state = "running";
+          p.session = session;
           p.prompt.clear();
           p.phase = phase;
           p.pose = static_cast<int>(k) + 1;
           p.num_poses = static_cast<int>(list.size());
         });
         if (auto f = measure_pose(id, session, phase, static_cast<int>(k), list[k], spec)) return f;
-        if (abort_) return JobFailure{abort_reason_, true};
+        {
+          std::lock_guard lock(mutex_);
+          ++progress_.poses_done;
+          ++progress_.measured_this_run;
+        }
+        if (abort_) return aborted();
       }
     }
   }
-  return std::nullopt;
-}
-
-std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
-                                                       const std::string& phase, int k,
-                                                       const Attitude& target,
-                                                       const JobSpec& spec) {
-  const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
-  set_progress([&](Progress& p) { p.reason = "moving"; });
-  // A move that failed on the link is issued again (the driver has already reconnected with
-  // backoff); a fault of the table itself (axis fault, stuck, limit, e-stop, heartbeat) is not.
-  const int attempts = config_.turntable.pose_attempts;
-  auto st = table_.move_to(target);
-  for (int attempt = 1; !st && attempt < attempts && is_link_error(st.error().code) && !abort_;
-       ++attempt) {
-    const std::string why =
-        std::string(drivers::to_string(st.error().code)) + ": " + st.error().message;
-    spdlog::warn("{}: re-issuing the pose ({} of {}) after {}", where, attempt + 1, attempts, why);
-    set_progress([&](Progress& p) { p.reason = "re-issuing the move after " + why; });
-    st = table_.move_to(target);
-  }
-  if (!st) {
-    if (st.error().code == drivers::DeviceErrc::cancelled) return JobFailure{abort_reason_, true};
-    std::lock_guard lock(mutex_);
-    table_ready_ = st.error().code != drivers::DeviceErrc::connection_lost &&
-                   st.error().code != drivers::DeviceErrc::not_connected;
-    const bool retried = is_link_error(st.error().code) && attempts > 1;
-    return JobFailure{
-        where + ": " + std::string(drivers::to_string(st.error().code)) + ": " +
-        st.error().message +
-        (retried ? " (the move was issued " + std::to_string(attempts) + " times)" : "")};
-  }
-  {
-    std::lock_guard lock(mutex_);
-    last_attitude_ = st->attitude();
-  }
-  set_progress([&](Progress& p) { p.reason = "settling"; });
-  if (!wait_interruptible(spec.settle_s)) return JobFailure{abort_reason_, true};
-  set_progress([&](Progress& p) { p.reason = "sampling"; });
-  const double t_start = now_s();
-  // A reading burst spoilt by silence, garbage, spikes or a dropped link is measured again
-  // (the driver resynchronises or reconnects first), up to magnetometer.pose_attempts in all.
-  std::string last_error;
-  const int mag_attempts = config_.magnetometer.pose_attempts;
-  bool link_broken = false;
-  for (int attempt = 0; attempt < mag_attempts && !abort_; ++attempt) {
-    if (attempt > 0) {
-      spdlog::warn("{}: re-sampling ({} of {}) after {}", where, attempt + 1, mag_attempts,
-                   last_error);
-      set_progress([&](Progress& p) { p.reason = "re-sampling after " + last_error; });
-    }
-    if (link_broken) {  // reconnect before sampling again
-      magnetometer_.close();
-      auto s = magnetometer_.open();
-      if (s) s = magnetometer_.configure();
-      if (!s) {
-        last_error = "reconnecting: " + std::string(drivers::to_string(s.error().code)) + ": " +
-                     s.error().message;
-        if (!wait_interruptible(0.2 * (attempt + 1))) break;
-        continue;
-      }
-      link_broken = false;
-      spdlog::info("{}: magnetometer reconnected", where);
-    }
-    auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose,
-                                config_.magnetometer.read_timeout);
-    if (!r) {
-      last_error = std::string(drivers::to_string(r.error().code)) + ": " + r.error().message;
-      using drivers::DeviceErrc;
-      link_broken = r.error().code == DeviceErrc::connection_lost ||
-                    r.error().code == DeviceErrc::not_connected ||
-                    r.error().code == DeviceErrc::io_error;
-      continue;
-    }
-    std::vector<Vec3> fields;
-    for (const auto& s : *r) fields.push_back(s.field_nT);
-    const auto stats = robust_pose_statistics(fields, magnetometer_.resolution_nT());
-    if (stats.kept * 2 < static_cast<int>(fields.size())) {
-      last_error = std::to_string(fields.size() - static_cast<size_t>(stats.kept)) + " of " +
-                   std::to_string(fields.size()) + " readings were spikes";
-      continue;
-    }
-    PoseRecord rec;
-    rec.job = id;
-    rec.session = session;
-    rec.phase = phase;
-    rec.pose = k;
-    rec.target = target;
-    rec.actual = st->attitude();
-    rec.mean_nT = stats.mean_nT;
-    rec.spread_nT = stats.spread_nT;
-    rec.num_samples = stats.kept;
-    rec.num_rejected = static_cast<int>(fields.size()) - stats.kept;
-    rec.t_start = t_start;
-    rec.t_end = now_s();
-    std::vector<SampleRecord> samples;
-    for (size_t i = 0; i < r->size(); ++i)
-      samples.push_back({std::chrono::duration<double>((*r)[i].time.time_since_epoch()).count(),
-                         fields[i], stats.rejected[i]});
-    if (auto s = store_.add_pose(rec, samples); !s) return JobFailure{where + ": " + s.error()};
-    emit({{"event", "pose"},
-          {"job", id},
-          {"session", session},
-          {"phase", phase},
-          {"pose", k + 1},
-          {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
-          {"total_nT", rec.mean_nT.norm()},
-          {"samples", rec.num_samples},
-          {"rejected", rec.num_rejected}});
-    return std::nullopt;
-  }
-  if (link_broken) {  // the next job reconnects first
-    std::lock_guard lock(mutex_);
-    magnetometer_ready_ = false;
-    magnetometer_error_ = last_error;
-  }
-  if (abort_) return JobFailure{abort_reason_, true};
-  return JobFailure{where + ": magnetometer: " + last_error + " (sampled " +
-                    std::to_string(mag_attempts) + " times)"};
-}
-
-std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec& spec) {
-  (void)store_.set_state(id, "fitting", "");
-  set_progress(
-      [&](Progress& p) {
-        p.state = "fitting";
-        p.reason.clear();
-        p.num_poses = 0;
-      },
-      "state");
-  std::map<std::string, std::vector<Observation>> calibration, validation;
-  for (const auto& p : store_.poses(id)) {
-    Observation o;
-    o.field_nT = p.mean_nT;
-    o.attitude = p.actual;
-    o.num_samples = p.num_samples;
-    o.spread_nT = p.spread_nT;
-    o.pose = p.pose;
-    (p.phase == "calibration" ? calibration : validation)[p.session].push_back(o);
-  }
-  nlohmann::json result;
-  std::map<std::string, Calibration> fits;
-  std::optional<double> reference =
-      spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
-  for (SessionKind kind : spec.sessions) {
-    const std::string session(to_string(kind));
-    FitOptions opt;
-    opt.method = spec.method;
-    opt.reference_field_nT = reference;
-    if (kind == SessionKind::with_iron && fits.count("without_iron"))
-      opt.reference_field_nT =
-          fits.at("without_iron").field_nT;  // the sensor alone is the reference
-    auto cal = fit(calibration[session], opt);
-    if (!cal)
-      return JobFailure{"fit of " + session + ": " + std::string(to_string(cal.error().code)) +
-                        ": " + cal.error().message};
-    fits[session] = *cal;
-    result["sessions"][session] = protocol::to_json(*cal);
-  }
-  if (fits.count("without_iron") && fits.count("with_iron") &&
-      !validation["without_iron"].empty()) {
-    auto table = compare_sessions(fits.at("without_iron"), fits.at("with_iron"),
-                                  validation["without_iron"], validation["with_iron"]);
-    if (table) result["comparison"] = protocol::to_json(*table);
-  }
-  if (auto s = store_.set_result(id, result.dump()); !s) return JobFailure{s.error()};
   return std::nullopt;
 }
 

@@ -4,6 +4,10 @@
 // discarded), robust rejection of spikes, and the pose stored with its raw readings; then the
 // fits and, with both sessions, the paper's Table 5 for the validation attitudes.
 // It sees the devices only through the Turntable and Magnetometer interfaces.
+//
+// Split by concern: runner.cpp (control requests, the job state machine), runner_devices.cpp
+// (device readiness, latched faults, RESET), measure_pose.cpp (move, settle, read, retry),
+// fit_report.cpp (fits and Table 5).
 #include <atomic>
 #include <condition_variable>
 #include <deque>
@@ -13,9 +17,11 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "config/daemon_config.hpp"
 #include "daemon/job_spec.hpp"
+#include "daemon/keepalive.hpp"
 #include "daemon/store.hpp"
 #include "drivers/device.hpp"
 
@@ -23,7 +29,7 @@ namespace magrig::daemon {
 
 // The outcome of a control request: empty when done, else a stable code and a message.
 struct RequestError {
-  std::string code;  // not_found, invalid_state, store_error
+  std::string code;  // not_found, invalid_state, store_error, rig_fault
   std::string message;
 };
 using RequestResult = std::optional<RequestError>;
@@ -31,7 +37,7 @@ using RequestResult = std::optional<RequestError>;
 class Runner {
  public:
   using EventSink = std::function<void(const nlohmann::json&)>;  // called on the runner's threads
-  using EstopFn = std::function<drivers::Status()>;              // on its own connection
+  using EstopFn = std::function<void()>;  // asks the e-stop worker, which reports the outcome
 
   Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
          drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink);
@@ -40,20 +46,31 @@ class Runner {
   Runner& operator=(const Runner&) = delete;
 
   void start();
+  // Ends the thread: a running job halts the table and becomes `interrupted` (RESUME goes on).
   void stop();
 
-  Result<long, std::string> submit(const JobSpec& spec);
+  // Refused (rig_fault) while the table has latched faults other than our own heartbeat's.
+  Result<long, RequestError> submit(const JobSpec& spec);
   RequestResult confirm(long job);
   RequestResult abort(long job, const std::string& why = "aborted by request");
   RequestResult resume(long job);
-  RequestResult estop();
+  void estop();
+  // Clears the table's latched faults once the operator has checked the rig: done on the
+  // runner's thread when no job runs; the outcome follows as a `reset` event.
+  RequestResult reset();
   nlohmann::json status() const;
+  // A job's current state as a `state` event (with the pending prompt): what WATCH sends first.
+  nlohmann::json snapshot_event(long job) const;
+  const Liveness& liveness() const { return liveness_; }
 
  private:
   struct Progress {
     long job = 0;
     std::string state = "idle", reason, session, phase, prompt;
     int pose = 0, num_poses = 0;
+    int poses_done = 0, poses_total = 0;  // over every session and phase of the job
+    double started_s = 0;                 // when this run of the job began
+    int measured_this_run = 0;            // poses measured since (for the time estimate)
   };
   struct JobFailure {
     std::string reason;
@@ -63,12 +80,27 @@ class Runner {
   static nlohmann::json progress_json(const Progress& p);
   void thread_main();
   void run_job(long id);
+  void end_job(long id, const std::string& state, const std::string& reason);
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
+  std::optional<JobFailure> operator_step(long id, SessionKind kind, bool resuming,
+                                          const JobSpec& spec);
   std::optional<JobFailure> measure_pose(long id, const std::string& session,
                                          const std::string& phase, int k, const Attitude& target,
                                          const JobSpec& spec);
   std::optional<JobFailure> fit_and_report(long id, const JobSpec& spec);
-  bool ensure_devices();
+  std::optional<JobFailure> aborted() const;  // the abort's failure, with its reason
+
+  // runner_devices.cpp
+  std::string ensure_devices();  // "" when both are ready for a job, else why not
+  bool connect_table();
+  bool connect_magnetometer();
+  void refresh_table_state();  // idle: attitude and latched faults; a lost link noticed
+  void note_state(const drivers::TurntableState& st);
+  bool clear_own_heartbeat_latch(const drivers::TurntableState& st);
+  void do_reset();
+  std::vector<std::string> latched_faults_locked() const;
+  void set_device_error(bool table, const std::string& error);
+
   void set_progress(const std::function<void(Progress&)>& change, const char* event = "progress");
   bool wait_interruptible(double seconds);  // false when aborted
   void emit(nlohmann::json event);
@@ -79,6 +111,7 @@ class Runner {
   drivers::Magnetometer& magnetometer_;
   EstopFn estop_fn_;
   EventSink sink_;
+  Liveness liveness_;
 
   mutable std::mutex mutex_;
   std::condition_variable cv_;
@@ -88,22 +121,14 @@ class Runner {
   std::atomic<bool> abort_{false};
   std::string abort_reason_;
   bool stopping_ = false;
-  bool table_ready_ = false, magnetometer_ready_ = false;
+  bool reset_requested_ = false;
+  // What the runner knows of the devices (under mutex_).
+  bool table_connected_ = false, table_active_ = false, magnetometer_ready_ = false;
   std::string table_error_, magnetometer_error_;
+  std::vector<std::string> table_faults_;  // latched, as last read
+  bool estop_requested_ = false;  // until a RESET reads the e-stop released
   std::optional<Attitude> last_attitude_;
   std::thread thread_;
 };
-
-// Robust per-pose statistics: readings further than 5 robust sd (MAD, floored at 1 nT) from the
-// median on any axis are spikes; the rest are averaged.
-struct PoseStatistics {
-  Vec3 mean_nT = Vec3::Zero();
-  double spread_nT = 0;  // per-axis sd of the kept readings, averaged over axes
-  std::vector<bool> rejected;
-  int kept = 0;
-};
-// Readings further than 5 robust sd (MAD, floored at the instrument's resolution) from the
-// per-axis median are spikes.
-PoseStatistics robust_pose_statistics(const std::vector<Vec3>& readings, double resolution_nT);
 
 }  // namespace magrig::daemon

@@ -19,7 +19,9 @@ void ServiceManager::schedule_watchdog() {
   timer_.expires_after(watchdog_period_);
   timer_.async_wait([this](const boost::system::error_code& ec) {
     if (ec) return;
-    sd_notify(0, "WATCHDOG=1");
+    // From the io loop, and only while the runner's thread is alive too: a daemon with a hung
+    // runner is restarted by systemd like one with a hung loop.
+    if (!alive_ || alive_()) sd_notify(0, "WATCHDOG=1");
     schedule_watchdog();
   });
 }

@@ -5,6 +5,7 @@
 // service), and sockets passed by socket activation. Without systemd every call does nothing.
 #include <boost/asio.hpp>
 #include <memory>
+#include <functional>
 #include <string>
 
 namespace magrig::daemon {
@@ -15,6 +16,8 @@ class ServiceManager {
   void ready(const std::string& status);
   void status(const std::string& status);
   void stopping();
+  // WATCHDOG=1 is sent only while this says the rest of the daemon is alive.
+  void set_alive_check(std::function<bool()> alive) { alive_ = std::move(alive); }
   // The listening socket systemd passed under this FileDescriptorName, or -1.
   static int activated_socket(const std::string& name);
 
@@ -23,6 +26,7 @@ class ServiceManager {
   boost::asio::steady_timer timer_;
   std::chrono::microseconds watchdog_period_{0};
   std::string last_status_;
+  std::function<bool()> alive_;
 };
 
 }  // namespace magrig::daemon

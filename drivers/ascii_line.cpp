@@ -116,11 +116,22 @@ DeviceResult<std::vector<FieldSample>> AsciiLineMagnetometer::read(
   if (n < 1 || discard < 0)
     return device_error(DeviceErrc::bad_config, "magnetometer read: n must be ≥ 1 and discard ≥ 0");
   const bool polled = !config_.poll_command.empty();
+  // Only readings from after this call: what queued up before it (a streaming instrument keeps
+  // sending while the table moves and settles; a late reply to an earlier poll) is dropped,
+  // with the partial line it may end in.
+  auto dropped = link_.discard_pending();
+  if (!dropped) return dropped.error();
+  const bool partial = *dropped > 0 || !buffer_.empty();
+  buffer_.clear();
   if (!polled && !config_.start_command.empty())
     if (auto s = link_.write(config_.start_command, config_.reply_timeout); !s) return s.error();
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   std::vector<FieldSample> out;
   int skipped = 0;
+  if (partial && !polled) {  // the rest of a line that began before the call
+    auto rest = next_line(deadline);
+    if (!rest && rest.error().code != DeviceErrc::timeout) return rest.error();
+  }
   while (static_cast<int>(out.size()) < n) {
     if (polled)
       if (auto s = link_.write(config_.poll_command, config_.reply_timeout); !s) return s.error();

@@ -1,5 +1,7 @@
 #include "drivers/byte_link.hpp"
 
+#include <sys/ioctl.h>
+
 #include <boost/asio.hpp>
 #include <optional>
 
@@ -136,6 +138,22 @@ DeviceResult<std::string> ByteLink::read_some(std::chrono::milliseconds timeout)
                         "reading " + config_.describe() + ": " + ec.message());
   buf.resize(got);
   return buf;
+}
+
+DeviceResult<std::size_t> ByteLink::discard_pending() {
+  if (!is_open())
+    return device_error(DeviceErrc::not_connected, config_.describe() + " is not open");
+  std::size_t total = 0;
+  // Bounded: a device streaming faster than we drain cannot keep us here.
+  for (int i = 0; i < 256; ++i) {
+    int queued = 0;
+    const int fd = impl_->serial ? impl_->serial->native_handle() : impl_->tcp->native_handle();
+    if (::ioctl(fd, FIONREAD, &queued) != 0 || queued <= 0) break;
+    auto bytes = read_some(std::chrono::milliseconds(50));
+    if (!bytes) return bytes.error();
+    total += bytes->size();
+  }
+  return total;
 }
 
 }  // namespace magrig::drivers

@@ -33,6 +33,9 @@ class ByteLink {
   Status write(const std::string& bytes, std::chrono::milliseconds timeout);
   // Whatever arrives within the timeout (at least one byte), or "" when nothing did.
   DeviceResult<std::string> read_some(std::chrono::milliseconds timeout);
+  // Drops what has already arrived (the kernel's queue), without waiting for more; returns the
+  // number of bytes dropped. A streaming instrument's backlog is from before we asked.
+  DeviceResult<std::size_t> discard_pending();
   const LinkConfig& config() const { return config_; }
 
  private:

@@ -6,6 +6,7 @@
 #include <atomic>
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <string_view>
 #include <variant>
@@ -31,7 +32,17 @@ enum class DeviceErrc {
   bad_config,        // a configuration value cannot work
   io_error,          // any other operating-system error
   cancelled,         // the caller cancelled the operation (abort, emergency stop)
+  controller_reset,  // the controller came back with its power-on settings (restarted)
 };
+
+// Worth issuing the same command again: the link or the controller's state was lost, not the
+// table faulted. The driver has already reconnected (with backoff) and re-applies its settings.
+constexpr bool is_retryable(DeviceErrc c) {
+  return c == DeviceErrc::timeout || c == DeviceErrc::connection_lost ||
+         c == DeviceErrc::not_connected || c == DeviceErrc::modbus_exception ||
+         c == DeviceErrc::framing || c == DeviceErrc::io_error ||
+         c == DeviceErrc::controller_reset;
+}
 
 constexpr std::string_view to_string(DeviceErrc c) {
   switch (c) {
@@ -63,6 +74,8 @@ constexpr std::string_view to_string(DeviceErrc c) {
       return "io_error";
     case DeviceErrc::cancelled:
       return "cancelled";
+    case DeviceErrc::controller_reset:
+      return "controller_reset";
   }
   return "?";
 }
@@ -99,6 +112,20 @@ struct TurntableState {
   Attitude attitude() const {
     return {axes[0].position_deg, axes[1].position_deg, axes[2].position_deg};
   }
+  // The latched faults by stable name ("emergency_stop", "heartbeat_lost", "pitch.axis_fault",
+  // "roll.limit_switch", "yaw.following_error"); empty when none.
+  std::vector<std::string> latched_faults() const {
+    std::vector<std::string> out;
+    if (emergency_stop) out.emplace_back("emergency_stop");
+    if (heartbeat_lost) out.emplace_back("heartbeat_lost");
+    for (size_t n = 0; n < 3; ++n) {
+      const std::string axis = kAxisNames[n];
+      if (axes[n].fault) out.push_back(axis + ".axis_fault");
+      if (axes[n].following_error) out.push_back(axis + ".following_error");
+      if (axes[n].plus_limit || axes[n].minus_limit) out.push_back(axis + ".limit_switch");
+    }
+    return out;
+  }
 };
 
 // Lifecycle: configure() opens the link and reads state but moves nothing; activate() copies the
@@ -121,10 +148,18 @@ class Turntable {
   virtual DeviceResult<TurntableState> read_state() = 0;
   virtual Status halt() = 0;
   virtual Status emergency_stop() = 0;
+  // Clears the table's latched faults (the fault-reset command, e-stop bit released). A fault
+  // whose cause remains (an axis still on its limit switch) stays latched.
   virtual Status reset_faults() = 0;
+  // Feeds the table's watchdog. Never connects: a table we are not connected to is not fed.
+  // Safe to call from another thread while a move runs (the keep-alive thread does).
   virtual Status heartbeat() = 0;
+  // Whether the link is up now (no I/O).
+  virtual bool connected() const = 0;
   // While *flag is true a running move_to() halts the table and returns `cancelled`.
   virtual void set_cancel_flag(const std::atomic<bool>* flag) = 0;
+  // Called on every poll of a move or homing, on the caller's thread (its sign of life).
+  virtual void set_poll_hook(std::function<void()> hook) = 0;
 };
 
 struct FieldSample {

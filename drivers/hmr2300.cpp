@@ -83,11 +83,14 @@ Status Hmr2300::configure() {
   if (!link_.is_open()) return device_error(DeviceErrc::not_connected, "HMR2300: open() first");
   stop_and_drain();
   const int id = config_.device_id;
-  if (auto s = command(hmr2300::write_enable(id), true); !s) return s;
-  if (auto s = command(hmr2300::set_rate(id, config_.rate_sps), true); !s) return s;
+  // The datasheet's *ddWE enables the next write command only: one before each.
   const bool binary = config_.format == hmr2300::Format::binary;
-  if (auto s = command(binary ? hmr2300::binary_output(id) : hmr2300::ascii_output(id), false); !s)
-    return s;
+  for (const auto& [cmd, expect_ok] :
+       {std::pair{hmr2300::set_rate(id, config_.rate_sps), true},
+        std::pair{binary ? hmr2300::binary_output(id) : hmr2300::ascii_output(id), false}}) {
+    if (auto s = command(hmr2300::write_enable(id), true); !s) return s;
+    if (auto s = command(cmd, expect_ok); !s) return s;
+  }
   decoder_.set_format(config_.format);
   return ok();
 }
@@ -97,6 +100,9 @@ DeviceResult<std::vector<FieldSample>> Hmr2300::read(int n, int discard,
   if (n < 1 || discard < 0)
     return device_error(DeviceErrc::bad_config, "HMR2300 read: n must be ≥ 1 and discard ≥ 0");
   if (!link_.is_open()) return device_error(DeviceErrc::not_connected, "HMR2300: open() first");
+  // Only readings from after this call: a unit left streaming (continuous mode from power-up,
+  // an ESC lost) sent records while the table moved; they are dropped with the partial record.
+  if (auto dropped = link_.discard_pending(); !dropped) return dropped.error();
   decoder_.set_format(config_.format);  // a fresh frame search for every pose
   if (auto w = link_.write(hmr2300::continuous(config_.device_id), config_.reply_timeout); !w)
     return w.error();

@@ -23,7 +23,7 @@ inline constexpr std::size_t kMaxAsciiLine =
 inline constexpr char kEscape = 0x1B;  // stops continuous output
 
 // Commands, addressed to device `dd` (00–98; 99 addresses all). Each ends with CR.
-std::string write_enable(int device);  // *ddWE, before any setting command
+std::string write_enable(int device);  // *ddWE: enables the next write command only
 std::string set_rate(int device,
                      int samples_per_s);  // *ddR=nnn; 10, 20, 25, 30, 40, 50, 60, 100, 123, 154
 std::string ascii_output(int device);     // *ddA

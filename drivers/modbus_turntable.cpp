@@ -72,6 +72,7 @@ std::optional<std::string> ModbusTurntableConfig::validate() const {
 ModbusTurntable::ModbusTurntable(ModbusTurntableConfig config) : config_(std::move(config)) {}
 
 ModbusTurntable::~ModbusTurntable() {
+  std::lock_guard lock(link_mutex_);
   disconnect();
 }
 
@@ -104,10 +105,13 @@ Status ModbusTurntable::connect() {
     return device_error(DeviceErrc::not_connected,
                         "turntable: cannot connect to " + where + ": " + modbus_strerror(e));
   }
+  ++link_generation_;
+  connected_ = true;
   return ok();
 }
 
 void ModbusTurntable::disconnect() {
+  connected_ = false;
   if (!ctx_) return;
   modbus_close(ctx_);
   modbus_free(ctx_);
@@ -118,12 +122,17 @@ void ModbusTurntable::disconnect() {
 // answered); protocol errors flush and retry; timeouts retry, and reconnect after two in a row;
 // link errors reconnect with a doubling backoff. Every failure ends as a named error.
 template <typename Op>
-Status ModbusTurntable::with_link(const char* what, Op op) {
+Status ModbusTurntable::with_link(const char* what, Op op, bool may_connect) {
+  std::lock_guard lock(link_mutex_);
+  if (!ctx_ && !may_connect)
+    return device_error(DeviceErrc::not_connected,
+                        std::string("turntable: ") + what + ": not connected");
   auto backoff = config_.backoff_initial;
   DeviceError last = device_error(DeviceErrc::not_connected,
                                   std::string("turntable: ") + what + ": no connection");
   int consecutive_timeouts = 0;
-  for (int attempt = 0; attempt < config_.max_attempts; ++attempt) {
+  const int attempts = may_connect ? config_.max_attempts : 1;
+  for (int attempt = 0; attempt < attempts; ++attempt) {
     if (attempt > 0) {
       ++stats_.retries;
       std::this_thread::sleep_for(backoff);
@@ -158,7 +167,7 @@ Status ModbusTurntable::with_link(const char* what, Op op) {
       disconnect();
     }
   }
-  last.message += " (after " + std::to_string(config_.max_attempts) + " attempts)";
+  if (attempts > 1) last.message += " (after " + std::to_string(attempts) + " attempts)";
   return last;
 }
 
@@ -195,12 +204,16 @@ std::int32_t ModbusTurntable::int32_at(const std::uint16_t* r) const {
 
 DeviceResult<TurntableState> ModbusTurntable::read_state() {
   const RegisterMap& m = config_.map;
-  const int global_lo = std::min({m.global_control, m.global_status, m.heartbeat_counter});
-  const int global_hi = std::max({m.global_control, m.global_status, m.heartbeat_counter});
+  // The watchdog register too: a controller that restarted shows its power-on value there.
+  const int global_lo =
+      std::min({m.global_control, m.global_status, m.heartbeat_counter, m.heartbeat_timeout_ms});
+  const int global_hi =
+      std::max({m.global_control, m.global_status, m.heartbeat_counter, m.heartbeat_timeout_ms});
   std::vector<std::uint16_t> global(static_cast<size_t>(global_hi - global_lo + 1));
   if (auto s = read_registers(global_lo, static_cast<int>(global.size()), global.data()); !s)
     return s.error();
   TurntableState st;
+  watchdog_register_ = global[static_cast<size_t>(m.heartbeat_timeout_ms - global_lo)];
   const std::uint16_t gs = global[static_cast<size_t>(m.global_status - global_lo)];
   st.emergency_stop = gs & 1;
   st.any_fault = gs & 2;
@@ -294,15 +307,40 @@ std::array<double, 3> ModbusTurntable::move_budget_s(const Attitude& from,
 }
 
 Status ModbusTurntable::configure() {
-  if (auto c = connect(); !c) return c;
+  {
+    std::lock_guard lock(link_mutex_);
+    if (auto c = connect(); !c) return c;
+  }
+  return apply_settings();
+}
+
+std::uint16_t ModbusTurntable::watchdog_value() const {
+  return static_cast<std::uint16_t>(std::min<long>(65535, config_.heartbeat_timeout.count()));
+}
+
+bool ModbusTurntable::settings_stale() const {
+  std::lock_guard lock(link_mutex_);
+  return applied_generation_ != link_generation_ ||
+         (watchdog_register_ >= 0 && watchdog_register_ != watchdog_value());
+}
+
+Status ModbusTurntable::apply_settings() {
+  long generation;
+  {
+    std::lock_guard lock(link_mutex_);
+    generation = link_generation_;
+  }
   const RegisterMap& m = config_.map;
   std::uint16_t version = 0;
   if (auto s = read_registers(m.map_version, 1, &version); !s) return s;
-  if (auto s = write_register(
-          m.heartbeat_timeout_ms,
-          static_cast<std::uint16_t>(std::min<long>(65535, config_.heartbeat_timeout.count())));
-      !s)
-    return s;
+  if (config_.expected_map_version && version != *config_.expected_map_version)
+    return device_error(DeviceErrc::bad_config,
+                        "turntable: the controller reports map_version " +
+                            std::to_string(version) + " (register " +
+                            std::to_string(m.map_version) +
+                            "), turntable.expected_map_version is " +
+                            std::to_string(*config_.expected_map_version) + "; nothing was written");
+  if (auto s = write_register(m.heartbeat_timeout_ms, watchdog_value()); !s) return s;
   for (int n = 0; n < 3; ++n) {
     const auto& l = config_.axes[static_cast<size_t>(n)];
     for (auto [offset, value] :
@@ -317,6 +355,12 @@ Status ModbusTurntable::configure() {
   }
   auto st = read_state();
   if (!st) return st.error();
+  std::lock_guard lock(link_mutex_);
+  // Only if no reconnect came in between: else the new connection's controller has not got them.
+  if (generation == link_generation_) {
+    if (applied_generation_ >= 0) ++stats_.reconfigurations;
+    applied_generation_ = generation;
+  }
   return ok();
 }
 
@@ -350,7 +394,7 @@ Status ModbusTurntable::home() {
   const auto start = std::chrono::steady_clock::now();
   while (true) {
     std::this_thread::sleep_for(config_.poll_period);
-    (void)heartbeat();
+    if (poll_hook_) poll_hook_();
     auto st = read_state();
     if (!st) return st.error();
     if (auto e = state_error(*st)) return *e;
@@ -371,7 +415,21 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
   if (auto s = check_limits(target); !s) return s.error();
   auto st = read_state();
   if (!st) return st.error();
+  if (settings_stale()) {
+    // A reconnect, or a controller that restarted with its power-on settings: ours again, and
+    // the drives enabled again where they stand, before anything moves.
+    if (auto s = apply_settings(); !s) return s.error();
+    if (control_ & kEnableAll)
+      if (auto s = activate(); !s) return s.error();
+    st = read_state();
+    if (!st) return st.error();
+  }
   if (auto e = state_error(*st)) return *e;
+  long generation;
+  {
+    std::lock_guard lock(link_mutex_);
+    generation = link_generation_;
+  }
   const Attitude from = st->attitude();
   const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
   for (int n = 0; n < 3; ++n)
@@ -389,7 +447,7 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
   const auto start = std::chrono::steady_clock::now();
   while (true) {
     std::this_thread::sleep_for(config_.poll_period);
-    (void)heartbeat();  // the move blocks this thread: keep the table's watchdog fed meanwhile
+    if (poll_hook_) poll_hook_();
     if (cancel_ && cancel_->load()) {
       (void)halt();
       return device_error(DeviceErrc::cancelled, "turntable: move cancelled; table halted");
@@ -402,6 +460,18 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
     if (auto e = state_error(*st)) {
       (void)halt();
       return *e;
+    }
+    if (settings_stale()) {  // the controller restarted under the move: it has forgotten it
+      (void)halt();
+      std::lock_guard lock(link_mutex_);
+      return device_error(DeviceErrc::controller_reset,
+                          generation != link_generation_
+                              ? "turntable: the link was re-established during the move; the "
+                                "controller may have restarted"
+                              : "turntable: the controller's watchdog register reads " +
+                                    std::to_string(watchdog_register_) + " ms, not our " +
+                                    std::to_string(watchdog_value()) +
+                                    " ms: it restarted with its power-on settings");
     }
     bool all_there = st->all_in_position;
     for (int n = 0; n < 3; ++n)
@@ -445,7 +515,12 @@ Status ModbusTurntable::reset_faults() {
 }
 
 Status ModbusTurntable::heartbeat() {
-  return write_register(config_.map.heartbeat_counter, ++heartbeat_);
+  const std::string what = "feeding the watchdog (register " +
+                           std::to_string(config_.map.heartbeat_counter) + ")";
+  return with_link(
+      what.c_str(),
+      [&](_modbus* c) { return modbus_write_register(c, config_.map.heartbeat_counter, ++heartbeat_); },
+      /*may_connect=*/false);
 }
 
 }  // namespace magrig::drivers

@@ -1,10 +1,16 @@
 #pragma once
 // The turntable over Modbus (libmodbus, TCP or RTU). The register map comes from configuration so
 // a lab can point it at its own PLC or servo drives; the default map is docs/register-map.md.
-// One instance owns one modbus_t and must be used from one thread (libmodbus contexts are not
-// thread-safe); the daemon gives it a thread of its own.
+// One instance owns one modbus_t. libmodbus contexts are not thread-safe, so every exchange holds
+// the link mutex: the runner's thread moves the table while the keep-alive thread feeds the
+// watchdog between the move's polls. A controller that comes back from a restart (a new
+// connection, or its watchdog register no longer holding our value) gets its settings again
+// (heartbeat timeout, rates, accelerations, soft limits) before anything moves.
 #include <array>
+#include <atomic>
 #include <chrono>
+#include <functional>
+#include <mutex>
 #include <optional>
 #include <string>
 
@@ -76,6 +82,9 @@ struct ModbusTurntableConfig {
   // counts as stuck.
   double move_time_margin = 1.5;
   std::chrono::milliseconds settle_allowance{3000};
+  // turntable.expected_map_version: when set, a controller reporting another map_version is
+  // refused at connect (bad_config), before anything is written.
+  std::optional<int> expected_map_version;
   RegisterMap map;
   std::array<AxisLimits, 3> axes = {AxisLimits{-360, 360, 20, 40}, AxisLimits{-60, 60, 10, 20},
                                     AxisLimits{-60, 60, 10, 20}};
@@ -87,6 +96,7 @@ struct LinkStats {
   long retries = 0;
   long exceptions = 0;
   long timeouts = 0;
+  long reconfigurations = 0;  // settings re-applied after a reconnect or a controller restart
 };
 
 class ModbusTurntable final : public Turntable {
@@ -104,17 +114,26 @@ class ModbusTurntable final : public Turntable {
   Status emergency_stop() override;
   Status reset_faults() override;
   Status heartbeat() override;
+  bool connected() const override { return connected_; }
   void set_cancel_flag(const std::atomic<bool>* flag) override { cancel_ = flag; }
+  void set_poll_hook(std::function<void()> hook) override { poll_hook_ = std::move(hook); }
 
-  const LinkStats& link_stats() const { return stats_; }
+  LinkStats link_stats() const {
+    std::lock_guard lock(link_mutex_);
+    return stats_;
+  }
   // Time a move from `from` to `to` may take before it counts as stuck, per axis.
   std::array<double, 3> move_budget_s(const Attitude& from, const Attitude& to) const;
 
  private:
-  Status connect();
+  Status connect();  // with the link mutex held
   void disconnect();
+  // may_connect false: fail at once when there is no link (the heartbeat never reconnects).
   template <typename Op>
-  Status with_link(const char* what, Op op);
+  Status with_link(const char* what, Op op, bool may_connect = true);
+  Status apply_settings();  // map version check, watchdog, rates, accelerations, soft limits
+  bool settings_stale() const;
+  std::uint16_t watchdog_value() const;
   Status read_registers(int address, int count, std::uint16_t* out);
   Status write_register(int address, std::uint16_t value);
   Status write_int32(int address, std::int32_t value);
@@ -126,11 +145,17 @@ class ModbusTurntable final : public Turntable {
   std::optional<DeviceError> state_error(const TurntableState& s) const;
 
   ModbusTurntableConfig config_;
+  mutable std::mutex link_mutex_;  // ctx_, stats_, heartbeat_, the generations
   _modbus* ctx_ = nullptr;
+  std::atomic<bool> connected_{false};
   LinkStats stats_;
   std::uint16_t heartbeat_ = 0;
-  std::uint16_t control_ = 0;
-  const std::atomic<bool>* cancel_ = nullptr;  // last global control word written (enable bit kept)
+  std::uint16_t control_ = 0;  // last global control word written (enable bit kept)
+  long link_generation_ = 0;   // +1 per connection made
+  long applied_generation_ = -1;  // the connection our settings were written on
+  int watchdog_register_ = -1;    // the heartbeat-timeout register as last read
+  const std::atomic<bool>* cancel_ = nullptr;
+  std::function<void()> poll_hook_;
 };
 
 }  // namespace magrig::drivers

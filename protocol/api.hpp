@@ -26,6 +26,7 @@ inline constexpr const char* device_error = "device_error";
 inline constexpr const char* store_error = "store_error";
 inline constexpr const char* fit_error = "fit_error";
 inline constexpr const char* permission_denied = "permission_denied";
+inline constexpr const char* rig_fault = "rig_fault";  // latched table faults: check, then RESET
 }  // namespace errc
 
 struct Request {

@@ -190,6 +190,28 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"hmr2300", "ascii-line"}))
       ->capture_default_str();
   srv->add_option("--truth", serve.truth_file, "write the true parameters here as JSON");
+  srv->add_flag("--magnetometer-stream", serve.magnetometer_stream,
+                "the instrument streams from power-up, also while the table moves");
+  srv->add_option("--stream-rate-hz", serve.stream_rate_hz, "lines per second when streaming")
+      ->check(CLI::Range(1.0, 1000.0))
+      ->capture_default_str();
+  srv->add_option("--mark-unsettled-nT", serve.mark_unsettled_nT,
+                  "add this on x to readings taken while moving or before --mark-settle-s")
+      ->capture_default_str();
+  srv->add_option("--mark-settle-s", serve.mark_settle_s, "see --mark-unsettled-nT")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  srv->add_option("--power-on-rate-deg-per-s", serve.power_on_rate_deg_per_s,
+                  "every axis' rate at power-on (0: the model's own)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  srv->add_option("--power-on-heartbeat-timeout-ms", serve.power_on_heartbeat_timeout_ms,
+                  "the watchdog the controller starts with (0: off)")
+      ->check(CLI::Range(0, 65535))
+      ->capture_default_str();
+  srv->add_option("--map-version", serve.map_version, "the map_version register")
+      ->check(CLI::Range(0, 65535))
+      ->capture_default_str();
   int ctl_port = 0;
   std::vector<std::string> ctl_words;
   auto* ctl = app.add_subcommand("ctl", "send a control command to a running magrig-sim serve");

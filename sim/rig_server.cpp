@@ -19,11 +19,13 @@
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 #include <thread>
 #include <vector>
 
 #include "calib/attitude.hpp"
+#include "sim/instrument.hpp"
 #include "sim/turntable_model.hpp"
 
 namespace magrig::sim {
@@ -41,9 +43,6 @@ constexpr int kAxisBase = 100, kAxisStride = 20;
 constexpr int kAxControl = 0, kAxStatus = 1, kAxError = 2, kAxTarget = 4, kAxActual = 6,
               kAxVelLimit = 8, kAxActualVel = 10, kAxAccel = 12, kAxSoftMin = 14, kAxSoftMax = 16;
 constexpr double kAngleLsb = 1e-4, kVelLsb = 1e-3, kAccelLsb = 1e-2;
-
-// HMR2300: 15 000 counts per gauss (100 000 nT).
-constexpr double kCountsPerNanotesla = 15000.0 / 100000.0;
 
 int listen_loopback(int port, int* bound_port) {
   const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
@@ -77,14 +76,12 @@ void put_int32(uint16_t* r, double value) {
   r[1] = static_cast<uint16_t>(u & 0xFFFF);
 }
 
+// A host's connection to the magnetometer (the pty or a TCP client), with the instrument's state
+// for that connection.
 struct MagPort {
   int fd = -1;
   bool is_pty = false;
-  std::string in;
-  bool binary = false, continuous = false, write_enabled = false;
-  int rate = 20;
-  double next_due_s = 0;
-  bool ascii_line = false;  // the FVM-400-style line protocol instead of the HMR2300's
+  std::unique_ptr<InstrumentEmulator> instrument;
 };
 
 struct Faults {
@@ -95,6 +92,7 @@ struct Faults {
   int mag_garbage = 0;
   bool mag_silence = false;
   int mag_spikes = 0;
+  bool mag_frozen = false;  // the instrument repeats one reading (a hung converter)
 };
 
 class RigServer {
@@ -120,8 +118,11 @@ class RigServer {
   void serve_rtu();
   void respond(modbus_t* ctx, const uint8_t* query, int length);
   void serve_magnetometer(MagPort& p);
-  void emit_reading(MagPort& p);
-  void mag_write(MagPort& p, const std::string& bytes);
+  MagPort open_port(int fd, bool is_pty);
+  Vec3 reading();
+  void mag_write(MagPort& p, std::string bytes);
+  void power_on_registers();
+  void restart_controller(double down_s);
   std::string handle_ctl(const std::string& line);
   bool write_truth() const;
 
@@ -147,13 +148,60 @@ class RigServer {
     std::string in;
   };
   std::vector<Ctl> ctl_;
-  long readings_sent_ = 0;
+  long readings_sent_ = 0, readings_marked_ = 0;
+  double last_unsettled_s_ = -1e9;  // the last time any axis was moving or not in position
+  double controller_down_until_s_ = 0;  // a restarting controller answers nobody
+  long controller_restarts_ = 0;
+  std::optional<Vec3> frozen_;  // the last reading, for `mag frozen`
+  std::array<SimAxis, 3> power_on_axes_;  // the model's rates and limits as built
 };
+
+// Power-on register values: the model's own limits and rates, or the options' power-on rate and
+// watchdog (a foreign controller's defaults).
+void RigServer::power_on_registers() {
+  uint16_t* r = map_->tab_registers;
+  std::fill(r, r + kRegisters, uint16_t{0});
+  for (int n = 0; n < 3; ++n) {
+    SimAxis& a = table_.axis(n);
+    const SimAxis& d = power_on_axes_[static_cast<size_t>(n)];
+    a.rate_deg_per_s = opt_.power_on_rate_deg_per_s > 0 ? opt_.power_on_rate_deg_per_s
+                                                        : d.rate_deg_per_s;
+    a.acceleration_deg_per_s2 = d.acceleration_deg_per_s2;
+    a.soft_min_deg = d.soft_min_deg;
+    a.soft_max_deg = d.soft_max_deg;
+    uint16_t* b = r + kAxisBase + n * kAxisStride;
+    put_int32(b + kAxVelLimit, a.rate_deg_per_s / kVelLsb);
+    put_int32(b + kAxAccel, a.acceleration_deg_per_s2 / kAccelLsb);
+    put_int32(b + kAxSoftMin, a.soft_min_deg / kAngleLsb);
+    put_int32(b + kAxSoftMax, a.soft_max_deg / kAngleLsb);
+    put_int32(b + kAxTarget, a.position_deg / kAngleLsb);  // holds where it stands
+  }
+  r[kHeartbeatTimeout] = static_cast<uint16_t>(opt_.power_on_heartbeat_timeout_ms);
+  last_control_ = 0;
+  last_heartbeat_timeout_ = -1;  // taken into the model by absorb()
+  absorb();
+}
+
+// The controller reboots: connections drop, nobody is answered for down_s, then it comes up with
+// its power-on settings, drives disabled, latches cleared. The mechanics stay where they are.
+void RigServer::restart_controller(double down_s) {
+  for (int& c : mb_clients_)
+    if (c >= 0) {
+      ::close(c);
+      c = -1;
+    }
+  table_.reset_faults();
+  for (int n = 0; n < 3; ++n) table_.halt(n);
+  power_on_registers();
+  controller_down_until_s_ = now_s() + down_s;
+  ++controller_restarts_;
+}
 
 void RigServer::advance() {
   const double t = now_s();
   table_.step(t - last_step_s_);
   last_step_s_ = t;
+  if (table_.any_moving() || !table_.all_in_position()) last_unsettled_s_ = t;
 }
 
 void RigServer::publish() {
@@ -165,7 +213,7 @@ void RigServer::publish() {
   if (table_.heartbeat_lost()) gs |= 8;
   gs |= 16;  // remote
   r[kStatus] = gs;
-  r[kMapVersion] = 1;
+  r[kMapVersion] = static_cast<uint16_t>(opt_.map_version);
   for (int n = 0; n < 3; ++n) {
     const SimAxis& a = table_.axis(n);
     uint16_t* b = r + kAxisBase + n * kAxisStride;
@@ -241,6 +289,7 @@ void RigServer::serve_rtu() {
   uint8_t query[MODBUS_RTU_MAX_ADU_LENGTH];
   const int rc = modbus_receive(rtu_, query);
   if (rc <= 0) return;  // garbage or a frame for another unit: nothing to answer
+  if (now_s() < controller_down_until_s_) return;  // still booting
   advance();
   publish();
   respond(rtu_, query, rc);
@@ -259,6 +308,11 @@ void RigServer::serve_modbus(size_t i) {
   if (rc == 0) return;
   advance();
   publish();
+  if (now_s() < controller_down_until_s_) {  // still booting: the connection is refused
+    ::close(fd);
+    mb_clients_[i] = -1;
+    return;
+  }
   if (faults_.modbus_drop > 0) {  // a dropped connection exists on TCP only
     --faults_.modbus_drop;
     ::close(fd);
@@ -268,15 +322,28 @@ void RigServer::serve_modbus(size_t i) {
   respond(mb_, query, rc);
 }
 
-void RigServer::mag_write(MagPort& p, const std::string& bytes) {
+void RigServer::mag_write(MagPort& p, std::string bytes) {
+  if (bytes.empty() || faults_.mag_silence) return;  // a silent instrument sends nothing at all
+  if (faults_.mag_garbage > 0) {  // junk on the line before the next thing the instrument sends
+    std::string junk;
+    for (int i = 0; i < faults_.mag_garbage; ++i) junk += static_cast<char>(rng_() & 0xFF);
+    faults_.mag_garbage = 0;
+    bytes = junk + bytes;
+  }
   // Like a real serial line, output that nobody reads is lost rather than blocking the rig.
   if (::write(p.fd, bytes.data(), bytes.size()) < 0 && errno != EAGAIN) {
     // The peer went away; the port is reaped on its next read.
   }
 }
 
-void RigServer::emit_reading(MagPort& p) {
-  if (faults_.mag_silence) return;
+// The field the sensor sees now: the true reading at the table's attitude, noise, drift, the
+// motors' disturbance while moving, injected spikes, and the optional unsettled marker.
+Vec3 RigServer::reading() {
+  advance();
+  if (faults_.mag_frozen && frozen_) {
+    ++readings_sent_;
+    return *frozen_;
+  }
   const SensorModel s = iron_mounted_ ? with_iron(sensor_, iron_) : sensor_;
   const Attitude att{table_.axis(0).position_deg, table_.axis(1).position_deg,
                      table_.axis(2).position_deg};
@@ -289,47 +356,24 @@ void RigServer::emit_reading(MagPort& p) {
     --faults_.mag_spikes;
     h[static_cast<int>(rng_() % 3)] += 5000;
   }
-  std::string out;
-  if (p.ascii_line) {
-    char line[128];
-    std::snprintf(line, sizeof line, "%+.0f,%+.0f,%+.0f,%.0f\r\n", h.x(), h.y(), h.z(), h.norm());
-    out = line;
-  } else {
-    int counts[3];
-    for (int k = 0; k < 3; ++k)
-      counts[k] =
-          std::clamp(static_cast<int>(std::lround(h[k] * kCountsPerNanotesla)), -30000, 30000);
-    if (p.binary) {
-      for (int c : counts) {
-        const auto u = static_cast<uint16_t>(static_cast<int16_t>(c));
-        out += static_cast<char>(u >> 8);
-        out += static_cast<char>(u & 0xFF);
-      }
-      out += '\r';
-    } else {
-      // Per axis: sign column, counts with a thousands comma right-aligned in 6, two spaces.
-      for (int c : counts) {
-        const int a = std::abs(c);
-        char digits[24];
-        if (a >= 1000)
-          std::snprintf(digits, sizeof digits, "%d,%03d", a / 1000, a % 1000);
-        else
-          std::snprintf(digits, sizeof digits, "%d", a);
-        char field[40];
-        std::snprintf(field, sizeof field, "%c%6s  ", c < 0 ? '-' : ' ', digits);
-        out += field;
-      }
-      out += '\r';
-    }
-  }
-  if (faults_.mag_garbage > 0) {
-    std::string junk;
-    for (int i = 0; i < faults_.mag_garbage; ++i) junk += static_cast<char>(rng_() & 0xFF);
-    faults_.mag_garbage = 0;
-    out = junk + out;
+  if (opt_.mark_unsettled_nT != 0 && now_s() < last_unsettled_s_ + opt_.mark_settle_s) {
+    h.x() += opt_.mark_unsettled_nT;  // taken while moving or before the settle time ended
+    ++readings_marked_;
   }
   ++readings_sent_;
-  mag_write(p, out);
+  frozen_ = h;
+  return h;
+}
+
+MagPort RigServer::open_port(int fd, bool is_pty) {
+  MagPort p;
+  p.fd = fd;
+  p.is_pty = is_pty;
+  if (opt_.magnetometer_protocol == "ascii-line")
+    p.instrument = make_ascii_line(opt_.magnetometer_stream, opt_.stream_rate_hz, now_s());
+  else
+    p.instrument = make_hmr2300(opt_.magnetometer_stream, now_s());
+  return p;
 }
 
 void RigServer::serve_magnetometer(MagPort& p) {
@@ -342,81 +386,9 @@ void RigServer::serve_magnetometer(MagPort& p) {
     p.fd = -1;
     return;
   }
-  for (ssize_t i = 0; i < n; ++i) {
-    const char c = buf[i];
-    if (c == 0x1B) {  // ESC stops continuous output
-      p.continuous = false;
-      p.in.clear();
-      continue;
-    }
-    if (p.ascii_line && (c == '\r' || c == '\n')) {
-      std::string cmd;
-      cmd.swap(p.in);
-      if (cmd == "D") {
-        advance();
-        emit_reading(p);
-      } else if (cmd == "S1") {
-        p.continuous = true;
-        p.rate = 10;
-        p.next_due_s = now_s();
-      } else if (cmd == "S0") {
-        p.continuous = false;
-      } else if (!cmd.empty()) {
-        mag_write(p, "?\r\n");
-      }
-      continue;
-    }
-    if (c == '\n') continue;
-    if (c != '\r') {
-      if (p.in.size() < 64) p.in += c;
-      continue;
-    }
-    std::string cmd;
-    cmd.swap(p.in);
-    if (cmd.size() < 3 || cmd[0] != '*' ||
-        !(cmd.compare(1, 2, "00") == 0 || cmd.compare(1, 2, "99") == 0)) {
-      mag_write(p, "Re-enter\r");
-      continue;
-    }
-    const std::string body = cmd.substr(3);
-    if (body == "WE") {
-      p.write_enabled = true;
-      mag_write(p, "OK\r");
-    } else if (body.rfind("R=", 0) == 0) {
-      if (!p.write_enabled) {
-        mag_write(p, "WE_OFF\r");
-        continue;
-      }
-      p.write_enabled = false;
-      const int rate = std::atoi(body.c_str() + 2);
-      const int valid[] = {10, 20, 25, 30, 40, 50, 60, 100, 123, 154};
-      if (std::find(std::begin(valid), std::end(valid), rate) == std::end(valid)) {
-        mag_write(p, "Re-enter\r");
-      } else {
-        p.rate = rate;
-        mag_write(p, "OK\r");
-      }
-    } else if (body == "A") {
-      p.binary = false;
-      mag_write(p, "ASCII ON\r");
-    } else if (body == "B") {
-      p.binary = true;
-      mag_write(p, "BINARY ON\r");
-    } else if (body == "P") {
-      advance();
-      emit_reading(p);
-    } else if (body == "C") {
-      p.continuous = true;
-      p.next_due_s = now_s();
-    } else if (body == "Q") {
-      mag_write(p, std::string(p.binary ? "BINARY" : "ASCII") + " ON, R=" + std::to_string(p.rate) +
-                       "\r");
-    } else if (body == "ID=") {
-      mag_write(p, "ID= 00\r");
-    } else {
-      mag_write(p, "Re-enter\r");
-    }
-  }
+  std::string out = p.instrument->receive(std::string_view(buf, static_cast<size_t>(n)), now_s(),
+                                          [this] { return reading(); });
+  mag_write(p, std::move(out));
 }
 
 std::string RigServer::handle_ctl(const std::string& line) {
@@ -463,6 +435,7 @@ std::string RigServer::handle_ctl(const std::string& line) {
   if (a == "mag" && b == "garbage")
     return faults_.mag_garbage = std::max(1, std::atoi(c.c_str())), "OK";
   if (a == "mag" && b == "silence") return faults_.mag_silence = on(c), "OK";
+  if (a == "mag" && b == "frozen") return faults_.mag_frozen = on(c), "OK";
   if (a == "mag" && b == "drop") {  // the TCP link to the magnetometer breaks (a cable pulled)
     int dropped = 0;
     for (auto& p : mag_)
@@ -475,6 +448,10 @@ std::string RigServer::handle_ctl(const std::string& line) {
   }
   if (a == "mag" && b == "spikes")
     return faults_.mag_spikes = std::max(1, std::atoi(c.c_str())), "OK";
+  if (a == "restart") {  // the controller reboots (power cut, watchdog of its own, firmware)
+    restart_controller(b.empty() ? 0.0 : std::atof(b.c_str()) / 1000.0);
+    return "OK restart";
+  }
   if (a == "clear") {
     faults_ = Faults{};
     for (int n = 0; n < 3; ++n) {
@@ -491,14 +468,22 @@ std::string RigServer::handle_ctl(const std::string& line) {
         {"iron_mounted", iron_mounted_},
         {"estop", table_.estop()},
         {"heartbeat_lost", table_.heartbeat_lost()},
-        {"readings_sent", readings_sent_}};
+        {"readings_sent", readings_sent_},
+        {"readings_marked", readings_marked_},
+        {"rate_deg_per_s",
+         {table_.axis(0).rate_deg_per_s, table_.axis(1).rate_deg_per_s,
+          table_.axis(2).rate_deg_per_s}},
+        {"enabled", table_.axis(0).enabled},
+        {"faults", table_.any_fault()},
+        {"heartbeat_timeout_ms", map_->tab_registers[kHeartbeatTimeout]},
+        {"controller_restarts", controller_restarts_}};
     return "OK " + j.dump();
   }
   return "ERR unknown command '" + line +
          "' (iron on|off, modbus delay MS|timeout on|off|drop N|exception CODE [N], "
          "axis fault AXIS [CODE]|stuck AXIS [on|off]|limit AXIS [+|-|off], mag garbage N|silence "
-         "on|off|spikes N|drop, "
-         "clear, state)";
+         "on|off|frozen on|off|spikes N|drop, "
+         "restart [MS], clear, state)";
 }
 
 bool RigServer::write_truth() const {
@@ -520,7 +505,7 @@ bool RigServer::write_truth() const {
                    {"inclination_deg", opt_.site.inclination_deg},
                    {"declination_deg", opt_.site.declination_deg},
                    {"noise_nT", opt_.noise_nT},
-                   {"nT_per_count", 1 / kCountsPerNanotesla},
+                   {"nT_per_count", 100000.0 / 15000.0},
                    {"without_iron", session(sensor_)},
                    {"with_iron", session(with_iron(sensor_, iron_))}};
   std::ofstream out(opt_.truth_file);
@@ -546,13 +531,8 @@ int RigServer::run() {
     std::cerr << "magrig-sim serve: libmodbus: " << modbus_strerror(errno) << "\n";
     return 1;
   }
-  for (int n = 0; n < 3; ++n) {  // power-on register values: the model's own limits and rates
-    uint16_t* b = map_->tab_registers + kAxisBase + n * kAxisStride;
-    put_int32(b + kAxVelLimit, table_.axis(n).rate_deg_per_s / kVelLsb);
-    put_int32(b + kAxAccel, table_.axis(n).acceleration_deg_per_s2 / kAccelLsb);
-    put_int32(b + kAxSoftMin, table_.axis(n).soft_min_deg / kAngleLsb);
-    put_int32(b + kAxSoftMax, table_.axis(n).soft_max_deg / kAngleLsb);
-  }
+  for (int n = 0; n < 3; ++n) power_on_axes_[static_cast<size_t>(n)] = table_.axis(n);
+  power_on_registers();
   publish();
   if (!opt_.modbus_rtu_device.empty()) {
     rtu_ = modbus_new_rtu(opt_.modbus_rtu_device.c_str(), 115200, 'N', 8, 1);
@@ -578,11 +558,7 @@ int RigServer::run() {
     ::cfmakeraw(&tio);
     ::tcsetattr(slave, TCSANOW, &tio);
     set_nonblocking(master);
-    MagPort p;
-    p.fd = master;
-    p.is_pty = true;
-    p.ascii_line = opt_.magnetometer_protocol == "ascii-line";
-    mag_.push_back(p);
+    mag_.push_back(open_port(master, true));
   }
   if (!opt_.truth_file.empty() && !write_truth()) {
     std::cerr << "magrig-sim serve: --truth " << opt_.truth_file << ": cannot write\n";
@@ -629,10 +605,7 @@ int RigServer::run() {
         const int c = ::accept4(mag_listen, nullptr, nullptr, SOCK_CLOEXEC);
         if (c >= 0) {
           set_nonblocking(c);
-          MagPort p;
-          p.fd = c;
-          p.ascii_line = opt_.magnetometer_protocol == "ascii-line";
-          mag_.push_back(p);
+          mag_.push_back(open_port(c, false));
         }
       } else if (kind == kMag) {
         if (fds[k].revents & POLLIN)
@@ -663,10 +636,7 @@ int RigServer::run() {
     }
     const double t = now_s();
     for (auto& p : mag_)
-      while (p.fd >= 0 && p.continuous && p.next_due_s <= t) {
-        emit_reading(p);
-        p.next_due_s += 1.0 / p.rate;
-      }
+      if (p.fd >= 0) mag_write(p, p.instrument->due(t, [this] { return reading(); }));
     std::erase(mb_clients_, -1);
     std::erase_if(mag_, [](const MagPort& p) { return p.fd < 0; });
     std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });

@@ -1,7 +1,8 @@
 #pragma once
 // magrig-sim serve: one process, one poll() loop, serving
 //  - the turntable over Modbus TCP (libmodbus server side) with the default register map,
-//  - the magnetometer on a pty and on a TCP port, speaking the HMR2300 protocol,
+//  - the magnetometer on a pty and on a TCP port, speaking the HMR2300 or an ASCII-line protocol
+//    (sim/instrument.hpp: one emulator per protocol),
 //  - a control channel (text lines over TCP) to mount the iron block and inject faults.
 // Its wire encoding is written here, independently of drivers/ (a codec bug cannot hide behind
 // itself). docs/simulator.md.
@@ -26,6 +27,19 @@ struct ServeOptions {
   double drift_nT_per_s = 0.01;
   double motion_noise_nT = 25.0;  // extra disturbance while any motor moves
   bool iron_mounted = false;
+  // The instrument streams from the moment its port opens (HMR2300: stored in continuous mode,
+  // until ESC; ascii-line: free-running at stream_rate_hz, S0 ignored), also while the table moves.
+  bool magnetometer_stream = false;
+  double stream_rate_hz = 50;
+  // Readings taken while any axis moves, or less than mark_settle_s after it came to rest, get
+  // mark_unsettled_nT added on x: a test can then tell whether any reached a pose.
+  double mark_unsettled_nT = 0;
+  double mark_settle_s = 0;
+  // A foreign controller's power-on defaults (0: the model's own): every axis' rate, and the
+  // watchdog it starts with (its heartbeat-timeout register).
+  double power_on_rate_deg_per_s = 0;
+  int power_on_heartbeat_timeout_ms = 0;
+  int map_version = 1;
   SiteField site;
   std::string truth_file;
 };

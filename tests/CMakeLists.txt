@@ -26,6 +26,11 @@ magrig_test(daemon_tests
   LIBS magrig_daemon magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 
+magrig_test(lifecycle_tests
+  SOURCES lifecycle_test.cpp
+  LIBS magrig_daemon magrig_cli_commands magrig_sim_physics nlohmann_json::nlohmann_json)
+add_dependencies(lifecycle_tests magrigd magrigctl magrig-sim)
+
 magrig_test(systemd_tests
   SOURCES systemd_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)

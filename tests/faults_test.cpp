@@ -121,10 +121,12 @@ TEST(Faults, TableThatStopsAnsweringFailsTheJobNamedAfterTheConfiguredAttempts) 
   EXPECT_GE(j["poses"].size(), 3u);  // measured before the fault: kept
   EXPECT_EQ(j["samples_stored"], sum_samples(j));
   EXPECT_LT(max_status_ms, 1000);  // the socket thread never waits for the table
-  // Without our heartbeat the table stops itself.
+  // Without our heartbeat the table stops itself; once the link is back magrigd clears that
+  // latch (its own watchdog's) and says so.
   EXPECT_EQ(sim.ctl("modbus timeout off"), "OK");
-  const json state = json::parse(sim.ctl("state").substr(3));
-  EXPECT_EQ(state["heartbeat_lost"], true) << state.dump();
+  EXPECT_TRUE(d.wait_for_log("cleared its heartbeat_lost latch", std::chrono::seconds(20)))
+      << d.log();
+  EXPECT_NE(d.log().find("not feeding the turntable's watchdog"), std::string::npos) << d.log();
 }
 
 TEST(Faults, AxisFaultHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
@@ -250,5 +252,7 @@ TEST(Faults, HeartbeatLossStopsTheTableAndFailsTheJobNamed) {
   EXPECT_EQ(j["samples_stored"], sum_samples(j));
   EXPECT_LT(max_status_ms, 1000);
   EXPECT_EQ(sim.ctl("modbus delay 0"), "OK");
-  EXPECT_EQ(json::parse(sim.ctl("state").substr(3))["heartbeat_lost"], true);
+  EXPECT_TRUE(d.wait_for_log("cleared its heartbeat_lost latch", std::chrono::seconds(20)))
+      << d.log();
+  EXPECT_EQ(json::parse(sim.ctl("state").substr(3))["heartbeat_lost"], false);
 }

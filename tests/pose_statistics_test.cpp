@@ -1,11 +1,11 @@
 // Spike rejection within a pose, on quantised readings like the HMR2300's (6.67 nT counts).
 #include <gtest/gtest.h>
 
-#include "daemon/runner.hpp"
+#include "calib/pose_statistics.hpp"
 #include "drivers/hmr2300_codec.hpp"
 
 using magrig::Vec3;
-using magrig::daemon::robust_pose_statistics;
+using magrig::robust_pose_statistics;
 
 namespace {
 constexpr double q = magrig::drivers::hmr2300::kNanoteslaPerCount;

@@ -3,6 +3,10 @@
 // heartbeat watchdog each end as their named error.
 #include <gtest/gtest.h>
 
+#include <atomic>
+#include <nlohmann/json.hpp>
+#include <thread>
+
 #include "drivers/modbus_turntable.hpp"
 #include "sim_process.hpp"
 
@@ -171,8 +175,80 @@ TEST(TurntableDriver, HeartbeatLossHaltsTheTable) {
   ASSERT_FALSE(mv);
   EXPECT_EQ(mv.error().code, DeviceErrc::heartbeat_lost);
   ASSERT_TRUE(table.reset_faults());
-  auto ok = table.move_to({10, 0, 0});  // move_to feeds the heartbeat itself
+  // The move does not feed the watchdog: another thread does, as magrigd's keep-alive does,
+  // through the same connection while the move polls it. The move takes several timeouts.
+  std::atomic<bool> feeding{true};
+  std::atomic<long> fed{0}, failed{0};
+  std::thread feeder([&] {
+    while (feeding) {
+      (table.heartbeat() ? fed : failed)++;
+      std::this_thread::sleep_for(std::chrono::milliseconds(40));  // the keep-alive's period
+    }
+  });
+  auto ok = table.move_to({-300, 0, 0});  // 310° at 90°/s: about 4 s, 20 watchdog timeouts
+  feeding = false;
+  feeder.join();
   EXPECT_TRUE(ok) << ok.error().message;
+  EXPECT_GT(fed.load(), 50);
+  EXPECT_EQ(failed.load(), 0);
+  auto after = table.read_state();
+  ASSERT_TRUE(after);
+  EXPECT_FALSE(after->heartbeat_lost);
+  EXPECT_TRUE(after->latched_faults().empty());
+}
+
+TEST(TurntableDriver, HeartbeatNeverConnects) {
+  SimProcess sim;
+  ModbusTurntable table(config_for(sim));
+  EXPECT_FALSE(table.connected());
+  auto h = table.heartbeat();
+  ASSERT_FALSE(h);
+  EXPECT_EQ(h.error().code, DeviceErrc::not_connected);
+  EXPECT_FALSE(table.connected());
+  ASSERT_TRUE(table.configure());
+  EXPECT_TRUE(table.connected());
+  EXPECT_TRUE(table.heartbeat());
+}
+
+// A controller restarted under a move comes back with its power-on settings (here 20°/s and a
+// 1 s watchdog): the move fails as controller_reset, and the next move re-applies ours first.
+TEST(TurntableDriver, ARestartedControllerGetsItsSettingsAgain) {
+  SimProcess sim({"--power-on-rate-deg-per-s", "5", "--power-on-heartbeat-timeout-ms", "1000"});
+  auto c = config_for(sim);
+  c.axes[0].rate_deg_per_s = 90;
+  c.axes[0].acceleration_deg_per_s2 = 360;
+  ModbusTurntable table(c);
+  ASSERT_TRUE(table.configure());
+  ASSERT_TRUE(table.activate());
+  ASSERT_TRUE(table.move_to({30, 0, 0}));
+  EXPECT_EQ(sim.ctl("restart"), "OK restart");
+  auto mv = table.move_to({-30, 0, 0});
+  // Either the restart is seen before the move is written (settings re-applied, move done) or
+  // during it (controller_reset); the retry then completes at our rate.
+  if (!mv) {
+    EXPECT_EQ(mv.error().code, DeviceErrc::controller_reset) << mv.error().message;
+    mv = table.move_to({-30, 0, 0});
+  }
+  ASSERT_TRUE(mv) << mv.error().message;
+  const auto state = nlohmann::json::parse(sim.ctl("state").substr(3));
+  EXPECT_NEAR(state["rate_deg_per_s"][0].get<double>(), 90, 1e-6) << state.dump();
+  EXPECT_EQ(state["heartbeat_timeout_ms"], 0) << state.dump();  // config_for: watchdog off
+  EXPECT_GE(table.link_stats().reconfigurations, 1);
+}
+
+TEST(TurntableDriver, AnotherMapVersionIsRefusedBeforeAnythingIsWritten) {
+  SimProcess sim;
+  auto c = config_for(sim);
+  c.expected_map_version = 2;
+  c.heartbeat_timeout = std::chrono::milliseconds(700);
+  ModbusTurntable table(c);
+  auto s = table.configure();
+  ASSERT_FALSE(s);
+  EXPECT_EQ(s.error().code, DeviceErrc::bad_config);
+  EXPECT_NE(s.error().message.find("map_version 1"), std::string::npos) << s.error().message;
+  EXPECT_NE(s.error().message.find("expected_map_version is 2"), std::string::npos);
+  const auto state = nlohmann::json::parse(sim.ctl("state").substr(3));
+  EXPECT_EQ(state["heartbeat_timeout_ms"], 0) << state.dump();  // nothing was written
 }
 
 TEST(TurntableDriver, NoServerIsANamedConnectionError) {

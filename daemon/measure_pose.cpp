@@ -1,0 +1,145 @@
+// Measuring one pose: the move (re-issued after a link fault or a controller restart), the
+// settle, the readings (re-sampled with backoff after silence, garbage, spikes or a dropped
+// link), and the pose stored with every raw reading.
+#include <spdlog/spdlog.h>
+
+#include <algorithm>
+
+#include "calib/pose_statistics.hpp"
+#include "daemon/runner.hpp"
+
+namespace magrig::daemon {
+namespace {
+
+double now_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+std::string describe(const drivers::DeviceError& e) {
+  return std::string(drivers::to_string(e.code)) + ": " + e.message;
+}
+
+}  // namespace
+
+std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
+                                                       const std::string& phase, int k,
+                                                       const Attitude& target,
+                                                       const JobSpec& spec) {
+  const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
+  set_progress([&](Progress& p) { p.reason = "moving"; });
+  // A move that failed on the link or met a restarted controller is issued again (the driver
+  // has reconnected with backoff and re-applies its settings first); a fault of the table
+  // itself (axis fault, stuck, limit, e-stop, heartbeat) is not.
+  const int attempts = config_.turntable.pose_attempts;
+  auto st = table_.move_to(target);
+  for (int attempt = 1; !st && attempt < attempts && drivers::is_retryable(st.error().code) &&
+                        !abort_;
+       ++attempt) {
+    const std::string why = describe(st.error());
+    spdlog::warn("{}: re-issuing the pose ({} of {}) after {}", where, attempt + 1, attempts, why);
+    set_progress([&](Progress& p) { p.reason = "re-issuing the move after " + why; });
+    st = table_.move_to(target);
+  }
+  if (!st) {
+    if (st.error().code == drivers::DeviceErrc::cancelled) return aborted();
+    std::lock_guard lock(mutex_);
+    table_connected_ = table_.connected();
+    const bool retried = drivers::is_retryable(st.error().code) && attempts > 1;
+    return JobFailure{where + ": " + describe(st.error()) +
+                      (retried ? " (the move was issued " + std::to_string(attempts) + " times)"
+                               : "")};
+  }
+  {
+    std::lock_guard lock(mutex_);
+    last_attitude_ = st->attitude();
+  }
+  set_progress([&](Progress& p) { p.reason = "settling"; });
+  if (!wait_interruptible(spec.settle_s)) return aborted();
+  set_progress([&](Progress& p) { p.reason = "sampling"; });
+  const double t_start = now_s();
+  // A reading burst spoilt by silence, garbage, spikes or a dropped link is measured again
+  // (the driver resynchronises or reconnects first), up to magnetometer.pose_attempts in all,
+  // with a doubling pause between, so a device that takes seconds to come back is waited for.
+  const auto& mc = config_.magnetometer;
+  std::string last_error;
+  bool link_broken = false;
+  auto backoff = mc.retry_backoff;
+  for (int attempt = 0; attempt < mc.pose_attempts && !abort_; ++attempt) {
+    if (attempt > 0) {
+      spdlog::warn("{}: re-sampling ({} of {}) in {} ms after {}", where, attempt + 1,
+                   mc.pose_attempts, backoff.count(), last_error);
+      set_progress([&](Progress& p) { p.reason = "re-sampling after " + last_error; });
+      if (!wait_interruptible(std::chrono::duration<double>(backoff).count())) break;
+      backoff = std::min(backoff * 2, mc.retry_backoff_max);
+    }
+    liveness_.busy_for(mc.read_timeout + std::chrono::seconds(15));
+    if (link_broken) {  // reconnect before sampling again
+      magnetometer_.close();
+      auto s = magnetometer_.open();
+      if (s) s = magnetometer_.configure();
+      if (!s) {
+        last_error = "reconnecting: " + describe(s.error());
+        continue;
+      }
+      link_broken = false;
+      spdlog::info("{}: magnetometer reconnected", where);
+    }
+    // The driver drops whatever arrived before this call: only readings after the settle.
+    auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, mc.read_timeout);
+    liveness_.beat();
+    if (!r) {
+      last_error = describe(r.error());
+      using drivers::DeviceErrc;
+      link_broken = r.error().code == DeviceErrc::connection_lost ||
+                    r.error().code == DeviceErrc::not_connected ||
+                    r.error().code == DeviceErrc::io_error;
+      continue;
+    }
+    std::vector<Vec3> fields;
+    for (const auto& s : *r) fields.push_back(s.field_nT);
+    const auto stats = robust_pose_statistics(fields, magnetometer_.resolution_nT());
+    if (stats.kept * 2 < static_cast<int>(fields.size())) {
+      last_error = std::to_string(fields.size() - static_cast<size_t>(stats.kept)) + " of " +
+                   std::to_string(fields.size()) + " readings were spikes";
+      continue;
+    }
+    PoseRecord rec;
+    rec.job = id;
+    rec.session = session;
+    rec.phase = phase;
+    rec.pose = k;
+    rec.target = target;
+    rec.actual = st->attitude();
+    rec.mean_nT = stats.mean_nT;
+    rec.spread_nT = stats.spread_nT;
+    rec.num_samples = stats.kept;
+    rec.num_rejected = static_cast<int>(fields.size()) - stats.kept;
+    rec.t_start = t_start;
+    rec.t_end = now_s();
+    std::vector<SampleRecord> samples;
+    for (size_t i = 0; i < r->size(); ++i)
+      samples.push_back({std::chrono::duration<double>((*r)[i].time.time_since_epoch()).count(),
+                         fields[i], stats.rejected[i]});
+    if (auto s = store_.add_pose(rec, samples); !s) return JobFailure{where + ": " + s.error()};
+    emit({{"event", "pose"},
+          {"job", id},
+          {"session", session},
+          {"phase", phase},
+          {"pose", k + 1},
+          {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
+          {"total_nT", rec.mean_nT.norm()},
+          {"samples", rec.num_samples},
+          {"rejected", rec.num_rejected}});
+    return std::nullopt;
+  }
+  if (link_broken) {  // the next job reconnects first
+    std::lock_guard lock(mutex_);
+    magnetometer_ready_ = false;
+    set_device_error(false, last_error);
+  }
+  if (abort_) return aborted();
+  return JobFailure{where + ": magnetometer: " + last_error + " (sampled " +
+                    std::to_string(mc.pose_attempts) + " times)"};
+}
+
+}  // namespace magrig::daemon

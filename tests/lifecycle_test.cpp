@@ -1,0 +1,491 @@
+// The rig's lifecycle at human and failure time scales, against the simulator: an operator who
+// takes many watchdog timeouts, a daemon killed and restarted after the table's watchdog tripped,
+// an e-stop and its RESET, SIGTERM mid-job, a second daemon on the same store, watchers that
+// attach late, a controller that restarts with other power-on settings, a streaming instrument
+// whose readings while moving must never reach a pose, and wrong instrument settings.
+#include <gtest/gtest.h>
+
+#include <fstream>
+#include <future>
+#include <thread>
+
+#include "api_test_helpers.hpp"
+#include "daemon/store.hpp"
+#include "sim/physics.hpp"
+
+using namespace magrig;
+using namespace magrig::testing;
+using nlohmann::json;
+
+namespace {
+
+constexpr int kHeartbeatMs = 300;  // short, so that waiting 10× as long stays quick
+
+json sim_state(const SimProcess& sim) {
+  const std::string s = sim.ctl("state");
+  EXPECT_EQ(s.rfind("OK ", 0), 0u) << s;
+  return s.rfind("OK ", 0) == 0 ? json::parse(s.substr(3)) : json::object();
+}
+
+json status(ApiClient& c) {
+  return call(c, {{"class", "STATUS"}});
+}
+
+// Polls STATUS (bounded) until the predicate holds; returns the last reply.
+template <typename Pred>
+json until_status(ApiClient& c, Pred pred, std::chrono::seconds limit = std::chrono::seconds(20)) {
+  const auto deadline = std::chrono::steady_clock::now() + limit;
+  json s = status(c);
+  while (!pred(s) && std::chrono::steady_clock::now() < deadline) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // polling an observable state
+    s = status(c);
+  }
+  return s;
+}
+
+// The next event (bounded) that satisfies the predicate, or null.
+template <typename Pred>
+json next_event_where(ApiClient& c, Pred pred,
+                      std::chrono::seconds limit = std::chrono::seconds(60)) {
+  const auto deadline = std::chrono::steady_clock::now() + limit;
+  std::string io;
+  while (std::chrono::steady_clock::now() < deadline) {
+    auto e = c.next_event(std::chrono::milliseconds(200), &io);
+    if (e && pred(*e)) return *e;
+  }
+  return nullptr;
+}
+
+json config_with_heartbeat(const SimProcess& sim, const std::string& dir, bool ascii = false) {
+  json config = sim_daemon_config(sim, dir, ascii);
+  config["turntable"]["heartbeat_timeout_ms"] = kHeartbeatMs;
+  return config;
+}
+
+json quick_spec(int count = 10) {
+  return {{"schedule", {{"count", count}, {"seed", 5}}},
+          {"sessions", {"without_iron"}},
+          {"settle_s", 0.1},
+          {"samples_per_pose", 6},
+          {"discard_per_pose", 1}};
+}
+
+long submit(ApiClient& c, const json& spec) {
+  const json r = call(c, {{"class", "SUBMIT"}, {"spec", spec}});
+  EXPECT_EQ(r["class"], "SUBMITTED") << r.dump();
+  return r.value("job", 0L);
+}
+
+bool running_at_pose(const json& j, int pose) {
+  return j["state"] == "running" && j["poses"].size() >= static_cast<size_t>(pose);
+}
+
+std::string ctl_cmd(const DaemonProcess& d) {
+  return std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
+}
+
+}  // namespace
+
+// The operator takes ten times the table's watchdog timeout at each step: the table never
+// halts, the job ends done.
+TEST(Lifecycle, AnOperatorWhoTakesTenWatchdogTimeoutsDoesNotFailTheJob) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  json spec = quick_spec();
+  spec["sessions"] = {"without_iron", "with_iron"};
+  const long id = submit(*c, spec);
+  for (const char* step : {"remove the iron block", "mount the iron block"}) {
+    json j = until(*c, id, [&](const json& j) { return waiting_for(j, step); });
+    ASSERT_TRUE(waiting_for(j, step)) << j.dump();
+    // A person: 3 s, ten watchdog timeouts.
+    std::this_thread::sleep_for(std::chrono::milliseconds(10 * kHeartbeatMs));
+    const json s = sim_state(sim);
+    EXPECT_EQ(s["heartbeat_lost"], false) << s.dump();
+    EXPECT_TRUE(status(*c)["turntable"]["faults"].empty());
+    if (std::string(step) == "mount the iron block") {
+      EXPECT_EQ(sim.ctl("iron on"), "OK iron on");
+    }
+    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  }
+  const json j = until(*c, id, [](const json& j) { return j["state"] != "running" &&
+                                                         j["state"] != "awaiting_operator" &&
+                                                         j["state"] != "fitting"; });
+  EXPECT_EQ(j["state"], "done") << j.dump();
+  // Idle afterwards, for as long again: still fed.
+  std::this_thread::sleep_for(std::chrono::milliseconds(10 * kHeartbeatMs));
+  EXPECT_EQ(sim_state(sim)["heartbeat_lost"], false);
+}
+
+// magrigd killed mid-job and restarted only after three watchdog timeouts: the table has halted
+// on its own (that is what the watchdog is for), the restarted daemon clears that latch (its
+// own), and RESUME finishes the job with every sample measured before the kill intact.
+TEST(Lifecycle, KilledRestartedAfterTheWatchdogTrippedThenResumeFinishes) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  long id = 0;
+  json before;
+  {
+    auto c = connect(d);
+    id = submit(*c, quick_spec(14));
+    until(*c, id, [](const json& j) { return waiting_for(j, "remove the iron block"); });
+    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+    before = until(*c, id, [](const json& j) { return running_at_pose(j, 4); });
+    ASSERT_TRUE(running_at_pose(before, 4)) << before.dump();
+  }
+  d.stop(SIGKILL);
+  std::this_thread::sleep_for(std::chrono::milliseconds(3 * kHeartbeatMs));
+  json s = sim_state(sim);
+  EXPECT_EQ(s["heartbeat_lost"], true) << "the table's watchdog must trip: " << s.dump();
+  d.start();
+  auto c = connect(d);
+  ASSERT_TRUE(d.wait_for_log("cleared its heartbeat_lost latch", std::chrono::seconds(20)))
+      << d.log();
+  EXPECT_EQ(sim_state(sim)["heartbeat_lost"], false);
+  json j = job(*c, id);
+  ASSERT_EQ(j["state"], "interrupted") << j.dump();
+  const size_t kept = j["poses"].size();
+  EXPECT_GE(kept, before["poses"].size());
+  for (size_t k = 0; k < before["poses"].size(); ++k)
+    EXPECT_EQ(j["poses"][k], before["poses"][k]) << "pose " << k << " changed";
+  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  // Resuming inside the session: asked once whether the rig is as it was.
+  j = until(*c, id, [](const json& j) { return waiting_for(j, "resuming the without-iron"); });
+  ASSERT_TRUE(waiting_for(j, "still alone")) << j.dump();
+  EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  j = until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
+  ASSERT_EQ(j["state"], "done") << j.dump();
+  for (size_t k = 0; k < before["poses"].size(); ++k)
+    EXPECT_EQ(j["poses"][k], before["poses"][k]) << "pose " << k << " changed by the resume";
+  EXPECT_EQ(j["poses"].size(), 14u);
+  EXPECT_GT(j["poses"].size(), kept);
+}
+
+// ESTOP mid-job: the job is aborted, exactly one alarm reports the write, the e-stop shows in
+// STATUS, new jobs are refused naming it; RESET clears it and the next job runs.
+TEST(Lifecycle, EstopThenResetThenTheNextJobRuns) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  auto watcher = connect(d);
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}})["class"], "WATCH");
+  json spec = quick_spec(14);
+  spec["operator_steps"] = "auto";
+  const long id = submit(*c, spec);
+  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
+  const json alarm = next_event_where(*watcher, [](const json& e) { return e["event"] == "alarm"; });
+  ASSERT_FALSE(alarm.is_null());
+  EXPECT_EQ(alarm["ok"], true) << alarm.dump();
+  EXPECT_EQ(sim_state(sim)["estop"], true);  // the alarm came after the write
+  json j = until(*c, id, [](const json& j) { return j["state"] == "aborted"; });
+  EXPECT_EQ(j["state"], "aborted") << j.dump();
+  // Only one alarm for one ESTOP.
+  EXPECT_TRUE(next_event_where(*watcher, [](const json& e) { return e["event"] == "alarm"; },
+                               std::chrono::seconds(2))
+                  .is_null());
+  json s = until_status(*c, [](const json& s) { return s["turntable"]["estop"] == true; });
+  EXPECT_EQ(s["turntable"]["estop"], true) << s.dump();
+  EXPECT_NE(s["turntable"]["faults"].dump().find("emergency_stop"), std::string::npos);
+  const json refused = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
+  EXPECT_EQ(refused["code"], "rig_fault") << refused.dump();
+  EXPECT_NE(refused.value("message", "").find("emergency_stop"), std::string::npos);
+  // A restart does not clear it: only RESET does, once the operator has checked the rig.
+  d.stop(SIGTERM);
+  d.start();
+  c = connect(d);
+  s = until_status(*c, [](const json& s) { return s["turntable"]["connected"] == true; });
+  EXPECT_EQ(s["turntable"]["estop"], true) << s.dump();
+  EXPECT_EQ(call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["code"], "rig_fault");
+  int rc = -1;
+  const std::string out = run_command(ctl_cmd(d) + " reset 2>&1", &rc);
+  EXPECT_EQ(rc, 0) << out;
+  s = status(*c);
+  EXPECT_TRUE(s["turntable"]["faults"].empty()) << s.dump();
+  EXPECT_EQ(s["turntable"]["estop"], false);
+  EXPECT_EQ(sim_state(sim)["estop"], false);
+  const long next = submit(*c, spec);
+  j = until(*c, next, [](const json& j) {
+    return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted";
+  });
+  EXPECT_EQ(j["state"], "done") << j.dump();
+}
+
+// A fault whose cause remains is not cleared by RESET, and RESET says so.
+TEST(Lifecycle, ResetLeavesAFaultWhoseCauseRemains) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  EXPECT_EQ(sim.ctl("axis limit roll +"), "OK");
+  json s = until_status(*c, [](const json& s) { return !s["turntable"]["faults"].empty(); });
+  EXPECT_EQ(s["turntable"]["faults"], json::array({"roll.limit_switch"})) << s.dump();
+  int rc = -1;
+  std::string out = run_command(ctl_cmd(d) + " reset 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("roll.limit_switch"), std::string::npos) << out;
+  EXPECT_EQ(sim.ctl("axis limit roll off"), "OK");  // the operator frees the axis
+  out = run_command(ctl_cmd(d) + " reset 2>&1", &rc);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_TRUE(status(*c)["turntable"]["faults"].empty());
+}
+
+// SIGTERM mid-job: the job is left `interrupted` (the watcher is told), the daemon exits
+// promptly with the table halted, and RESUME after a restart finishes it.
+TEST(Lifecycle, SigtermLeavesTheJobInterruptedAndResumeFinishesIt) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  long id = 0;
+  {
+    auto c = connect(d);
+    auto watcher = connect(d);
+    json spec = quick_spec(14);
+    spec["operator_steps"] = "auto";
+    id = submit(*c, spec);
+    EXPECT_EQ(call(*watcher, {{"class", "WATCH"}, {"job", id}})["class"], "WATCH");
+    ASSERT_TRUE(
+        running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+    int status = 0;
+    const auto t0 = std::chrono::steady_clock::now();
+    d.signal(SIGTERM);
+    const json last = next_event_where(*watcher, [&](const json& e) {
+      return e["event"] == "state" && e.value("state", "") != "running" &&
+             !e.contains("snapshot");
+    });
+    EXPECT_EQ(last.value("state", ""), "interrupted") << last.dump();
+    EXPECT_TRUE(d.stop_within(SIGTERM, std::chrono::seconds(5), &status));
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
+    EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
+  }
+  const json s1 = sim_state(sim);
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const json s2 = sim_state(sim);
+  for (int n = 0; n < 3; ++n)  // still but for the settling ring (a few 1e-4°)
+    EXPECT_NEAR(s2["attitude_deg"][n].get<double>(), s1["attitude_deg"][n].get<double>(), 0.01)
+        << "the table must be halted: " << s1.dump() << " then " << s2.dump();
+  d.start();
+  auto c = connect(d);
+  json j = job(*c, id);
+  ASSERT_EQ(j["state"], "interrupted") << j.dump();
+  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  j = until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
+  EXPECT_EQ(j["state"], "done") << j.dump();
+  EXPECT_EQ(j["poses"].size(), 14u);
+}
+
+// A second magrigd on the same configuration exits non-zero naming the lock and the holder,
+// and touches nothing: the first keeps its socket and finishes its job.
+TEST(Lifecycle, ASecondDaemonOnTheSameStoreExitsAndChangesNothing) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  json spec = quick_spec(12);
+  spec["operator_steps"] = "auto";
+  const long id = submit(*c, spec);
+  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 2); }), 2));
+  int rc = -1;
+  const std::string out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigd --config " +
+                                          dir.path + "/magrigd.json 2>&1",
+                                      &rc);
+  EXPECT_NE(rc, 0) << out;
+  EXPECT_NE(out.find("magrigd.db.lock"), std::string::npos) << out;
+  EXPECT_NE(out.find("pid " + std::to_string(d.pid())), std::string::npos) << out;
+  EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
+  // Still the first one's socket, its job untouched.
+  auto again = connect(d);
+  EXPECT_EQ(status(*again)["daemon"]["pid"], d.pid());
+  const json j = until(*again, id, [](const json& j) {
+    return j["state"] != "running" && j["state"] != "fitting" && j["state"] != "queued";
+  });
+  EXPECT_EQ(j["state"], "done") << j.dump();
+}
+
+// `magrigctl watch` attached while a prompt is pending shows it; `wait` on a queued job that is
+// aborted returns 1 at once.
+TEST(Lifecycle, WatchShowsAPendingPromptAndWaitReturnsForAnAbortedQueuedJob) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  const long first = submit(*c, quick_spec());
+  until(*c, first, [](const json& j) { return waiting_for(j, "remove the iron block"); });
+  int rc = -1;
+  // watch runs until the job ends; `timeout` ends it after it has printed the present.
+  std::string out =
+      run_command("timeout 2 " + ctl_cmd(d) + " watch " + std::to_string(first) + " 2>&1", &rc);
+  EXPECT_NE(out.find("waits for the operator: remove the iron block"), std::string::npos) << out;
+  EXPECT_NE(out.find("magrigctl confirm " + std::to_string(first)), std::string::npos) << out;
+  out = run_command("timeout 2 " + ctl_cmd(d) + " watch --json " + std::to_string(first), &rc);
+  const json e = json::parse(out.substr(0, out.find('\n')));
+  EXPECT_EQ(e["state"], "awaiting_operator") << out;
+  EXPECT_NE(e.value("prompt", "").find("remove the iron block"), std::string::npos) << out;
+  const long queued = submit(*c, quick_spec());
+  // A waiter attached before the abort is told, and so is one that comes after.
+  auto waiting = std::async(std::launch::async, [&] {
+    int code = -1;
+    run_command(ctl_cmd(d) + " wait " + std::to_string(queued) + " --timeout 20 2>&1", &code);
+    return code;
+  });
+  const json w = call(*c, {{"class", "WATCH"}, {"job", queued}});
+  EXPECT_EQ(w["class"], "WATCH");
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // let the waiter attach
+  EXPECT_EQ(call(*c, {{"class", "ABORT"}, {"job", queued}})["class"], "OK");
+  EXPECT_EQ(waiting.get(), 1);
+  const auto t0 = std::chrono::steady_clock::now();
+  out = run_command(ctl_cmd(d) + " wait " + std::to_string(queued) + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(3));
+  EXPECT_NE(out.find("aborted"), std::string::npos) << out;
+  // Global options after the subcommand, and the version.
+  out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigctl status --json --socket " +
+                        d.socket(),
+                    &rc);
+  EXPECT_EQ(rc, 0) << out;
+  EXPECT_EQ(json::parse(out)["class"], "STATUS");
+  out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigctl --version", &rc);
+  EXPECT_EQ(rc, 0);
+  EXPECT_NE(out.find("magrigctl 0."), std::string::npos) << out;
+  EXPECT_EQ(call(*c, {{"class", "ABORT"}, {"job", first}})["class"], "OK");
+}
+
+// The controller restarts mid-job (connections dropped, 0.5 s down) and comes back with other
+// power-on settings (5 °/s, its own 1 s watchdog): magrigd re-applies its configuration before
+// anything moves, and the job ends done at the configured rates.
+TEST(Lifecycle, AControllerRestartedMidJobGetsItsSettingsBackAndTheJobIsDone) {
+  TempDir dir;
+  SimProcess sim({"--power-on-rate-deg-per-s", "5", "--power-on-heartbeat-timeout-ms", "1000"});
+  json config = config_with_heartbeat(sim, dir.path);
+  config["turntable"]["pose_attempts"] = 4;
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json spec = quick_spec(12);
+  spec["operator_steps"] = "auto";
+  const long id = submit(*c, spec);
+  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  EXPECT_EQ(sim.ctl("restart 500"), "OK restart");
+  const json j = until(*c, id, [](const json& j) {
+    return j["state"] != "running" && j["state"] != "fitting";
+  });
+  EXPECT_EQ(j["state"], "done") << j.dump() << d.log();
+  const json s = sim_state(sim);
+  EXPECT_EQ(s["controller_restarts"], 1);
+  EXPECT_EQ(s["heartbeat_timeout_ms"], kHeartbeatMs) << s.dump();
+  EXPECT_NEAR(s["rate_deg_per_s"][0].get<double>(), 360, 1e-6) << s.dump();
+  EXPECT_NEAR(s["rate_deg_per_s"][1].get<double>(), 240, 1e-6) << s.dump();
+  EXPECT_EQ(s["heartbeat_lost"], false);
+}
+
+// One session's fit fails (the instrument froze: every with-iron reading the same): the job
+// fails naming that fit, and the other session's result is kept.
+TEST(Lifecycle, OneFailedFitKeepsTheOtherSessionsResult) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  auto watcher = connect(d);
+  json spec = quick_spec(10);
+  spec["sessions"] = {"without_iron", "with_iron"};
+  const long id = submit(*c, spec);
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}, {"job", id}})["class"], "WATCH");
+  for (int step = 0; step < 2; ++step) {
+    const json e = next_event_where(*watcher, [](const json& e) { return e.contains("prompt"); });
+    ASSERT_FALSE(e.is_null());
+    if (step == 1) {
+      EXPECT_EQ(sim.ctl("mag frozen on"), "OK");
+    }
+    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  }
+  const json j = until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  ASSERT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.value("reason", "").find("fit of with_iron"), std::string::npos) << j.dump();
+  ASSERT_TRUE(j.contains("result")) << j.dump();
+  EXPECT_TRUE(j["result"]["sessions"].contains("without_iron")) << j.dump();
+  EXPECT_TRUE(j["result"]["fit_errors"].contains("with_iron")) << j.dump();
+  int rc = -1;
+  const std::string out = run_command(ctl_cmd(d) + " result " + std::to_string(id) + " 2>&1", &rc);
+  EXPECT_EQ(rc, 1) << out;
+  EXPECT_NE(out.find("without_iron: field"), std::string::npos) << out;
+  EXPECT_NE(out.find("with_iron: fit failed"), std::string::npos) << out;
+}
+
+// Wrong instrument settings are named at connect: the simulator speaks HMR2300, the
+// configuration says ascii-line; STATUS says why, and the log says it once, not per retry.
+TEST(Lifecycle, AWrongMagnetometerDriverIsNamedInStatusAndLoggedOnce) {
+  TempDir dir;
+  SimProcess sim;  // HMR2300
+  json config = config_with_heartbeat(sim, dir.path, /*ascii=*/true);
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const json s = until_status(*c, [](const json& s) {
+    return s["magnetometer"].contains("error");
+  });
+  EXPECT_EQ(s["magnetometer"]["connected"], false) << s.dump();
+  EXPECT_NE(s["magnetometer"].value("error", "").find("no valid ascii-line reading"),
+            std::string::npos)
+      << s.dump();
+  EXPECT_NE(s["magnetometer"].value("error", "").find("is magnetometer.driver right?"),
+            std::string::npos);
+  // Retried every 2 s meanwhile; logged once.
+  std::this_thread::sleep_for(std::chrono::seconds(6));
+  const std::string log = d.log();
+  size_t n = 0;
+  for (size_t at = 0; (at = log.find("magnetometer not connected", at)) != std::string::npos; ++at)
+    ++n;
+  EXPECT_EQ(n, 1u) << log;
+}
+
+// A streaming instrument sends all the time, also while the table moves and settles; the
+// simulator marks each such reading (+20 000 nT on x). No stored reading of any pose may carry
+// the mark, for a free-running ASCII-line fluxgate and an HMR2300 in continuous mode.
+class StreamingInstrument : public ::testing::TestWithParam<bool> {};
+
+TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
+  const bool ascii = GetParam();
+  TempDir dir;
+  const std::string truth_file = dir.path + "/truth.json";
+  SimProcess sim({"--magnetometer-stream", "--stream-rate-hz", "100", "--mark-unsettled-nT",
+                  "20000", "--mark-settle-s", "0.3", "--drift-nT-per-s", "0", "--truth",
+                  truth_file, "--magnetometer-protocol", ascii ? "ascii-line" : "hmr2300"});
+  json config = config_with_heartbeat(sim, dir.path, ascii);
+  if (ascii) config["magnetometer"].erase("poll_command");  // it streams on its own
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json spec = quick_spec(10);
+  spec["operator_steps"] = "auto";
+  spec["settle_s"] = 0.3;
+  const long id = submit(*c, spec);
+  const json j = until(*c, id, [](const json& j) {
+    return j["state"] == "done" || j["state"] == "failed";
+  });
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  EXPECT_GT(sim_state(sim)["readings_marked"].get<long>(), 20) << "it must stream while moving";
+  std::ifstream in(truth_file);
+  const json t = json::parse(in);
+  sim::SensorModel sensor;
+  Vec3 field;
+  for (int r = 0; r < 3; ++r) {
+    for (int k = 0; k < 3; ++k) sensor.sensor_matrix(r, k) = t["without_iron"]["sensor_matrix"][r][k];
+    sensor.offset_nT[r] = t["without_iron"]["offset_nT"][r];
+    field[r] = t["field_vector_nT"][r];
+  }
+  auto store = daemon::Store::open(dir.path + "/magrigd.db");
+  ASSERT_TRUE(store) << store.error();
+  size_t checked = 0;
+  for (const auto& p : (*store)->poses(id)) {
+    const Vec3 expected = sim::true_reading(sensor, field, p.actual);
+    for (const auto& s : (*store)->samples(id, p.session, p.phase, p.pose)) {
+      ++checked;
+      EXPECT_LT((s.field_nT - expected).cwiseAbs().maxCoeff(), 500)
+          << "pose " << p.pose << ": a reading from while the table moved or settled";
+    }
+  }
+  EXPECT_EQ(checked, 10u * 6u);  // every stored reading, rejected ones too
+}
+
+INSTANTIATE_TEST_SUITE_P(Protocols, StreamingInstrument, ::testing::Values(true, false),
+                         [](const auto& info) { return info.param ? "ascii_line" : "hmr2300"; });
