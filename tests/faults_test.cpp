@@ -126,7 +126,6 @@ TEST(Faults, TableThatStopsAnsweringFailsTheJobNamedAfterTheConfiguredAttempts) 
   EXPECT_EQ(sim.ctl("modbus timeout off"), "OK");
   EXPECT_TRUE(d.wait_for_log("cleared its heartbeat_lost latch", std::chrono::seconds(20)))
       << d.log();
-  EXPECT_NE(d.log().find("not feeding the turntable's watchdog"), std::string::npos) << d.log();
 }
 
 TEST(Faults, AxisFaultHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
@@ -185,7 +184,8 @@ TEST(Faults, MagnetometerSilenceIsResampledThenFailsNamed) {
   SimProcess sim;
   json config = sim_daemon_config(sim, dir.path);
   config["magnetometer"]["read_timeout_ms"] = 400;
-  config["magnetometer"]["pose_attempts"] = 2;
+  config["magnetometer"]["pose_attempts"] = 3;
+  config["magnetometer"]["retry_backoff_ms"] = 300;  // doubling: 300 ms, then 600 ms
   DaemonProcess d(config, dir.path);
   auto silence_at = once_at(3, "settling");
   double max_status_ms = 0;
@@ -200,8 +200,9 @@ TEST(Faults, MagnetometerSilenceIsResampledThenFailsNamed) {
   ASSERT_EQ(j["state"], "failed") << j.dump();
   const std::string reason = j.value("reason", "");
   EXPECT_NE(reason.find("magnetometer: timeout"), std::string::npos) << reason;
-  EXPECT_NE(reason.find("(sampled 2 times)"), std::string::npos) << reason;
-  EXPECT_NE(d.log().find("re-sampling (2 of 2)"), std::string::npos) << d.log();
+  EXPECT_NE(reason.find("(sampled 3 times)"), std::string::npos) << reason;
+  EXPECT_NE(d.log().find("re-sampling (2 of 3) in 300 ms"), std::string::npos) << d.log();
+  EXPECT_NE(d.log().find("re-sampling (3 of 3) in 600 ms"), std::string::npos) << d.log();
   EXPECT_GE(j["poses"].size(), 2u);
   EXPECT_EQ(j["samples_stored"], sum_samples(j));
   EXPECT_LT(max_status_ms, 1000);

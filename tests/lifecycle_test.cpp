@@ -118,6 +118,24 @@ TEST(Lifecycle, AnOperatorWhoTakesTenWatchdogTimeoutsDoesNotFailTheJob) {
   EXPECT_EQ(sim_state(sim)["heartbeat_lost"], false);
 }
 
+// A stalled magrigd (SIGSTOP) stops feeding, and the table's watchdog trips as it should; once
+// it runs again it clears that latch, its own, and goes on.
+TEST(Lifecycle, AStalledDaemonLetsTheTablesWatchdogTrip) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
+  auto c = connect(d);
+  until_status(*c, [](const json& s) { return s["turntable"]["connected"] == true; });
+  ASSERT_EQ(d.signal(SIGSTOP), 0);
+  std::this_thread::sleep_for(std::chrono::milliseconds(3 * kHeartbeatMs));
+  EXPECT_EQ(sim_state(sim)["heartbeat_lost"], true);
+  ASSERT_EQ(d.signal(SIGCONT), 0);
+  EXPECT_TRUE(d.wait_for_log("cleared its heartbeat_lost latch", std::chrono::seconds(10)))
+      << d.log();
+  EXPECT_EQ(sim_state(sim)["heartbeat_lost"], false);
+  EXPECT_TRUE(status(*c)["turntable"]["faults"].empty());
+}
+
 // magrigd killed mid-job and restarted only after three watchdog timeouts: the table has halted
 // on its own (that is what the watchdog is for), the restarted daemon clears that latch (its
 // own), and RESUME finishes the job with every sample measured before the kill intact.

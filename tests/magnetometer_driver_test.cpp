@@ -3,6 +3,13 @@
 // or timed out with a clear message.
 #include <gtest/gtest.h>
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 
@@ -108,6 +115,39 @@ TEST_P(Hmr2300Sim, ReadingsAtAKnownAttitudeMatchTruth) {
 }
 INSTANTIATE_TEST_SUITE_P(Formats, Hmr2300Sim,
                          ::testing::Values(hmr2300::Format::binary, hmr2300::Format::ascii));
+
+// The datasheet: *ddWE enables the next write command only. The simulator holds to that on its
+// own (a second write after one WE is refused with WE_OFF and not carried out), and the driver
+// configures it, so the driver sends a WE before each write.
+TEST(Hmr2300SimFaults, WriteEnableCoversOneWriteCommandOnly) {
+  SimProcess sim;
+  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  a.sin_port = htons(static_cast<uint16_t>(sim.magnetometer_port()));
+  ASSERT_EQ(::connect(fd, reinterpret_cast<sockaddr*>(&a), sizeof a), 0);
+  const std::string cmds = "*00WE\r*00R=20\r*00A\r*00R=154\r*00WE\r*00Q\r*00B\r*00Q\r";
+  ASSERT_EQ(::write(fd, cmds.data(), cmds.size()), static_cast<ssize_t>(cmds.size()));
+  std::string got;
+  char b[256];
+  while (std::count(got.begin(), got.end(), '\r') < 8) {
+    pollfd p{fd, POLLIN, 0};
+    ASSERT_GT(::poll(&p, 1, 3000), 0) << got;
+    const ssize_t n = ::read(fd, b, sizeof b);
+    ASSERT_GT(n, 0);
+    got.append(b, static_cast<size_t>(n));
+  }
+  ::close(fd);
+  // WE, R=20 done; A and R=154 refused; WE, then a query uses the enable up; B refused.
+  EXPECT_EQ(got, "OK\rOK\rWE_OFF\rWE_OFF\rOK\rASCII ON, R=20\rWE_OFF\rASCII ON, R=20\r");
+  Hmr2300 mag(tcp_config(sim));
+  ASSERT_TRUE(mag.open());
+  auto c = mag.configure();
+  EXPECT_TRUE(c) << c.error().message;
+  auto r = mag.read(3, 0, std::chrono::milliseconds(3000));
+  EXPECT_TRUE(r) << r.error().message;
+}
 
 TEST(Hmr2300SimFaults, GarbageIsCountedAndResynchronised) {
   SimProcess sim;
