@@ -35,8 +35,8 @@ std::string f(const char* format, double v) {
 void print_result(const nlohmann::json& result, std::ostream& out) {
   for (const char* session : {"without_iron", "with_iron"}) {
     if (result.contains("fit_errors") && result["fit_errors"].contains(session))
-      out << session << ": fit failed: " << result["fit_errors"][session].value("code", "")
-          << ": " << result["fit_errors"][session].value("message", "") << "\n";
+      out << session << ": fit failed: " << result["fit_errors"][session].value("code", "") << ": "
+          << result["fit_errors"][session].value("message", "") << "\n";
     if (!result.contains("sessions") || !result["sessions"].contains(session)) continue;
     const auto& fit = result["sessions"][session];
     out << session << ": field " << f("%.1f", fit["field_nT"].get<double>()) << " nT ("
@@ -258,8 +258,8 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
     if (r.is_null()) return kExitUnreachable;
     if (r["class"] == "ERROR") return api_error(r, err);
     if (!r.contains("result")) {
-      err << "magrigctl: job " << a.job << " has no result (it is "
-          << r["state"].get<std::string>() << ")\n";
+      err << "magrigctl: job " << a.job << " has no result (it is " << r["state"].get<std::string>()
+          << ")\n";
       return kExitError;
     }
     if (a.json)

@@ -52,7 +52,7 @@ Result<AccessPolicy, std::string> make_access_policy(const std::string& control_
 
 bool is_control_command(std::string_view cls) {
   static constexpr std::array<std::string_view, 6> kControl = {"SUBMIT", "CONFIRM", "ABORT",
-                                                               "RESUME", "ESTOP",  "RESET"};
+                                                               "RESUME", "ESTOP",   "RESET"};
   return std::find(kControl.begin(), kControl.end(), cls) != kControl.end();
 }
 

@@ -197,6 +197,12 @@ std::string Daemon::status_line() const {
   } else {
     line = "idle";
   }
+  if (!s["turntable"]["faults"].empty()) {
+    std::string faults;
+    for (const auto& f : s["turntable"]["faults"])
+      faults += (faults.empty() ? "" : ", ") + f.get<std::string>();
+    line += "; turntable latched: " + faults + " (magrigctl reset after checking the rig)";
+  }
   for (const char* device : {"turntable", "magnetometer"})
     if (!s[device]["connected"].get<bool>())
       line += std::string("; ") + device + " not connected" +

@@ -45,9 +45,9 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
     if (!cal) {
       result["fit_errors"][session] = {{"code", std::string(to_string(cal.error().code))},
                                        {"message", cal.error().message}};
-      failure += (failure.empty() ? "" : "; ") + ("fit of " + session + ": " +
-                                                  std::string(to_string(cal.error().code)) +
-                                                  ": " + cal.error().message);
+      failure += (failure.empty() ? "" : "; ") +
+                 ("fit of " + session + ": " + std::string(to_string(cal.error().code)) + ": " +
+                  cal.error().message);
       continue;
     }
     fits[session] = *cal;

@@ -9,13 +9,12 @@ namespace magrig::daemon {
 std::chrono::milliseconds keepalive_period(std::chrono::milliseconds heartbeat_timeout) {
   // Four feeds per timeout, so one late feed or a slow exchange does not trip it; never slower
   // than 4 Hz, since a controller restarted with its own default watchdog may be short.
-  const auto quarter = heartbeat_timeout.count() > 0 ? heartbeat_timeout / 4
-                                                     : std::chrono::milliseconds(250);
+  const auto quarter =
+      heartbeat_timeout.count() > 0 ? heartbeat_timeout / 4 : std::chrono::milliseconds(250);
   return std::clamp(quarter, std::chrono::milliseconds(10), std::chrono::milliseconds(250));
 }
 
-Keepalive::Keepalive(drivers::Turntable& table, std::chrono::milliseconds period,
-                     AliveCheck alive)
+Keepalive::Keepalive(drivers::Turntable& table, std::chrono::milliseconds period, AliveCheck alive)
     : table_(table), period_(period), alive_(std::move(alive)) {
   thread_ = std::thread([this] { loop(); });
 }

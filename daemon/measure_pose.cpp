@@ -32,9 +32,8 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   // itself (axis fault, stuck, limit, e-stop, heartbeat) is not.
   const int attempts = config_.turntable.pose_attempts;
   auto st = table_.move_to(target);
-  for (int attempt = 1; !st && attempt < attempts && drivers::is_retryable(st.error().code) &&
-                        !abort_;
-       ++attempt) {
+  for (int attempt = 1;
+       !st && attempt < attempts && drivers::is_retryable(st.error().code) && !abort_; ++attempt) {
     const std::string why = describe(st.error());
     spdlog::warn("{}: re-issuing the pose ({} of {}) after {}", where, attempt + 1, attempts, why);
     set_progress([&](Progress& p) { p.reason = "re-issuing the move after " + why; });
@@ -45,9 +44,9 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     std::lock_guard lock(mutex_);
     table_connected_ = table_.connected();
     const bool retried = drivers::is_retryable(st.error().code) && attempts > 1;
-    return JobFailure{where + ": " + describe(st.error()) +
-                      (retried ? " (the move was issued " + std::to_string(attempts) + " times)"
-                               : "")};
+    return JobFailure{
+        where + ": " + describe(st.error()) +
+        (retried ? " (the move was issued " + std::to_string(attempts) + " times)" : "")};
   }
   {
     std::lock_guard lock(mutex_);

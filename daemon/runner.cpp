@@ -202,11 +202,11 @@ RequestResult Runner::reset() {
 nlohmann::json Runner::status() const {
   std::lock_guard lock(mutex_);
   nlohmann::json j;
-  j["turntable"] = {{"connected", table_connected_},
-                    {"faults", latched_faults_locked()},
-                    {"estop", estop_requested_ ||
-                                  std::count(table_faults_.begin(), table_faults_.end(),
-                                             "emergency_stop") > 0}};
+  j["turntable"] = {
+      {"connected", table_connected_},
+      {"faults", latched_faults_locked()},
+      {"estop", estop_requested_ ||
+                    std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0}};
   if (!table_error_.empty()) j["turntable"]["error"] = table_error_;
   if (last_attitude_)
     j["turntable"]["attitude_deg"] = {{"yaw", last_attitude_->yaw_deg},
@@ -286,12 +286,13 @@ void Runner::thread_main() {
 }
 
 bool Runner::wait_interruptible(double seconds) {
-  const auto until = std::chrono::steady_clock::now() + std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                                                            std::chrono::duration<double>(seconds));
+  const auto until = std::chrono::steady_clock::now() +
+                     std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                         std::chrono::duration<double>(seconds));
   std::unique_lock lock(mutex_);
   while (!abort_ && std::chrono::steady_clock::now() < until) {
-    cv_.wait_until(lock, std::min(until, std::chrono::steady_clock::now() +
-                                             std::chrono::milliseconds(100)));
+    cv_.wait_until(
+        lock, std::min(until, std::chrono::steady_clock::now() + std::chrono::milliseconds(100)));
     liveness_.beat();
   }
   return !abort_;

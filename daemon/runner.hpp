@@ -126,7 +126,7 @@ class Runner {
   bool table_connected_ = false, table_active_ = false, magnetometer_ready_ = false;
   std::string table_error_, magnetometer_error_;
   std::vector<std::string> table_faults_;  // latched, as last read
-  bool estop_requested_ = false;  // until a RESET reads the e-stop released
+  bool estop_requested_ = false;           // until a RESET reads the e-stop released
   std::optional<Attitude> last_attitude_;
   std::thread thread_;
 };

@@ -42,7 +42,7 @@ std::vector<std::string> Runner::latched_faults_locked() const {
 void Runner::set_device_error(bool table, const std::string& error) {
   std::string& current = table ? table_error_ : magnetometer_error_;
   const bool same = without_digits(error) == without_digits(current);
-  current = error;  // STATUS shows the latest, with its figures
+  current = error;   // STATUS shows the latest, with its figures
   if (same) return;  // logged once per change, not per retry
   if (error.empty())
     spdlog::info("{} connected", table ? "turntable" : "magnetometer");

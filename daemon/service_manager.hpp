@@ -4,8 +4,8 @@
 // WATCHDOG=1 from the io loop itself (a hung loop stops the pings and systemd restarts the
 // service), and sockets passed by socket activation. Without systemd every call does nothing.
 #include <boost/asio.hpp>
-#include <memory>
 #include <functional>
+#include <memory>
 #include <string>
 
 namespace magrig::daemon {

@@ -40,8 +40,7 @@ enum class DeviceErrc {
 constexpr bool is_retryable(DeviceErrc c) {
   return c == DeviceErrc::timeout || c == DeviceErrc::connection_lost ||
          c == DeviceErrc::not_connected || c == DeviceErrc::modbus_exception ||
-         c == DeviceErrc::framing || c == DeviceErrc::io_error ||
-         c == DeviceErrc::controller_reset;
+         c == DeviceErrc::framing || c == DeviceErrc::io_error || c == DeviceErrc::controller_reset;
 }
 
 constexpr std::string_view to_string(DeviceErrc c) {

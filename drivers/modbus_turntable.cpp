@@ -334,12 +334,11 @@ Status ModbusTurntable::apply_settings() {
   std::uint16_t version = 0;
   if (auto s = read_registers(m.map_version, 1, &version); !s) return s;
   if (config_.expected_map_version && version != *config_.expected_map_version)
-    return device_error(DeviceErrc::bad_config,
-                        "turntable: the controller reports map_version " +
-                            std::to_string(version) + " (register " +
-                            std::to_string(m.map_version) +
-                            "), turntable.expected_map_version is " +
-                            std::to_string(*config_.expected_map_version) + "; nothing was written");
+    return device_error(
+        DeviceErrc::bad_config,
+        "turntable: the controller reports map_version " + std::to_string(version) + " (register " +
+            std::to_string(m.map_version) + "), turntable.expected_map_version is " +
+            std::to_string(*config_.expected_map_version) + "; nothing was written");
   if (auto s = write_register(m.heartbeat_timeout_ms, watchdog_value()); !s) return s;
   for (int n = 0; n < 3; ++n) {
     const auto& l = config_.axes[static_cast<size_t>(n)];
@@ -515,11 +514,13 @@ Status ModbusTurntable::reset_faults() {
 }
 
 Status ModbusTurntable::heartbeat() {
-  const std::string what = "feeding the watchdog (register " +
-                           std::to_string(config_.map.heartbeat_counter) + ")";
+  const std::string what =
+      "feeding the watchdog (register " + std::to_string(config_.map.heartbeat_counter) + ")";
   return with_link(
       what.c_str(),
-      [&](_modbus* c) { return modbus_write_register(c, config_.map.heartbeat_counter, ++heartbeat_); },
+      [&](_modbus* c) {
+        return modbus_write_register(c, config_.map.heartbeat_counter, ++heartbeat_);
+      },
       /*may_connect=*/false);
 }
 

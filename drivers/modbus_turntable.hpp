@@ -150,8 +150,8 @@ class ModbusTurntable final : public Turntable {
   std::atomic<bool> connected_{false};
   LinkStats stats_;
   std::uint16_t heartbeat_ = 0;
-  std::uint16_t control_ = 0;  // last global control word written (enable bit kept)
-  long link_generation_ = 0;   // +1 per connection made
+  std::uint16_t control_ = 0;     // last global control word written (enable bit kept)
+  long link_generation_ = 0;      // +1 per connection made
   long applied_generation_ = -1;  // the connection our settings were written on
   int watchdog_register_ = -1;    // the heartbeat-timeout register as last read
   const std::atomic<bool>* cancel_ = nullptr;

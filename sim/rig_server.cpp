@@ -149,10 +149,10 @@ class RigServer {
   };
   std::vector<Ctl> ctl_;
   long readings_sent_ = 0, readings_marked_ = 0;
-  double last_unsettled_s_ = -1e9;  // the last time any axis was moving or not in position
+  double last_unsettled_s_ = -1e9;      // the last time any axis was moving or not in position
   double controller_down_until_s_ = 0;  // a restarting controller answers nobody
   long controller_restarts_ = 0;
-  std::optional<Vec3> frozen_;  // the last reading, for `mag frozen`
+  std::optional<Vec3> frozen_;            // the last reading, for `mag frozen`
   std::array<SimAxis, 3> power_on_axes_;  // the model's rates and limits as built
 };
 
@@ -164,8 +164,8 @@ void RigServer::power_on_registers() {
   for (int n = 0; n < 3; ++n) {
     SimAxis& a = table_.axis(n);
     const SimAxis& d = power_on_axes_[static_cast<size_t>(n)];
-    a.rate_deg_per_s = opt_.power_on_rate_deg_per_s > 0 ? opt_.power_on_rate_deg_per_s
-                                                        : d.rate_deg_per_s;
+    a.rate_deg_per_s =
+        opt_.power_on_rate_deg_per_s > 0 ? opt_.power_on_rate_deg_per_s : d.rate_deg_per_s;
     a.acceleration_deg_per_s2 = d.acceleration_deg_per_s2;
     a.soft_min_deg = d.soft_min_deg;
     a.soft_max_deg = d.soft_max_deg;
@@ -190,8 +190,10 @@ void RigServer::restart_controller(double down_s) {
       ::close(c);
       c = -1;
     }
+  // Drive power drops with the controller: the axes stop where they are (brakes), then the
+  // controller comes up with nothing latched.
+  table_.emergency_stop(true);
   table_.reset_faults();
-  for (int n = 0; n < 3; ++n) table_.halt(n);
   power_on_registers();
   controller_down_until_s_ = now_s() + down_s;
   ++controller_restarts_;

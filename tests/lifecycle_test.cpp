@@ -109,9 +109,9 @@ TEST(Lifecycle, AnOperatorWhoTakesTenWatchdogTimeoutsDoesNotFailTheJob) {
     }
     EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
   }
-  const json j = until(*c, id, [](const json& j) { return j["state"] != "running" &&
-                                                         j["state"] != "awaiting_operator" &&
-                                                         j["state"] != "fitting"; });
+  const json j = until(*c, id, [](const json& j) {
+    return j["state"] != "running" && j["state"] != "awaiting_operator" && j["state"] != "fitting";
+  });
   EXPECT_EQ(j["state"], "done") << j.dump();
   // Idle afterwards, for as long again: still fed.
   std::this_thread::sleep_for(std::chrono::milliseconds(10 * kHeartbeatMs));
@@ -193,18 +193,21 @@ TEST(Lifecycle, EstopThenResetThenTheNextJobRuns) {
   json spec = quick_spec(14);
   spec["operator_steps"] = "auto";
   const long id = submit(*c, spec);
-  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  ASSERT_TRUE(
+      running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
   EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
-  const json alarm = next_event_where(*watcher, [](const json& e) { return e["event"] == "alarm"; });
+  const json alarm =
+      next_event_where(*watcher, [](const json& e) { return e["event"] == "alarm"; });
   ASSERT_FALSE(alarm.is_null());
   EXPECT_EQ(alarm["ok"], true) << alarm.dump();
   EXPECT_EQ(sim_state(sim)["estop"], true);  // the alarm came after the write
   json j = until(*c, id, [](const json& j) { return j["state"] == "aborted"; });
   EXPECT_EQ(j["state"], "aborted") << j.dump();
   // Only one alarm for one ESTOP.
-  EXPECT_TRUE(next_event_where(*watcher, [](const json& e) { return e["event"] == "alarm"; },
-                               std::chrono::seconds(2))
-                  .is_null());
+  EXPECT_TRUE(
+      next_event_where(
+          *watcher, [](const json& e) { return e["event"] == "alarm"; }, std::chrono::seconds(2))
+          .is_null());
   json s = until_status(*c, [](const json& s) { return s["turntable"]["estop"] == true; });
   EXPECT_EQ(s["turntable"]["estop"], true) << s.dump();
   EXPECT_NE(s["turntable"]["faults"].dump().find("emergency_stop"), std::string::npos);
@@ -271,8 +274,7 @@ TEST(Lifecycle, SigtermLeavesTheJobInterruptedAndResumeFinishesIt) {
     const auto t0 = std::chrono::steady_clock::now();
     d.signal(SIGTERM);
     const json last = next_event_where(*watcher, [&](const json& e) {
-      return e["event"] == "state" && e.value("state", "") != "running" &&
-             !e.contains("snapshot");
+      return e["event"] == "state" && e.value("state", "") != "running" && !e.contains("snapshot");
     });
     EXPECT_EQ(last.value("state", ""), "interrupted") << last.dump();
     EXPECT_TRUE(d.stop_within(SIGTERM, std::chrono::seconds(5), &status));
@@ -305,11 +307,11 @@ TEST(Lifecycle, ASecondDaemonOnTheSameStoreExitsAndChangesNothing) {
   json spec = quick_spec(12);
   spec["operator_steps"] = "auto";
   const long id = submit(*c, spec);
-  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 2); }), 2));
+  ASSERT_TRUE(
+      running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 2); }), 2));
   int rc = -1;
-  const std::string out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigd --config " +
-                                          dir.path + "/magrigd.json 2>&1",
-                                      &rc);
+  const std::string out = run_command(
+      std::string(MAGRIG_BIN_DIR) + "/magrigd --config " + dir.path + "/magrigd.json 2>&1", &rc);
   EXPECT_NE(rc, 0) << out;
   EXPECT_NE(out.find("magrigd.db.lock"), std::string::npos) << out;
   EXPECT_NE(out.find("pid " + std::to_string(d.pid())), std::string::npos) << out;
@@ -360,8 +362,7 @@ TEST(Lifecycle, WatchShowsAPendingPromptAndWaitReturnsForAnAbortedQueuedJob) {
   EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(3));
   EXPECT_NE(out.find("aborted"), std::string::npos) << out;
   // Global options after the subcommand, and the version.
-  out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigctl status --json --socket " +
-                        d.socket(),
+  out = run_command(std::string(MAGRIG_BIN_DIR) + "/magrigctl status --json --socket " + d.socket(),
                     &rc);
   EXPECT_EQ(rc, 0) << out;
   EXPECT_EQ(json::parse(out)["class"], "STATUS");
@@ -383,12 +384,16 @@ TEST(Lifecycle, AControllerRestartedMidJobGetsItsSettingsBackAndTheJobIsDone) {
   auto c = connect(d);
   json spec = quick_spec(12);
   spec["operator_steps"] = "auto";
+  auto watcher = connect(d);
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}})["class"], "WATCH");
   const long id = submit(*c, spec);
-  ASSERT_TRUE(running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  // During a move: the controller forgets the move, and the pose is issued again.
+  ASSERT_FALSE(next_event_where(*watcher, [](const json& e) {
+                 return e.value("reason", "") == "moving" && e.value("pose", 0) >= 3;
+               }).is_null());
   EXPECT_EQ(sim.ctl("restart 500"), "OK restart");
-  const json j = until(*c, id, [](const json& j) {
-    return j["state"] != "running" && j["state"] != "fitting";
-  });
+  const json j = until(
+      *c, id, [](const json& j) { return j["state"] != "running" && j["state"] != "fitting"; });
   EXPECT_EQ(j["state"], "done") << j.dump() << d.log();
   const json s = sim_state(sim);
   EXPECT_EQ(s["controller_restarts"], 1);
@@ -396,6 +401,7 @@ TEST(Lifecycle, AControllerRestartedMidJobGetsItsSettingsBackAndTheJobIsDone) {
   EXPECT_NEAR(s["rate_deg_per_s"][0].get<double>(), 360, 1e-6) << s.dump();
   EXPECT_NEAR(s["rate_deg_per_s"][1].get<double>(), 240, 1e-6) << s.dump();
   EXPECT_EQ(s["heartbeat_lost"], false);
+  EXPECT_NE(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
 }
 
 // One session's fit fails (the instrument froze: every with-iron reading the same): the job
@@ -418,7 +424,8 @@ TEST(Lifecycle, OneFailedFitKeepsTheOtherSessionsResult) {
     }
     EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
   }
-  const json j = until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  const json j =
+      until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
   ASSERT_EQ(j["state"], "failed") << j.dump();
   EXPECT_NE(j.value("reason", "").find("fit of with_iron"), std::string::npos) << j.dump();
   ASSERT_TRUE(j.contains("result")) << j.dump();
@@ -439,9 +446,8 @@ TEST(Lifecycle, AWrongMagnetometerDriverIsNamedInStatusAndLoggedOnce) {
   json config = config_with_heartbeat(sim, dir.path, /*ascii=*/true);
   DaemonProcess d(config, dir.path);
   auto c = connect(d);
-  const json s = until_status(*c, [](const json& s) {
-    return s["magnetometer"].contains("error");
-  });
+  const json s =
+      until_status(*c, [](const json& s) { return s["magnetometer"].contains("error"); });
   EXPECT_EQ(s["magnetometer"]["connected"], false) << s.dump();
   EXPECT_NE(s["magnetometer"].value("error", "").find("no valid ascii-line reading"),
             std::string::npos)
@@ -467,8 +473,8 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
   TempDir dir;
   const std::string truth_file = dir.path + "/truth.json";
   SimProcess sim({"--magnetometer-stream", "--stream-rate-hz", "100", "--mark-unsettled-nT",
-                  "20000", "--mark-settle-s", "0.3", "--drift-nT-per-s", "0", "--truth",
-                  truth_file, "--magnetometer-protocol", ascii ? "ascii-line" : "hmr2300"});
+                  "20000", "--mark-settle-s", "0.3", "--drift-nT-per-s", "0", "--truth", truth_file,
+                  "--magnetometer-protocol", ascii ? "ascii-line" : "hmr2300"});
   json config = config_with_heartbeat(sim, dir.path, ascii);
   if (ascii) config["magnetometer"].erase("poll_command");  // it streams on its own
   DaemonProcess d(config, dir.path);
@@ -477,9 +483,8 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
   spec["operator_steps"] = "auto";
   spec["settle_s"] = 0.3;
   const long id = submit(*c, spec);
-  const json j = until(*c, id, [](const json& j) {
-    return j["state"] == "done" || j["state"] == "failed";
-  });
+  const json j =
+      until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
   ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
   EXPECT_GT(sim_state(sim)["readings_marked"].get<long>(), 20) << "it must stream while moving";
   std::ifstream in(truth_file);
@@ -487,7 +492,8 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
   sim::SensorModel sensor;
   Vec3 field;
   for (int r = 0; r < 3; ++r) {
-    for (int k = 0; k < 3; ++k) sensor.sensor_matrix(r, k) = t["without_iron"]["sensor_matrix"][r][k];
+    for (int k = 0; k < 3; ++k)
+      sensor.sensor_matrix(r, k) = t["without_iron"]["sensor_matrix"][r][k];
     sensor.offset_nT[r] = t["without_iron"]["offset_nT"][r];
     field[r] = t["field_vector_nT"][r];
   }

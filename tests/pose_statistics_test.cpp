@@ -4,8 +4,8 @@
 #include "calib/pose_statistics.hpp"
 #include "drivers/hmr2300_codec.hpp"
 
-using magrig::Vec3;
 using magrig::robust_pose_statistics;
+using magrig::Vec3;
 
 namespace {
 constexpr double q = magrig::drivers::hmr2300::kNanoteslaPerCount;
