@@ -18,12 +18,17 @@ set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
 if(NOT CMAKE_BUILD_TYPE)
   set(CMAKE_BUILD_TYPE RelWithDebInfo)
 endif()
+include(GNUInstallDirs)
 
 option(MAGRIG_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(MAGRIG_BENCH "Build the benchmarks in bench/" ON)
 option(MAGRIG_FUZZ "Build only the libFuzzer harnesses in tests/fuzz (needs clang++)" OFF)
 
-add_compile_options(-Wall -Wextra -Werror)
+option(MAGRIG_WERROR "Treat warnings as errors (CI and scripts/test turn it on; never a user's build)" OFF)
+add_compile_options(-Wall -Wextra)
+if(MAGRIG_WERROR)
+  add_compile_options(-Werror)
+endif()
 # No Asio coroutines here; Boost 1.74's awaitable.hpp also misses <utility> under C++20.
 add_compile_definitions(BOOST_ASIO_DISABLE_CO_AWAIT)
 if(MAGRIG_SANITIZE)

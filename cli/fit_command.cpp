@@ -25,7 +25,11 @@ std::string f(const char* format, double v) {
 }
 
 std::string vec(const Vec3& v, const char* format = "%10.2f") {
-  return "[" + f(format, v.x()) + f(format, v.y()) + f(format, v.z()) + " ]";
+  // Appended one by one: GCC 12 at -O2 reports a false -Wrestrict for "[" + f(…) + ….
+  std::string out = "[";
+  for (int k = 0; k < 3; ++k) out += f(format, v[k]);
+  out += " ]";
+  return out;
 }
 
 void print_table(const Calibration& c, std::ostream& out) {

@@ -42,6 +42,9 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     int max_request = static_cast<int>(c.api.max_request_bytes);
     api->integer("max_request_bytes", max_request, 1024, 16 * 1024 * 1024);
     c.api.max_request_bytes = static_cast<std::size_t>(max_request);
+    int max_queued_bytes = static_cast<int>(c.api.max_queued_bytes);
+    api->integer("max_queued_bytes", max_queued_bytes, 1 << 20, 1 << 30);
+    c.api.max_queued_bytes = static_cast<std::size_t>(max_queued_bytes);
     if (Reader* tcp = keep(api->object("tcp"))) {
       tcp->boolean("enabled", c.api.tcp_enabled);
       tcp->text("address", c.api.tcp_address);
@@ -123,19 +126,28 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
 }
 
 Result<DaemonConfig, std::string> load_daemon_config(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) return path + ": cannot open";
-  std::stringstream ss;
-  ss << in.rdbuf();
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(ss.str());
-  } catch (const nlohmann::json::parse_error& e) {
-    return path + ": not valid JSON: " + e.what();
-  }
-  auto c = parse_daemon_config(j);
+  auto j = read_json_file(path);
+  if (!j) return j.error();
+  auto c = parse_daemon_config(*j);
   if (!c) return path + ": " + c.error();
   return c;
+}
+
+std::optional<std::string> check_paths(const DaemonConfig& c) {
+  constexpr std::size_t kMaxSocketPath = 107;  // sizeof(sockaddr_un::sun_path) − 1 on Linux
+  for (const auto& [key, path] : {std::pair{"api.unix_socket", &c.api.unix_socket},
+                                  std::pair{"api.read_only_socket", &c.api.read_only_socket}}) {
+    if (path->empty()) continue;
+    if (path->size() > kMaxSocketPath)
+      return std::string(key) + ": " + *path + " is " + std::to_string(path->size()) +
+             " bytes; a Unix socket path may have at most " + std::to_string(kMaxSocketPath);
+    if (*path == c.store_path || *path == c.store_path + ".lock" ||
+        *path == c.store_path + "-wal" || *path == c.store_path + "-shm")
+      return std::string(key) + ": " + *path + " is the store's own file (store.path)";
+  }
+  if (!c.api.read_only_socket.empty() && c.api.read_only_socket == c.api.unix_socket)
+    return "api.read_only_socket: the same path as api.unix_socket (" + c.api.unix_socket + ")";
+  return std::nullopt;
 }
 
 Result<ControlToken, std::string> load_token_file(const std::string& path) {
@@ -143,10 +155,16 @@ Result<ControlToken, std::string> load_token_file(const std::string& path) {
   struct stat st {};
   if (::stat(path.c_str(), &st) != 0) return where + "cannot open";
   if (st.st_mode & S_IROTH) return where + "readable by others (chmod o-r)";
-  std::ifstream in(path);
-  std::string token;
-  if (!in || !std::getline(in, token)) return where + "cannot read";
-  while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
+  // Whoever may change it may take control: only its owner.
+  if (st.st_mode & (S_IWGRP | S_IWOTH)) return where + "writable by group or others (chmod go-w)";
+  auto text = read_regular_file(path, 4096);
+  if (!text) return "api.tcp.token_file " + text.error();
+  std::string token = text->text.substr(0, text->text.find('\n'));
+  while (!token.empty() && (token.back() == '\r' || token.back() == ' ' || token.back() == '\t'))
+    token.pop_back();
+  const auto first = token.find_first_not_of(" \t");
+  token = first == std::string::npos ? "" : token.substr(first);
+  if (token.empty()) return where + "the first line is blank";
   if (token.size() < 16)
     return where + "the token must be at least 16 characters, got " + std::to_string(token.size());
   return ControlToken{token};

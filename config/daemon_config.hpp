@@ -16,14 +16,15 @@ namespace magrig::config {
 
 struct ApiConfig {
   std::string unix_socket = "/run/magrigd/magrigd.sock";  // api.unix_socket: control, 0660
-  std::string read_only_socket;            // api.read_only_socket: optional, 0666, no control
-  std::string control_group;               // api.control_group (empty: the daemon's group)
-  bool tcp_enabled = false;                // api.tcp.enabled (off by default)
-  std::string tcp_address = "127.0.0.1";   // api.tcp.address (loopback)
-  int tcp_port = 4470;                     // api.tcp.port
-  std::string tcp_token_file;              // api.tcp.token_file: control over TCP needs it
-  std::size_t max_request_bytes = 65536;   // requests beyond are an ERROR, then close
-  std::size_t max_queued_messages = 1024;  // a client whose output queue fills is dropped
+  std::string read_only_socket;             // api.read_only_socket: optional, 0666, no control
+  std::string control_group;                // api.control_group (empty: the daemon's group)
+  bool tcp_enabled = false;                 // api.tcp.enabled (off by default)
+  std::string tcp_address = "127.0.0.1";    // api.tcp.address (loopback)
+  int tcp_port = 4470;                      // api.tcp.port
+  std::string tcp_token_file;               // api.tcp.token_file: control over TCP needs it
+  std::size_t max_request_bytes = 65536;    // requests beyond are an ERROR, then close
+  std::size_t max_queued_messages = 1024;   // a client whose output queue fills is dropped
+  std::size_t max_queued_bytes = 8u << 20;  // api.max_queued_bytes: the same, in bytes
 };
 
 struct MagnetometerConfig {
@@ -52,6 +53,9 @@ struct DaemonConfig {
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j);
 Result<DaemonConfig, std::string> load_daemon_config(const std::string& path);
+// Once relative paths are resolved: socket paths that fit a Unix socket address and clash with
+// nothing (each other, the store, its lock).
+std::optional<std::string> check_paths(const DaemonConfig& c);
 
 // The TCP control token: the file's first line, at least 16 characters; the file must not be
 // readable by others (a token everyone can read protects nothing).

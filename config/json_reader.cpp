@@ -1,6 +1,14 @@
 #include "config/json_reader.hpp"
 
+#include "protocol/json_limits.hpp"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cerrno>
 #include <cmath>
+#include <cstring>
 #include <sstream>
 
 namespace magrig::config {
@@ -111,6 +119,45 @@ std::optional<std::string> Reader::finish() const {
     for (auto it = j_.begin(); it != j_.end(); ++it)
       if (!seen_.count(it.key())) return where(it.key()) + ": unknown key";
   return std::nullopt;
+}
+
+Result<FileText, std::string> read_regular_file(const std::string& path, std::size_t max_bytes) {
+  // Non-blocking: opening a FIFO for reading would otherwise wait for a writer forever.
+  const int fd = ::open(path.c_str(), O_RDONLY | O_NONBLOCK | O_CLOEXEC | O_NOCTTY);
+  if (fd < 0) return path + ": cannot open: " + std::strerror(errno);
+  struct stat st {};
+  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+    const bool dir = S_ISDIR(st.st_mode);
+    ::close(fd);
+    return path + (dir ? ": is a directory, not a file"
+                       : ": not a regular file (a FIFO, socket or device?)");
+  }
+  if (static_cast<std::size_t>(st.st_size) > max_bytes) {
+    ::close(fd);
+    return path + ": larger than " + std::to_string(max_bytes) + " bytes";
+  }
+  std::string out(static_cast<std::size_t>(st.st_size), '\0');
+  std::size_t got = 0;
+  while (got < out.size()) {
+    const ssize_t n = ::read(fd, out.data() + got, out.size() - got);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) break;
+    got += static_cast<std::size_t>(n);
+  }
+  ::close(fd);
+  out.resize(got);
+  return FileText{std::move(out)};
+}
+
+Result<nlohmann::json, std::string> read_json_file(const std::string& path) {
+  auto text = read_regular_file(path);
+  if (!text) return text.error();
+  if (auto deep = protocol::json_too_deep(text->text)) return path + ": " + *deep;
+  try {
+    return nlohmann::json::parse(text->text);
+  } catch (const nlohmann::json::parse_error& e) {
+    return path + ": not valid JSON: " + e.what();
+  }
 }
 
 }  // namespace magrig::config

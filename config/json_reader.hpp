@@ -5,10 +5,12 @@
 // a configuration must not pass silently).
 #include <chrono>
 #include <nlohmann/json.hpp>
+
 #include <optional>
 #include <set>
 #include <string>
 #include <vector>
+#include "calib/result.hpp"
 
 namespace magrig::config {
 
@@ -45,5 +47,17 @@ class Reader {
   std::set<std::string> seen_;
   std::optional<std::string> error_;
 };
+
+// Reads a file that configures magrigd (the configuration, a schedule, a token): only a regular
+// file — a FIFO, a device or a directory is refused with a message, never opened to block — of at
+// most max_bytes. Errors start with the path.
+struct FileText {
+  std::string text;
+};
+Result<FileText, std::string> read_regular_file(const std::string& path,
+                                                std::size_t max_bytes = 16u << 20);
+// read_regular_file, then JSON no deeper than protocol::kMaxJsonDepth; errors name the path and,
+// for bad JSON, where.
+Result<nlohmann::json, std::string> read_json_file(const std::string& path);
 
 }  // namespace magrig::config

@@ -3,7 +3,11 @@
 #include <spdlog/spdlog.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
+#include <sys/un.h>
 #include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
 
 #include <array>
 #include <deque>
@@ -41,15 +45,19 @@ class ApiSession final : public SessionBase {
 
   void send(const nlohmann::json& message) override {
     if (closed_) return;
-    if (queue_.size() >= server_.max_queued_) {
+    // replace: a string that is not UTF-8 must not throw out of the io loop.
+    std::string line =
+        message.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
+    if (queue_.size() >= server_.max_queued_ ||
+        queued_bytes_ + line.size() > server_.max_queued_bytes_) {
       // A client that does not read is dropped, never waited for.
-      spdlog::warn("API client (pid {}) dropped: {} messages queued unread", info_.peer.pid,
-                   queue_.size());
+      spdlog::warn("API client (pid {}) dropped: {} messages, {} bytes queued unread",
+                   info_.peer.pid, queue_.size(), queued_bytes_);
       close();
       return;
     }
-    // replace: a string that is not UTF-8 must not throw out of the io loop.
-    queue_.push_back(message.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n");
+    queued_bytes_ += line.size();
+    queue_.push_back(std::move(line));
     if (queue_.size() == 1) write();
   }
 
@@ -58,6 +66,7 @@ class ApiSession final : public SessionBase {
   void close() override {
     if (closed_) return;
     closed_ = true;
+    stall_.cancel();
     boost::system::error_code ignored;
     socket_.shutdown(Socket::shutdown_both, ignored);
     socket_.close(ignored);
@@ -79,12 +88,23 @@ class ApiSession final : public SessionBase {
             closing_after_write_ = true;
             return;
           }
+          if (ec == asio::error::eof && !queue_.empty()) {
+            // The client has finished sending (a half-close, as `echo … | socat` does): what
+            // it asked for is still sent, then the connection closes.
+            read_closed_ = true;
+            return;
+          }
           if (ec) return close();
           std::string line = in_.substr(0, n - 1);
           in_.erase(0, n);
           if (!line.empty() && line.back() == '\r') line.pop_back();
           if (!line.empty()) handle(line);
-          if (!closed_) read();
+          if (closed_) return;
+          // Back-pressure: a client that sends faster than it reads is not read from until its
+          // replies drain, so its requests cannot pile up replies without bound. One that stays
+          // stalled is dropped.
+          if (queued_bytes_ > kPauseBytes) return pause();
+          read();
         });
   }
 
@@ -101,6 +121,22 @@ class ApiSession final : public SessionBase {
     if (!reply.is_null()) send(reply);
     for (auto& m : info_.follow_ups) send(m);
     info_.follow_ups.clear();
+  }
+
+  void pause() {
+    paused_ = true;
+    arm_stall();
+  }
+  void arm_stall() {
+    stall_.expires_after(kStallLimit);
+    auto self = shared_from_this();
+    stall_.async_wait([this, self](const boost::system::error_code& ec) {
+      if (ec || closed_ || !paused_) return;
+      spdlog::warn("API client (pid {}) dropped: read nothing of {} bytes for {} s", info_.peer.pid,
+                   queued_bytes_,
+                   std::chrono::duration_cast<std::chrono::seconds>(kStallLimit).count());
+      close();
+    });
   }
 
   // After an ERROR that ends the connection: stop sending, then read and discard what the client
@@ -125,11 +161,21 @@ class ApiSession final : public SessionBase {
                       [this, self](boost::system::error_code ec, std::size_t) {
                         if (closed_) return;
                         if (ec) return close();
+                        queued_bytes_ -= queue_.front().size();
                         queue_.pop_front();
+                        if (paused_ && queued_bytes_ <= kPauseBytes / 2) {
+                          paused_ = false;
+                          stall_.cancel();
+                          if (!read_closed_) read();
+                        } else if (paused_) {
+                          arm_stall();  // progress: the client reads
+                        }
                         if (!queue_.empty())
                           write();
                         else if (closing_after_write_)
                           linger();
+                        else if (read_closed_)
+                          close();
                       });
   }
 
@@ -138,17 +184,22 @@ class ApiSession final : public SessionBase {
   std::string in_;
   std::deque<std::string> queue_;
   ClientInfo info_;
-  bool closed_ = false, closing_after_write_ = false;
+  bool closed_ = false, closing_after_write_ = false, read_closed_ = false, paused_ = false;
+  std::size_t queued_bytes_ = 0;
+  asio::steady_timer stall_{socket_.get_executor()};
+  static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests
+  static constexpr auto kStallLimit = std::chrono::seconds(30);
   static constexpr std::size_t kMaxLingerBytes = 16 << 20;
   std::array<char, 8192> scratch_{};
   std::size_t discarded_ = 0;
 };
 
 ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
-                     Handler handler)
+                     std::size_t max_queued_bytes, Handler handler)
     : io_(io),
       max_request_bytes_(max_request_bytes),
       max_queued_(max_queued),
+      max_queued_bytes_(max_queued_bytes),
       handler_(std::move(handler)) {}
 
 ApiServer::~ApiServer() {
@@ -156,15 +207,32 @@ ApiServer::~ApiServer() {
 }
 
 Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& path, Listener kind,
-                                                           unsigned mode) {
-  ::unlink(path.c_str());  // a stale socket of a previous run
+                                                           unsigned mode, long gid) {
+  if (path.size() >= sizeof(sockaddr_un::sun_path))
+    return path + ": longer than the " + std::to_string(sizeof(sockaddr_un::sun_path) - 1) +
+           " bytes a Unix socket path may have";
+  struct stat st {};
+  if (::lstat(path.c_str(), &st) == 0) {
+    // Only a socket (a stale one of a previous run) is replaced; never a file that is not ours.
+    if (!S_ISSOCK(st.st_mode)) return path + ": exists and is not a socket; refusing to replace it";
+    ::unlink(path.c_str());
+  }
   boost::system::error_code ec;
   auto acceptor = std::make_unique<local::acceptor>(io_);
   acceptor->open(local(), ec);
-  if (!ec) acceptor->bind(local::endpoint(path), ec);
+  if (!ec) {
+    // Created with its mode from the start (no window between bind and chmod), then given the
+    // control group before anyone may connect.
+    const mode_t old = ::umask(static_cast<mode_t>(~mode & 0777));
+    acceptor->bind(local::endpoint(path), ec);
+    ::umask(old);
+  }
+  if (!ec && gid >= 0 &&
+      ::chown(path.c_str(), static_cast<uid_t>(-1), static_cast<gid_t>(gid)) != 0)
+    return path + ": cannot give it group " + std::to_string(gid) + ": " + std::strerror(errno);
   if (!ec) acceptor->listen(asio::socket_base::max_listen_connections, ec);
   if (ec) return path + ": " + ec.message();
-  ::chmod(path.c_str(), mode);
+  if (::chmod(path.c_str(), mode) != 0) return path + ": cannot set mode: " + std::strerror(errno);
   serve_unix(std::move(acceptor), kind, path);
   return std::monostate{};
 }

@@ -30,13 +30,15 @@ class ApiServer {
  public:
   // The handler gets the request and the client; it returns the reply (or null for none).
   using Handler = std::function<nlohmann::json(const protocol::Request&, ClientInfo&)>;
+  // A client is dropped when its unread output reaches max_queued messages or max_queued_bytes.
   ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
-            Handler handler);
+            std::size_t max_queued_bytes, Handler handler);
   ~ApiServer();
 
-  // mode: 0660 for the control socket (the group's), 0666 for a read-only one.
+  // mode: 0660 for the control socket (the group's), 0666 for a read-only one; gid: the group
+  // the socket file gets (-1: the daemon's). An existing file that is not a socket is an error.
   Result<std::monostate, std::string> listen_unix(const std::string& path, Listener kind,
-                                                  unsigned mode);
+                                                  unsigned mode, long gid = -1);
   // A listening Unix socket passed by systemd (socket activation); it is not unlinked on close.
   Result<std::monostate, std::string> adopt_unix(int fd, Listener kind);
   // Optional; off by default, and meant for the loopback. Returns the bound port.
@@ -58,7 +60,7 @@ class ApiServer {
   void accept(UnixListener& l);
   void accept_tcp();
   boost::asio::io_context& io_;
-  std::size_t max_request_bytes_, max_queued_;
+  std::size_t max_request_bytes_, max_queued_, max_queued_bytes_;
   Handler handler_;
   std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;

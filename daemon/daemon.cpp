@@ -100,6 +100,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
+      config_.api.max_queued_bytes,
       [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
 }
 
@@ -118,7 +119,9 @@ Result<std::monostate, std::string> Daemon::start() {
       if (auto s = server_->adopt_unix(fd, kind); !s) return s.error();
       where = std::string("the socket passed by systemd (") + name + ")";
     } else if (!path.empty()) {
-      if (auto s = server_->listen_unix(path, kind, mode); !s)
+      if (auto s = server_->listen_unix(path, kind, mode,
+                                        kind == Listener::control_unix ? access_.control_gid : -1);
+          !s)
         return std::string(key) + " " + s.error();
       where = path;
     }

@@ -83,22 +83,29 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
 
 Result<Schedules, std::string> load_schedules(const std::string& dir) {
   Schedules out;
+  std::map<std::string, std::string> file_of;  // name → the file that defined it
   std::error_code ec;
-  if (!std::filesystem::is_directory(dir, ec)) return out;  // none installed is not an error
-  for (const auto& entry : std::filesystem::directory_iterator(dir, ec)) {
-    if (entry.path().extension() != ".json") continue;
-    std::ifstream in(entry.path());
-    nlohmann::json j;
-    try {
-      j = nlohmann::json::parse(in);
-    } catch (const nlohmann::json::exception& e) {
-      return entry.path().string() + ": not valid JSON: " + e.what();
-    }
-    if (!j.is_object() || !j.contains("name") || !j["name"].is_string() || !j.contains("attitudes"))
-      return entry.path().string() + ": needs \"name\" and \"attitudes\"";
-    auto a = attitude_list(j["attitudes"], entry.path().filename().string() + ": attitudes");
+  if (!std::filesystem::is_directory(dir, ec))
+    return "schedules_dir " + dir + ": " +
+           (std::filesystem::exists(dir, ec) ? "not a directory" : "no such directory");
+  std::vector<std::filesystem::path> files;
+  for (const auto& entry : std::filesystem::directory_iterator(dir, ec))
+    if (entry.path().extension() == ".json") files.push_back(entry.path());
+  if (ec) return "schedules_dir " + dir + ": " + ec.message();
+  std::sort(files.begin(), files.end());  // the same order, and so the same errors, every time
+  for (const auto& path : files) {
+    auto j = config::read_json_file(path.string());
+    if (!j) return j.error();
+    if (!j->is_object() || !j->contains("name") || !(*j)["name"].is_string() ||
+        !j->contains("attitudes"))
+      return path.string() + ": needs \"name\" and \"attitudes\"";
+    auto a = attitude_list((*j)["attitudes"], path.filename().string() + ": attitudes");
     if (!a) return a.error();
-    out[j["name"].get<std::string>()] = *a;
+    const std::string name = (*j)["name"].get<std::string>();
+    if (auto seen = file_of.find(name); seen != file_of.end())
+      return path.string() + ": schedule \"" + name + "\" is already defined by " + seen->second;
+    file_of[name] = path.string();
+    out[name] = *a;
   }
   return out;
 }

@@ -24,6 +24,27 @@ void resolve_paths(magrig::config::DaemonConfig& c, const std::filesystem::path&
                          &c.api.read_only_socket, &c.api.tcp_token_file})
     if (!p->empty() && std::filesystem::path(*p).is_relative()) *p = (dir / *p).string();
 }
+struct Loaded {
+  magrig::config::DaemonConfig config;
+  magrig::daemon::Schedules schedules;
+};
+
+// The configuration and the schedules, checked; at start and at SIGHUP alike. Never throws: a
+// file that cannot be read is an error naming it, whatever it is (a directory, a FIFO, garbage).
+magrig::Result<Loaded, std::string> load_all(const std::string& config_file) {
+  try {
+    auto config = magrig::config::load_daemon_config(config_file);
+    if (!config) return config.error();
+    resolve_paths(*config, config_file);
+    if (auto e = magrig::config::check_paths(*config)) return *e;
+    auto schedules = magrig::daemon::load_schedules(config->schedules_dir);
+    if (!schedules) return schedules.error();
+    return Loaded{std::move(*config), std::move(*schedules)};
+  } catch (const std::exception& e) {
+    return config_file + ": " + e.what();
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -40,17 +61,13 @@ int main(int argc, char** argv) {
   logger->set_pattern("%l: %v");  // journald adds the time
   spdlog::set_default_logger(logger);
 
-  auto config = magrig::config::load_daemon_config(config_file);
-  if (!config) {
-    std::cerr << "magrigd: " << config.error() << "\n";
+  auto loaded = load_all(config_file);
+  if (!loaded) {
+    std::cerr << "magrigd: " << loaded.error() << "\n";
     return kExitConfig;
   }
-  resolve_paths(*config, config_file);
-  auto schedules = magrig::daemon::load_schedules(config->schedules_dir);
-  if (!schedules) {
-    std::cerr << "magrigd: " << schedules.error() << "\n";
-    return kExitConfig;
-  }
+  auto* config = &loaded->config;
+  auto* schedules = &loaded->schedules;
   // Who may control the rig: the group must exist and the token file be readable now, not
   // at the first control request.
   std::string token;
@@ -127,17 +144,12 @@ int main(int argc, char** argv) {
   std::function<void()> wait_hup = [&] {
     hup.async_wait([&](const boost::system::error_code& ec, int) {
       if (ec) return;
-      auto fresh = magrig::config::load_daemon_config(config_file);
+      // A refused reload leaves the daemon as it was.
+      auto fresh = load_all(config_file);
       if (!fresh)
         spdlog::error("reload refused: {}", fresh.error());
-      else {
-        resolve_paths(*fresh, config_file);
-        auto s = magrig::daemon::load_schedules(fresh->schedules_dir);
-        if (!s)
-          spdlog::error("reload refused: {}", s.error());
-        else
-          daemon.reload(*fresh, std::move(*s));
-      }
+      else
+        daemon.reload(fresh->config, std::move(fresh->schedules));
       wait_hup();
     });
   };

@@ -116,12 +116,13 @@ Result<long, RequestError> Runner::submit(const JobSpec& spec) {
   }
   auto id = store_.create_job(spec.to_json().dump());
   if (!id) return RequestError{"store_error", id.error()};
+  // Said before the runner can see it, so `queued` never follows `running`.
+  emit({{"event", "state"}, {"job", *id}, {"state", "queued"}});
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(*id);
   }
   cv_.notify_all();
-  emit({{"event", "state"}, {"job", *id}, {"state", "queued"}});
   return *id;
 }
 
@@ -166,12 +167,12 @@ RequestResult Runner::resume(long job) {
                                              "; only interrupted, failed or aborted jobs resume"};
   if (auto s = store_.set_state(job, "queued", "resumed"); !s)
     return RequestError{"store_error", s.error()};
+  emit({{"event", "state"}, {"job", job}, {"state", "queued"}, {"reason", "resumed"}});
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(job);
   }
   cv_.notify_all();
-  emit({{"event", "state"}, {"job", job}, {"state", "queued"}, {"reason", "resumed"}});
   return std::nullopt;
 }
 

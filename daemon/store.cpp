@@ -1,6 +1,9 @@
 #include "daemon/store.hpp"
 
+#include <sys/stat.h>
+
 #include <unistd.h>
+#include <algorithm>
 #include <cctype>
 #include <cstdio>
 #include <cstring>
@@ -69,6 +72,12 @@ CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose)
 }  // namespace
 
 Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path) {
+  // An existing store that is empty or damaged is refused, never opened as an empty history.
+  struct stat st {};
+  if (::stat(path.c_str(), &st) == 0 && S_ISREG(st.st_mode) && st.st_size == 0)
+    return "store " + path +
+           ": the file exists but is empty (0 bytes), as a truncated store would be; refusing to "
+           "start an empty history over it (move it away to start anew)";
   sqlite3* db = nullptr;
   std::string why;
   if (sqlite3_open_v2(path.c_str(), &db,
@@ -79,13 +88,15 @@ Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path)
     sqlite3_busy_timeout(db, 2000);
     // WAL survives a killed process; synchronous=FULL survives a power cut too.
     std::optional<std::string> failed;
+    const auto integrity = s->check_integrity();
+    if (!integrity.damaged.empty()) return "store " + path + ": damaged: " + integrity.damaged;
     for (const char* sql : {"PRAGMA journal_mode=WAL;", "PRAGMA synchronous=FULL;", kSchema})
       if (auto r = s->exec(sql); !r) {
         failed = r.error();
         break;
       }
-    if (!failed) return s;
-    why = *failed;
+    if (!failed && integrity.error.empty()) return s;
+    why = failed ? *failed : integrity.error;
   } else {
     why = db ? sqlite3_errmsg(db) : "out of memory";
     sqlite3_close(db);
@@ -122,10 +133,36 @@ Result<std::unique_ptr<Store>, std::string> Store::open_read_only(
   s->read_only_ = true;
   s->read_only_reason_ = why_not_writable;
   sqlite3_busy_timeout(db, 2000);
+  const auto integrity = s->check_integrity();
+  if (!integrity.damaged.empty()) return "store " + path + ": damaged: " + integrity.damaged;
   if (auto r = s->exec("SELECT count(*) FROM jobs;"); !r)
     return "store " + path + ": cannot open (" + why_not_writable + "; read-only: " + r.error() +
            ")";
   return s;
+}
+
+// SQLite's own check of the b-trees and pages (quick_check: linear in the file's size, without
+// the index cross-checks of integrity_check). `damaged` is what it found (or "file is not a
+// database"); an error that says nothing of the data (the file cannot be opened for WAL on a
+// read-only filesystem, I/O) is only `error`.
+Store::Integrity Store::check_integrity() {
+  Integrity out;
+  sqlite3_stmt* st = nullptr;
+  int rc = sqlite3_prepare_v2(db_, "PRAGMA quick_check(5);", -1, &st, nullptr);
+  if (rc == SQLITE_OK)
+    while ((rc = sqlite3_step(st)) == SQLITE_ROW) {
+      const auto* text = reinterpret_cast<const char*>(sqlite3_column_text(st, 0));
+      std::string line = text ? text : "";
+      std::replace(line.begin(), line.end(), '\n', ' ');  // one line in the log
+      if (line != "ok") out.damaged += (out.damaged.empty() ? "" : "; ") + line;
+    }
+  if (rc != SQLITE_DONE) {
+    const int code = sqlite3_extended_errcode(db_) & 0xFF;
+    (code == SQLITE_NOTADB || code == SQLITE_CORRUPT ? out.damaged : out.error) =
+        sqlite3_errmsg(db_);
+  }
+  sqlite3_finalize(st);
+  return out;
 }
 
 Store::~Store() {

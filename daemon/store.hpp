@@ -76,6 +76,11 @@ class Store {
   std::string path_, read_only_reason_;
   explicit Store(sqlite3* db) : db_(db) {}
   StoreStatus exec(const std::string& sql);
+  struct Integrity {
+    std::string damaged;  // what quick_check found; empty when nothing
+    std::string error;    // could not check for a reason that says nothing of the data
+  };
+  Integrity check_integrity();
   static Result<std::unique_ptr<Store>, std::string> open_read_only(
       const std::string& path, const std::string& why_not_writable);
   sqlite3* db_;

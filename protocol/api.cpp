@@ -1,5 +1,7 @@
 #include "protocol/api.hpp"
 
+#include "protocol/json_limits.hpp"
+
 #include <algorithm>
 #include <cctype>
 
@@ -26,6 +28,10 @@ nlohmann::json reply(const Request& r, std::string_view cls, nlohmann::json fiel
 
 ParsedRequest parse_request(std::string_view line) {
   ParsedRequest out;
+  if (auto deep = json_too_deep(line)) {
+    out.error = error(nullptr, errc::bad_json, "request " + *deep);
+    return out;
+  }
   nlohmann::json j = nlohmann::json::parse(line, nullptr, /*allow_exceptions=*/false);
   if (j.is_discarded() || !j.is_object()) {
     out.error = error(nullptr, errc::bad_json, "request is not a JSON object");

@@ -228,7 +228,12 @@ TEST(Lifecycle, EstopThenResetThenTheNextJobRuns) {
   EXPECT_TRUE(s["turntable"]["faults"].empty()) << s.dump();
   EXPECT_EQ(s["turntable"]["estop"], false);
   EXPECT_EQ(sim_state(sim)["estop"], false);
+  watcher = connect(d);  // the restart closed the first one
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}})["class"], "WATCH");
   const long next = submit(*c, spec);
+  const json first = next_event_where(
+      *watcher, [&](const json& e) { return e["event"] == "state" && e.value("job", 0L) == next; });
+  EXPECT_EQ(first.value("state", ""), "queued") << "queued must come before running";
   j = until(*c, next, [](const json& j) {
     return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted";
   });
@@ -486,7 +491,10 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
   const json j =
       until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
   ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
-  EXPECT_GT(sim_state(sim)["readings_marked"].get<long>(), 20) << "it must stream while moving";
+  const json st = sim_state(sim);
+  EXPECT_GT(st["readings_marked"].get<long>(), 20) << "it must stream while moving";
+  std::printf("streamed %ld readings, %ld of them marked (moving or settling)\n",
+              st["readings_sent"].get<long>(), st["readings_marked"].get<long>());
   std::ifstream in(truth_file);
   const json t = json::parse(in);
   sim::SensorModel sensor;

@@ -33,7 +33,8 @@ std::string write_config(const std::string& dir) {
   nlohmann::json c{{"api", {{"unix_socket", dir + "/own.sock"}}},
                    {"turntable", {{"port", 1}}},
                    {"magnetometer", {{"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 1}}},
-                   {"store", {{"path", dir + "/magrigd.db"}}}};
+                   {"store", {{"path", dir + "/magrigd.db"}}},
+                   {"schedules_dir", std::string(MAGRIG_SOURCE_DIR) + "/config/schedules"}};
   std::ofstream(dir + "/magrigd.json") << c.dump();
   return dir + "/magrigd.json";
 }
