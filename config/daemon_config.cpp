@@ -45,6 +45,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     int max_queued_bytes = static_cast<int>(c.api.max_queued_bytes);
     api->integer("max_queued_bytes", max_queued_bytes, 1 << 20, 1 << 30);
     c.api.max_queued_bytes = static_cast<std::size_t>(max_queued_bytes);
+    api->millis("client_stall_ms", c.api.client_stall, 100, 3600000);
     if (Reader* tcp = keep(api->object("tcp"))) {
       tcp->boolean("enabled", c.api.tcp_enabled);
       tcp->text("address", c.api.tcp_address);

@@ -25,6 +25,9 @@ struct ApiConfig {
   std::size_t max_request_bytes = 65536;    // requests beyond are an ERROR, then close
   std::size_t max_queued_messages = 1024;   // a client whose output queue fills is dropped
   std::size_t max_queued_bytes = 8u << 20;  // api.max_queued_bytes: the same, in bytes
+  // api.client_stall_ms: a client whose replies pile up is not read from until they drain, and
+  // is dropped when it reads nothing for this long.
+  std::chrono::milliseconds client_stall{30000};
 };
 
 struct MagnetometerConfig {

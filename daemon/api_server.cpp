@@ -103,7 +103,8 @@ class ApiSession final : public SessionBase {
           // Back-pressure: a client that sends faster than it reads is not read from until its
           // replies drain, so its requests cannot pile up replies without bound. One that stays
           // stalled is dropped.
-          if (queued_bytes_ > kPauseBytes) return pause();
+          if (queued_bytes_ > kPauseBytes || queue_.size() > server_.max_queued_ / 2)
+            return pause();
           read();
         });
   }
@@ -128,13 +129,12 @@ class ApiSession final : public SessionBase {
     arm_stall();
   }
   void arm_stall() {
-    stall_.expires_after(kStallLimit);
+    stall_.expires_after(server_.stall_limit_);
     auto self = shared_from_this();
     stall_.async_wait([this, self](const boost::system::error_code& ec) {
       if (ec || closed_ || !paused_) return;
-      spdlog::warn("API client (pid {}) dropped: read nothing of {} bytes for {} s", info_.peer.pid,
-                   queued_bytes_,
-                   std::chrono::duration_cast<std::chrono::seconds>(kStallLimit).count());
+      spdlog::warn("API client (pid {}) dropped: read nothing of {} bytes for {} ms",
+                   info_.peer.pid, queued_bytes_, server_.stall_limit_.count());
       close();
     });
   }
@@ -163,7 +163,8 @@ class ApiSession final : public SessionBase {
                         if (ec) return close();
                         queued_bytes_ -= queue_.front().size();
                         queue_.pop_front();
-                        if (paused_ && queued_bytes_ <= kPauseBytes / 2) {
+                        if (paused_ && queued_bytes_ <= kPauseBytes / 2 &&
+                            queue_.size() <= server_.max_queued_ / 4) {
                           paused_ = false;
                           stall_.cancel();
                           if (!read_closed_) read();
@@ -188,18 +189,19 @@ class ApiSession final : public SessionBase {
   std::size_t queued_bytes_ = 0;
   asio::steady_timer stall_{socket_.get_executor()};
   static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests
-  static constexpr auto kStallLimit = std::chrono::seconds(30);
   static constexpr std::size_t kMaxLingerBytes = 16 << 20;
   std::array<char, 8192> scratch_{};
   std::size_t discarded_ = 0;
 };
 
 ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
-                     std::size_t max_queued_bytes, Handler handler)
+                     std::size_t max_queued_bytes, std::chrono::milliseconds stall_limit,
+                     Handler handler)
     : io_(io),
       max_request_bytes_(max_request_bytes),
       max_queued_(max_queued),
       max_queued_bytes_(max_queued_bytes),
+      stall_limit_(stall_limit),
       handler_(std::move(handler)) {}
 
 ApiServer::~ApiServer() {

@@ -30,9 +30,11 @@ class ApiServer {
  public:
   // The handler gets the request and the client; it returns the reply (or null for none).
   using Handler = std::function<nlohmann::json(const protocol::Request&, ClientInfo&)>;
-  // A client is dropped when its unread output reaches max_queued messages or max_queued_bytes.
+  // A client is dropped when its unread output reaches max_queued messages or max_queued_bytes;
+  // one whose replies pile up (half of either) is not read from until they drain, and is
+  // dropped if it reads nothing for stall_limit.
   ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
-            std::size_t max_queued_bytes, Handler handler);
+            std::size_t max_queued_bytes, std::chrono::milliseconds stall_limit, Handler handler);
   ~ApiServer();
 
   // mode: 0660 for the control socket (the group's), 0666 for a read-only one; gid: the group
@@ -61,6 +63,7 @@ class ApiServer {
   void accept_tcp();
   boost::asio::io_context& io_;
   std::size_t max_request_bytes_, max_queued_, max_queued_bytes_;
+  std::chrono::milliseconds stall_limit_;
   Handler handler_;
   std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;

@@ -100,7 +100,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
-      config_.api.max_queued_bytes,
+      config_.api.max_queued_bytes, config_.api.client_stall,
       [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
 }
 

@@ -21,7 +21,9 @@ using nlohmann::json;
 TEST(DaemonRobustness, AClientThatNeverReadsIsDroppedOthersAreServed) {
   TempDir dir;
   SimProcess sim;
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  config["api"]["client_stall_ms"] = 1000;  // not read from, then dropped after 1 s
+  DaemonProcess d(config, dir.path);
   const int fd = magrig::testing::connect_unix(d.socket());
   ASSERT_GE(fd, 0);
   // 20 000 requests, no reads: replies pile up past the 1024-message queue.

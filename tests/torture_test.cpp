@@ -165,7 +165,9 @@ TEST(Torture, BadLinesManyClientsAndNonReadersEveryErrorCodedMemoryBounded) {
   const std::string asan_options =
       std::string(asan ? asan : "") + ":quarantine_size_mb=4:thread_local_quarantine_size_kb=64";
   ::setenv("ASAN_OPTIONS", asan_options.c_str(), 1);
-  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path), dir.path);
+  nlohmann::json config = magrig::testing::sim_daemon_config(sim, dir.path);
+  config["api"]["client_stall_ms"] = 500;  // non-readers: not read from, then dropped
+  DaemonProcess d(config, dir.path);
   // A well-behaved client polls throughout and must always be answered.
   std::atomic<bool> done{false};
   std::atomic<int> probes{0}, unanswered{0};
