@@ -39,6 +39,10 @@ class ApiSession final : public SessionBase {
   }
 
   void start() {
+    info_.deferred_send =
+        [weak = std::weak_ptr<SessionBase>(this->shared_from_this())](const nlohmann::json& m) {
+          if (auto s = weak.lock()) s->send(m);
+        };
     send(protocol::hello());
     read();
   }

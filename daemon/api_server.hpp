@@ -24,6 +24,9 @@ struct ClientInfo {
   Listener listener = Listener::control_unix;  // which socket it came in on
   PeerCredentials peer;                        // Unix sockets: from the kernel
   std::vector<nlohmann::json> follow_ups;      // sent right after the handler's reply
+  // For a reply that comes later (the handler returned null): call it on the io thread; it
+  // does nothing once the client has gone.
+  std::function<void(const nlohmann::json&)> deferred_send;
 };
 
 class ApiServer {

@@ -3,8 +3,10 @@
 #include <spdlog/spdlog.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <condition_variable>
 #include <cstdio>
+#include <limits>
 #include <set>
 #include <thread>
 
@@ -98,6 +100,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   estop_ = std::make_unique<EstopWorker>(config_.turntable, sink);
   runner_ = std::make_unique<Runner>(
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
+  fit_worker_ = std::make_unique<Worker>(kFitQueue);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
       config_.api.max_queued_bytes, config_.api.client_stall,
@@ -106,6 +109,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
 
 Daemon::~Daemon() {
   stop();
+  fit_worker_.reset();  // before the server: a fit that ends posts its reply to the io loop
   if (server_) server_->close();
 }
 
@@ -240,9 +244,19 @@ nlohmann::json Daemon::job_json(long id) {
 }
 
 namespace {
+// A job number: a whole number 1 … 2^63 − 1, read without truncation (18446744073709551615 is
+// not job −1).
 std::optional<long> job_id(const protocol::Request& r) {
-  if (!r.body.contains("job") || !r.body["job"].is_number_integer()) return std::nullopt;
-  return r.body["job"].get<long>();
+  if (!r.body.contains("job")) return std::nullopt;
+  const auto& v = r.body["job"];
+  if (v.is_number_unsigned()) {
+    const auto u = v.get<std::uint64_t>();
+    if (u < 1 || u > static_cast<std::uint64_t>(std::numeric_limits<long>::max()))
+      return std::nullopt;
+    return static_cast<long>(u);
+  }
+  if (!v.is_number_integer() || v.get<std::int64_t>() < 1) return std::nullopt;
+  return static_cast<long>(v.get<std::int64_t>());
 }
 }  // namespace
 
@@ -287,7 +301,9 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" ||
       r.cls == "EXPORT") {
     const auto id = need_job();
-    if (!id) return error(r.id, errc::bad_request, r.cls + " needs \"job\": a job number");
+    if (!id)
+      return error(r.id, errc::bad_request,
+                   r.cls + " needs \"job\": a job number (a whole number ≥ 1)");
     if (r.cls == "CONFIRM") return outcome(runner_->confirm(*id), *id);
     if (r.cls == "ABORT") return outcome(runner_->abort(*id), *id);
     if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
@@ -359,16 +375,37 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
       obs.push_back(o);
     }
     FitOptions opt;
+    if (r.body.contains("method") && !r.body["method"].is_string())
+      return error(r.id, errc::bad_request, "method: must be a string: paper, ellipsoid or vector");
     const auto m = parse_method(r.body.value("method", std::string("ellipsoid")));
     if (!m) return error(r.id, errc::bad_request, "method: use paper, ellipsoid or vector");
     opt.method = *m;
-    if (r.body.contains("reference_field_nT") && r.body["reference_field_nT"].is_number())
-      opt.reference_field_nT = r.body["reference_field_nT"].get<double>();
-    auto cal = fit(obs, opt);
-    if (!cal)
-      return error(r.id, errc::fit_error,
-                   std::string(to_string(cal.error().code)) + ": " + cal.error().message);
-    return reply(r, "FIT", protocol::to_json(*cal));
+    if (r.body.contains("reference_field_nT")) {
+      const auto& ref = r.body["reference_field_nT"];
+      if (!ref.is_number() || !std::isfinite(ref.get<double>()) || ref.get<double>() <= 0)
+        return error(r.id, errc::bad_request, "reference_field_nT: must be a positive number");
+      opt.reference_field_nT = ref.get<double>();
+    }
+    // The fit runs on the worker, its reply comes when it is done (match it by id): the io loop
+    // goes on answering everyone meanwhile.
+    auto send = client.deferred_send;
+    const bool queued = fit_worker_->try_post([this, obs = std::move(obs), opt, r, send] {
+      nlohmann::json out;
+      try {
+        auto cal = fit(obs, opt);
+        out = cal ? reply(r, "FIT", protocol::to_json(*cal))
+                  : error(r.id, errc::fit_error,
+                          std::string(to_string(cal.error().code)) + ": " + cal.error().message);
+      } catch (const std::exception& e) {
+        out = error(r.id, errc::fit_error, std::string("internal error: ") + e.what());
+      }
+      asio::post(io_, [send, out] { send(out); });
+    });
+    if (!queued)
+      return error(r.id, errc::busy,
+                   "FIT: " + std::to_string(kFitQueue) +
+                       " fits are already waiting or running; try again when one has ended");
+    return nullptr;
   }
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +

@@ -11,6 +11,7 @@
 #include "daemon/job_spec.hpp"
 #include "daemon/runner.hpp"
 #include "daemon/store.hpp"
+#include "daemon/worker.hpp"
 #include "drivers/modbus_turntable.hpp"
 
 namespace magrig::daemon {
@@ -46,6 +47,8 @@ class Daemon {
   std::unique_ptr<drivers::Magnetometer> magnetometer_;
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
+  std::unique_ptr<Worker> fit_worker_;  // FIT off the io thread, at most kFitQueue at a time
+  static constexpr std::size_t kFitQueue = 2;
   std::unique_ptr<ApiServer> server_;
   Liveness io_liveness_;
   boost::asio::steady_timer io_timer_{io_};

@@ -60,9 +60,13 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     return it->second;
   }
   if (v.is_object()) {
-    if (!v.contains("count") || !v["count"].is_number_integer() || v["count"].get<int>() < 1 ||
-        v["count"].get<int>() > 1000)
-      return where + ".count: must be a whole number 1–1000";
+    // Range-checked as the 64-bit number it is: 4294967305 must not become 9.
+    const auto& n = v.contains("count") ? v["count"] : nlohmann::json();
+    const bool in_range =
+        n.is_number_unsigned()  ? n.get<std::uint64_t>() >= 1 && n.get<std::uint64_t>() <= 1000
+        : n.is_number_integer() ? n.get<std::int64_t>() >= 1 && n.get<std::int64_t>() <= 1000
+                                : false;
+    if (!in_range) return where + ".count: must be a whole number 1–1000, got " + n.dump();
     const std::uint64_t seed =
         v.contains("seed") && v["seed"].is_number_unsigned() ? v["seed"].get<std::uint64_t>() : 1;
     const auto& axes = config.turntable.axes;

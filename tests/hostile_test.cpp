@@ -6,10 +6,15 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <map>
+#include <random>
 
 #include "api_test_helpers.hpp"
+#include "raw_client.hpp"
 
 using namespace magrig::testing;
 using nlohmann::json;
@@ -228,4 +233,61 @@ TEST(Hostile, TokenFilesThatOthersCanChangeOrThatAreBlankAreRefused) {
   out = run_magrigd(dir.path, config, "--check-config", &rc);
   EXPECT_EQ(rc, 78) << out;
   EXPECT_NE(out.find("the first line is blank"), std::string::npos) << out;
+}
+
+// FIT runs off the io thread: while the worst FIT a 64 KiB request can hold is computed (over a
+// thousand samples with growing outliers, one refit per rejected one), STATUS is answered at
+// once; a third FIT while two wait is `busy`; every FIT reply comes, matched by its id.
+TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
+  TempDir dir;
+  json config = offline_config(dir.path);
+  DaemonProcess d(config, dir.path);
+  json samples = json::array();
+  std::mt19937_64 rng(11);
+  std::normal_distribution<double> g(0, 1);
+  for (int i = 0; i < 1093; ++i) {  // whole nT, so that it fits the 64 KiB request limit
+    double u[3] = {g(rng), g(rng), g(rng)};
+    const double norm = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
+    const double r = 48000 + (i % 15 == 0 ? 150.0 * i : 0.0);  // outliers that grow
+    samples.push_back(json{{"bx_nT", std::lround(r * u[0] / norm)},
+                           {"by_nT", std::lround(r * u[1] / norm)},
+                           {"bz_nT", std::lround(r * u[2] / norm)}});
+  }
+  const int fitter = magrig::testing::connect_unix(d.socket());
+  ASSERT_GE(fitter, 0);
+  std::string rest;
+  ASSERT_EQ(magrig::testing::read_lines(fitter, 1, std::chrono::seconds(5), &rest).size(), 1u);
+  auto prober = connect(d);
+  const auto send_fit = [&](int id) {
+    return magrig::testing::send_all(
+        fitter, json{{"class", "FIT"}, {"id", id}, {"samples", samples}}.dump() + "\n");
+  };
+  ASSERT_TRUE(send_fit(1));
+  ASSERT_TRUE(send_fit(2));
+  ASSERT_TRUE(send_fit(3));
+  std::vector<double> ms;
+  std::map<int, json> replies;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
+  while (replies.size() < 3 && std::chrono::steady_clock::now() < deadline) {
+    const auto t0 = std::chrono::steady_clock::now();
+    EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
+    ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    for (const auto& line :
+         magrig::testing::read_lines(fitter, 3, std::chrono::milliseconds(20), &rest)) {
+      const json m = json::parse(line);
+      replies[m.value("id", 0)] = m;
+    }
+  }
+  ::close(fitter);
+  ASSERT_EQ(replies.size(), 3u);
+  EXPECT_EQ(replies[1]["class"], "FIT") << replies[1].dump().substr(0, 300);
+  EXPECT_EQ(replies[2]["class"], "FIT");
+  EXPECT_EQ(replies[3]["code"], "busy") << replies[3].dump();
+  std::sort(ms.begin(), ms.end());
+  const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
+  std::printf("STATUS while two FITs ran: %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
+              ms.size(), ms[ms.size() / 2], p99, ms.back());
+  EXPECT_GT(ms.size(), 5u) << "the fits ended too soon to show anything";
+  EXPECT_LT(p99, 50.0);
 }
