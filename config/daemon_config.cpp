@@ -46,6 +46,10 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     api->integer("max_queued_bytes", max_queued_bytes, 1 << 20, 1 << 30);
     c.api.max_queued_bytes = static_cast<std::size_t>(max_queued_bytes);
     api->millis("client_stall_ms", c.api.client_stall, 100, 3600000);
+    int max_clients = static_cast<int>(c.api.max_clients);
+    api->integer("max_clients", max_clients, 1, 100000);
+    c.api.max_clients = static_cast<std::size_t>(max_clients);
+    api->millis("idle_timeout_ms", c.api.idle_timeout, 0, 86400000);
     if (Reader* tcp = keep(api->object("tcp"))) {
       tcp->boolean("enabled", c.api.tcp_enabled);
       tcp->text("address", c.api.tcp_address);

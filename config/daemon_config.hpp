@@ -28,6 +28,11 @@ struct ApiConfig {
   // api.client_stall_ms: a client whose replies pile up is not read from until they drain, and
   // is dropped when it reads nothing for this long.
   std::chrono::milliseconds client_stall{30000};
+  // api.max_clients: connections at once (the unit's LimitNOFILE is well above it); beyond,
+  // ERROR too_many_clients. api.idle_timeout_ms: a connection that sends nothing for this long
+  // is closed, unless it watches (0: never).
+  std::size_t max_clients = 256;
+  std::chrono::milliseconds idle_timeout{300000};
 };
 
 struct MagnetometerConfig {

@@ -44,7 +44,23 @@ class ApiSession final : public SessionBase {
           if (auto s = weak.lock()) s->send(m);
         };
     send(protocol::hello());
+    arm_idle();
     read();
+  }
+
+  // A connection that sends nothing for api.idle_timeout_ms is closed, unless it watches.
+  void arm_idle() {
+    if (server_.idle_limit_.count() <= 0) return;
+    idle_.expires_after(server_.idle_limit_);
+    auto self = shared_from_this();
+    idle_.async_wait([this, self](const boost::system::error_code& ec) {
+      if (ec || closed_) return;
+      if (info_.watching) return arm_idle();
+      send(protocol::error(
+          nullptr, protocol::errc::idle_timeout,
+          "no request for " + std::to_string(server_.idle_limit_.count()) + " ms; closing"));
+      closing_after_write_ = true;
+    });
   }
 
   void send(const nlohmann::json& message) override {
@@ -66,11 +82,24 @@ class ApiSession final : public SessionBase {
   }
 
   bool watching() const override { return info_.watching; }
+  const ClientInfo& info() const { return info_; }
+
+  // Not admitted: the ERROR, then close (a small line to a fresh socket does not block).
+  void refuse(const nlohmann::json& error) {
+    const std::string line = error.dump() + "\n";
+    boost::system::error_code ignored;
+    socket_.non_blocking(true, ignored);
+    asio::write(socket_, asio::buffer(line), ignored);
+    socket_.shutdown(Socket::shutdown_both, ignored);
+    socket_.close(ignored);
+    closed_ = true;
+  }
 
   void close() override {
     if (closed_) return;
     closed_ = true;
     stall_.cancel();
+    idle_.cancel();
     boost::system::error_code ignored;
     socket_.shutdown(Socket::shutdown_both, ignored);
     socket_.close(ignored);
@@ -102,7 +131,10 @@ class ApiSession final : public SessionBase {
           std::string line = in_.substr(0, n - 1);
           in_.erase(0, n);
           if (!line.empty() && line.back() == '\r') line.pop_back();
-          if (!line.empty()) handle(line);
+          if (!line.empty()) {
+            arm_idle();
+            handle(line);
+          }
           if (closed_) return;
           // Back-pressure: a client that sends faster than it reads is not read from until its
           // replies drain, so its requests cannot pile up replies without bound. One that stays
@@ -191,7 +223,7 @@ class ApiSession final : public SessionBase {
   ClientInfo info_;
   bool closed_ = false, closing_after_write_ = false, read_closed_ = false, paused_ = false;
   std::size_t queued_bytes_ = 0;
-  asio::steady_timer stall_{socket_.get_executor()};
+  asio::steady_timer stall_{socket_.get_executor()}, idle_{socket_.get_executor()};
   static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests
   static constexpr std::size_t kMaxLingerBytes = 16 << 20;
   std::array<char, 8192> scratch_{};
@@ -200,12 +232,14 @@ class ApiSession final : public SessionBase {
 
 ApiServer::ApiServer(asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
                      std::size_t max_queued_bytes, std::chrono::milliseconds stall_limit,
-                     Handler handler)
+                     std::size_t max_clients, std::chrono::milliseconds idle_limit, Handler handler)
     : io_(io),
       max_request_bytes_(max_request_bytes),
       max_queued_(max_queued),
       max_queued_bytes_(max_queued_bytes),
       stall_limit_(stall_limit),
+      max_clients_(max_clients),
+      idle_limit_(idle_limit),
       handler_(std::move(handler)) {}
 
 ApiServer::~ApiServer() {
@@ -259,15 +293,62 @@ void ApiServer::serve_unix(std::unique_ptr<local::acceptor> acceptor, Listener k
   accept(*unix_.back());
 }
 
+// Out of descriptors (EMFILE, ENFILE) or memory: accepting again at once would spin, so the
+// accept waits on a timer, doubling to 1 s, and the condition is logged once until it clears.
+bool ApiServer::accept_failed(const boost::system::error_code& ec, std::function<void()> again) {
+  if (ec == asio::error::operation_aborted) return false;
+  const int e = ec.value();
+  if (e == EMFILE || e == ENFILE || e == ENOBUFS || e == ENOMEM) {
+    if (!accept_starved_)
+      spdlog::error("API: cannot accept a client ({}); {} clients connected; retrying",
+                    ec.message(), sessions_.size());
+    accept_starved_ = true;
+    accept_backoff_ = std::min(accept_backoff_ * 2, std::chrono::milliseconds(1000));
+    auto timer = std::make_shared<asio::steady_timer>(io_, accept_backoff_);
+    timer->async_wait([timer, again](const boost::system::error_code& t) {
+      if (!t) again();
+    });
+    return true;
+  }
+  again();  // a client that went away before we took it, and the like
+  return true;
+}
+
+// Admits an accepted client, or tells it there are too many and hangs up. Peers with control
+// rights on the control socket have a reserve beyond the cap, so the rig can still be stopped
+// and driven while read-only clients fill it.
+template <typename Session, typename Socket>
+void ApiServer::admit(Socket socket, Listener kind) {
+  if (accept_starved_) {
+    spdlog::info("API: accepting clients again");
+    accept_starved_ = false;
+  }
+  accept_backoff_ = std::chrono::milliseconds(50);
+  auto s = std::make_shared<Session>(*this, std::move(socket), kind);
+  const bool reserve = kind == Listener::control_unix && may_control_ && may_control_(s->info());
+  if (sessions_.size() >= max_clients_ + (reserve ? kControlReserve : 0)) {
+    s->refuse(protocol::error(nullptr, protocol::errc::too_many_clients,
+                              std::to_string(sessions_.size()) +
+                                  " clients are connected (api.max_clients " +
+                                  std::to_string(max_clients_) + "); try again later"));
+    if (!refusing_)
+      spdlog::warn("API: refusing clients: {} connected (api.max_clients {})", sessions_.size(),
+                   max_clients_);
+    refusing_ = true;
+    return;
+  }
+  refusing_ = false;
+  sessions_.insert(s);
+  s->start();
+}
+
 void ApiServer::accept(UnixListener& l) {
   l.acceptor->async_accept([this, &l](boost::system::error_code ec, local::socket socket) {
     if (ec) {
-      if (ec != asio::error::operation_aborted && l.acceptor->is_open()) accept(l);
+      if (l.acceptor->is_open()) accept_failed(ec, [this, &l] { accept(l); });
       return;
     }
-    auto s = std::make_shared<ApiSession<local>>(*this, std::move(socket), l.kind);
-    sessions_.insert(s);
-    s->start();
+    admit<ApiSession<local>>(std::move(socket), l.kind);
     accept(l);
   });
 }
@@ -290,12 +371,10 @@ Result<int, std::string> ApiServer::listen_tcp(const std::string& address, int p
 void ApiServer::accept_tcp() {
   tcp_acceptor_->async_accept([this](boost::system::error_code ec, asio::ip::tcp::socket socket) {
     if (ec) {
-      if (ec != asio::error::operation_aborted && tcp_acceptor_->is_open()) accept_tcp();
+      if (tcp_acceptor_->is_open()) accept_failed(ec, [this] { accept_tcp(); });
       return;
     }
-    auto s = std::make_shared<ApiSession<asio::ip::tcp>>(*this, std::move(socket), Listener::tcp);
-    sessions_.insert(s);
-    s->start();
+    admit<ApiSession<asio::ip::tcp>>(std::move(socket), Listener::tcp);
     accept_tcp();
   });
 }

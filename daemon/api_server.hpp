@@ -36,8 +36,12 @@ class ApiServer {
   // A client is dropped when its unread output reaches max_queued messages or max_queued_bytes;
   // one whose replies pile up (half of either) is not read from until they drain, and is
   // dropped if it reads nothing for stall_limit.
+  // At most max_clients at once (beyond: ERROR too_many_clients, closed; control peers on the
+  // control socket have a small reserve); a client that sends nothing for idle_limit is closed
+  // unless it watches (0: never).
   ApiServer(boost::asio::io_context& io, std::size_t max_request_bytes, std::size_t max_queued,
-            std::size_t max_queued_bytes, std::chrono::milliseconds stall_limit, Handler handler);
+            std::size_t max_queued_bytes, std::chrono::milliseconds stall_limit,
+            std::size_t max_clients, std::chrono::milliseconds idle_limit, Handler handler);
   ~ApiServer();
 
   // mode: 0660 for the control socket (the group's), 0666 for a read-only one; gid: the group
@@ -49,6 +53,10 @@ class ApiServer {
   // Optional; off by default, and meant for the loopback. Returns the bound port.
   Result<int, std::string> listen_tcp(const std::string& address, int port);
   void broadcast(const nlohmann::json& event);  // to watching clients; io thread only
+  // Who gets the control reserve beyond api.max_clients (the access policy's check).
+  void set_control_check(std::function<bool(const ClientInfo&)> may_control) {
+    may_control_ = std::move(may_control);
+  }
   std::size_t clients() const { return sessions_.size(); }
   void close();
 
@@ -64,9 +72,18 @@ class ApiServer {
                   Listener kind, std::string path);
   void accept(UnixListener& l);
   void accept_tcp();
+  bool accept_failed(const boost::system::error_code& ec, std::function<void()> again);
+  template <typename Session, typename Socket>
+  void admit(Socket socket, Listener kind);
+  static constexpr std::size_t kControlReserve = 16;
   boost::asio::io_context& io_;
   std::size_t max_request_bytes_, max_queued_, max_queued_bytes_;
   std::chrono::milliseconds stall_limit_;
+  std::size_t max_clients_;
+  std::chrono::milliseconds idle_limit_;
+  std::function<bool(const ClientInfo&)> may_control_;
+  bool accept_starved_ = false, refusing_ = false;
+  std::chrono::milliseconds accept_backoff_{50};
   Handler handler_;
   std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;

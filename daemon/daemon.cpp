@@ -103,8 +103,12 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   fit_worker_ = std::make_unique<Worker>(kFitQueue);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
-      config_.api.max_queued_bytes, config_.api.client_stall,
+      config_.api.max_queued_bytes, config_.api.client_stall, config_.api.max_clients,
+      config_.api.idle_timeout,
       [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
+  server_->set_control_check([this](const ClientInfo& c) {
+    return !control_refusal(access_, c.listener, c.peer, "SUBMIT", nullptr);
+  });
 }
 
 Daemon::~Daemon() {

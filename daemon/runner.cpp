@@ -262,12 +262,20 @@ void Runner::thread_main() {
       }
     }
     liveness_.beat();
-    if (reset) {
-      do_reset();
-      continue;
-    }
-    if (job) {
-      run_job(job);
+    // Nothing that goes wrong in a device call (an exception a library throws, out of
+    // descriptors) may end this thread: the job fails naming it, the daemon goes on.
+    try {
+      if (reset) {
+        do_reset();
+        continue;
+      }
+      if (job) {
+        run_job(job);
+        continue;
+      }
+    } catch (const std::exception& e) {
+      spdlog::error("runner: {}", e.what());
+      if (job) end_job(job, "failed", std::string("internal error: ") + e.what());
       continue;
     }
     // Idle: watch the table (attitude, latched faults); reconnect what is down, not too often.
@@ -277,10 +285,15 @@ void Runner::thread_main() {
       table_up = table_connected_;
       mag_up = magnetometer_ready_;
     }
-    if (table_up) refresh_table_state();
-    if ((!table_up || !mag_up) && std::chrono::steady_clock::now() >= next_connect) {
-      if (!table_up) connect_table();
-      if (!mag_up) connect_magnetometer();
+    try {
+      if (table_up) refresh_table_state();
+      if ((!table_up || !mag_up) && std::chrono::steady_clock::now() >= next_connect) {
+        if (!table_up) connect_table();
+        if (!mag_up) connect_magnetometer();
+        next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+      }
+    } catch (const std::exception& e) {
+      spdlog::error("runner: {}", e.what());
       next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
     }
   }

@@ -54,7 +54,7 @@ void ByteLink::close() {
   impl_->tcp.reset();
 }
 
-Status ByteLink::open(std::chrono::milliseconds timeout) {
+Status ByteLink::open_impl(std::chrono::milliseconds timeout) {
   close();
   boost::system::error_code ec;
   if (config_.transport == LinkConfig::Transport::serial) {
@@ -93,7 +93,7 @@ Status ByteLink::open(std::chrono::milliseconds timeout) {
   return ok();
 }
 
-Status ByteLink::write(const std::string& bytes, std::chrono::milliseconds timeout) {
+Status ByteLink::write_impl(const std::string& bytes, std::chrono::milliseconds timeout) {
   if (!is_open())
     return device_error(DeviceErrc::not_connected, config_.describe() + " is not open");
   boost::system::error_code ec;
@@ -114,7 +114,7 @@ Status ByteLink::write(const std::string& bytes, std::chrono::milliseconds timeo
   return ok();
 }
 
-DeviceResult<std::string> ByteLink::read_some(std::chrono::milliseconds timeout) {
+DeviceResult<std::string> ByteLink::read_some_impl(std::chrono::milliseconds timeout) {
   if (!is_open())
     return device_error(DeviceErrc::not_connected, config_.describe() + " is not open");
   std::string buf(512, '\0');
@@ -154,6 +154,31 @@ DeviceResult<std::size_t> ByteLink::discard_pending() {
     total += bytes->size();
   }
   return total;
+}
+
+// Asio reports some failures only as exceptions (no descriptor left for its reactor, EMFILE);
+// a device link returns them as named errors like every other.
+template <typename F>
+auto ByteLink::guarded(const char* what, F f) -> decltype(f()) {
+  try {
+    return f();
+  } catch (const std::exception& e) {
+    close();
+    return device_error(DeviceErrc::io_error,
+                        std::string(what) + " " + config_.describe() + ": " + e.what());
+  }
+}
+
+Status ByteLink::open(std::chrono::milliseconds timeout) {
+  return guarded("opening", [&] { return open_impl(timeout); });
+}
+
+Status ByteLink::write(const std::string& bytes, std::chrono::milliseconds timeout) {
+  return guarded("writing to", [&] { return write_impl(bytes, timeout); });
+}
+
+DeviceResult<std::string> ByteLink::read_some(std::chrono::milliseconds timeout) {
+  return guarded("reading", [&] { return read_some_impl(timeout); });
 }
 
 }  // namespace magrig::drivers

@@ -39,6 +39,11 @@ class ByteLink {
   const LinkConfig& config() const { return config_; }
 
  private:
+  Status open_impl(std::chrono::milliseconds timeout);
+  Status write_impl(const std::string& bytes, std::chrono::milliseconds timeout);
+  DeviceResult<std::string> read_some_impl(std::chrono::milliseconds timeout);
+  template <typename F>
+  auto guarded(const char* what, F f) -> decltype(f());
   struct Impl;
   LinkConfig config_;
   std::unique_ptr<Impl> impl_;

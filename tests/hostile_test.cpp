@@ -3,6 +3,7 @@
 // the daemon that is running stays up.
 #include <grp.h>
 #include <gtest/gtest.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -12,6 +13,8 @@
 #include <fstream>
 #include <map>
 #include <random>
+#include <sstream>
+#include <thread>
 
 #include "api_test_helpers.hpp"
 #include "raw_client.hpp"
@@ -290,4 +293,87 @@ TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
               ms.size(), ms[ms.size() / 2], p99, ms.back());
   EXPECT_GT(ms.size(), 5u) << "the fits ended too soon to show anything";
   EXPECT_LT(p99, 50.0);
+}
+
+namespace {
+double cpu_seconds(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/stat");
+  std::string s((std::istreambuf_iterator<char>(in)), {});
+  std::istringstream fields(s.substr(s.rfind(')') + 2));
+  std::string f;
+  long ticks = 0;
+  for (int i = 3; fields >> f; ++i)
+    if (i == 14 || i == 15) ticks += std::stol(f);  // utime, stime
+  return double(ticks) / double(::sysconf(_SC_CLK_TCK));
+}
+}  // namespace
+
+// systemd's default nofile of 1024 and 1100 idle connections: beyond api.max_clients each gets
+// ERROR too_many_clients; with the cap raised past the descriptors, accept backs off instead of
+// spinning (logged once); a control client is served throughout, and a fresh one once
+// descriptors are free again.
+TEST(Hostile, ElevenHundredIdleConnectionsAtNofile1024) {
+  rlimit own{};
+  ::getrlimit(RLIMIT_NOFILE, &own);
+  if (own.rlim_max < 4096) GTEST_SKIP() << "needs a hard nofile limit of 4096";
+  rlimit raised = own;
+  raised.rlim_cur = 4096;
+  ASSERT_EQ(::setrlimit(RLIMIT_NOFILE, &raised), 0);
+  for (const int max_clients : {256, 4000}) {
+    TempDir dir;
+    json config = offline_config(dir.path);
+    config["api"]["max_clients"] = max_clients;
+    config["api"]["read_only_socket"] = dir.path + "/public.sock";
+    DaemonProcess d(config, dir.path);
+    const rlimit limit{1024, 1024};
+    ASSERT_EQ(::prlimit(d.pid(), RLIMIT_NOFILE, &limit, nullptr), 0);
+    std::vector<int> idle;
+    int refused = 0;
+    // On the read-only socket, where anyone may connect.
+    for (int i = 0; i < 1100; ++i) {
+      const int fd = magrig::testing::connect_unix(dir.path + "/public.sock");
+      if (fd >= 0) idle.push_back(fd);
+    }
+    // What each got: HELLO, too_many_clients, or (starved) nothing yet.
+    for (int fd : idle) {
+      const auto lines = magrig::testing::read_lines(fd, 1, std::chrono::milliseconds(20));
+      if (!lines.empty() && lines[0].find("too_many_clients") != std::string::npos) ++refused;
+    }
+    const double cpu0 = cpu_seconds(d.pid());
+    std::this_thread::sleep_for(std::chrono::seconds(2));
+    const double cpu = cpu_seconds(d.pid()) - cpu0;
+    EXPECT_LT(cpu, 0.5) << "max_clients " << max_clients << ": the accept loop spins";
+    if (max_clients == 256)
+      EXPECT_GE(refused, 1100 - 256 - 10) << "beyond the cap: ERROR too_many_clients";
+    else
+      EXPECT_NE(d.log().find("cannot accept a client"), std::string::npos) << d.log();
+    // Root on the control socket: inside the reserve (cap) or once idle ones go (descriptors).
+    if (max_clients == 4000)
+      for (int k = 0; k < 100; ++k) {
+        ::close(idle.back());
+        idle.pop_back();
+      }
+    auto c = connect(d);
+    EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS")
+        << max_clients << d.log().substr(d.log().size() > 3000 ? d.log().size() - 3000 : 0);
+    for (int fd : idle) ::close(fd);
+  }
+  ::setrlimit(RLIMIT_NOFILE, &own);
+}
+
+TEST(Hostile, SilentConnectionsTimeOutWatchersDoNot) {
+  TempDir dir;
+  json config = offline_config(dir.path);
+  config["api"]["idle_timeout_ms"] = 500;
+  DaemonProcess d(config, dir.path);
+  const int silent = magrig::testing::connect_unix(d.socket());
+  auto watcher = connect(d);
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}})["class"], "WATCH");
+  const auto lines = magrig::testing::read_lines(silent, 2, std::chrono::seconds(3));
+  ASSERT_EQ(lines.size(), 2u);
+  EXPECT_NE(lines[1].find("idle_timeout"), std::string::npos) << lines[1];
+  EXPECT_EQ(magrig::testing::drain(silent), 0);  // then closed
+  ::close(silent);
+  std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+  EXPECT_EQ(call(*watcher, {{"class", "STATUS"}})["class"], "STATUS") << "a watcher stays";
 }
