@@ -29,7 +29,7 @@ Keepalive::~Keepalive() {
 }
 
 void Keepalive::loop() {
-  std::string stalled;  // logged once per change, not per period
+  std::string stalled, feed_error;  // logged once per change, not per period
   std::unique_lock lock(m_);
   while (!cv_.wait_for(lock, period_, [&] { return stop_; })) {
     lock.unlock();
@@ -41,7 +41,15 @@ void Keepalive::loop() {
         spdlog::info("feeding the turntable's watchdog again");
       stalled = why;
     }
-    if (why.empty() && table_.connected() && table_.heartbeat()) ++feeds_;
+    if (why.empty() && table_.connected()) {
+      auto fed = table_.heartbeat();
+      const std::string failure = fed ? "" : fed.error().message;
+      if (failure != feed_error) {  // once per change
+        if (!failure.empty()) spdlog::warn("could not feed the turntable's watchdog: {}", failure);
+        feed_error = failure;
+      }
+      if (fed) ++feeds_;
+    }
     lock.lock();
   }
 }

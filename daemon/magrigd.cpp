@@ -110,6 +110,10 @@ int main(int argc, char** argv) {
     spdlog::warn("job {} was interrupted by a restart; its samples are kept", id);
 
   boost::asio::io_context io;
+  // Before anything listens: a SIGHUP or SIGTERM that comes the moment the socket is there is
+  // queued for its handler, never the default action (which would end the process).
+  boost::asio::signal_set hup(io, SIGHUP);
+  boost::asio::signal_set stop(io, SIGINT, SIGTERM);
   magrig::daemon::Daemon daemon(io, *config, *access, std::move(*store), std::move(*schedules));
   if (auto s = daemon.start(); !s) {
     spdlog::error("{}", s.error());
@@ -128,8 +132,6 @@ int main(int argc, char** argv) {
     });
   };
   update_status();
-  boost::asio::signal_set hup(io, SIGHUP);
-  boost::asio::signal_set stop(io, SIGINT, SIGTERM);
   boost::asio::steady_timer flush_timer(io);
   stop.async_wait([&](const boost::system::error_code&, int sig) {
     spdlog::info("signal {}: stopping", sig);

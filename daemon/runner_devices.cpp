@@ -82,6 +82,8 @@ bool Runner::connect_table() {
   liveness_.busy_for(3 * table_call_bound(config_.turntable));
   auto s = table_.configure();
   if (s) {
+    // Fed at once: after an outage of magrigd its watchdog may be about to lapse.
+    (void)table_.heartbeat();
     // Its latched faults are known before it counts as connected: STATUS never shows a
     // connected table with faults not yet read.
     auto st = table_.read_state();
