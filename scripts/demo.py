@@ -82,11 +82,15 @@ def rig(tmp):
         sock = ["--socket", f"{tmp}/magrigd.sock"]
         job = run(ctl, *sock, "submit", "--schedule", "paper-18", "--validation", "paper-validation", "--settle-s", "0.2").strip()
         print(f"   submitted job {job}")
-        watch = subprocess.Popen([ctl, *sock, "watch", job], stdout=subprocess.PIPE, text=True)
+        watch = subprocess.Popen([ctl, *sock, "watch", "--json", job], stdout=subprocess.PIPE, text=True)
         t0 = time.time()
+        asked = set()  # sessions whose operator step was answered
         for line in watch.stdout:
             e = json.loads(line)
-            if e.get("event") == "operator":
+            # The prompt comes as an `operator` event, or in the first (snapshot) event when the
+            # job already waits.
+            if e.get("prompt") and e.get("state") == "awaiting_operator" and e.get("session") not in asked:
+                asked.add(e.get("session"))
                 print(f"   [{time.time() - t0:5.1f} s] operator: {e['prompt']}")
                 if "mount the iron block" in e["prompt"]:
                     run(sim, "ctl", "--port", str(ports["ctl_port"]), "iron", "on")

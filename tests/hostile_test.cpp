@@ -377,3 +377,19 @@ TEST(Hostile, SilentConnectionsTimeOutWatchersDoNot) {
   std::this_thread::sleep_for(std::chrono::milliseconds(1500));
   EXPECT_EQ(call(*watcher, {{"class", "STATUS"}})["class"], "STATUS") << "a watcher stays";
 }
+
+TEST(Hostile, NumbersAreRangeCheckedNotTruncated) {
+  TempDir dir;
+  DaemonProcess d(offline_config(dir.path), dir.path);
+  auto c = connect(d);
+  json r = call(*c, {{"class", "JOB"}, {"job", 18446744073709551615ull}});
+  EXPECT_EQ(r["code"], "bad_request") << r.dump();
+  EXPECT_NE(r.value("message", "").find("a whole number ≥ 1"), std::string::npos) << r.dump();
+  r = call(*c, {{"class", "SUBMIT"}, {"spec", {{"schedule", {{"count", 4294967305ll}}}}}});
+  EXPECT_EQ(r["code"], "invalid_spec") << r.dump();
+  EXPECT_NE(r.value("message", "").find("got 4294967305"), std::string::npos) << r.dump();
+  r = call(*c, {{"class", "FIT"}, {"method", 5}, {"samples", json::array()}});
+  EXPECT_EQ(r["code"], "bad_request") << r.dump();
+  EXPECT_NE(r.value("message", "").find("method: must be a string"), std::string::npos);
+  EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 0u) << "nothing was created";
+}
