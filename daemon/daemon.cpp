@@ -230,6 +230,10 @@ nlohmann::json Daemon::job_json(long id) {
                    {"updated", rec->updated},
                    {"spec", nlohmann::json::parse(rec->spec)}};
   if (!rec->reason.empty()) j["reason"] = rec->reason;
+  if (auto unsaved = runner_->unsaved_state(id)) {  // what the store could not take yet
+    j["state"] = unsaved->first;
+    j["reason"] = unsaved->second + " (not yet in the store, which cannot be written: retried)";
+  }
   if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
   auto poses = nlohmann::json::array();
   for (const auto& p : store_->poses(id))
@@ -333,6 +337,10 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
       nlohmann::json e{
           {"job", j.id}, {"state", j.state}, {"created", j.created}, {"updated", j.updated}};
       if (!j.reason.empty()) e["reason"] = j.reason;
+      if (auto unsaved = runner_->unsaved_state(j.id)) {
+        e["state"] = unsaved->first;
+        e["reason"] = unsaved->second;
+      }
       e["schedule_name"] = nlohmann::json::parse(j.spec).value("schedule_name", "");
       list.push_back(e);
     }

@@ -159,14 +159,40 @@ RequestResult Runner::abort(long job, const std::string& why) {
   return std::nullopt;
 }
 
+std::optional<std::pair<std::string, std::string>> Runner::unsaved_state(long job) const {
+  std::lock_guard lock(mutex_);
+  const auto it = unsaved_.find(job);
+  if (it == unsaved_.end()) return std::nullopt;
+  return it->second;
+}
+
+void Runner::store_unsaved_states() {
+  std::map<long, std::pair<std::string, std::string>> pending;
+  {
+    std::lock_guard lock(mutex_);
+    pending = unsaved_;
+  }
+  for (const auto& [id, sr] : pending)
+    if (store_.set_state(id, sr.first, sr.second)) {
+      spdlog::info("job {}: its state {} is stored now", id, sr.first);
+      std::lock_guard lock(mutex_);
+      unsaved_.erase(id);
+    }
+}
+
 RequestResult Runner::resume(long job) {
   auto rec = store_.job(job);
   if (!rec) return RequestError{"not_found", "no job " + std::to_string(job)};
+  if (auto unsaved = unsaved_state(job)) rec->state = unsaved->first;
   if (rec->state != "interrupted" && rec->state != "failed" && rec->state != "aborted")
     return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
                                              "; only interrupted, failed or aborted jobs resume"};
   if (auto s = store_.set_state(job, "queued", "resumed"); !s)
     return RequestError{"store_error", s.error()};
+  {
+    std::lock_guard lock(mutex_);
+    unsaved_.erase(job);  // superseded
+  }
   emit({{"event", "state"}, {"job", job}, {"state", "queued"}, {"reason", "resumed"}});
   {
     std::lock_guard lock(mutex_);
@@ -286,6 +312,7 @@ void Runner::thread_main() {
       mag_up = magnetometer_ready_;
     }
     try {
+      store_unsaved_states();
       if (table_up) refresh_table_state();
       if ((!table_up || !mag_up) && std::chrono::steady_clock::now() >= next_connect) {
         if (!table_up) connect_table();
@@ -322,8 +349,12 @@ void Runner::end_job(long id, const std::string& state, const std::string& reaso
     (void)table_.halt();
     refresh_table_state();  // the fault that ended it, for STATUS and the next SUBMIT
   }
-  if (auto s = store_.set_state(id, state, reason); !s)
-    spdlog::error("job {}: could not store its state {}: {}", id, state, s.error());
+  if (auto s = store_.set_state(id, state, reason); !s) {
+    spdlog::error("job {}: could not store its state {} ({}); kept and retried", id, state,
+                  s.error());
+    std::lock_guard lock(mutex_);
+    unsaved_[id] = {state, reason};
+  }
   {
     std::lock_guard lock(mutex_);
     progress_ = Progress{};

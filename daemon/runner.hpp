@@ -12,6 +12,7 @@
 #include <condition_variable>
 #include <deque>
 #include <functional>
+#include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -61,6 +62,9 @@ class Runner {
   nlohmann::json status() const;
   // A job's current state as a `state` event (with the pending prompt): what WATCH sends first.
   nlohmann::json snapshot_event(long job) const;
+  // A job state the store could not take (disk full): kept here and written again until it is
+  // stored, so JOB never says `running` for a job that is not. {state, reason}.
+  std::optional<std::pair<std::string, std::string>> unsaved_state(long job) const;
   const Liveness& liveness() const { return liveness_; }
 
  private:
@@ -81,6 +85,7 @@ class Runner {
   void thread_main();
   void run_job(long id);
   void end_job(long id, const std::string& state, const std::string& reason);
+  void store_unsaved_states();  // retried from the idle loop
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
   std::optional<JobFailure> operator_step(long id, SessionKind kind, bool resuming,
                                           const JobSpec& spec);
@@ -128,6 +133,7 @@ class Runner {
   std::vector<std::string> table_faults_;  // latched, as last read
   bool estop_requested_ = false;           // until a RESET reads the e-stop released
   std::optional<Attitude> last_attitude_;
+  std::map<long, std::pair<std::string, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };
 

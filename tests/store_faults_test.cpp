@@ -112,3 +112,53 @@ TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) 
   EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 1u);
   EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
 }
+
+// The disk fills up completely mid-job, so that not even the job's end state can be written:
+// JOB still says `failed` (kept in memory, not the stale `running`), and once space is freed the
+// state reaches the store by itself and RESUME finishes the job, without a restart.
+TEST(StoreFaults, AStateTheFullDiskCannotTakeIsKeptAndRetried) {
+  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
+  TempDir dir;
+  const std::string store_dir = dir.path + "/store";
+  std::filesystem::create_directories(store_dir);
+  if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0)
+    GTEST_SKIP() << "cannot mount a tmpfs: " << std::strerror(errno);
+  Unmount unmount{store_dir};
+  SimProcess sim;
+  json config = sim_daemon_config(sim, dir.path);
+  config["store"]["path"] = store_dir + "/magrigd.db";
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const long id = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}})["job"];
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  until(*c, id, [](const json& j) { return j["poses"].size() >= 2; });
+  // Not one byte left.
+  const std::string filler = store_dir + "/filler";
+  {
+    std::ofstream f(filler, std::ios::binary);
+    const std::string block(4096, 'x');
+    while (f.write(block.data(), static_cast<std::streamsize>(block.size()))) {
+    }
+  }
+  {
+    std::ofstream f(filler + "2", std::ios::binary);  // the last partial block
+    while (f.put('x')) {
+    }
+  }
+  json j = until(*c, id, [](const json& j) { return j["state"] == "failed"; });
+  ASSERT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.value("reason", "").find("not yet in the store"), std::string::npos) << j.dump();
+  EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"][0]["state"], "failed");
+  std::filesystem::remove(filler);
+  std::filesystem::remove(filler + "2");
+  EXPECT_TRUE(d.wait_for_log("its state failed is stored now", std::chrono::seconds(10)))
+      << d.log();
+  ASSERT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  until(*c, id, [](const json& j) { return j["state"] == "awaiting_operator"; });
+  call(*c, {{"class", "CONFIRM"}, {"job", id}});
+  j = until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
+  ASSERT_EQ(j["state"], "done") << j.dump();
+  EXPECT_EQ(j["poses"].size(), 18u);
+  EXPECT_EQ(j["samples_stored"], 18 * 8);
+}
