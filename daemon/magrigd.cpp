@@ -49,7 +49,10 @@ magrig::Result<Loaded, std::string> load_all(const std::string& config_file) {
 
 int main(int argc, char** argv) {
   CLI::App app{"magrigd — magnetometer calibration rig daemon"};
-  std::string config_file = "/etc/magrigd/magrigd.json";
+#ifndef MAGRIG_SYSCONFDIR
+#define MAGRIG_SYSCONFDIR "/etc"
+#endif
+  std::string config_file = MAGRIG_SYSCONFDIR "/magrigd/magrigd.json";
   bool check_only = false;
   app.add_option("--config", config_file, "configuration file")->capture_default_str();
   app.add_flag("--check-config", check_only, "validate the configuration and exit");

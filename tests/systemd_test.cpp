@@ -165,3 +165,36 @@ TEST(Systemd, SocketActivationUsesThePassedSocket) {
   ::waitpid(pid, nullptr, 0);
   ::close(err);
 }
+
+// `cmake --install` (staged with DESTDIR): the unit's ExecStart, magrigd's default --config and
+// the configuration's schedules_dir all follow the configured prefix (GNUInstallDirs: /etc for
+// /usr); a second install keeps an edited configuration and puts the default beside it.
+TEST(Systemd, InstallPathsMatchAndAnEditedConfigurationIsKept) {
+  TempDir dir;
+  const std::string build = std::string(MAGRIG_BIN_DIR) + "/..";
+  int rc = -1;
+  std::string out = run_command("DESTDIR=" + dir.path + " cmake --install " + build + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  const std::string prefix = run_command("sed -n 's/^CMAKE_INSTALL_PREFIX:PATH=//p' " + build +
+                                         "/CMakeCache.txt | tr -d '\\n'");
+  const std::string sysconf = prefix == "/usr" ? "/etc" : prefix + "/etc";
+  const std::string unit =
+      run_command("cat " + dir.path + prefix + "/lib/systemd/system/magrigd.service");
+  EXPECT_NE(unit.find("ExecStart=" + prefix + "/sbin/magrigd --config " + sysconf +
+                      "/magrigd/magrigd.json"),
+            std::string::npos)
+      << unit;
+  const std::string staged_config = dir.path + sysconf + "/magrigd/magrigd.json";
+  const std::string config = run_command("cat " + staged_config);
+  EXPECT_NE(config.find("\"schedules_dir\": \"" + sysconf + "/magrigd/schedules\""),
+            std::string::npos)
+      << config;
+  EXPECT_NE(run_command(dir.path + prefix + "/sbin/magrigd --help")
+                .find(sysconf + "/magrigd/magrigd.json"),
+            std::string::npos);
+  std::ofstream(staged_config) << "{\"edited\": true}\n";
+  out = run_command("DESTDIR=" + dir.path + " cmake --install " + build + " 2>&1", &rc);
+  ASSERT_EQ(rc, 0) << out;
+  EXPECT_EQ(run_command("cat " + staged_config), "{\"edited\": true}\n");
+  EXPECT_NE(run_command("cat " + staged_config + ".dist").find("schedules_dir"), std::string::npos);
+}
