@@ -30,15 +30,26 @@ struct Unmount {  // before the directory is removed, after the daemon has gone
   std::string path;
   ~Unmount() { ::umount2(path.c_str(), MNT_DETACH); }
 };
+
+// A 1 MiB tmpfs at DIR/store, in a mount namespace of our own; "" with the reason where that is
+// not allowed.
+std::string small_disk(const std::string& dir, std::string* why) {
+  if (!private_mounts(why)) return "";
+  const std::string store_dir = dir + "/store";
+  std::filesystem::create_directories(store_dir);
+  if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0) {
+    *why = std::string("cannot mount a tmpfs: ") + std::strerror(errno);
+    return "";
+  }
+  return store_dir;
+}
 }  // namespace
 
 TEST(StoreFaults, DiskFullFailsTheJobNotTheDaemonAndResumeFinishesAfterSpaceIsFreed) {
-  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
   TempDir dir;
-  const std::string store_dir = dir.path + "/store";
-  std::filesystem::create_directories(store_dir);
-  if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0)
-    GTEST_SKIP() << "cannot mount a tmpfs: " << std::strerror(errno);
+  std::string why;
+  const std::string store_dir = small_disk(dir.path, &why);
+  if (store_dir.empty()) GTEST_SKIP() << why;
   Unmount unmount{store_dir};
   SimProcess sim;
   json config = sim_daemon_config(sim, dir.path);
@@ -117,12 +128,10 @@ TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) 
 // JOB still says `failed` (kept in memory, not the stale `running`), and once space is freed the
 // state reaches the store by itself and RESUME finishes the job, without a restart.
 TEST(StoreFaults, AStateTheFullDiskCannotTakeIsKeptAndRetried) {
-  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
   TempDir dir;
-  const std::string store_dir = dir.path + "/store";
-  std::filesystem::create_directories(store_dir);
-  if (::mount("tmpfs", store_dir.c_str(), "tmpfs", 0, "size=1m") != 0)
-    GTEST_SKIP() << "cannot mount a tmpfs: " << std::strerror(errno);
+  std::string why;
+  const std::string store_dir = small_disk(dir.path, &why);
+  if (store_dir.empty()) GTEST_SKIP() << why;
   Unmount unmount{store_dir};
   SimProcess sim;
   json config = sim_daemon_config(sim, dir.path);
