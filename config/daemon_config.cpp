@@ -112,6 +112,10 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     if (site->has("field_nT")) c.site_field_nT = f;
   }
   if (Reader* store = keep(root.object("store"))) store->text("path", c.store_path);
+  if (Reader* limits = keep(root.object("limits"))) {
+    limits->integer("max_attitudes_per_job", c.limits.max_attitudes_per_job, 1, 1000000);
+    limits->integer("max_queued_jobs", c.limits.max_queued_jobs, 1, 100000);
+  }
   root.text("schedules_dir", c.schedules_dir);
   if (Reader* log = keep(root.object("logging")))
     log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});

@@ -49,8 +49,14 @@ struct MagnetometerConfig {
   std::chrono::milliseconds retry_backoff_max{5000};
 };
 
+struct LimitsConfig {
+  int max_attitudes_per_job = 10000;  // limits.max_attitudes_per_job: schedule + validation
+  int max_queued_jobs = 100;          // limits.max_queued_jobs: beyond, SUBMIT is queue_full
+};
+
 struct DaemonConfig {
   ApiConfig api;
+  LimitsConfig limits;
   drivers::ModbusTurntableConfig turntable;
   MagnetometerConfig magnetometer;
   std::optional<double> site_field_nT;  // site.field_nT: the site's known total field

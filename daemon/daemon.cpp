@@ -221,7 +221,19 @@ std::string Daemon::status_line() const {
   return line;
 }
 
-nlohmann::json Daemon::job_json(long id) {
+nlohmann::json Daemon::pose_json(const PoseRecord& p) {
+  return {{"session", p.session},
+          {"phase", p.phase},
+          {"pose", p.pose + 1},
+          {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
+          {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
+          {"total_nT", p.mean_nT.norm()},
+          {"spread_nT", p.spread_nT},
+          {"samples", p.num_samples},
+          {"rejected", p.num_rejected}};
+}
+
+nlohmann::json Daemon::job_json(long id, bool with_poses) {
   auto rec = store_->job(id);
   if (!rec) return nullptr;
   nlohmann::json j{{"job", rec->id},
@@ -235,18 +247,13 @@ nlohmann::json Daemon::job_json(long id) {
     j["reason"] = unsaved->second + " (not yet in the store, which cannot be written: retried)";
   }
   if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
-  auto poses = nlohmann::json::array();
-  for (const auto& p : store_->poses(id))
-    poses.push_back({{"session", p.session},
-                     {"phase", p.phase},
-                     {"pose", p.pose + 1},
-                     {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
-                     {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
-                     {"total_nT", p.mean_nT.norm()},
-                     {"spread_nT", p.spread_nT},
-                     {"samples", p.num_samples},
-                     {"rejected", p.num_rejected}});
-  j["poses"] = poses;
+  const auto stored = store_->poses(id);
+  j["num_poses"] = stored.size();
+  if (with_poses) {
+    auto poses = nlohmann::json::array();
+    for (const auto& p : stored) poses.push_back(pose_json(p));
+    j["poses"] = poses;
+  }
   j["samples_stored"] = store_->count_samples(id);
   return j;
 }
@@ -306,8 +313,8 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (!id) return error(r.id, id.error().code, id.error().message);
     return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
   }
-  if (r.cls == "JOB" || r.cls == "CONFIRM" || r.cls == "ABORT" || r.cls == "RESUME" ||
-      r.cls == "EXPORT") {
+  if (r.cls == "JOB" || r.cls == "POSES" || r.cls == "CONFIRM" || r.cls == "ABORT" ||
+      r.cls == "RESUME" || r.cls == "EXPORT") {
     const auto id = need_job();
     if (!id)
       return error(r.id, errc::bad_request,
@@ -315,9 +322,32 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (r.cls == "CONFIRM") return outcome(runner_->confirm(*id), *id);
     if (r.cls == "ABORT") return outcome(runner_->abort(*id), *id);
     if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
-    auto j = job_json(*id);
+    if (r.cls == "JOB" && r.body.contains("poses") && !r.body["poses"].is_boolean())
+      return error(r.id, errc::bad_request, "poses: true or false");
+    auto j = job_json(*id, r.cls == "JOB" && r.body.value("poses", true));
     if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
     if (r.cls == "JOB") return reply(r, "JOB", j);
+    if (r.cls == "POSES") {
+      // A page of the poses, so that no reply needs to be huge.
+      const auto& b = r.body;
+      long offset = 0, limit = 1000;
+      for (auto [key, out, max] :
+           {std::tuple{"offset", &offset, 1L << 40}, std::tuple{"limit", &limit, 1000L}}) {
+        if (!b.contains(key)) continue;
+        if (!b[key].is_number_integer() || b[key].get<std::int64_t>() < 0 ||
+            b[key].get<std::int64_t>() > max)
+          return error(r.id, errc::bad_request,
+                       std::string(key) + ": a whole number 0–" + std::to_string(max));
+        *out = static_cast<long>(b[key].get<std::int64_t>());
+      }
+      const auto stored = store_->poses(*id);
+      auto page = nlohmann::json::array();
+      for (size_t k = static_cast<size_t>(offset);
+           k < stored.size() && page.size() < static_cast<size_t>(limit); ++k)
+        page.push_back(pose_json(stored[k]));
+      return reply(r, "POSES",
+                   {{"job", *id}, {"offset", offset}, {"total", stored.size()}, {"poses", page}});
+    }
     // EXPORT: the poses as the CSV `magrigctl fit` reads.
     std::string csv =
         "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
@@ -422,7 +452,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +
                    "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
-                   "RESET, FIT, EXPORT)");
+                   "RESET, FIT, EXPORT, POSES)");
 }
 
 }  // namespace magrig::daemon

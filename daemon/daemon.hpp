@@ -36,7 +36,8 @@ class Daemon {
   nlohmann::json handle(const protocol::Request& r, ClientInfo& client);
   void beat_io();
   std::string stalled() const;  // "" while the io loop and the runner are alive
-  nlohmann::json job_json(long id);
+  nlohmann::json job_json(long id, bool with_poses = true);
+  static nlohmann::json pose_json(const PoseRecord& p);
 
   boost::asio::io_context& io_;
   config::DaemonConfig config_;

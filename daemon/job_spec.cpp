@@ -159,6 +159,14 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   if (!j.contains("schedule"))
     return std::string(
         "spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");
+  // Counted before anything is parsed: the cost of a spec is bounded whatever it holds.
+  std::size_t listed = 0;
+  for (const char* key : {"schedule", "validation"})
+    if (j.contains(key) && j[key].is_array()) listed += j[key].size();
+  if (listed > static_cast<std::size_t>(config.limits.max_attitudes_per_job))
+    return "spec: " + std::to_string(listed) + " attitudes; at most " +
+           std::to_string(config.limits.max_attitudes_per_job) +
+           " per job (limits.max_attitudes_per_job)";
   auto a = resolve(j["schedule"], "spec.schedule", schedules, config, &s.schedule_name);
   if (!a) return a.error();
   s.attitudes = *a;

@@ -114,6 +114,14 @@ Result<long, RequestError> Runner::submit(const JobSpec& spec) {
                                            "); check the rig, then RESET (magrigctl reset)"};
     }
   }
+  {
+    std::lock_guard lock(mutex_);
+    const auto limit = static_cast<std::size_t>(config_.limits.max_queued_jobs);
+    if (queue_.size() >= limit)
+      return RequestError{"queue_full", std::to_string(queue_.size()) +
+                                            " jobs are queued (limits.max_queued_jobs " +
+                                            std::to_string(limit) + "); try again later"};
+  }
   auto id = store_.create_job(spec.to_json().dump());
   if (!id) return RequestError{"store_error", id.error()};
   // Said before the runner can see it, so `queued` never follows `running`.

@@ -27,6 +27,7 @@ inline constexpr const char* store_error = "store_error";
 inline constexpr const char* fit_error = "fit_error";
 inline constexpr const char* permission_denied = "permission_denied";
 inline constexpr const char* rig_fault = "rig_fault";  // latched table faults: check, then RESET
+inline constexpr const char* queue_full = "queue_full";  // limits.max_queued_jobs reached
 inline constexpr const char* busy = "busy";  // the worker's queue is full: try again later
 inline constexpr const char* too_many_clients = "too_many_clients";  // api.max_clients reached
 inline constexpr const char* idle_timeout = "idle_timeout";  // no request for api.idle_timeout_ms

@@ -393,3 +393,36 @@ TEST(Hostile, NumbersAreRangeCheckedNotTruncated) {
   EXPECT_NE(r.value("message", "").find("method: must be a string"), std::string::npos);
   EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 0u) << "nothing was created";
 }
+
+// Limits that bound the work a client can ask for: attitudes per job, jobs queued, and big
+// results read in pages.
+TEST(Hostile, LimitsOnJobsAndPagedPoses) {
+  TempDir dir;
+  json config = offline_config(dir.path);
+  config["limits"] = {{"max_attitudes_per_job", 50}, {"max_queued_jobs", 2}};
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json many = json::array();
+  for (int i = 0; i < 51; ++i) many.push_back({{"yaw_deg", i}});
+  json r = call(*c, {{"class", "SUBMIT"}, {"spec", {{"schedule", many}}}});
+  EXPECT_EQ(r["code"], "invalid_spec") << r.dump();
+  EXPECT_NE(r.value("message", "").find("limits.max_attitudes_per_job"), std::string::npos);
+  // No rig: the first job waits to connect and fail; two queued fill the queue.
+  std::vector<long> ids;
+  for (int k = 0; k < 4; ++k) {
+    r = call(*c, {{"class", "SUBMIT"}, {"spec", {{"schedule", "paper-18"}}}});
+    if (r["class"] == "SUBMITTED") ids.push_back(r["job"]);
+  }
+  EXPECT_EQ(r["code"], "queue_full") << r.dump();
+  EXPECT_NE(r.value("message", "").find("limits.max_queued_jobs 2"), std::string::npos);
+  EXPECT_GE(ids.size(), 2u);
+  const json j = call(*c, {{"class", "JOB"}, {"job", ids[0]}, {"poses", false}});
+  EXPECT_EQ(j["class"], "JOB");
+  EXPECT_FALSE(j.contains("poses")) << j.dump();
+  EXPECT_EQ(j["num_poses"], 0);
+  const json page = call(*c, {{"class", "POSES"}, {"job", ids[0]}, {"offset", 0}, {"limit", 10}});
+  EXPECT_EQ(page["class"], "POSES") << page.dump();
+  EXPECT_EQ(page["total"], 0);
+  EXPECT_EQ(call(*c, {{"class", "POSES"}, {"job", ids[0]}, {"limit", 5000}})["code"],
+            "bad_request");
+}

@@ -300,6 +300,11 @@ TEST(Lifecycle, SigtermLeavesTheJobInterruptedAndResumeFinishesIt) {
   j = until(*c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; });
   EXPECT_EQ(j["state"], "done") << j.dump();
   EXPECT_EQ(j["poses"].size(), 14u);
+  // The same poses a page at a time.
+  const json page = call(*c, {{"class", "POSES"}, {"job", id}, {"offset", 10}, {"limit", 10}});
+  EXPECT_EQ(page["total"], 14);
+  ASSERT_EQ(page["poses"].size(), 4u) << page.dump();
+  for (size_t k = 0; k < 4; ++k) EXPECT_EQ(page["poses"][k], j["poses"][10 + k]);
 }
 
 // A second magrigd on the same configuration exits non-zero naming the lock and the holder,
