@@ -32,11 +32,14 @@ endif()
 # No Asio coroutines here; Boost 1.74's awaitable.hpp also misses <utility> under C++20.
 add_compile_definitions(BOOST_ASIO_DISABLE_CO_AWAIT)
 if(MAGRIG_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
+  # Not UBSan's vptr check: it probes memory through a pipe, so with the descriptors exhausted
+  # (a test does that on purpose) it reports valid objects as invalid.
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize=vptr -fno-omit-frame-pointer
+                      -fno-sanitize-recover=all)
   # GCC 12 reports false maybe-uninitialized warnings inside libstdc++ (std::regex, std::function)
   # when instrumenting; the normal build keeps the warning.
   add_compile_options(-Wno-maybe-uninitialized)
-  add_link_options(-fsanitize=address,undefined)
+  add_link_options(-fsanitize=address,undefined -fno-sanitize=vptr)
 endif()
 
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)

@@ -288,14 +288,15 @@ Result<std::monostate, std::string> ApiServer::adopt_unix(int fd, Listener kind)
 
 void ApiServer::serve_unix(std::unique_ptr<local::acceptor> acceptor, Listener kind,
                            std::string path) {
-  unix_.push_back(
-      std::make_unique<UnixListener>(UnixListener{std::move(acceptor), kind, std::move(path)}));
+  unix_.push_back(std::make_unique<UnixListener>(
+      UnixListener{std::move(acceptor), kind, std::move(path), asio::steady_timer(io_)}));
   accept(*unix_.back());
 }
 
 // Out of descriptors (EMFILE, ENFILE) or memory: accepting again at once would spin, so the
 // accept waits on a timer, doubling to 1 s, and the condition is logged once until it clears.
-bool ApiServer::accept_failed(const boost::system::error_code& ec, std::function<void()> again) {
+bool ApiServer::accept_failed(const boost::system::error_code& ec, asio::steady_timer& timer,
+                              std::function<void()> again) {
   if (ec == asio::error::operation_aborted) return false;
   const int e = ec.value();
   if (e == EMFILE || e == ENFILE || e == ENOBUFS || e == ENOMEM) {
@@ -304,8 +305,10 @@ bool ApiServer::accept_failed(const boost::system::error_code& ec, std::function
                     ec.message(), sessions_.size());
     accept_starved_ = true;
     accept_backoff_ = std::min(accept_backoff_ * 2, std::chrono::milliseconds(1000));
-    auto timer = std::make_shared<asio::steady_timer>(io_, accept_backoff_);
-    timer->async_wait([timer, again](const boost::system::error_code& t) {
+    // The listener's own timer, made beforehand: nothing is created while descriptors are
+    // exhausted (one retry pending per listener).
+    timer.expires_after(accept_backoff_);
+    timer.async_wait([again](const boost::system::error_code& t) {
       if (!t) again();
     });
     return true;
@@ -345,7 +348,7 @@ void ApiServer::admit(Socket socket, Listener kind) {
 void ApiServer::accept(UnixListener& l) {
   l.acceptor->async_accept([this, &l](boost::system::error_code ec, local::socket socket) {
     if (ec) {
-      if (l.acceptor->is_open()) accept_failed(ec, [this, &l] { accept(l); });
+      if (l.acceptor->is_open()) accept_failed(ec, l.retry, [this, &l] { accept(l); });
       return;
     }
     admit<ApiSession<local>>(std::move(socket), l.kind);
@@ -371,7 +374,7 @@ Result<int, std::string> ApiServer::listen_tcp(const std::string& address, int p
 void ApiServer::accept_tcp() {
   tcp_acceptor_->async_accept([this](boost::system::error_code ec, asio::ip::tcp::socket socket) {
     if (ec) {
-      if (tcp_acceptor_->is_open()) accept_failed(ec, [this] { accept_tcp(); });
+      if (tcp_acceptor_->is_open()) accept_failed(ec, tcp_retry_, [this] { accept_tcp(); });
       return;
     }
     admit<ApiSession<asio::ip::tcp>>(std::move(socket), Listener::tcp);
@@ -387,7 +390,9 @@ void ApiServer::broadcast(const nlohmann::json& event) {
 
 void ApiServer::close() {
   boost::system::error_code ignored;
+  tcp_retry_.cancel();
   for (auto& l : unix_) {
+    l->retry.cancel();
     l->acceptor->close(ignored);
     if (!l->path.empty()) ::unlink(l->path.c_str());
     l->path.clear();

@@ -3,6 +3,7 @@
 // Each client gets HELLO on connect; requests over the size limit get ERROR too_long and the
 // connection is closed; a client whose output queue fills (it does not read) is dropped, never
 // the daemon blocked. Handlers run on the io thread and must not touch devices.
+#include <array>
 #include <boost/asio.hpp>
 #include <functional>
 #include <memory>
@@ -66,13 +67,15 @@ class ApiServer {
   struct UnixListener {
     std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor;
     Listener kind;
-    std::string path;  // unlinked on close; empty when systemd owns it
+    std::string path;                 // unlinked on close; empty when systemd owns it
+    boost::asio::steady_timer retry;  // accept again after EMFILE
   };
   void serve_unix(std::unique_ptr<boost::asio::local::stream_protocol::acceptor> acceptor,
                   Listener kind, std::string path);
   void accept(UnixListener& l);
   void accept_tcp();
-  bool accept_failed(const boost::system::error_code& ec, std::function<void()> again);
+  bool accept_failed(const boost::system::error_code& ec, boost::asio::steady_timer& timer,
+                     std::function<void()> again);
   template <typename Session, typename Socket>
   void admit(Socket socket, Listener kind);
   static constexpr std::size_t kControlReserve = 16;
@@ -84,6 +87,7 @@ class ApiServer {
   std::function<bool(const ClientInfo&)> may_control_;
   bool accept_starved_ = false, refusing_ = false;
   std::chrono::milliseconds accept_backoff_{50};
+  boost::asio::steady_timer tcp_retry_{io_};  // the TCP listener's accept retry
   Handler handler_;
   std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;

@@ -163,7 +163,9 @@ auto ByteLink::guarded(const char* what, F f) -> decltype(f()) {
   try {
     return f();
   } catch (const std::exception& e) {
+    // The io_context may be half set up (its reactor failed to start): a fresh one next time.
     close();
+    impl_ = std::make_unique<Impl>();
     return device_error(DeviceErrc::io_error,
                         std::string(what) + " " + config_.describe() + ": " + e.what());
   }
