@@ -38,7 +38,6 @@ void ServiceManager::status(const std::string& s) {
 }
 
 void ServiceManager::stopping() {
-  boost::system::error_code ignored;
   timer_.cancel();
   sd_notify(0, "STOPPING=1\nSTATUS=stopping");
 }

@@ -70,7 +70,9 @@ json one_session_spec() {
 
 TEST(Faults, DroppedConnectionAndExceptionRepliesDuringMovesAreRiddenOut) {
   Rig rig;
-  auto& [dir, sim, d, c] = rig;
+  // Named references, not a structured binding: clang 14 cannot capture those in a lambda.
+  auto& sim = rig.sim;
+  auto& d = rig.daemon;
   auto drop_at = once_at(3, "moving"), exception_at = once_at(8, "moving");
   double max_status_ms = 0;
   const json j = drive_job(
@@ -130,7 +132,9 @@ TEST(Faults, TableThatStopsAnsweringFailsTheJobNamedAfterTheConfiguredAttempts) 
 
 TEST(Faults, AxisFaultHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
   Rig rig;
-  auto& [dir, sim, d, c] = rig;
+  // Named references, not a structured binding: clang 14 cannot capture those in a lambda.
+  auto& sim = rig.sim;
+  auto& d = rig.daemon;
   auto fault_at = once_at(5, "moving");
   double max_status_ms = 0;
   const json j = drive_job(
@@ -151,7 +155,9 @@ TEST(Faults, AxisFaultHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
 
 TEST(Faults, MagnetometerGarbageSpikesAndADroppedLinkAreRiddenOut) {
   Rig rig;
-  auto& [dir, sim, d, c] = rig;
+  // Named references, not a structured binding: clang 14 cannot capture those in a lambda.
+  auto& sim = rig.sim;
+  auto& d = rig.daemon;
   auto garbage_at = once_at(2, "sampling"), spikes_at = once_at(5, "settling"),
        drop_at = once_at(9, "settling");
   double max_status_ms = 0;
@@ -210,7 +216,9 @@ TEST(Faults, MagnetometerSilenceIsResampledThenFailsNamed) {
 
 TEST(Faults, LimitSwitchHaltsTheTableFailsNamedAndKeepsWhatWasMeasured) {
   Rig rig;
-  auto& [dir, sim, d, c] = rig;
+  // Named references, not a structured binding: clang 14 cannot capture those in a lambda.
+  auto& sim = rig.sim;
+  auto& d = rig.daemon;
   auto trip_at = once_at(4, "moving");
   double max_status_ms = 0;
   const json j = drive_job(
