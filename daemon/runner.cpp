@@ -386,9 +386,10 @@ void Runner::run_job(long id) {
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);
   if (!spec) return end_job(id, "failed", "stored spec no longer valid: " + spec.error());
   int total = 0, done = 0;
+  const auto stored = store_.poses(id);  // read once, not once per session
   for (SessionKind k : spec->sessions) {
     total += static_cast<int>(spec->attitudes.size() + spec->validation.size());
-    for (const auto& p : store_.poses(id)) done += p.session == to_string(k);
+    for (const auto& p : stored) done += p.session == to_string(k);
   }
   set_progress(
       [&](Progress& p) {
