@@ -371,7 +371,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
         e["state"] = unsaved->first;
         e["reason"] = unsaved->second;
       }
-      e["schedule_name"] = nlohmann::json::parse(j.spec).value("schedule_name", "");
+      e["schedule_name"] = j.schedule_name;
       list.push_back(e);
     }
     return reply(r, "JOBS", {{"jobs", list}});

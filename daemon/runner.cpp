@@ -122,7 +122,7 @@ Result<long, RequestError> Runner::submit(const JobSpec& spec) {
                                             " jobs are queued (limits.max_queued_jobs " +
                                             std::to_string(limit) + "); try again later"};
   }
-  auto id = store_.create_job(spec.to_json().dump());
+  auto id = store_.create_job(spec.to_json().dump(), spec.schedule_name);
   if (!id) return RequestError{"store_error", id.error()};
   // Said before the runner can see it, so `queued` never follows `running`.
   emit({{"event", "state"}, {"job", *id}, {"state", "queued"}});

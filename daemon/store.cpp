@@ -59,7 +59,8 @@ class Stmt {
 
 constexpr const char* kSchema = R"(
 CREATE TABLE IF NOT EXISTS jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT NOT NULL,
-  reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT NULL, result TEXT NOT NULL DEFAULT '');
+  reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT NULL, result TEXT NOT NULL DEFAULT '',
+  schedule_name TEXT NOT NULL DEFAULT '');
 CREATE TABLE IF NOT EXISTS poses(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
   target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, pitch REAL, roll REAL,
   bx REAL, by REAL, bz REAL, spread REAL, n INTEGER, rejected INTEGER, t_start REAL, t_end REAL,
@@ -95,7 +96,10 @@ Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path)
         failed = r.error();
         break;
       }
-    if (!failed && integrity.error.empty()) return s;
+    if (!failed && integrity.error.empty()) {
+      if (auto r = s->migrate(); !r) return "store " + path + ": cannot upgrade: " + r.error();
+      return s;
+    }
     why = failed ? *failed : integrity.error;
   } else {
     why = db ? sqlite3_errmsg(db) : "out of memory";
@@ -165,6 +169,21 @@ Store::Integrity Store::check_integrity() {
   return out;
 }
 
+// A store written by an older magrigd gets what this one keeps beside each job.
+StoreStatus Store::migrate() {
+  {
+    Stmt probe(db_, "SELECT schedule_name FROM jobs LIMIT 0");
+    if (probe.step() == SQLITE_DONE) return std::monostate{};
+  }
+  auto r = exec(
+      "BEGIN IMMEDIATE;"
+      "ALTER TABLE jobs ADD COLUMN schedule_name TEXT NOT NULL DEFAULT '';"
+      "UPDATE jobs SET schedule_name = coalesce(json_extract(spec, '$.schedule_name'), '');"
+      "COMMIT;");
+  if (!r) (void)exec("ROLLBACK;");
+  return r;
+}
+
 Store::~Store() {
   sqlite3_close(db_);
 }
@@ -179,14 +198,17 @@ StoreStatus Store::exec(const std::string& sql) {
   return std::monostate{};
 }
 
-Result<long, std::string> Store::create_job(const std::string& spec) {
+Result<long, std::string> Store::create_job(const std::string& spec,
+                                            const std::string& schedule_name) {
   if (read_only_)
     return "store " + path_ + " is read-only (" + read_only_reason_ +
            "): stored jobs can be read, no job can be run";
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "INSERT INTO jobs(spec, state, created, updated) VALUES(?, 'queued', ?, ?)");
+  Stmt s(db_,
+         "INSERT INTO jobs(spec, state, created, updated, schedule_name) "
+         "VALUES(?, 'queued', ?, ?, ?)");
   const double t = now_s();
-  s.bind(1, spec).bind(2, t).bind(3, t);
+  s.bind(1, spec).bind(2, t).bind(3, t).bind(4, schedule_name);
   if (s.step() != SQLITE_DONE) return "store: cannot create the job: " + s.error();
   return static_cast<long>(sqlite3_last_insert_rowid(db_));
 }
@@ -257,12 +279,11 @@ std::optional<JobRecord> Store::job(long id) {
   return JobRecord{s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)};
 }
 
-std::vector<JobRecord> Store::jobs() {
+std::vector<JobSummary> Store::jobs() {
   std::lock_guard lock(mutex_);
-  Stmt s(db_, "SELECT id, spec, state, reason, created, updated, '' FROM jobs ORDER BY id");
-  std::vector<JobRecord> out;
-  while (s.step() == SQLITE_ROW)
-    out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)});
+  Stmt s(db_, "SELECT id, state, reason, schedule_name, created, updated FROM jobs ORDER BY id");
+  std::vector<JobSummary> out;
+  while (s.step() == SQLITE_ROW) out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5)});
   return out;
 }
 

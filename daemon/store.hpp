@@ -28,6 +28,14 @@ struct JobRecord {
   std::string result;               // JSON text, empty until done
 };
 
+// A line of the job list: what JOBS shows, without reading any job's spec or result (a spec can
+// hold a million attitudes).
+struct JobSummary {
+  long id = 0;
+  std::string state, reason, schedule_name;
+  double created = 0, updated = 0;  // Unix seconds
+};
+
 struct PoseRecord {
   long job = 0;
   std::string session;  // without_iron | with_iron
@@ -57,12 +65,13 @@ class Store {
   Store(const Store&) = delete;
   Store& operator=(const Store&) = delete;
 
-  Result<long, std::string> create_job(const std::string& spec_json);
+  Result<long, std::string> create_job(const std::string& spec_json,
+                                       const std::string& schedule_name);
   StoreStatus set_state(long job, const std::string& state, const std::string& reason);
   StoreStatus set_result(long job, const std::string& result_json);
   StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
   std::optional<JobRecord> job(long id);
-  std::vector<JobRecord> jobs();
+  std::vector<JobSummary> jobs();
   std::vector<PoseRecord> poses(long job);
   std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase,
                                     int pose);
@@ -76,6 +85,7 @@ class Store {
   std::string path_, read_only_reason_;
   explicit Store(sqlite3* db) : db_(db) {}
   StoreStatus exec(const std::string& sql);
+  StoreStatus migrate();
   struct Integrity {
     std::string damaged;  // what quick_check found; empty when nothing
     std::string error;    // could not check for a reason that says nothing of the data

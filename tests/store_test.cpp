@@ -1,0 +1,74 @@
+// The store on its own: a store an older magrigd wrote is upgraded in place, and the job list
+// comes from what is kept beside each job, not from its spec.
+#include "daemon/store.hpp"
+
+#include <gtest/gtest.h>
+#include <sqlite3.h>
+
+#include <string>
+
+#include "daemon_process.hpp"
+
+using namespace magrig;
+using magrig::testing::TempDir;
+
+namespace {
+void exec(sqlite3* db, const std::string& sql) {
+  char* err = nullptr;
+  ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
+}
+}  // namespace
+
+TEST(Store, AStoreOfTheFirstSchemaGetsItsScheduleNamesAndKeepsEverything) {
+  TempDir dir;
+  const std::string path = dir.path + "/old.db";
+  {
+    // The jobs table as the first magrigd created it: no schedule_name column.
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+    exec(db,
+         "CREATE TABLE jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT "
+         "NOT NULL, reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT "
+         "NULL, result TEXT NOT NULL DEFAULT '');"
+         "INSERT INTO jobs(spec, state, reason, created, updated, result) VALUES"
+         "('{\"schedule_name\":\"paper-18\",\"sessions\":[\"with_iron\"]}', 'done', '', 10, 20, "
+         "'{\"x\":1}'),"
+         "('{\"sessions\":[\"without_iron\"]}', 'failed', 'disk full', 30, 40, '');");
+    sqlite3_close(db);
+  }
+  auto opened = daemon::Store::open(path);
+  ASSERT_TRUE(opened) << opened.error();
+  auto store = std::move(*opened);
+  const auto jobs = store->jobs();
+  ASSERT_EQ(jobs.size(), 2u);
+  EXPECT_EQ(jobs[0].schedule_name, "paper-18");
+  EXPECT_EQ(jobs[0].state, "done");
+  EXPECT_EQ(jobs[0].created, 10);
+  EXPECT_EQ(jobs[1].schedule_name, "");  // a spec without one
+  EXPECT_EQ(jobs[1].reason, "disk full");
+  const auto first = store->job(1);
+  ASSERT_TRUE(first);
+  EXPECT_EQ(first->result, "{\"x\":1}");
+  // New jobs keep their name; opening again does not upgrade twice.
+  auto id = store->create_job("{\"schedule_name\":\"cube-24\"}", "cube-24");
+  ASSERT_TRUE(id) << id.error();
+  store.reset();
+  auto again = daemon::Store::open(path);
+  ASSERT_TRUE(again) << again.error();
+  const auto after = (*again)->jobs();
+  ASSERT_EQ(after.size(), 3u);
+  EXPECT_EQ(after[2].schedule_name, "cube-24");
+  EXPECT_EQ(after[2].state, "queued");
+}
+
+TEST(Store, TheJobListDoesNotReadSpecs) {
+  // A name kept beside the job is what JOBS shows, whatever the spec says: the list never
+  // parses the (possibly huge) specs.
+  TempDir dir;
+  auto store = daemon::Store::open(dir.path + "/s.db");
+  ASSERT_TRUE(store) << store.error();
+  ASSERT_TRUE((*store)->create_job("not json at all", "kept-name"));
+  const auto jobs = (*store)->jobs();
+  ASSERT_EQ(jobs.size(), 1u);
+  EXPECT_EQ(jobs[0].schedule_name, "kept-name");
+}
