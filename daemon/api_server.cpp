@@ -22,6 +22,8 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
  public:
   virtual ~SessionBase() = default;
   virtual void send(const nlohmann::json& message) = 0;
+  virtual void send_line(std::string line) = 0;
+  virtual void deferred_reply(std::string line) = 0;
   virtual void close() = 0;
   virtual bool watching() const = 0;
 };
@@ -39,10 +41,12 @@ class ApiSession final : public SessionBase {
   }
 
   void start() {
-    info_.deferred_send =
-        [weak = std::weak_ptr<SessionBase>(this->shared_from_this())](const nlohmann::json& m) {
-          if (auto s = weak.lock()) s->send(m);
-        };
+    info_.deferred_send = [weak = std::weak_ptr<SessionBase>(this->shared_from_this()),
+                           ex = socket_.get_executor()](std::string line) {
+      asio::post(ex, [weak, line = std::move(line)]() mutable {
+        if (auto s = weak.lock()) s->deferred_reply(std::move(line));
+      });
+    };
     send(protocol::hello());
     arm_idle();
     read();
@@ -63,11 +67,20 @@ class ApiSession final : public SessionBase {
     });
   }
 
-  void send(const nlohmann::json& message) override {
+  void send(const nlohmann::json& message) override { send_line(ApiServer::line(message)); }
+
+  // The reply to a deferred request: sent, then the client's requests are read again.
+  void deferred_reply(std::string line) override {
     if (closed_) return;
-    // replace: a string that is not UTF-8 must not throw out of the io loop.
-    std::string line =
-        message.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
+    send_line(std::move(line));
+    awaiting_ = false;
+    if (closed_) return;
+    arm_idle();
+    continue_reading();
+  }
+
+  void send_line(std::string line) override {
+    if (closed_) return;
     if (queue_.size() >= server_.max_queued_ ||
         queued_bytes_ + line.size() > server_.max_queued_bytes_) {
       // A client that does not read is dropped, never waited for.
@@ -135,22 +148,27 @@ class ApiSession final : public SessionBase {
             arm_idle();
             handle(line);
           }
-          if (closed_) return;
-          // Back-pressure: a client that sends faster than it reads is not read from until its
-          // replies drain, so its requests cannot pile up replies without bound. One that stays
-          // stalled is dropped.
-          if (queued_bytes_ > kPauseBytes || queue_.size() > server_.max_queued_ / 2)
-            return pause();
-          read();
+          if (closed_ || awaiting_) return;  // a deferred reply reads on when it is sent
+          continue_reading();
         });
+  }
+
+  void continue_reading() {
+    // Back-pressure: a client that sends faster than it reads is not read from until its
+    // replies drain, so its requests cannot pile up replies without bound. One that stays
+    // stalled is dropped.
+    if (queued_bytes_ > kPauseBytes || queue_.size() > server_.max_queued_ / 2) return pause();
+    if (!read_closed_) read();
   }
 
   void handle(const std::string& line) {
     auto parsed = protocol::parse_request(line);
     if (!parsed.request) return send(parsed.error);
     nlohmann::json reply;
+    info_.deferred = false;
     try {
       reply = server_.handler_(*parsed.request, info_);
+      awaiting_ = info_.deferred;
     } catch (const std::exception& e) {  // a handler bug must not take the daemon down
       reply = protocol::error(parsed.request->id, protocol::errc::bad_request,
                               std::string("internal error: ") + e.what());
@@ -203,7 +221,7 @@ class ApiSession final : public SessionBase {
                             queue_.size() <= server_.max_queued_ / 4) {
                           paused_ = false;
                           stall_.cancel();
-                          if (!read_closed_) read();
+                          if (!read_closed_ && !awaiting_) read();
                         } else if (paused_) {
                           arm_stall();  // progress: the client reads
                         }
@@ -211,7 +229,7 @@ class ApiSession final : public SessionBase {
                           write();
                         else if (closing_after_write_)
                           linger();
-                        else if (read_closed_)
+                        else if (read_closed_ && !awaiting_)
                           close();
                       });
   }
@@ -222,6 +240,7 @@ class ApiSession final : public SessionBase {
   std::deque<std::string> queue_;
   ClientInfo info_;
   bool closed_ = false, closing_after_write_ = false, read_closed_ = false, paused_ = false;
+  bool awaiting_ = false;  // a deferred reply is being computed
   std::size_t queued_bytes_ = 0;
   asio::steady_timer stall_{socket_.get_executor()}, idle_{socket_.get_executor()};
   static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests
@@ -382,10 +401,16 @@ void ApiServer::accept_tcp() {
   });
 }
 
+std::string ApiServer::line(const nlohmann::json& message) {
+  // replace: a string that is not UTF-8 must not throw out of the io loop.
+  return message.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) + "\n";
+}
+
 void ApiServer::broadcast(const nlohmann::json& event) {
   const auto copy = sessions_;  // send() may drop a session
+  const std::string text = line(event);
   for (const auto& s : copy)
-    if (s->watching()) s->send(event);
+    if (s->watching()) s->send_line(text);
 }
 
 void ApiServer::close() {

@@ -25,9 +25,12 @@ struct ClientInfo {
   Listener listener = Listener::control_unix;  // which socket it came in on
   PeerCredentials peer;                        // Unix sockets: from the kernel
   std::vector<nlohmann::json> follow_ups;      // sent right after the handler's reply
-  // For a reply that comes later (the handler returned null): call it on the io thread; it
-  // does nothing once the client has gone.
-  std::function<void(const nlohmann::json&)> deferred_send;
+  // A reply that comes later: the handler sets `deferred` and returns null, and whoever computes
+  // the reply calls deferred_send with it serialised (ApiServer::line) — from any thread; it does
+  // nothing once the client has gone. The client's next request is not read until then, so
+  // its replies stay in order and one client has one computation at a time.
+  bool deferred = false;
+  std::function<void(std::string line)> deferred_send;
 };
 
 class ApiServer {
@@ -54,6 +57,9 @@ class ApiServer {
   // Optional; off by default, and meant for the loopback. Returns the bound port.
   Result<int, std::string> listen_tcp(const std::string& address, int port);
   void broadcast(const nlohmann::json& event);  // to watching clients; io thread only
+  // A message as it goes on the wire, one line (any thread: a big reply is serialised off the
+  // io thread).
+  static std::string line(const nlohmann::json& message);
   // Who gets the control reserve beyond api.max_clients (the access policy's check).
   void set_control_check(std::function<bool(const ClientInfo&)> may_control) {
     may_control_ = std::move(may_control);

@@ -83,7 +83,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       config_(std::move(config)),
       access_(std::move(access)),
       store_(std::move(store)),
-      schedules_(std::move(schedules)) {
+      schedules_(std::make_shared<const Schedules>(std::move(schedules))) {
   table_ = std::make_unique<drivers::ModbusTurntable>(config_.turntable);
   if (config_.magnetometer.driver == "hmr2300")
     magnetometer_ = std::make_unique<drivers::Hmr2300>(config_.magnetometer.hmr2300);
@@ -101,6 +101,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   runner_ = std::make_unique<Runner>(
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   fit_worker_ = std::make_unique<Worker>(kFitQueue);
+  request_worker_ = std::make_unique<Worker>(kRequestQueue);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
       config_.api.max_queued_bytes, config_.api.client_stall, config_.api.max_clients,
@@ -113,7 +114,9 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
 
 Daemon::~Daemon() {
   stop();
-  fit_worker_.reset();  // before the server: a fit that ends posts its reply to the io loop
+  // Before the server and the store: a task that ends posts its reply to the io loop.
+  fit_worker_.reset();
+  request_worker_.reset();
   if (server_) server_->close();
 }
 
@@ -187,10 +190,10 @@ void Daemon::stop() {
 }
 
 void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
-  schedules_ = std::move(schedules);
+  schedules_ = std::make_shared<const Schedules>(std::move(schedules));
   spdlog::set_level(spdlog::level::from_str(fresh.log_level));
   spdlog::info("reloaded schedules ({}) and logging level; other changes need a restart",
-               schedules_.size());
+               schedules_->size());
 }
 
 std::string Daemon::status_line() const {
@@ -275,6 +278,71 @@ std::optional<long> job_id(const protocol::Request& r) {
 }
 }  // namespace
 
+nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
+  using namespace protocol;
+  auto j = job_json(id, r.cls == "JOB" && r.body.value("poses", true));
+  if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(id));
+  if (r.cls == "JOB") return reply(r, "JOB", j);
+  if (r.cls == "POSES") {
+    // A page of the poses, so that no reply needs to be huge.
+    const auto& b = r.body;
+    long offset = 0, limit = 1000;
+    for (auto [key, out, max] :
+         {std::tuple{"offset", &offset, 1L << 40}, std::tuple{"limit", &limit, 1000L}}) {
+      if (!b.contains(key)) continue;
+      if (!b[key].is_number_integer() || b[key].get<std::int64_t>() < 0 ||
+          b[key].get<std::int64_t>() > max)
+        return error(r.id, errc::bad_request,
+                     std::string(key) + ": a whole number 0–" + std::to_string(max));
+      *out = static_cast<long>(b[key].get<std::int64_t>());
+    }
+    const auto stored = store_->poses(id);
+    auto page = nlohmann::json::array();
+    for (size_t k = static_cast<size_t>(offset);
+         k < stored.size() && page.size() < static_cast<size_t>(limit); ++k)
+      page.push_back(pose_json(stored[k]));
+    return reply(r, "POSES",
+                 {{"job", id}, {"offset", offset}, {"total", stored.size()}, {"poses", page}});
+  }
+  // EXPORT: the poses as the CSV `magrigctl fit` reads.
+  std::string csv =
+      "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
+  char line[256];
+  for (const auto& p : store_->poses(id)) {
+    std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
+                  p.session.c_str(), p.phase.c_str(), p.pose, p.actual.yaw_deg, p.actual.pitch_deg,
+                  p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z(), p.num_samples,
+                  p.spread_nT);
+    csv += line;
+  }
+  return reply(r, "EXPORT", {{"job", id}, {"csv", csv}});
+}
+
+std::string Daemon::busy_message(const std::string& cls) {
+  return cls + ": " + std::to_string(kRequestQueue) +
+         " requests of other clients are already waiting or running; try again shortly";
+}
+
+nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
+                             std::function<nlohmann::json()> work, const std::string& busy) {
+  auto line = std::make_shared<std::string>();
+  const bool queued = worker.try_post(
+      [id = r.id, work = std::move(work), line] {
+        nlohmann::json out;
+        try {
+          out = work();
+        } catch (const std::exception& e) {  // a bug must not take the worker down
+          out = protocol::error(id, protocol::errc::bad_request,
+                                std::string("internal error: ") + e.what());
+        }
+        *line = ApiServer::line(out);
+      },
+      [line, send = client.deferred_send] { send(std::move(*line)); });
+  if (!queued) return protocol::error(r.id, protocol::errc::busy, busy);
+  client.deferred = true;
+  return nullptr;
+}
+
 nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   using namespace protocol;
   auto need_job = [&]() -> std::optional<long> { return job_id(r); };
@@ -300,18 +368,29 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   if (r.cls == "STATUS") {
     auto s = runner_->status();
     s["daemon"] = {
-        {"pid", ::getpid()}, {"uptime_s", unix_now() - started_}, {"clients", server_->clients()}};
+        {"pid", ::getpid()},
+        {"uptime_s", unix_now() - started_},
+        {"clients", server_->clients()},
+        {"fits", fit_worker_->load()},           // waiting or running, at most kFitQueue
+        {"requests", request_worker_->load()}};  // SUBMIT, JOB, POSES, EXPORT being answered
     s["store"] = {{"path", config_.store_path}, {"read_only", store_->read_only()}};
     return reply(r, "STATUS", s);
   }
   if (r.cls == "SUBMIT") {
     if (!r.body.contains("spec"))
       return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
-    auto spec = parse_job_spec(r.body["spec"], schedules_, config_);
-    if (!spec) return error(r.id, errc::invalid_spec, spec.error());
-    auto id = runner_->submit(*spec);
-    if (!id) return error(r.id, id.error().code, id.error().message);
-    return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
+    // Expanding a schedule of up to limits.max_attitudes_per_job attitudes is work: off the io
+    // thread, with the schedules as they were when it came.
+    return defer(
+        *request_worker_, r, client,
+        [this, r, schedules = schedules_]() -> nlohmann::json {
+          auto spec = parse_job_spec(r.body["spec"], *schedules, config_);
+          if (!spec) return error(r.id, errc::invalid_spec, spec.error());
+          auto id = runner_->submit(*spec);
+          if (!id) return error(r.id, id.error().code, id.error().message);
+          return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
+        },
+        busy_message(r.cls));
   }
   if (r.cls == "JOB" || r.cls == "POSES" || r.cls == "CONFIRM" || r.cls == "ABORT" ||
       r.cls == "RESUME" || r.cls == "EXPORT") {
@@ -324,42 +403,9 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
     if (r.cls == "JOB" && r.body.contains("poses") && !r.body["poses"].is_boolean())
       return error(r.id, errc::bad_request, "poses: true or false");
-    auto j = job_json(*id, r.cls == "JOB" && r.body.value("poses", true));
-    if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
-    if (r.cls == "JOB") return reply(r, "JOB", j);
-    if (r.cls == "POSES") {
-      // A page of the poses, so that no reply needs to be huge.
-      const auto& b = r.body;
-      long offset = 0, limit = 1000;
-      for (auto [key, out, max] :
-           {std::tuple{"offset", &offset, 1L << 40}, std::tuple{"limit", &limit, 1000L}}) {
-        if (!b.contains(key)) continue;
-        if (!b[key].is_number_integer() || b[key].get<std::int64_t>() < 0 ||
-            b[key].get<std::int64_t>() > max)
-          return error(r.id, errc::bad_request,
-                       std::string(key) + ": a whole number 0–" + std::to_string(max));
-        *out = static_cast<long>(b[key].get<std::int64_t>());
-      }
-      const auto stored = store_->poses(*id);
-      auto page = nlohmann::json::array();
-      for (size_t k = static_cast<size_t>(offset);
-           k < stored.size() && page.size() < static_cast<size_t>(limit); ++k)
-        page.push_back(pose_json(stored[k]));
-      return reply(r, "POSES",
-                   {{"job", *id}, {"offset", offset}, {"total", stored.size()}, {"poses", page}});
-    }
-    // EXPORT: the poses as the CSV `magrigctl fit` reads.
-    std::string csv =
-        "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
-    char line[256];
-    for (const auto& p : store_->poses(*id)) {
-      std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
-                    p.session.c_str(), p.phase.c_str(), p.pose, p.actual.yaw_deg,
-                    p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(),
-                    p.mean_nT.z(), p.num_samples, p.spread_nT);
-      csv += line;
-    }
-    return reply(r, "EXPORT", {{"job", *id}, {"csv", csv}});
+    return defer(
+        *request_worker_, r, client, [this, r, id = *id] { return job_request(r, id); },
+        busy_message(r.cls));
   }
   if (r.cls == "JOBS") {
     auto list = nlohmann::json::array();
@@ -428,26 +474,23 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
         return error(r.id, errc::bad_request, "reference_field_nT: must be a positive number");
       opt.reference_field_nT = ref.get<double>();
     }
-    // The fit runs on the worker, its reply comes when it is done (match it by id): the io loop
-    // goes on answering everyone meanwhile.
-    auto send = client.deferred_send;
-    const bool queued = fit_worker_->try_post([this, obs = std::move(obs), opt, r, send] {
-      nlohmann::json out;
-      try {
-        auto cal = fit(obs, opt);
-        out = cal ? reply(r, "FIT", protocol::to_json(*cal))
-                  : error(r.id, errc::fit_error,
-                          std::string(to_string(cal.error().code)) + ": " + cal.error().message);
-      } catch (const std::exception& e) {
-        out = error(r.id, errc::fit_error, std::string("internal error: ") + e.what());
-      }
-      asio::post(io_, [send, out] { send(out); });
-    });
-    if (!queued)
-      return error(r.id, errc::busy,
-                   "FIT: " + std::to_string(kFitQueue) +
-                       " fits are already waiting or running; try again when one has ended");
-    return nullptr;
+    // The fit runs on its worker, its reply comes when it is done: the io loop goes on answering
+    // everyone meanwhile.
+    return defer(
+        *fit_worker_, r, client,
+        [this, r, obs = std::move(obs), opt]() -> nlohmann::json {
+          try {
+            auto cal = fit(obs, opt);
+            return cal ? reply(r, "FIT", protocol::to_json(*cal))
+                       : error(
+                             r.id, errc::fit_error,
+                             std::string(to_string(cal.error().code)) + ": " + cal.error().message);
+          } catch (const std::exception& e) {
+            return error(r.id, errc::fit_error, std::string("internal error: ") + e.what());
+          }
+        },
+        "FIT: " + std::to_string(kFitQueue) +
+            " fits are already waiting or running; try again when one has ended");
   }
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +

@@ -37,19 +37,29 @@ class Daemon {
   void beat_io();
   std::string stalled() const;  // "" while the io loop and the runner are alive
   nlohmann::json job_json(long id, bool with_poses = true);
+  nlohmann::json job_request(const protocol::Request& r, long id);  // JOB, POSES, EXPORT
+  // Runs `work` on `worker` and sends what it returns as the reply; ERROR busy (with `busy`)
+  // when the worker's queue is full.
+  nlohmann::json defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
+                       std::function<nlohmann::json()> work, const std::string& busy);
+  static std::string busy_message(const std::string& cls);
   static nlohmann::json pose_json(const PoseRecord& p);
 
   boost::asio::io_context& io_;
   config::DaemonConfig config_;
   AccessPolicy access_;
   std::unique_ptr<Store> store_;
-  Schedules schedules_;
+  std::shared_ptr<const Schedules> schedules_;  // replaced whole at SIGHUP; SUBMIT holds one
   std::unique_ptr<drivers::Turntable> table_;
   std::unique_ptr<drivers::Magnetometer> magnetometer_;
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
   std::unique_ptr<Worker> fit_worker_;  // FIT off the io thread, at most kFitQueue at a time
   static constexpr std::size_t kFitQueue = 2;
+  // SUBMIT's expansion and the replies built from the store (JOB, POSES, EXPORT): quick one by
+  // one, but never on the io thread; each client has at most one at a time.
+  std::unique_ptr<Worker> request_worker_;
+  static constexpr std::size_t kRequestQueue = 32;
   std::unique_ptr<ApiServer> server_;
   Liveness io_liveness_;
   boost::asio::steady_timer io_timer_{io_};

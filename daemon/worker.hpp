@@ -26,12 +26,20 @@ class Worker {
   Worker(const Worker&) = delete;
   Worker& operator=(const Worker&) = delete;
 
-  // false when `capacity` tasks are already waiting or running.
-  bool try_post(std::function<void()> task) {
+  // Tasks waiting or running (for STATUS).
+  std::size_t load() {
+    std::lock_guard lock(m_);
+    return tasks_.size() + running_;
+  }
+
+  // false when `capacity` tasks are already waiting or running. `then` runs on the worker once
+  // the task no longer counts against the capacity (where a reply is sent: a client that asks
+  // again as soon as it has its reply is not refused for its own finished task).
+  bool try_post(std::function<void()> task, std::function<void()> then = {}) {
     {
       std::lock_guard lock(m_);
       if (stop_ || tasks_.size() + running_ >= capacity_) return false;
-      tasks_.push_back(std::move(task));
+      tasks_.push_back({std::move(task), std::move(then)});
     }
     cv_.notify_one();
     return true;
@@ -47,15 +55,20 @@ class Worker {
       tasks_.pop_front();
       running_ = 1;
       lock.unlock();
-      task();
+      task.first();
       lock.lock();
       running_ = 0;
+      if (task.second) {
+        lock.unlock();
+        task.second();
+        lock.lock();
+      }
     }
   }
   std::size_t capacity_;
   std::mutex m_;
   std::condition_variable cv_;
-  std::deque<std::function<void()>> tasks_;
+  std::deque<std::pair<std::function<void()>, std::function<void()>>> tasks_;
   std::size_t running_ = 0;
   bool stop_ = false;
   std::thread thread_;

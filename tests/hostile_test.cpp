@@ -1,8 +1,10 @@
 // Bad files, bad paths and careless clients, as a packager's machine, a curious user or an unlucky
 // disk produce them: each is refused with a message naming it, nothing is deleted or hung, and
 // the daemon that is running stays up.
+#include <fcntl.h>
 #include <grp.h>
 #include <gtest/gtest.h>
+#include <sqlite3.h>
 #include <sys/resource.h>
 #include <sys/stat.h>
 #include <unistd.h>
@@ -17,6 +19,7 @@
 #include <thread>
 
 #include "api_test_helpers.hpp"
+#include "daemon/store.hpp"
 #include "raw_client.hpp"
 
 using namespace magrig::testing;
@@ -240,7 +243,9 @@ TEST(Hostile, TokenFilesThatOthersCanChangeOrThatAreBlankAreRefused) {
 
 // FIT runs off the io thread: while the worst FIT a 64 KiB request can hold is computed (over a
 // thousand samples with growing outliers, one refit per rejected one), STATUS is answered at
-// once; a third FIT while two wait is `busy`; every FIT reply comes, matched by its id.
+// once. Two fits wait or run at most: of three clients' FITs one is `busy`. One client's
+// requests are answered in order, one at a time: its second FIT, pipelined behind its first,
+// comes after it and is not refused.
 TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
   TempDir dir;
   json config = offline_config(dir.path);
@@ -256,40 +261,61 @@ TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
                            {"by_nT", std::lround(r * u[1] / norm)},
                            {"bz_nT", std::lround(r * u[2] / norm)}});
   }
-  const int fitter = magrig::testing::connect_unix(d.socket());
-  ASSERT_GE(fitter, 0);
-  std::string rest;
-  ASSERT_EQ(magrig::testing::read_lines(fitter, 1, std::chrono::seconds(5), &rest).size(), 1u);
+  std::vector<int> fitters;
+  std::vector<std::string> rest(3);
+  for (int k = 0; k < 3; ++k) {
+    fitters.push_back(magrig::testing::connect_unix(d.socket()));
+    ASSERT_GE(fitters.back(), 0);
+    ASSERT_EQ(
+        magrig::testing::read_lines(fitters.back(), 1, std::chrono::seconds(5), &rest[k]).size(),
+        1u);
+  }
   auto prober = connect(d);
-  const auto send_fit = [&](int id) {
+  const auto send_fit = [&](int fitter, int id) {
     return magrig::testing::send_all(
         fitter, json{{"class", "FIT"}, {"id", id}, {"samples", samples}}.dump() + "\n");
   };
-  ASSERT_TRUE(send_fit(1));
-  ASSERT_TRUE(send_fit(2));
-  ASSERT_TRUE(send_fit(3));
+  ASSERT_TRUE(send_fit(fitters[0], 1));
+  ASSERT_TRUE(send_fit(fitters[0], 4));  // behind 1 on the same connection
+  // Until fit 1 has begun (STATUS counts the fits): the others come after it.
+  const auto started = std::chrono::steady_clock::now() + std::chrono::seconds(30);
+  while (call(*prober, {{"class", "STATUS"}})["daemon"]["fits"] != 1 &&
+         std::chrono::steady_clock::now() < started) {
+  }
+  ASSERT_TRUE(send_fit(fitters[1], 2));
+  ASSERT_TRUE(send_fit(fitters[2], 3));
   std::vector<double> ms;
   std::map<int, json> replies;
+  std::vector<int> order_on_first;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
-  while (replies.size() < 3 && std::chrono::steady_clock::now() < deadline) {
+  while (replies.size() < 4 && std::chrono::steady_clock::now() < deadline) {
     const auto t0 = std::chrono::steady_clock::now();
     EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
     ms.push_back(
         std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
-    for (const auto& line :
-         magrig::testing::read_lines(fitter, 3, std::chrono::milliseconds(20), &rest)) {
-      const json m = json::parse(line);
-      replies[m.value("id", 0)] = m;
-    }
+    for (int k = 0; k < 3; ++k)
+      for (const auto& line :
+           magrig::testing::read_lines(fitters[k], 2, std::chrono::milliseconds(7), &rest[k])) {
+        const json m = json::parse(line);
+        replies[m.value("id", 0)] = m;
+        if (k == 0) order_on_first.push_back(m.value("id", 0));
+      }
   }
-  ::close(fitter);
-  ASSERT_EQ(replies.size(), 3u);
+  for (int f : fitters) ::close(f);
+  ASSERT_EQ(replies.size(), 4u);
+  EXPECT_EQ(order_on_first, (std::vector<int>{1, 4}));
   EXPECT_EQ(replies[1]["class"], "FIT") << replies[1].dump().substr(0, 300);
-  EXPECT_EQ(replies[2]["class"], "FIT");
-  EXPECT_EQ(replies[3]["code"], "busy") << replies[3].dump();
+  EXPECT_EQ(replies[4]["class"], "FIT") << replies[4].dump().substr(0, 300);
+  // Client 2's and 3's FITs came while 1 ran: one of them waited, the other was refused.
+  const bool second_busy = replies[2].value("code", "") == "busy";
+  const bool third_busy = replies[3].value("code", "") == "busy";
+  EXPECT_NE(second_busy, third_busy) << replies[2].dump().substr(0, 200) << "\n"
+                                     << replies[3].dump().substr(0, 200);
+  EXPECT_EQ(replies[second_busy ? 3 : 2]["class"], "FIT");
+
   std::sort(ms.begin(), ms.end());
   const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
-  std::printf("STATUS while two FITs ran: %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
+  std::printf("STATUS while three FITs ran: %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
               ms.size(), ms[ms.size() / 2], p99, ms.back());
   EXPECT_GT(ms.size(), 5u) << "the fits ended too soon to show anything";
   EXPECT_LT(p99, 50.0);
@@ -425,4 +451,173 @@ TEST(Hostile, LimitsOnJobsAndPagedPoses) {
   EXPECT_EQ(page["total"], 0);
   EXPECT_EQ(call(*c, {{"class", "POSES"}, {"job", ids[0]}, {"limit", 5000}})["code"],
             "bad_request");
+}
+
+namespace {
+long status_kib(pid_t pid, const std::string& field) {  // VmRSS, VmHWM from /proc/PID/status
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string key;
+  long value = -1;
+  while (in >> key)
+    if (key == field + ":") {
+      in >> value;
+      break;
+    }
+  return value;
+}
+
+// A store holding one done job with `poses` poses in each session (written directly, in one
+// transaction: a real run of that size would take a day).
+void large_job_store(const std::string& path, int poses) {
+  {
+    auto store = magrig::daemon::Store::open(path);
+    ASSERT_TRUE(store) << store.error();
+    ASSERT_TRUE((*store)->create_job(
+        R"({"schedule_name":"large","sessions":["without_iron","with_iron"]})", "large"));
+    ASSERT_TRUE((*store)->set_state(1, "done", ""));
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "BEGIN", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  ASSERT_EQ(
+      sqlite3_prepare_v2(
+          db, "INSERT INTO poses VALUES(1,?,'calibration',?, 0,0,0, ?,?,?, ?,?,?, 1.5,20,0, 0,1)",
+          -1, &st, nullptr),
+      SQLITE_OK);
+  for (const char* session : {"without_iron", "with_iron"})
+    for (int k = 0; k < poses; ++k) {
+      sqlite3_bind_text(st, 1, session, -1, SQLITE_STATIC);
+      sqlite3_bind_int(st, 2, k);
+      for (int i = 0; i < 3; ++i) sqlite3_bind_double(st, 3 + i, 0.01 * k + 17.123456 * i);
+      for (int i = 0; i < 3; ++i) sqlite3_bind_double(st, 6 + i, 48000.0 / 1.7 + k + 1.0 / 3 * i);
+      ASSERT_EQ(sqlite3_step(st), SQLITE_DONE);
+      sqlite3_reset(st);
+    }
+  sqlite3_finalize(st);
+  ASSERT_EQ(sqlite3_exec(db, "COMMIT", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+}
+}  // namespace
+
+// The issue's measurement: eight read-only clients pipeline JOB on a large job and never read.
+// Each has one reply computed at a time and its unread output bounded; it is not read from while
+// that output is large, and dropped once it has read nothing for client_stall_ms. magrigd's peak
+// RSS stays under 150 MB and a polling client is answered throughout.
+TEST(Hostile, EightNonReadersPipeliningJobOnALargeJobKeepMemoryBounded) {
+  TempDir dir;
+  // AddressSanitizer's quarantine (256 MiB by default) would hold every freed reply: a small one
+  // keeps the figure about magrigd's own memory.
+  const char* asan = std::getenv("ASAN_OPTIONS");
+  ::setenv(
+      "ASAN_OPTIONS",
+      (std::string(asan ? asan : "") + ":quarantine_size_mb=4:thread_local_quarantine_size_kb=64")
+          .c_str(),
+      1);
+  json config = offline_config(dir.path);
+  config["api"]["client_stall_ms"] = 1000;
+  large_job_store(dir.path + "/magrigd.db", 10000);
+  DaemonProcess d(config, dir.path);
+  auto prober = connect(d);
+  const json whole = call(*prober, {{"class", "JOB"}, {"job", 1}, {"poses", true}});
+  ASSERT_EQ(whole["class"], "JOB") << whole.dump().substr(0, 300);
+  ASSERT_EQ(whole["poses"].size(), 20000u);
+  const std::size_t reply_bytes = whole.dump().size();
+  const long start_kib = status_kib(d.pid(), "VmRSS");
+  std::vector<int> readers_not;
+  const std::string request = json{{"class", "JOB"}, {"job", 1}}.dump() + "\n";
+  std::string pipelined;
+  for (int k = 0; k < 200; ++k) pipelined += request;
+  for (int c = 0; c < 8; ++c) {
+    const int fd = magrig::testing::connect_unix(d.socket());
+    ASSERT_GE(fd, 0);
+    // Non-blocking: the daemon stops reading, the test must not block on the rest.
+    ::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK);
+    (void)!::write(fd, pipelined.data(), pipelined.size());
+    readers_not.push_back(fd);
+  }
+  // Poll for 5× the stall limit: every non-reader dropped, the prober answered meanwhile.
+  long peak_kib = 0, clients = -1;
+  int probes = 0;
+  double worst_ms = 0;
+  const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (std::chrono::steady_clock::now() < until) {
+    const auto t0 = std::chrono::steady_clock::now();
+    const json s = call(*prober, {{"class", "STATUS"}});
+    worst_ms = std::max(
+        worst_ms,
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    ASSERT_EQ(s["class"], "STATUS");
+    ++probes;
+    clients = s["daemon"]["clients"];
+    peak_kib = std::max(peak_kib, status_kib(d.pid(), "VmRSS"));
+  }
+  const long hwm_kib = status_kib(d.pid(), "VmHWM");
+  for (int fd : readers_not) ::close(fd);
+  std::printf(
+      "8 non-readers × 200 pipelined JOB (reply %.1f MB, 20 000 poses): RSS %.1f MB before, peak "
+      "%.1f MB sampled, high-water %.1f MB; %d STATUS answered, slowest %.0f ms; clients left "
+      "%ld\n",
+      reply_bytes / 1e6, start_kib / 1024.0, peak_kib / 1024.0, hwm_kib / 1024.0, probes, worst_ms,
+      clients);
+  EXPECT_EQ(clients, 1) << "the non-readers were not dropped";
+  EXPECT_LT(hwm_kib, 150 * 1024);
+  // Still serves the job to whoever reads.
+  EXPECT_EQ(call(*prober, {{"class", "JOB"}, {"job", 1}, {"poses", false}})["num_poses"], 20000);
+}
+
+// SUBMIT expands its schedule off the io thread: four clients pipelining five SUBMITs each (each
+// takes about 0.4 s) of a generated 1 000-pose schedule (the most a count may ask; refused only
+// after expansion, for a bad session) do not delay STATUS; every SUBMIT is answered, in order on
+// its connection.
+TEST(Hostile, SubmitExpansionDoesNotStallTheDaemon) {
+  TempDir dir;
+  DaemonProcess d(offline_config(dir.path), dir.path);
+  auto prober = connect(d);
+  std::vector<int> clients;
+  std::vector<std::string> rest(4);
+  for (int c = 0; c < 4; ++c) {
+    clients.push_back(magrig::testing::connect_unix(d.socket()));
+    ASSERT_GE(clients.back(), 0);
+    ASSERT_EQ(
+        magrig::testing::read_lines(clients.back(), 1, std::chrono::seconds(5), &rest[c]).size(),
+        1u);
+    std::string lines;
+    for (int k = 0; k < 5; ++k)
+      lines += json{{"class", "SUBMIT"},
+                    {"id", k},
+                    {"spec", {{"schedule", {{"count", 1000}}}, {"sessions", {"bogus"}}}}}
+                   .dump() +
+               "\n";
+    ASSERT_TRUE(magrig::testing::send_all(clients.back(), lines));
+  }
+  std::vector<double> ms;
+  std::vector<std::vector<int>> ids(4);
+  std::size_t answered = 0;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
+  while (answered < 20 && std::chrono::steady_clock::now() < deadline) {
+    const auto t0 = std::chrono::steady_clock::now();
+    EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
+    ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    for (int c = 0; c < 4; ++c)
+      for (const auto& line :
+           magrig::testing::read_lines(clients[c], 50, std::chrono::milliseconds(2), &rest[c])) {
+        const json m = json::parse(line);
+        EXPECT_EQ(m.value("code", ""), "invalid_spec") << line.substr(0, 200);
+        EXPECT_NE(m.value("message", "").find("spec.sessions"), std::string::npos) << line;
+        ids[c].push_back(m.value("id", -1));
+        ++answered;
+      }
+  }
+  for (int fd : clients) ::close(fd);
+  ASSERT_EQ(answered, 20u);
+  for (const auto& on_one : ids) EXPECT_TRUE(std::is_sorted(on_one.begin(), on_one.end()));
+  std::sort(ms.begin(), ms.end());
+  const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
+  std::printf(
+      "STATUS while 20 SUBMITs of 1 000 generated poses expanded: %zu replies, p50 %.2f ms, p99 "
+      "%.2f ms, max %.2f ms\n",
+      ms.size(), ms[ms.size() / 2], p99, ms.back());
+  EXPECT_LT(p99, 50.0);
 }
