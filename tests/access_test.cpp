@@ -59,7 +59,7 @@ TEST(Access, ControlSocketChecksTheKernelsPeerCredentialsNotOnlyTheFileMode) {
 
   const auto reader =
       magrig::testing::exchange_as(kNobody, {}, d.socket(), {kStatus, kSubmit, kEstop});
-  ASSERT_EQ(reader.size(), 3u) << (reader.empty() ? "" : reader[0]);
+  ASSERT_EQ(reader.size(), 3u) << (reader.empty() ? "" : reader[0]) << "\n" << d.log();
   EXPECT_EQ(parse(reader[0])["class"], "STATUS") << reader[0];  // reading is open
   for (int i : {1, 2}) {
     const json e = parse(reader[i]);

@@ -112,10 +112,16 @@ inline std::vector<std::string> exchange_as(uid_t uid, std::vector<gid_t> groups
   const pid_t pid = ::fork();
   if (pid == 0) {
     ::close(out[0]);
+    // What went wrong goes to the parent too, so that a failure says why.
+    const auto fail = [&](const char* what, int code) {
+      const std::string why = std::string(what) + ": " + std::strerror(errno);
+      (void)!::write(out[1], why.data(), why.size());
+      ::_exit(code);
+    };
     if (::setgroups(groups.size(), groups.data()) != 0 || ::setgid(uid) != 0 || ::setuid(uid) != 0)
-      ::_exit(2);
+      fail("setuid", 2);
     const int fd = connect_unix(socket_path);
-    if (fd < 0) ::_exit(3);
+    if (fd < 0) fail(("connect " + socket_path).c_str(), 3);
     const auto lines = exchange(fd, requests);
     std::string all;
     for (const auto& l : lines) all += l + "\n";
@@ -135,7 +141,7 @@ inline std::vector<std::string> exchange_as(uid_t uid, std::vector<gid_t> groups
   int status = 0;
   ::waitpid(pid, &status, 0);
   if (!WIFEXITED(status) || WEXITSTATUS(status) != 0)
-    return {"child failed with status " + std::to_string(WEXITSTATUS(status))};
+    return {"child failed with status " + std::to_string(WEXITSTATUS(status)) + ": " + all};
   std::vector<std::string> lines;
   size_t start = 0, nl;
   while ((nl = all.find('\n', start)) != std::string::npos) {
