@@ -36,6 +36,7 @@ class ApiSession final : public SessionBase {
   ApiSession(ApiServer& server, Socket socket, Listener kind)
       : server_(server), socket_(std::move(socket)) {
     info_.listener = kind;
+    info_.gone = gone_;
     if constexpr (std::is_same_v<Protocol, local>)
       info_.peer = peer_credentials(socket_.native_handle());
   }
@@ -111,6 +112,7 @@ class ApiSession final : public SessionBase {
   void close() override {
     if (closed_) return;
     closed_ = true;
+    *gone_ = true;
     stall_.cancel();
     idle_.cancel();
     boost::system::error_code ignored;
@@ -241,6 +243,7 @@ class ApiSession final : public SessionBase {
   ClientInfo info_;
   bool closed_ = false, closing_after_write_ = false, read_closed_ = false, paused_ = false;
   bool awaiting_ = false;  // a deferred reply is being computed
+  std::shared_ptr<std::atomic<bool>> gone_ = std::make_shared<std::atomic<bool>>(false);
   std::size_t queued_bytes_ = 0;
   asio::steady_timer stall_{socket_.get_executor()}, idle_{socket_.get_executor()};
   static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests

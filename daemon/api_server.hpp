@@ -4,6 +4,7 @@
 // connection is closed; a client whose output queue fills (it does not read) is dropped, never
 // the daemon blocked. Handlers run on the io thread and must not touch devices.
 #include <array>
+#include <atomic>
 #include <boost/asio.hpp>
 #include <functional>
 #include <memory>
@@ -31,6 +32,8 @@ struct ClientInfo {
   // its replies stay in order and one client has one computation at a time.
   bool deferred = false;
   std::function<void(std::string line)> deferred_send;
+  // Set when the client has gone (any thread may read it): work for it need not be done.
+  std::shared_ptr<const std::atomic<bool>> gone;
 };
 
 class ApiServer {

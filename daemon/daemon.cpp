@@ -327,7 +327,8 @@ nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientI
                              std::function<nlohmann::json()> work, const std::string& busy) {
   auto line = std::make_shared<std::string>();
   const bool queued = worker.try_post(
-      [id = r.id, work = std::move(work), line] {
+      [id = r.id, work = std::move(work), line, gone = client.gone] {
+        if (gone && *gone) return;  // the client left while this waited
         nlohmann::json out;
         try {
           out = work();

@@ -536,12 +536,15 @@ TEST(Hostile, EightNonReadersPipeliningJobOnALargeJobKeepMemoryBounded) {
     (void)!::write(fd, pipelined.data(), pipelined.size());
     readers_not.push_back(fd);
   }
-  // Poll for 5× the stall limit: every non-reader dropped, the prober answered meanwhile.
+  // Poll until every non-reader is dropped (each once its first reply is queued and it has read
+  // nothing for the stall limit; the replies are built one at a time, slowly under a
+  // sanitizer), the prober answered meanwhile.
   long peak_kib = 0, clients = -1;
   int probes = 0;
   double worst_ms = 0;
-  const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(5);
-  while (std::chrono::steady_clock::now() < until) {
+  const auto t_start = std::chrono::steady_clock::now();
+  const auto until = t_start + std::chrono::seconds(180);
+  while (std::chrono::steady_clock::now() < until && clients != 1) {
     const auto t0 = std::chrono::steady_clock::now();
     const json s = call(*prober, {{"class", "STATUS"}});
     worst_ms = std::max(
@@ -552,16 +555,24 @@ TEST(Hostile, EightNonReadersPipeliningJobOnALargeJobKeepMemoryBounded) {
     clients = s["daemon"]["clients"];
     peak_kib = std::max(peak_kib, status_kib(d.pid(), "VmRSS"));
   }
+  const double drop_s =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   const long hwm_kib = status_kib(d.pid(), "VmHWM");
   for (int fd : readers_not) ::close(fd);
   std::printf(
       "8 non-readers × 200 pipelined JOB (reply %.1f MB, 20 000 poses): RSS %.1f MB before, peak "
-      "%.1f MB sampled, high-water %.1f MB; %d STATUS answered, slowest %.0f ms; clients left "
-      "%ld\n",
-      reply_bytes / 1e6, start_kib / 1024.0, peak_kib / 1024.0, hwm_kib / 1024.0, probes, worst_ms,
-      clients);
+      "%.1f MB sampled, high-water %.1f MB; all dropped after %.1f s; %d STATUS answered, "
+      "slowest %.0f ms\n",
+      reply_bytes / 1e6, start_kib / 1024.0, peak_kib / 1024.0, hwm_kib / 1024.0, drop_s, probes,
+      worst_ms);
   EXPECT_EQ(clients, 1) << "the non-readers were not dropped";
+  // Growth is what the clients cost (before: 2 GB in 60 s). The absolute figure is the
+  // issue's limit for the plain build; AddressSanitizer's allocator keeps what it once held.
+  EXPECT_LT(peak_kib - start_kib, 64 * 1024);
+#if !defined(__SANITIZE_ADDRESS__)
   EXPECT_LT(hwm_kib, 150 * 1024);
+#endif
+  EXPECT_LT(worst_ms, 1000);
   // Still serves the job to whoever reads.
   EXPECT_EQ(call(*prober, {{"class", "JOB"}, {"job", 1}, {"poses", false}})["num_poses"], 20000);
 }
