@@ -2,4 +2,6 @@ add_library(magrig_calib
   attitude.cpp direct_fit.cpp calibration.cpp cramer_rao.cpp compensation.cpp sample_csv.cpp pose_planning.cpp
   pose_statistics.cpp)
 target_include_directories(magrig_calib PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(magrig_calib PUBLIC Eigen3::Eigen PRIVATE Ceres::ceres)
+# Boost.Math (headers only) for the outlier test's F quantiles.
+find_package(Boost 1.74 REQUIRED)
+target_link_libraries(magrig_calib PUBLIC Eigen3::Eigen PRIVATE Ceres::ceres Boost::headers)

@@ -2,11 +2,16 @@
 
 #include <ceres/ceres.h>
 
+#include <boost/math/distributions/fisher_f.hpp>
+
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
 #include <functional>
+#include <limits>
 #include <numbers>
+#include <numeric>
+#include <random>
 #include <set>
 #include <sstream>
 
@@ -32,8 +37,8 @@ std::optional<std::string> FitOptions::validate() const {
   if (reference_field_nT && !(std::isfinite(*reference_field_nT) && *reference_field_nT > 0))
     os << "FitOptions::reference_field_nT = " << *reference_field_nT
        << ", must be a positive number";
-  else if (!(outlier_threshold_sd >= 2))
-    os << "FitOptions::outlier_threshold_sd = " << outlier_threshold_sd << ", must be ≥ 2";
+  else if (!(outlier_alpha > 0 && outlier_alpha < 0.5))
+    os << "FitOptions::outlier_alpha = " << outlier_alpha << ", must be in (0, 0.5)";
   else if (!(poorly_determined_ratio > 1))
     os << "FitOptions::poorly_determined_ratio = " << poorly_determined_ratio << ", must be > 1";
   else if (max_iterations < 1)
@@ -97,16 +102,31 @@ void fill_sd(ParameterSd& sd, const Eigen::MatrixXd& cov_derived, const FitOptio
   sd.field_nT = opt.reference_field_nT ? 0.0 : s[12];
 }
 
+// What the robust solver decided, observation by observation.
+struct SolveOutcome {
+  std::vector<bool> inlier;
+  std::vector<double> statistic;  // per observation, in sd: sqrt(F) of its outlier test
+  double threshold = 0;           // the same units, for the named poses' messages
+  std::string skipped;            // why no observation could be tested ("" when tested)
+  int iterations = 0;
+  bool converged = false;
+  std::string message;
+};
+
 // Two-stage robust least squares: a Cauchy loss first so that an outlier pose cannot drag the fit,
 // then rejection of poses beyond the threshold and a plain (maximum-likelihood) solve on the rest.
 // The final problem is left in `problem` for the covariance.
 template <typename Functor, int kResiduals, int kParams>
 struct RobustSolver {
   std::vector<Functor> functors;
-  double sigma_floor = 1e-9;  // normalised units; keeps exact synthetic data from rejecting itself
-  double threshold_sd = 6;
+  double sigma_floor = 1e-9;   // normalised units; keeps exact synthetic data from rejecting itself
+  double family_alpha = 0.01;  // chance that a clean set loses an observation
   int max_iterations = 200;
   int min_inliers = 9;  // never reject below this many observations
+  // Fewer denominator degrees of freedom than this and a deletion residual says nothing.
+  static constexpr int kMinTestDof = 2;
+  // Robust-fit residuals beyond this many robust sd are only candidates: each is then tested.
+  static constexpr double kCandidateSd = 3.5;
 
   std::vector<double> residual_norms(const double* theta) const {
     std::vector<double> out;
@@ -158,60 +178,118 @@ struct RobustSolver {
     return summary;
   }
 
-  struct Outcome {
-    std::vector<bool> inlier;
-    int iterations = 0;
-    bool converged = false;
-    std::string message;
-  };
+  using Outcome = SolveOutcome;
 
-  // Externally studentised deletion residual of each used block (the classical outlier test of
-  // regression, linearised at θ): a pose is judged against the fit made without it, so a gross
-  // outlier cannot hide by bending the fit towards itself. Returns (worst index, its statistic).
-  std::pair<int, double> worst_deletion_residual(const double* theta,
-                                                 const std::vector<bool>& use) const {
+  // The outlier test of each observation against a plain fit on `use` (at θ, linearised):
+  // an observation in the fit by its deletion residual (judged against the fit made without
+  // it, so that it cannot hide by bending the fit towards itself), one outside by its
+  // prediction residual. Both are F(k, d)-distributed for an inlier under Gaussian noise
+  // (k = residuals per observation; t² for k = 1). Returns sqrt(F) per observation and each
+  // one's denominator degrees of freedom; empty when the fit leaves too few to test.
+  struct Tests {
+    std::vector<double> f;
+    std::vector<int> dof;
+  };
+  std::optional<Tests> outlier_tests(const double* theta, const std::vector<bool>& use) const {
     using Block = Eigen::Matrix<double, kResiduals, 1>;
     using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
+    using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
     std::vector<Block> r(functors.size());
     std::vector<Jac> j(functors.size());
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
     double ss = 0;
     int used = 0;
     for (size_t i = 0; i < functors.size(); ++i) {
-      if (!use[i]) continue;
       if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i]))
-        return {-1, 0};
+        return std::nullopt;
+      if (!use[i]) continue;
       info += j[i].transpose() * j[i];
       ss += r[i].squaredNorm();
       ++used;
     }
-    const int dof = used * kResiduals - kParams - kResiduals;
-    if (dof < 1) return {-1, 0};
+    const int dof = used * kResiduals - kParams;
+    if (dof - kResiduals < kMinTestDof) return std::nullopt;
     Eigen::LDLT<Eigen::Matrix<double, kParams, kParams>> ldlt(info);
-    if (ldlt.info() != Eigen::Success) return {-1, 0};
-    int worst = -1;
-    double worst_t = 0;
+    if (ldlt.info() != Eigen::Success) return std::nullopt;
+    Tests out;
     for (size_t i = 0; i < functors.size(); ++i) {
-      if (!use[i]) continue;
-      const Eigen::Matrix<double, kResiduals, kResiduals> h = j[i] * ldlt.solve(j[i].transpose());
-      const Eigen::Matrix<double, kResiduals, kResiduals> m =
-          Eigen::Matrix<double, kResiduals, kResiduals>::Identity() - h;
-      const double d2 = r[i].dot(m.ldlt().solve(r[i]));       // = rᵢᵀ(I − Hᵢᵢ)⁻¹rᵢ
-      const double others = std::max(ss - d2, 1e-300) / dof;  // σ² without pose i
-      const double t = std::sqrt(std::max(0.0, d2) / (kResiduals * others));
-      if (t > worst_t) {
-        worst_t = t;
-        worst = static_cast<int>(i);
+      const Small h = j[i] * ldlt.solve(j[i].transpose());
+      if (use[i]) {
+        const double d2 = r[i].dot((Small::Identity() - h).ldlt().solve(r[i]));
+        const int d = dof - kResiduals;
+        const double s2 = std::max(ss - d2, 1e-300) / d;  // σ² without observation i
+        out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * s2)));
+        out.dof.push_back(d);
+      } else {
+        const double d2 = r[i].dot((Small::Identity() + h).ldlt().solve(r[i]));
+        out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * std::max(ss, 1e-300) / dof)));
+        out.dof.push_back(dof);
       }
     }
-    return {worst, worst_t};
+    return out;
+  }
+
+  // The test's threshold in sd: sqrt of the F(k, d) quantile at 1 − α/n (Bonferroni over the
+  // n observations tested, so that a clean set loses a pose in at most α of fits).
+  double threshold_for(int d) const {
+    const boost::math::fisher_f dist(kResiduals, d);
+    const double per_test = family_alpha / double(functors.size());
+    return std::sqrt(boost::math::quantile(boost::math::complement(dist, per_test)));
+  }
+
+  // Sum of squared residuals of the plain fit on `use` (θ updated to it).
+  double plain_ss(double* theta, const std::vector<bool>& use, SolveOutcome& out) const {
+    ceres::Problem plain;
+    const auto s = run(plain, theta, use, 0);
+    out.iterations += static_cast<int>(s.iterations.size());
+    double ss = 0;
+    const auto norms = residual_norms(theta);
+    for (size_t i = 0; i < norms.size(); ++i)
+      if (use[i]) ss += norms[i] * norms[i];
+    return ss;
+  }
+
+  // From `start`, each observation tested against the plain fit on the current set (a deletion
+  // residual inside it, a prediction residual outside) and the set updated, until it stands
+  // (each round is one plain fit). Never below min_inliers: the least extreme are kept.
+  std::vector<bool> settle(std::vector<bool> set, double* theta, SolveOutcome& out) const {
+    const size_t n = functors.size();
+    for (int round = 0; round < 6; ++round) {
+      ceres::Problem plain;
+      const auto s = run(plain, theta, set, 0);
+      out.iterations += static_cast<int>(s.iterations.size());
+      const auto tests = outlier_tests(theta, set);
+      if (!tests) {
+        out.skipped = "the fit on the remaining observations cannot test them";
+        return std::vector<bool>(n, true);
+      }
+      std::vector<bool> next(n);
+      std::vector<std::pair<double, size_t>> by_excess;
+      for (size_t i = 0; i < n; ++i) {
+        const double limit = threshold_for(tests->dof[i]);
+        next[i] = tests->f[i] <= limit;
+        out.statistic[i] = tests->f[i];
+        by_excess.push_back({tests->f[i] / limit, i});
+      }
+      int kept = static_cast<int>(std::count(next.begin(), next.end(), true));
+      std::sort(by_excess.begin(), by_excess.end());
+      for (const auto& [excess, i] : by_excess)
+        if (!next[i] && kept < min_inliers) {
+          next[i] = true;
+          ++kept;
+        }
+      out.threshold = threshold_for(std::max(1, kept * kResiduals - kParams));
+      if (next == set) break;
+      set = next;
+    }
+    return set;
   }
 
   Outcome solve(ceres::Problem& final_problem, double* theta) const {
     Outcome out;
     const size_t n = functors.size();
     // Graduated robust pass: a Cauchy loss whose scale follows the robust sd of the residuals,
-    // so that moderate outliers do not drag the start of the plain solve.
+    // so that outliers cannot drag the fit from which they are judged.
     double sigma = std::max(dof_corrected_sd(theta), sigma_floor);
     for (int round = 0; round < 12; ++round) {
       ceres::Problem robust;
@@ -222,17 +300,44 @@ struct RobustSolver {
       sigma = std::min(sigma, next);
       if (settled) break;
     }
-    // Then reject, one at a time, poses whose deletion residual exceeds the threshold.
     out.inlier.assign(n, true);
-    int inliers = static_cast<int>(n);
-    while (inliers > min_inliers) {
-      ceres::Problem plain;
-      const auto s = run(plain, theta, out.inlier, 0);
-      out.iterations += static_cast<int>(s.iterations.size());
-      const auto [worst, t] = worst_deletion_residual(theta, out.inlier);
-      if (worst < 0 || t <= threshold_sd) break;
-      out.inlier[static_cast<size_t>(worst)] = false;
-      --inliers;
+    out.statistic.assign(n, 0);
+    const int dof_all = static_cast<int>(n) * kResiduals - kParams;
+    if (dof_all - kResiduals < kMinTestDof) {
+      out.skipped = std::to_string(n) + " observations leave " + std::to_string(dof_all) +
+                    " degrees of freedom, too few to tell an outlier from the fit; none tested";
+    } else {
+      Eigen::Map<Eigen::VectorXd> theta_vec(theta, kParams);
+      const Eigen::VectorXd robust_theta = theta_vec;
+      // Candidates from the robust fit and its robust scale: a group of equal outliers cannot
+      // mask each other there, as they can in a plain fit that they have bent.
+      const std::vector<double> norms = residual_norms(theta);
+      std::vector<bool> candidates(n);
+      for (size_t i = 0; i < n; ++i)
+        candidates[i] = norms[i] <= kCandidateSd * sigma * std::sqrt(double(kResiduals));
+      if (std::count(candidates.begin(), candidates.end(), true) < min_inliers)
+        candidates.assign(n, true);
+      out.inlier = settle(candidates, theta, out);
+      const int k = static_cast<int>(std::count(out.inlier.begin(), out.inlier.end(), false));
+      // A set found from the robust start must also explain the data jointly better than
+      // keeping every observation: the F test of deleting those k together, at the level
+      // Bonferroni-corrected for the C(n, k) sets of k that could have been chosen. Spurious
+      // candidates of a clean set fail it; a masked group of outliers passes it by far. When it
+      // fails, the classical procedure from all observations decides.
+      if (k > 0) {
+        Eigen::VectorXd with_all = robust_theta;
+        const double ss_all = plain_ss(with_all.data(), std::vector<bool>(n, true), out);
+        const double ss_set = plain_ss(theta, out.inlier, out);
+        const int dof_set = (static_cast<int>(n) - k) * kResiduals - kParams;
+        const double f = ((ss_all - ss_set) / (k * kResiduals)) / (ss_set / dof_set);
+        double log_choices = std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+        const double level = std::max(family_alpha * std::exp(-log_choices), 1e-300);
+        const boost::math::fisher_f dist(k * kResiduals, dof_set);
+        if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) {
+          theta_vec = robust_theta;
+          out.inlier = settle(std::vector<bool>(n, true), theta, out);
+        }
+      }
     }
     const auto s2 = run(final_problem, theta, out.inlier, 0);
     out.iterations += static_cast<int>(s2.iterations.size());
@@ -341,18 +446,22 @@ void residual_stats(Calibration& cal) {
 
 // Records rejected observations and recounts poses and readings over the inliers.
 std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
-                                     const std::vector<bool>& inlier,
+                                     const SolveOutcome& outcome,
                                      const std::vector<double>& norms_nT) {
   std::vector<Observation> kept;
+  if (!outcome.skipped.empty()) cal.warnings.push_back("outliers not tested: " + outcome.skipped);
   for (size_t i = 0; i < obs.size(); ++i) {
-    if (inlier[i]) {
+    if (outcome.inlier[i]) {
       kept.push_back(obs[i]);
       continue;
     }
     cal.rejected.push_back(static_cast<int>(i));
     cal.warnings.push_back("observation " + std::to_string(i + 1) +
                            (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
-                           " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT");
+                           " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT, " +
+                           fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
+                           fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) +
+                           " observations)");
   }
   cal.num_poses = count_poses(kept);
   cal.num_samples = 0;
@@ -438,6 +547,53 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
   return cal;
 }
 
+Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
+  Eigen::VectorXd theta(model::kEllipsoidParams);
+  const Mat3& w = g.w_unit;
+  theta << g.centre, w(0, 0), w(1, 1), w(2, 2), w(0, 1), w(0, 2), w(1, 2);
+  return theta;
+}
+
+// Least median of squares over random subsets of the direct fit (Rousseeuw): the ellipsoid of
+// 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its breakdown
+// point is about half the poses. Only where the poses are few per parameter (up to kMaxPoses),
+// where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
+template <typename Solver>
+std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale,
+                                                  const Solver& solver) {
+  constexpr std::size_t kMaxPoses = 200, kSubset = 12;
+  constexpr int kSubsets = 300;
+  const std::size_t n = obs.size();
+  if (n > kMaxPoses || n < kSubset + 2) return std::nullopt;
+  const std::size_t h = (n + model::kEllipsoidParams + 1 + 1) / 2;
+  std::mt19937_64 rng(n);
+  std::vector<std::size_t> index(n);
+  std::iota(index.begin(), index.end(), 0);
+  std::optional<Eigen::VectorXd> best;
+  double best_score = std::numeric_limits<double>::infinity();
+  std::vector<double> squares(n);
+  for (int t = 0; t < kSubsets; ++t) {
+    for (std::size_t k = 0; k < kSubset; ++k)
+      std::swap(index[k], index[k + rng() % (n - k)]);  // a partial shuffle
+    ScatterAccumulator acc(scale);
+    for (std::size_t k = 0; k < kSubset; ++k) acc.add(obs[index[k]].field_nT);
+    auto q = li_griffiths_fit(acc.scatter());
+    if (!q) continue;
+    auto g = ellipsoid_from_quadric(*q);
+    if (!g) continue;
+    const Eigen::VectorXd theta = ellipsoid_theta(*g);
+    const auto norms = solver.residual_norms(theta.data());
+    for (std::size_t i = 0; i < n; ++i) squares[i] = norms[i] * norms[i];
+    std::nth_element(squares.begin(), squares.begin() + static_cast<long>(h - 1), squares.end());
+    const double score = squares[h - 1];
+    if (std::isfinite(score) && score < best_score) {
+      best_score = score;
+      best = theta;
+    }
+  }
+  return best;
+}
+
 Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale,
                                   const FitOptions& opt) {
   ScatterAccumulator acc(scale);
@@ -447,15 +603,16 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   auto start = ellipsoid_from_quadric(*quadric);
   if (!start) return make_error(start.error().code, "direct fit: " + start.error().message);
 
-  Eigen::VectorXd theta(model::kEllipsoidParams);
-  const Mat3& w = start->w_unit;
-  theta << start->centre, w(0, 0), w(1, 1), w(2, 2), w(0, 1), w(0, 2), w(1, 2);
+  Eigen::VectorXd theta = ellipsoid_theta(*start);
 
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;
-  solver.threshold_sd = opt.outlier_threshold_sd;
+  solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(Method::ellipsoid) + 1;
   for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
+  // With few poses per parameter an M-estimator can be bent by two or three outliers (its
+  // breakdown point is about 1/p); a start from the best of many small subsets cannot.
+  if (auto lmeds = least_median_start(obs, scale, solver)) theta = *lmeds;
   ceres::Problem problem;
   const auto outcome = solver.solve(problem, theta.data());
   if (!outcome.converged)
@@ -473,7 +630,7 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   cal.iterations = outcome.iterations;
   std::vector<double> norms = solver.residual_norms(theta.data());
   for (auto& r : norms) r *= scale;
-  if (auto e = apply_rejection(cal, obs, outcome.inlier, norms)) return *e;
+  if (auto e = apply_rejection(cal, obs, outcome, norms)) return *e;
   set_geometry(cal, *g, scale, opt);
   total_field_residuals(cal, obs);
   residual_stats(cal);
@@ -528,7 +685,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
                                const FitOptions& opt) {
   Eigen::VectorXd theta = vector_start(obs, scale);
   RobustSolver<model::VectorResidual, 3, model::kVectorParams> solver;
-  solver.threshold_sd = opt.outlier_threshold_sd;
+  solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(Method::vector) + 1;
   for (const auto& o : obs)
@@ -553,7 +710,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   for (size_t i = 0; i < obs.size(); ++i) norms_nT.push_back(norms[i] * scale / weight_of(obs[i]));
   std::vector<double> weighted_nT;
   for (double r : norms) weighted_nT.push_back(r * scale);
-  if (auto e = apply_rejection(cal, obs, outcome.inlier, weighted_nT)) return *e;
+  if (auto e = apply_rejection(cal, obs, outcome, weighted_nT)) return *e;
   set_geometry(cal, *g, scale, opt);
   cal.residuals_nT = norms_nT;
   residual_stats(cal);

@@ -47,10 +47,12 @@ struct FitOptions {
   // Known total field; when set, field_convention is `reference` and W is scaled so that corrected
   // vectors have this magnitude.
   std::optional<double> reference_field_nT;
-  // A pose whose externally studentised deletion residual (its residual against the fit made
-  // without it, in sd of that fit) exceeds this is rejected and named in the warnings; one at a
-  // time, worst first. Not used by `paper`.
-  double outlier_threshold_sd = 6.0;
+  // Outliers (`ellipsoid`, `vector`): candidates from the robust fit's residuals and robust
+  // scale, each then tested against a plain fit on the others (a deletion or prediction
+  // residual, F-distributed with the fit's degrees of freedom) at a Bonferroni-corrected level:
+  // a clean set loses a pose in at most this fraction of fits. Rejected poses are named with
+  // their residual; none are tested when the degrees of freedom are too few (a warning says so).
+  double outlier_alpha = 0.005;
   // A parameter is reported as poorly determined when its sd exceeds this multiple of the sd that
   // the same number of poses spread over the whole sphere would give (pitch and roll within ±60°
   // give up to about 4× on the vertical offset; the seed's 18 attitudes about 150×).
