@@ -110,6 +110,9 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     double f = 0;
     site->number("field_nT", f, 1000, 100000);
     if (site->has("field_nT")) c.site_field_nT = f;
+    site->number("inclination_deg", c.site_inclination_deg, -90, 90);
+    site->number("declination_deg", c.site_declination_deg, -180, 180);
+    c.site_direction_given = site->has("inclination_deg") || site->has("declination_deg");
   }
   if (Reader* store = keep(root.object("store"))) store->text("path", c.store_path);
   if (Reader* limits = keep(root.object("limits"))) {

@@ -60,6 +60,11 @@ struct DaemonConfig {
   drivers::ModbusTurntableConfig turntable;
   MagnetometerConfig magnetometer;
   std::optional<double> site_field_nT;  // site.field_nT: the site's known total field
+  // site.inclination_deg / site.declination_deg (east of the turntable's yaw zero): the field's
+  // direction, for which generated schedules are planned. The seed's laboratory by default.
+  double site_inclination_deg = 57.4;
+  double site_declination_deg = 0;
+  bool site_direction_given = false;
   std::string store_path = "/var/lib/magrigd/magrigd.db";  // store.path
   std::string schedules_dir = "/etc/magrigd/schedules";    // schedules_dir
   std::string log_level = "info";                          // logging.level

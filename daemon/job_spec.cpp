@@ -72,7 +72,11 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     const auto& axes = config.turntable.axes;
     AttitudeLimits limits{std::min(std::abs(axes[1].min_deg), std::abs(axes[1].max_deg)),
                           std::min(std::abs(axes[2].min_deg), std::abs(axes[2].max_deg))};
-    auto a = spread_attitudes(v["count"].get<int>(), limits, field_vector_lab(1, 57.4, 0), seed);
+    // Planned for the site's field direction: how well attitudes fix the offset depends on it
+    // (at −60° inclination a set planned for +57.4° gives 5–6× worse offsets).
+    auto a = spread_attitudes(
+        v["count"].get<int>(), limits,
+        field_vector_lab(1, config.site_inclination_deg, config.site_declination_deg), seed);
     // Keep yaw inside the table's range too.
     for (auto& t : a)
       if (t.yaw_deg > axes[0].max_deg) t.yaw_deg -= 360;
