@@ -2,8 +2,6 @@
 
 #include <ceres/ceres.h>
 
-#include <boost/math/distributions/fisher_f.hpp>
-
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
@@ -17,8 +15,10 @@
 
 #include "calib/attitude.hpp"
 #include "calib/direct_fit.hpp"
+#include "calib/fit_support.hpp"
 #include "calib/models.hpp"
 #include "calib/propagation.hpp"
+#include "calib/robust_solver.hpp"
 
 namespace magrig {
 
@@ -41,6 +41,8 @@ std::optional<std::string> FitOptions::validate() const {
     os << "FitOptions::outlier_alpha = " << outlier_alpha << ", must be in (0, 0.5)";
   else if (!(poorly_determined_ratio > 1))
     os << "FitOptions::poorly_determined_ratio = " << poorly_determined_ratio << ", must be > 1";
+  else if (!(max_sd_per_noise > 1))
+    os << "FitOptions::max_sd_per_noise = " << max_sd_per_noise << ", must be > 1";
   else if (max_iterations < 1)
     os << "FitOptions::max_iterations = " << max_iterations << ", must be ≥ 1";
   else
@@ -49,49 +51,11 @@ std::optional<std::string> FitOptions::validate() const {
 }
 
 namespace {
+using namespace detail;
 using detail::derived;
 using detail::Geometry;
 using detail::GeometryFn;
 using detail::propagate;
-
-constexpr double kRadToDeg = 180.0 / std::numbers::pi;
-constexpr double kMinConeDeg = 25.0;         // narrower pose sets cannot fix an ellipsoid
-constexpr double kMinPlanarityRatio = 0.02;  // smallest/largest principal spread
-
-int min_poses(Method m) {
-  return m == Method::vector ? 6 : 9;
-}
-
-int count_poses(std::span<const Observation> obs) {
-  std::set<int> ids;
-  int unnamed = 0;
-  for (const auto& o : obs) (o.pose >= 0 ? (void)ids.insert(o.pose) : (void)++unnamed);
-  return static_cast<int>(ids.size()) + unnamed;
-}
-
-double median(std::vector<double> v) {
-  if (v.empty()) return 0;
-  const auto mid = v.begin() + static_cast<long>(v.size() / 2);
-  std::nth_element(v.begin(), mid, v.end());
-  if (v.size() % 2) return *mid;
-  return 0.5 * (*mid + *std::max_element(v.begin(), mid));
-}
-
-// Robust sd of residuals about zero (MAD scaled for a normal distribution).
-double robust_sd(const std::vector<double>& r) {
-  std::vector<double> a;
-  a.reserve(r.size());
-  for (double x : r) a.push_back(std::abs(x));
-  return 1.4826 * median(a);
-}
-
-std::string fmt(double x, int precision = 1) {
-  std::ostringstream os;
-  os.setf(std::ios::fixed);
-  os.precision(precision);
-  os << x;
-  return os.str();
-}
 
 void fill_sd(ParameterSd& sd, const Eigen::MatrixXd& cov_derived, const FitOptions& opt) {
   const Eigen::VectorXd s = cov_derived.diagonal().cwiseMax(0).cwiseSqrt();
@@ -101,251 +65,6 @@ void fill_sd(ParameterSd& sd, const Eigen::MatrixXd& cov_derived, const FitOptio
     for (int c = 0; c < 3; ++c) sd.matrix(r, c) = s[3 + 3 * r + c];
   sd.field_nT = opt.reference_field_nT ? 0.0 : s[12];
 }
-
-// What the robust solver decided, observation by observation.
-struct SolveOutcome {
-  std::vector<bool> inlier;
-  std::vector<double> statistic;  // per observation, in sd: sqrt(F) of its outlier test
-  double threshold = 0;           // the same units, for the named poses' messages
-  std::string skipped;            // why no observation could be tested ("" when tested)
-  int iterations = 0;
-  bool converged = false;
-  std::string message;
-};
-
-// Two-stage robust least squares: a Cauchy loss first so that an outlier pose cannot drag the fit,
-// then rejection of poses beyond the threshold and a plain (maximum-likelihood) solve on the rest.
-// The final problem is left in `problem` for the covariance.
-template <typename Functor, int kResiduals, int kParams>
-struct RobustSolver {
-  std::vector<Functor> functors;
-  double sigma_floor = 1e-9;   // normalised units; keeps exact synthetic data from rejecting itself
-  double family_alpha = 0.01;  // chance that a clean set loses an observation
-  int max_iterations = 200;
-  int min_inliers = 9;  // never reject below this many observations
-  // Fewer denominator degrees of freedom than this and a deletion residual says nothing.
-  static constexpr int kMinTestDof = 2;
-  // Robust-fit residuals beyond this many robust sd are only candidates: each is then tested.
-  static constexpr double kCandidateSd = 3.5;
-
-  std::vector<double> residual_norms(const double* theta) const {
-    std::vector<double> out;
-    out.reserve(functors.size());
-    for (const auto& f : functors) {
-      double r[kResiduals];
-      f(theta, r);
-      out.push_back(Eigen::Map<Eigen::Matrix<double, kResiduals, 1>>(r).norm());
-    }
-    return out;
-  }
-  // Components of all residuals, for a per-axis robust sd.
-  std::vector<double> residual_components(const double* theta) const {
-    std::vector<double> out;
-    for (const auto& f : functors) {
-      double r[kResiduals];
-      f(theta, r);
-      out.insert(out.end(), r, r + kResiduals);
-    }
-    return out;
-  }
-
-  // Robust per-component sd, corrected for the degrees of freedom the fit takes up (fitted
-  // residuals are smaller than the noise by about sqrt((N − p)/N)).
-  double dof_corrected_sd(const double* theta) const {
-    const double n = double(functors.size()) * kResiduals;
-    const double dof = std::max(1.0, n - kParams);
-    return robust_sd(residual_components(theta)) * std::sqrt(n / dof);
-  }
-
-  ceres::Solver::Summary run(ceres::Problem& problem, double* theta, const std::vector<bool>& use,
-                             double cauchy_scale) const {
-    for (size_t i = 0; i < functors.size(); ++i) {
-      if (!use[i]) continue;
-      auto* cost =
-          new ceres::AutoDiffCostFunction<Functor, kResiduals, kParams>(new Functor(functors[i]));
-      problem.AddResidualBlock(
-          cost, cauchy_scale > 0 ? new ceres::CauchyLoss(cauchy_scale) : nullptr, theta);
-    }
-    ceres::Solver::Options options;
-    options.linear_solver_type = ceres::DENSE_QR;
-    options.max_num_iterations = max_iterations;
-    options.function_tolerance = 1e-12;
-    options.parameter_tolerance = 1e-12;
-    options.gradient_tolerance = 1e-14;
-    options.logging_type = ceres::SILENT;
-    ceres::Solver::Summary summary;
-    ceres::Solve(options, &problem, &summary);
-    return summary;
-  }
-
-  using Outcome = SolveOutcome;
-
-  // The outlier test of each observation against a plain fit on `use` (at θ, linearised):
-  // an observation in the fit by its deletion residual (judged against the fit made without
-  // it, so that it cannot hide by bending the fit towards itself), one outside by its
-  // prediction residual. Both are F(k, d)-distributed for an inlier under Gaussian noise
-  // (k = residuals per observation; t² for k = 1). Returns sqrt(F) per observation and each
-  // one's denominator degrees of freedom; empty when the fit leaves too few to test.
-  struct Tests {
-    std::vector<double> f;
-    std::vector<int> dof;
-  };
-  std::optional<Tests> outlier_tests(const double* theta, const std::vector<bool>& use) const {
-    using Block = Eigen::Matrix<double, kResiduals, 1>;
-    using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
-    using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
-    std::vector<Block> r(functors.size());
-    std::vector<Jac> j(functors.size());
-    Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
-    double ss = 0;
-    int used = 0;
-    for (size_t i = 0; i < functors.size(); ++i) {
-      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i]))
-        return std::nullopt;
-      if (!use[i]) continue;
-      info += j[i].transpose() * j[i];
-      ss += r[i].squaredNorm();
-      ++used;
-    }
-    const int dof = used * kResiduals - kParams;
-    if (dof - kResiduals < kMinTestDof) return std::nullopt;
-    Eigen::LDLT<Eigen::Matrix<double, kParams, kParams>> ldlt(info);
-    if (ldlt.info() != Eigen::Success) return std::nullopt;
-    Tests out;
-    for (size_t i = 0; i < functors.size(); ++i) {
-      const Small h = j[i] * ldlt.solve(j[i].transpose());
-      if (use[i]) {
-        const double d2 = r[i].dot((Small::Identity() - h).ldlt().solve(r[i]));
-        const int d = dof - kResiduals;
-        const double s2 = std::max(ss - d2, 1e-300) / d;  // σ² without observation i
-        out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * s2)));
-        out.dof.push_back(d);
-      } else {
-        const double d2 = r[i].dot((Small::Identity() + h).ldlt().solve(r[i]));
-        out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * std::max(ss, 1e-300) / dof)));
-        out.dof.push_back(dof);
-      }
-    }
-    return out;
-  }
-
-  // The test's threshold in sd: sqrt of the F(k, d) quantile at 1 − α/n (Bonferroni over the
-  // n observations tested, so that a clean set loses a pose in at most α of fits).
-  double threshold_for(int d) const {
-    const boost::math::fisher_f dist(kResiduals, d);
-    const double per_test = family_alpha / double(functors.size());
-    return std::sqrt(boost::math::quantile(boost::math::complement(dist, per_test)));
-  }
-
-  // Sum of squared residuals of the plain fit on `use` (θ updated to it).
-  double plain_ss(double* theta, const std::vector<bool>& use, SolveOutcome& out) const {
-    ceres::Problem plain;
-    const auto s = run(plain, theta, use, 0);
-    out.iterations += static_cast<int>(s.iterations.size());
-    double ss = 0;
-    const auto norms = residual_norms(theta);
-    for (size_t i = 0; i < norms.size(); ++i)
-      if (use[i]) ss += norms[i] * norms[i];
-    return ss;
-  }
-
-  // From `start`, each observation tested against the plain fit on the current set (a deletion
-  // residual inside it, a prediction residual outside) and the set updated, until it stands
-  // (each round is one plain fit). Never below min_inliers: the least extreme are kept.
-  std::vector<bool> settle(std::vector<bool> set, double* theta, SolveOutcome& out) const {
-    const size_t n = functors.size();
-    for (int round = 0; round < 6; ++round) {
-      ceres::Problem plain;
-      const auto s = run(plain, theta, set, 0);
-      out.iterations += static_cast<int>(s.iterations.size());
-      const auto tests = outlier_tests(theta, set);
-      if (!tests) {
-        out.skipped = "the fit on the remaining observations cannot test them";
-        return std::vector<bool>(n, true);
-      }
-      std::vector<bool> next(n);
-      std::vector<std::pair<double, size_t>> by_excess;
-      for (size_t i = 0; i < n; ++i) {
-        const double limit = threshold_for(tests->dof[i]);
-        next[i] = tests->f[i] <= limit;
-        out.statistic[i] = tests->f[i];
-        by_excess.push_back({tests->f[i] / limit, i});
-      }
-      int kept = static_cast<int>(std::count(next.begin(), next.end(), true));
-      std::sort(by_excess.begin(), by_excess.end());
-      for (const auto& [excess, i] : by_excess)
-        if (!next[i] && kept < min_inliers) {
-          next[i] = true;
-          ++kept;
-        }
-      out.threshold = threshold_for(std::max(1, kept * kResiduals - kParams));
-      if (next == set) break;
-      set = next;
-    }
-    return set;
-  }
-
-  Outcome solve(ceres::Problem& final_problem, double* theta) const {
-    Outcome out;
-    const size_t n = functors.size();
-    // Graduated robust pass: a Cauchy loss whose scale follows the robust sd of the residuals,
-    // so that outliers cannot drag the fit from which they are judged.
-    double sigma = std::max(dof_corrected_sd(theta), sigma_floor);
-    for (int round = 0; round < 12; ++round) {
-      ceres::Problem robust;
-      const auto s1 = run(robust, theta, std::vector<bool>(n, true), 3 * sigma);
-      out.iterations += static_cast<int>(s1.iterations.size());
-      const double next = std::max(dof_corrected_sd(theta), sigma_floor);
-      const bool settled = next > 0.9 * sigma;
-      sigma = std::min(sigma, next);
-      if (settled) break;
-    }
-    out.inlier.assign(n, true);
-    out.statistic.assign(n, 0);
-    const int dof_all = static_cast<int>(n) * kResiduals - kParams;
-    if (dof_all - kResiduals < kMinTestDof) {
-      out.skipped = std::to_string(n) + " observations leave " + std::to_string(dof_all) +
-                    " degrees of freedom, too few to tell an outlier from the fit; none tested";
-    } else {
-      Eigen::Map<Eigen::VectorXd> theta_vec(theta, kParams);
-      const Eigen::VectorXd robust_theta = theta_vec;
-      // Candidates from the robust fit and its robust scale: a group of equal outliers cannot
-      // mask each other there, as they can in a plain fit that they have bent.
-      const std::vector<double> norms = residual_norms(theta);
-      std::vector<bool> candidates(n);
-      for (size_t i = 0; i < n; ++i)
-        candidates[i] = norms[i] <= kCandidateSd * sigma * std::sqrt(double(kResiduals));
-      if (std::count(candidates.begin(), candidates.end(), true) < min_inliers)
-        candidates.assign(n, true);
-      out.inlier = settle(candidates, theta, out);
-      const int k = static_cast<int>(std::count(out.inlier.begin(), out.inlier.end(), false));
-      // A set found from the robust start must also explain the data jointly better than
-      // keeping every observation: the F test of deleting those k together, at the level
-      // Bonferroni-corrected for the C(n, k) sets of k that could have been chosen. Spurious
-      // candidates of a clean set fail it; a masked group of outliers passes it by far. When it
-      // fails, the classical procedure from all observations decides.
-      if (k > 0) {
-        Eigen::VectorXd with_all = robust_theta;
-        const double ss_all = plain_ss(with_all.data(), std::vector<bool>(n, true), out);
-        const double ss_set = plain_ss(theta, out.inlier, out);
-        const int dof_set = (static_cast<int>(n) - k) * kResiduals - kParams;
-        const double f = ((ss_all - ss_set) / (k * kResiduals)) / (ss_set / dof_set);
-        double log_choices = std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
-        const double level = std::max(family_alpha * std::exp(-log_choices), 1e-300);
-        const boost::math::fisher_f dist(k * kResiduals, dof_set);
-        if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) {
-          theta_vec = robust_theta;
-          out.inlier = settle(std::vector<bool>(n, true), theta, out);
-        }
-      }
-    }
-    const auto s2 = run(final_problem, theta, out.inlier, 0);
-    out.iterations += static_cast<int>(s2.iterations.size());
-    out.converged = s2.IsSolutionUsable() && s2.termination_type != ceres::NO_CONVERGENCE;
-    out.message = s2.message;
-    return out;
-  }
-};
 
 std::optional<Eigen::MatrixXd> ceres_covariance(ceres::Problem& problem, double* theta, int p) {
   ceres::Covariance::Options options;
@@ -474,10 +193,6 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
   return std::nullopt;
 }
 
-double weight_of(const Observation& o) {
-  return std::sqrt(double(std::max(1, o.num_samples)));
-}
-
 // Noise, covariance and the sd of the derived quantities after a Ceres refinement; returns the
 // scaled parameter covariance (for method-specific extras), or nullopt when none could be given.
 std::optional<Eigen::MatrixXd> refinement_uncertainty(
@@ -524,8 +239,11 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
   total_field_residuals(cal, obs);
   residual_stats(cal);
   const int n = static_cast<int>(obs.size());
+  // Weighted by the readings behind each pose, as the other methods' residuals are, so that the
+  // noise is that of one reading (comparable with the spread within poses).
   double ss = 0;
-  for (double r : cal.residuals_nT) ss += r * r;
+  for (size_t i = 0; i < obs.size(); ++i)
+    ss += cal.residuals_nT[i] * cal.residuals_nT[i] * std::max(1, obs[i].num_samples);
   estimate_noise(cal, obs, ss / (scale * scale), n - 9, scale);
   if (n > 9) {
     // Covariance of the linear least-squares coefficients from the algebraic residual variance.
@@ -739,68 +457,10 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
 
 }  // namespace
 
-std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Method method) {
-  for (size_t i = 0; i < obs.size(); ++i) {
-    const auto& o = obs[i];
-    const bool finite =
-        o.field_nT.allFinite() && (!o.attitude || (std::isfinite(o.attitude->yaw_deg) &&
-                                                   std::isfinite(o.attitude->pitch_deg) &&
-                                                   std::isfinite(o.attitude->roll_deg)));
-    if (!finite)
-      return make_error(Errc::bad_input,
-                        "observation " + std::to_string(i + 1) + " has a NaN or infinite value");
-    if (o.field_nT.norm() == 0)
-      return make_error(Errc::bad_input,
-                        "observation " + std::to_string(i + 1) + " is a zero field vector");
-  }
-  const int poses = count_poses(obs);
-  if (poses < min_poses(method))
-    return make_error(Errc::too_few_poses, std::string(to_string(method)) + " fit needs at least " +
-                                               std::to_string(min_poses(method)) + " poses, got " +
-                                               std::to_string(poses));
-  const bool all_attitudes = std::all_of(
-      obs.begin(), obs.end(), [](const Observation& o) { return o.attitude.has_value(); });
-  if (method == Method::vector && !all_attitudes)
-    return make_error(
-        Errc::unsupported,
-        "vector fit needs the encoder attitude (yaw_deg, pitch_deg, roll_deg) of every pose");
-  if (all_attitudes && std::all_of(obs.begin(), obs.end(), [](const Observation& o) {
-        return std::abs(o.attitude->pitch_deg) < 1 && std::abs(o.attitude->roll_deg) < 1;
-      }))
-    return make_error(Errc::degenerate,
-                      "all " + std::to_string(poses) +
-                          " poses are level (pitch and roll 0): the field sweeps one circle, which "
-                          "cannot fix an ellipsoid; add tilted attitudes");
-
-  Vec3 mean = Vec3::Zero();
-  for (const auto& o : obs) mean += o.field_nT;
-  mean /= double(obs.size());
-  Mat3 scatter = Mat3::Zero();
-  for (const auto& o : obs) scatter += (o.field_nT - mean) * (o.field_nT - mean).transpose();
-  const Vec3 lambda = Eigen::SelfAdjointEigenSolver<Mat3>(scatter).eigenvalues();
-  const double planarity = std::sqrt(std::max(0.0, lambda[0]) / std::max(lambda[2], 1e-300));
-  if (planarity < kMinPlanarityRatio)
-    return make_error(
-        Errc::degenerate,
-        "the field vectors of the poses are coplanar (thickness " + fmt(100 * planarity, 2) +
-            " % of their extent): they trace a circle, e.g. rotation about one axis only; "
-            "add attitudes about the other axes");
-  double widest = 0;
-  const Vec3 dir = mean.normalized();
-  for (const auto& o : obs)
-    widest = std::max(
-        widest, std::acos(std::clamp(dir.dot(o.field_nT.normalized()), -1.0, 1.0)) * kRadToDeg);
-  if (mean.norm() > 1e-9 && widest < kMinConeDeg)
-    return make_error(Errc::degenerate,
-                      "the poses lie within a narrow cone (field directions at most " +
-                          fmt(widest) + "° from their mean; at least " + fmt(kMinConeDeg, 0) +
-                          "° needed): spread the attitudes");
-  return std::nullopt;
-}
-
 Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt) {
   if (auto why = opt.validate()) return make_error(Errc::bad_input, *why);
   if (auto e = check_pose_geometry(obs, opt.method)) return *e;
+  if (auto e = check_pose_information(obs, opt)) return *e;
   std::vector<double> norms;
   for (const auto& o : obs) norms.push_back(o.field_nT.norm());
   const double scale = median(norms);

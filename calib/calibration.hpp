@@ -58,6 +58,13 @@ struct FitOptions {
   // give up to about 4× on the vertical offset; the seed's 18 attitudes about 150×).
   double poorly_determined_ratio = 5.0;
   int max_iterations = 200;
+  // Before any fit, the Fisher information of the poses' field directions for the ellipsoid's
+  // nine parameters (an ideal sensor seeing those directions): a set in which the offset or an
+  // element of W would have an sd above this many times the reading noise (nT per nT, one
+  // reading) is refused as `degenerate`, naming the parameter and the direction the attitudes
+  // do not reach. The seed's 18 attitudes give about 66 (offset z); a yaw sweep with pitch
+  // within ±5° gives 10⁵ and more.
+  double max_sd_per_noise = 300;
 
   // Empty when valid, else what is wrong ("FitOptions::max_iterations = 0, must be ≥ 1").
   std::optional<std::string> validate() const;
@@ -109,5 +116,8 @@ Result<Calibration> fit(std::span<const Observation> observations, const FitOpti
 
 // The geometry checks fit() runs first; std::nullopt when the poses can determine the model.
 std::optional<Error> check_pose_geometry(std::span<const Observation> observations, Method method);
+// The information gate (FitOptions::max_sd_per_noise) fit() runs after them.
+std::optional<Error> check_pose_information(std::span<const Observation> observations,
+                                            const FitOptions& options);
 
 }  // namespace magrig

@@ -3,9 +3,12 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 
 #include "calib/attitude.hpp"
 #include "calib/cramer_rao.hpp"
+#include "calib/pose_planning.hpp"
+#include "sim/physics.hpp"
 #include "test_support.hpp"
 
 using namespace magrig;
@@ -177,6 +180,35 @@ TEST(Paper, RecoversNoiseFreeEllipsoid) {
   EXPECT_LT(cal->residual_max_nT, 1e-6);
 }
 
+// Every method reports the noise of one reading: with 10 readings per pose the residuals of the
+// pose means are √10 smaller, and `paper` must not report that as the instrument's noise.
+TEST(Noise, EveryMethodReportsTheNoiseOfOneReading) {
+  std::mt19937_64 rng(17);
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  const auto sensor = sim::random_sensor(rng);
+  const auto attitudes = spread_attitudes(40, {60, 60}, m, 2);
+  for (Method method : {Method::paper, Method::ellipsoid, Method::vector}) {
+    double sum = 0;
+    for (int t = 0; t < 20; ++t) {
+      std::vector<Observation> obs;
+      for (size_t i = 0; i < attitudes.size(); ++i)
+        obs.push_back(
+            sim::measure_pose(sensor, m, attitudes[i], 2.0, 10, rng, static_cast<int>(i)));
+      FitOptions opt;
+      opt.method = method;
+      opt.reference_field_nT = m.norm();
+      auto cal = fit(obs, opt);
+      ASSERT_TRUE(cal) << cal.error().message;
+      EXPECT_EQ(cal->noise_source, "residuals");
+      sum += cal->noise_nT;
+    }
+    std::printf("%s: noise of one reading %.2f nT (true 2.00)\n",
+                std::string(to_string(method)).c_str(), sum / 20);
+    EXPECT_NEAR(sum / 20, 2.0, method == Method::paper ? 0.4 : 0.2) << to_string(method);
+  }
+}
+
 TEST(Degenerate, TooFewPoses) {
   Case c = make_case(1);
   c.obs.resize(8);
@@ -210,6 +242,28 @@ TEST(Degenerate, NarrowCone) {
   ASSERT_FALSE(r);
   EXPECT_EQ(r.error().code, Errc::degenerate);
   EXPECT_NE(r.error().message.find("narrow cone"), std::string::npos) << r.error().message;
+}
+
+// A yaw sweep with pitch within ±5° passes the 2 % planarity check, but its bound is 10⁵ nT per
+// nT of noise: every method refuses it, naming the parameter and the direction not reached
+// (before: `paper` exited 0 with an RMS error of 428 874 nT).
+TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
+  std::vector<Attitude> sweep;
+  for (int i = 0; i < 18; ++i) sweep.push_back({20.0 * i, i % 2 ? 5.0 : -5.0, 0});
+  const Case c = make_case(4, sweep);
+  for (Method m : {Method::paper, Method::ellipsoid, Method::vector}) {
+    FitOptions opt;
+    opt.method = m;
+    auto r = fit(c.obs, opt);
+    ASSERT_FALSE(r) << to_string(m) << " accepted a nearly planar set";
+    EXPECT_EQ(r.error().code, Errc::degenerate) << r.error().message;
+    EXPECT_NE(r.error().message.find("cannot determine"), std::string::npos) << r.error().message;
+    EXPECT_NE(r.error().message.find("tilt the sensor so that the field points"), std::string::npos)
+        << r.error().message;
+  }
+  // The seed's own 18 attitudes are poor for the vertical offset but can determine it.
+  const Case seed = make_case(5, paper_18_attitudes());
+  EXPECT_TRUE(fit(seed.obs, {})) << "the seed's attitudes refused";
 }
 
 TEST(Degenerate, NotFiniteAndMissingAttitudes) {

@@ -140,6 +140,23 @@ TEST_F(CliFit, UnfittableDataExitsThree) {
   EXPECT_EQ(r.status, 3) << r.err;
   EXPECT_TRUE(r.out.empty());
   EXPECT_NE(r.err.find("level"), std::string::npos) << r.err;
+  // A yaw sweep with pitch ±5°: past the planarity check, refused by the information gate by
+  // every method, with the direction to add (before: `paper` exited 0, RMS error 428 874 nT).
+  std::string sweep = "yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT\n";
+  for (int i = 0; i < 18; ++i) {
+    const double yaw = i * 20 * M_PI / 180, pitch = (i % 2 ? 5 : -5) * M_PI / 180;
+    const double h = 25000, v = 39000;  // horizontal and vertical field, level sensor
+    sweep += std::to_string(i * 20) + "," + std::to_string(i % 2 ? 5 : -5) + ",0," +
+             std::to_string(h * std::cos(yaw) * std::cos(pitch) - v * std::sin(pitch)) + "," +
+             std::to_string(-h * std::sin(yaw)) + "," +
+             std::to_string(h * std::cos(yaw) * std::sin(pitch) + v * std::cos(pitch)) + "\n";
+  }
+  const auto planar = file("planar.csv", sweep);
+  for (const char* method : {"paper", "ellipsoid", "vector"}) {
+    const ProcessRun p = run(ctl() + " fit --method " + method + " " + planar.string());
+    EXPECT_EQ(p.status, 3) << method << ": " << p.out.substr(0, 300) << p.err;
+    EXPECT_NE(p.err.find("cannot determine"), std::string::npos) << method << ": " << p.err;
+  }
   const auto few = file("few.csv", "bx_nT,by_nT,bz_nT\n1,2,3\n4,5,6\n");
   EXPECT_EQ(run(ctl() + " fit " + few.string()).status, 3);
   const auto scalar = file("scalar.csv", "phi_deg,theta_deg,total_nT\n0,0,46470\n");

@@ -1,0 +1,59 @@
+#pragma once
+// Small helpers the fits, the robust solver and the pose checks share. Internal to calib/.
+#include <algorithm>
+#include <cmath>
+#include <numbers>
+#include <set>
+#include <span>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "calib/calibration.hpp"
+#include "calib/types.hpp"
+
+namespace magrig::detail {
+
+inline constexpr double kRadToDeg = 180.0 / std::numbers::pi;
+
+inline int min_poses(Method m) {
+  return m == Method::vector ? 6 : 9;
+}
+
+inline int count_poses(std::span<const Observation> obs) {
+  std::set<int> ids;
+  int unnamed = 0;
+  for (const auto& o : obs) (o.pose >= 0 ? (void)ids.insert(o.pose) : (void)++unnamed);
+  return static_cast<int>(ids.size()) + unnamed;
+}
+
+inline double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  const auto mid = v.begin() + static_cast<long>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  if (v.size() % 2) return *mid;
+  return 0.5 * (*mid + *std::max_element(v.begin(), mid));
+}
+
+// Robust sd of residuals about zero (MAD scaled for a normal distribution).
+inline double robust_sd(const std::vector<double>& r) {
+  std::vector<double> a;
+  a.reserve(r.size());
+  for (double x : r) a.push_back(std::abs(x));
+  return 1.4826 * median(a);
+}
+
+inline std::string fmt(double x, int precision = 1) {
+  std::ostringstream os;
+  os.setf(std::ios::fixed);
+  os.precision(precision);
+  os << x;
+  return os.str();
+}
+
+// A pose's mean of n readings weighs √n against one reading.
+inline double weight_of(const Observation& o) {
+  return std::sqrt(double(std::max(1, o.num_samples)));
+}
+
+}  // namespace magrig::detail

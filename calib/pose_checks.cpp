@@ -1,0 +1,134 @@
+// The checks fit() runs before any fitting: finite input, enough poses, attitudes where the
+// method needs them, the poses' geometry (level, coplanar, a narrow cone) and the information
+// they carry for the ellipsoid's parameters.
+#include <Eigen/Dense>
+#include <algorithm>
+#include <cmath>
+
+#include "calib/calibration.hpp"
+#include "calib/fit_support.hpp"
+#include "calib/models.hpp"
+
+namespace magrig {
+
+namespace {
+using namespace detail;
+constexpr double kMinConeDeg = 25.0;         // narrower pose sets cannot fix an ellipsoid
+constexpr double kMinPlanarityRatio = 0.02;  // smallest/largest principal spread
+}  // namespace
+
+std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Method method) {
+  for (size_t i = 0; i < obs.size(); ++i) {
+    const auto& o = obs[i];
+    const bool finite =
+        o.field_nT.allFinite() && (!o.attitude || (std::isfinite(o.attitude->yaw_deg) &&
+                                                   std::isfinite(o.attitude->pitch_deg) &&
+                                                   std::isfinite(o.attitude->roll_deg)));
+    if (!finite)
+      return make_error(Errc::bad_input,
+                        "observation " + std::to_string(i + 1) + " has a NaN or infinite value");
+    if (o.field_nT.norm() == 0)
+      return make_error(Errc::bad_input,
+                        "observation " + std::to_string(i + 1) + " is a zero field vector");
+  }
+  const int poses = count_poses(obs);
+  if (poses < min_poses(method))
+    return make_error(Errc::too_few_poses, std::string(to_string(method)) + " fit needs at least " +
+                                               std::to_string(min_poses(method)) + " poses, got " +
+                                               std::to_string(poses));
+  const bool all_attitudes = std::all_of(
+      obs.begin(), obs.end(), [](const Observation& o) { return o.attitude.has_value(); });
+  if (method == Method::vector && !all_attitudes)
+    return make_error(
+        Errc::unsupported,
+        "vector fit needs the encoder attitude (yaw_deg, pitch_deg, roll_deg) of every pose");
+  if (all_attitudes && std::all_of(obs.begin(), obs.end(), [](const Observation& o) {
+        return std::abs(o.attitude->pitch_deg) < 1 && std::abs(o.attitude->roll_deg) < 1;
+      }))
+    return make_error(Errc::degenerate,
+                      "all " + std::to_string(poses) +
+                          " poses are level (pitch and roll 0): the field sweeps one circle, which "
+                          "cannot fix an ellipsoid; add tilted attitudes");
+
+  Vec3 mean = Vec3::Zero();
+  for (const auto& o : obs) mean += o.field_nT;
+  mean /= double(obs.size());
+  Mat3 scatter = Mat3::Zero();
+  for (const auto& o : obs) scatter += (o.field_nT - mean) * (o.field_nT - mean).transpose();
+  const Vec3 lambda = Eigen::SelfAdjointEigenSolver<Mat3>(scatter).eigenvalues();
+  const double planarity = std::sqrt(std::max(0.0, lambda[0]) / std::max(lambda[2], 1e-300));
+  if (planarity < kMinPlanarityRatio)
+    return make_error(
+        Errc::degenerate,
+        "the field vectors of the poses are coplanar (thickness " + fmt(100 * planarity, 2) +
+            " % of their extent): they trace a circle, e.g. rotation about one axis only; "
+            "add attitudes about the other axes");
+  double widest = 0;
+  const Vec3 dir = mean.normalized();
+  for (const auto& o : obs)
+    widest = std::max(
+        widest, std::acos(std::clamp(dir.dot(o.field_nT.normalized()), -1.0, 1.0)) * kRadToDeg);
+  if (mean.norm() > 1e-9 && widest < kMinConeDeg)
+    return make_error(Errc::degenerate,
+                      "the poses lie within a narrow cone (field directions at most " +
+                          fmt(widest) + "° from their mean; at least " + fmt(kMinConeDeg, 0) +
+                          "° needed): spread the attitudes");
+  return std::nullopt;
+}
+
+std::optional<Error> check_pose_information(std::span<const Observation> obs,
+                                            const FitOptions& opt) {
+  // An ideal sensor (W = I, b = 0, unit field) seeing each pose's field direction: the Jacobian
+  // of the ellipsoid residual there, weighted by the readings averaged. In these units the sd of
+  // a parameter per unit of reading noise is nT of offset (or of corrected field, for W) per nT.
+  using Info = Eigen::Matrix<double, model::kEllipsoidParams, model::kEllipsoidParams>;
+  Info info = Info::Zero();
+  const double theta[model::kEllipsoidParams] = {0, 0, 0, 1, 1, 1, 0, 0, 0};
+  Mat3 directions = Mat3::Zero();
+  for (const auto& o : obs) {
+    const Vec3 u = o.field_nT.normalized();
+    directions += u * u.transpose();
+    const model::EllipsoidResidual f{u, weight_of(o)};
+    Eigen::Matrix<double, 1, 1> r;
+    Eigen::Matrix<double, 1, model::kEllipsoidParams, Eigen::RowMajor> j;
+    if (!model::evaluate<model::EllipsoidResidual, 1, model::kEllipsoidParams>(f, theta, r, j))
+      continue;
+    info += j.transpose() * j;
+  }
+  // The direction the field seldom points along, in the sensor's frame, and how far it reaches.
+  const Eigen::SelfAdjointEigenSolver<Mat3> spread(directions);
+  const Vec3 missing = spread.eigenvectors().col(0);
+  double reach = 0;
+  for (const auto& o : obs) reach = std::max(reach, std::abs(missing.dot(o.field_nT.normalized())));
+  const std::string advice =
+      "the field's direction in sensor axes varies least along (" + fmt(missing.x(), 2) + ", " +
+      fmt(missing.y(), 2) + ", " + fmt(missing.z(), 2) + "), reaching at most " +
+      fmt(std::asin(std::min(reach, 1.0)) * kRadToDeg) +
+      "° towards it; add attitudes that tilt the sensor so that the field points along that "
+      "direction too";
+  // Symmetric and positive semi-definite: its eigenvalues (ascending) are the information
+  // along each combination of parameters.
+  const Eigen::SelfAdjointEigenSolver<Info> eig(info);
+  const Eigen::Matrix<double, model::kEllipsoidParams, 1> lambda = eig.eigenvalues();
+  if (eig.info() != Eigen::Success || !(lambda[0] > 1e-12 * lambda[model::kEllipsoidParams - 1]))
+    return make_error(Errc::degenerate,
+                      "these attitudes cannot determine the calibration (the information is "
+                      "singular): " +
+                          advice);
+  const Info cov =
+      eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
+  static const char* kNames[model::kEllipsoidParams] = {
+      "offset x", "offset y", "offset z", "W xx", "W yy", "W zz", "W xy", "W xz", "W yz"};
+  int worst = 0;
+  for (int k = 1; k < model::kEllipsoidParams; ++k)
+    if (cov(k, k) > cov(worst, worst)) worst = k;
+  const double sd = std::sqrt(std::max(0.0, cov(worst, worst)));
+  if (sd > opt.max_sd_per_noise)
+    return make_error(Errc::degenerate,
+                      std::string("these attitudes cannot determine ") + kNames[worst] +
+                          ": its sd would be " + fmt(sd, 0) + "× the reading noise (limit " +
+                          fmt(opt.max_sd_per_noise, 0) + ", max_sd_per_noise); " + advice);
+  return std::nullopt;
+}
+
+}  // namespace magrig
