@@ -41,6 +41,8 @@ std::optional<std::string> FitOptions::validate() const {
     os << "FitOptions::outlier_alpha = " << outlier_alpha << ", must be in (0, 0.5)";
   else if (!(poorly_determined_ratio > 1))
     os << "FitOptions::poorly_determined_ratio = " << poorly_determined_ratio << ", must be > 1";
+  else if (resolution_nT && !(std::isfinite(*resolution_nT) && *resolution_nT > 0))
+    os << "FitOptions::resolution_nT = " << *resolution_nT << ", must be a positive number";
   else if (!(max_sd_per_noise > 1))
     os << "FitOptions::max_sd_per_noise = " << max_sd_per_noise << ", must be > 1";
   else if (max_iterations < 1)
@@ -79,8 +81,10 @@ std::optional<Eigen::MatrixXd> ceres_covariance(ceres::Problem& problem, double*
 }
 
 // Noise of one reading: from the residuals when there is redundancy, else from the pose spread.
+// Then whether it is consistent with the spread within poses, the instrument's quantisation and
+// the residuals' own robust scale (robust_nT, per reading; 0 when not known), naming which not.
 void estimate_noise(Calibration& cal, std::span<const Observation> obs, double weighted_ss, int dof,
-                    double scale) {
+                    double scale, const FitOptions& opt, double robust_nT) {
   double spread_ss = 0;
   int with_spread = 0;
   for (const auto& o : obs)
@@ -90,14 +94,37 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
     }
   const bool all_spread = with_spread == static_cast<int>(obs.size()) && with_spread > 0;
   const double spread_sigma = all_spread ? std::sqrt(spread_ss / with_spread) : 0;
+  const double quantisation = opt.resolution_nT ? *opt.resolution_nT / std::sqrt(12.0) : 0;
   if (dof > 0) {
     cal.noise_nT = scale * std::sqrt(weighted_ss / dof);
     cal.noise_source = "residuals";
-    if (all_spread && dof >= 5 && cal.noise_nT > 3 * spread_sigma && spread_sigma > 0)
+    // Averaging n readings divides their noise by √n but not the rounding of readings that do
+    // not dither: compared per pose.
+    double readings = 0;
+    for (const auto& o : obs) readings += std::max(1, o.num_samples);
+    const double per_pose = std::sqrt(std::max(1.0, readings / double(obs.size())));
+    const double floor = std::hypot(spread_sigma, quantisation * per_pose);
+    if (all_spread && dof >= 5 && cal.noise_nT > 3 * spread_sigma) {
+      if (quantisation > 0 && cal.noise_nT <= 3 * floor)
+        cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT (" +
+                               fmt(cal.noise_nT / per_pose, 2) +
+                               " nT per pose) is the instrument's quantisation, not a disturbance: "
+                               "its resolution of " +
+                               fmt(*opt.resolution_nT, 2) + " nT gives " + fmt(quantisation, 2) +
+                               " nT, which readings that do not dither (spread " +
+                               fmt(spread_sigma, 2) + " nT within poses) cannot average away");
+      else if (spread_sigma > 0 || quantisation > 0)
+        cal.warnings.push_back(
+            "residual noise " + fmt(cal.noise_nT) + " nT is " + fmt(cal.noise_nT / floor) +
+            "× the reading spread within poses (" + fmt(spread_sigma) + " nT" +
+            (quantisation > 0 ? " with the resolution's " + fmt(quantisation, 2) + " nT" : "") +
+            "): model error, drift or a disturbance between poses");
+    }
+    if (robust_nT > 0 && dof >= 10 && cal.noise_nT > 1.5 * robust_nT)
       cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT is " +
-                             fmt(cal.noise_nT / spread_sigma) +
-                             "× the reading spread within poses (" + fmt(spread_sigma) +
-                             " nT): model error, drift or a disturbance between poses");
+                             fmt(cal.noise_nT / robust_nT) + "× the residuals' robust scale (" +
+                             fmt(robust_nT) +
+                             " nT): a few large residuals inflate it, so the sd are pessimistic");
   } else if (all_spread) {
     cal.noise_nT = spread_sigma;
     cal.noise_source = "pose_spread";
@@ -208,7 +235,16 @@ std::optional<Eigen::MatrixXd> refinement_uncertainty(
       ++n_in;
     }
   const int p = static_cast<int>(theta.size());
-  estimate_noise(cal, obs, ss, residuals_per_obs * n_in - p, scale);
+  // The residuals' robust scale per component: the median of |r| over that of |N(0,1)| (0.6745)
+  // for one residual per pose, of the norm of three over that of a χ₃ (1.5382) for three.
+  std::vector<double> kept;
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (inlier[i]) kept.push_back(std::abs(weighted_norms[i]));
+  const double typical = residuals_per_obs == 3 ? 1.5382 : 0.6745;
+  const double dof_factor =
+      std::sqrt(double(n_in) * residuals_per_obs / std::max(1, residuals_per_obs * n_in - p));
+  estimate_noise(cal, obs, ss, residuals_per_obs * n_in - p, scale, opt,
+                 scale * median(kept) / typical * dof_factor);
   if (cal.noise_nT <= 0) return std::nullopt;
   auto cov = ceres_covariance(problem, theta.data(), p);
   if (!cov) {
@@ -242,9 +278,13 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
   // Weighted by the readings behind each pose, as the other methods' residuals are, so that the
   // noise is that of one reading (comparable with the spread within poses).
   double ss = 0;
-  for (size_t i = 0; i < obs.size(); ++i)
-    ss += cal.residuals_nT[i] * cal.residuals_nT[i] * std::max(1, obs[i].num_samples);
-  estimate_noise(cal, obs, ss / (scale * scale), n - 9, scale);
+  std::vector<double> weighted;
+  for (size_t i = 0; i < obs.size(); ++i) {
+    weighted.push_back(cal.residuals_nT[i] * weight_of(obs[i]));
+    ss += weighted.back() * weighted.back();
+  }
+  estimate_noise(cal, obs, ss / (scale * scale), n - 9, scale, opt,
+                 n > 9 ? robust_sd(weighted) * std::sqrt(double(n) / (n - 9)) : 0);
   if (n > 9) {
     // Covariance of the linear least-squares coefficients from the algebraic residual variance.
     const double var = pf->algebraic_rms * pf->algebraic_rms * n / (n - 9);

@@ -58,6 +58,10 @@ struct FitOptions {
   // give up to about 4× on the vertical offset; the seed's 18 attitudes about 150×).
   double poorly_determined_ratio = 5.0;
   int max_iterations = 200;
+  // The instrument's resolution (one count), when known: readings that do not dither carry
+  // resolution/√12 of quantisation noise that averaging cannot remove, and a residual noise of
+  // that size is then named as quantisation rather than a disturbance.
+  std::optional<double> resolution_nT;
   // Before any fit, the Fisher information of the poses' field directions for the ellipsoid's
   // nine parameters (an ideal sensor seeing those directions): a set in which the offset or an
   // element of W would have an sd above this many times the reading noise (nT per nT, one

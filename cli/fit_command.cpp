@@ -139,6 +139,7 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   FitOptions options;
   options.method = *method;
   options.reference_field_nT = args.reference_field_nT;
+  options.resolution_nT = args.resolution_nT;
   auto cal = fit(obs, options);
   if (!cal) {
     const bool input = cal.error().code == Errc::bad_input || cal.error().code == Errc::unsupported;

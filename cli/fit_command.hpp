@@ -10,6 +10,7 @@ namespace magrig::cli {
 struct FitArgs {
   std::string method = "ellipsoid";
   std::optional<double> reference_field_nT;
+  std::optional<double> resolution_nT;  // the instrument's count, for the quantisation check
   bool json = false;
   std::optional<std::string> session;   // without_iron / with_iron
   std::vector<std::string> selections;  // COLUMN=VALUE row filters

@@ -16,6 +16,8 @@ int main(int argc, char** argv) {
   fit_cmd->add_option("--method", fit.method, "paper | ellipsoid | vector")->capture_default_str();
   fit_cmd->add_option("--reference-field-nT", fit.reference_field_nT,
                       "known total field; fixes the magnitude convention to `reference`");
+  fit_cmd->add_option("--resolution-nT", fit.resolution_nT,
+                      "the instrument's resolution (one count): names quantisation noise");
   fit_cmd->add_flag("--json", fit.json, "print one JSON object instead of a table");
   fit_cmd->add_option("--session", fit.session, "fit only this session: without_iron | with_iron");
   fit_cmd->add_option("--select", fit.selections,

@@ -289,3 +289,65 @@ TEST(Options, InvalidOptionsAreNamed) {
   EXPECT_EQ(parse_method("vector"), Method::vector);
   EXPECT_FALSE(parse_method("magic"));
 }
+
+// Noise that is not what it seems is named: the quantisation of an instrument whose readings do
+// not dither, and a noise estimate inflated by a few large residuals the test could not reject.
+TEST(Noise, QuantisationAndInflatedNoiseAreNamed) {
+  std::mt19937_64 rng(23);
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  const auto sensor = sim::random_sensor(rng);
+  const auto attitudes = spread_attitudes(30, {60, 60}, m, 4);
+  // An instrument of 10 nT resolution with 0.5 nT of noise: every reading of a pose is the same
+  // count (spread 0), and the pose means carry 10/√12 = 2.9 nT of rounding error.
+  std::vector<Observation> quantised;
+  std::normal_distribution<double> g(0, 0.5);
+  for (size_t i = 0; i < attitudes.size(); ++i) {
+    Observation o;
+    const Vec3 t = sim::true_reading(sensor, m, attitudes[i]);
+    for (int k = 0; k < 3; ++k) o.field_nT[k] = 10 * std::round(t[k] / 10 + g(rng) / 10);
+    o.attitude = attitudes[i];
+    o.num_samples = 10;
+    o.spread_nT = 0.0;
+    o.pose = static_cast<int>(i);
+    quantised.push_back(o);
+  }
+  FitOptions opt;
+  opt.reference_field_nT = m.norm();
+  auto plain = fit(quantised, opt);
+  ASSERT_TRUE(plain) << plain.error().message;
+  opt.resolution_nT = 10;
+  auto named = fit(quantised, opt);
+  ASSERT_TRUE(named) << named.error().message;
+  const auto has = [](const Calibration& c, const std::string& text) {
+    for (const auto& w : c.warnings)
+      if (w.find(text) != std::string::npos) return true;
+    return false;
+  };
+  EXPECT_TRUE(has(*named, "quantisation")) << ::testing::PrintToString(named->warnings);
+  EXPECT_FALSE(has(*named, "disturbance between poses"))
+      << ::testing::PrintToString(named->warnings);
+
+  // 40 poses of 1 nT noise, 12 of them displaced radially by ±4 σ: none far enough for the
+  // Bonferroni test at 40 poses, together enough to inflate the classical noise estimate, which
+  // the residuals' robust scale shows.
+  std::vector<Observation> obs;
+  const auto many = spread_attitudes(40, {60, 60}, m, 6);
+  for (size_t i = 0; i < many.size(); ++i)
+    obs.push_back(sim::measure_pose(sensor, m, many[i], 1.0, 1, rng, static_cast<int>(i)));
+  for (size_t i = 0; i < 12; ++i)
+    obs[3 * i].field_nT +=
+        (i % 2 ? 4.0 : -4.0) * (obs[3 * i].field_nT - sensor.offset_nT).normalized();
+  FitOptions o2;
+  o2.reference_field_nT = m.norm();
+  auto inflated = fit(obs, o2);
+  ASSERT_TRUE(inflated) << inflated.error().message;
+  EXPECT_TRUE(has(*inflated, "robust scale")) << ::testing::PrintToString(inflated->warnings);
+  // Clean, the same poses raise no such warning.
+  std::vector<Observation> clean;
+  for (size_t i = 0; i < many.size(); ++i)
+    clean.push_back(sim::measure_pose(sensor, m, many[i], 1.0, 1, rng, static_cast<int>(i)));
+  auto quiet = fit(clean, o2);
+  ASSERT_TRUE(quiet);
+  EXPECT_FALSE(has(*quiet, "robust scale")) << ::testing::PrintToString(quiet->warnings);
+}

@@ -247,9 +247,10 @@ TEST_P(DisplacedPoses, WithinAQuarterOfTheOracleOnTheTrueInliers) {
           // outliers can be told apart: a 10 σ pose among 18 is within what the fit can
           // absorb, and 30 σ for the ellipsoid's 9 parameters at 18 poses sometimes too.
           const bool claimed = amount >= 30 && (method == Method::vector || poses >= 30);
-          if (claimed)
+          if (claimed) {
             EXPECT_LT(r.ratio, 1.25) << to_string(method) << ", " << poses << " poses, "
                                      << displaced << " displaced by " << amount << " σ " << name(d);
+          }
           // Everywhere: never the 100× of a fit that did not reject.
           EXPECT_LT(r.ratio, 6.0) << to_string(method) << ", " << poses << " poses, " << displaced
                                   << " displaced by " << amount << " σ " << name(d);
