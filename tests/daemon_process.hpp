@@ -154,6 +154,19 @@ class DaemonProcess {
   bool eof_ = false;
 };
 
+// A field of /proc/PID/status in kB (VmRSS, VmHWM), -1 when absent.
+inline long proc_status_kib(pid_t pid, const std::string& field) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string key;
+  long value = -1;
+  while (in >> key)
+    if (key == field + ":") {
+      in >> value;
+      break;
+    }
+  return value;
+}
+
 // Runs a shell command; returns its standard output (append " 2>&1" for errors too) and, if
 // asked, its exit status (-1 when it did not exit normally).
 inline std::string run_command(const std::string& cmd, int* exit_status = nullptr) {

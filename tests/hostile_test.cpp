@@ -454,18 +454,6 @@ TEST(Hostile, LimitsOnJobsAndPagedPoses) {
 }
 
 namespace {
-long status_kib(pid_t pid, const std::string& field) {  // VmRSS, VmHWM from /proc/PID/status
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string key;
-  long value = -1;
-  while (in >> key)
-    if (key == field + ":") {
-      in >> value;
-      break;
-    }
-  return value;
-}
-
 // A store holding one done job with `poses` poses in each session (written directly, in one
 // transaction: a real run of that size would take a day).
 void large_job_store(const std::string& path, int poses) {
@@ -523,7 +511,7 @@ TEST(Hostile, EightNonReadersPipeliningJobOnALargeJobKeepMemoryBounded) {
   ASSERT_EQ(whole["class"], "JOB") << whole.dump().substr(0, 300);
   ASSERT_EQ(whole["poses"].size(), 20000u);
   const std::size_t reply_bytes = whole.dump().size();
-  const long start_kib = status_kib(d.pid(), "VmRSS");
+  const long start_kib = proc_status_kib(d.pid(), "VmRSS");
   std::vector<int> readers_not;
   const std::string request = json{{"class", "JOB"}, {"job", 1}}.dump() + "\n";
   std::string pipelined;
@@ -553,11 +541,11 @@ TEST(Hostile, EightNonReadersPipeliningJobOnALargeJobKeepMemoryBounded) {
     ASSERT_EQ(s["class"], "STATUS");
     ++probes;
     clients = s["daemon"]["clients"];
-    peak_kib = std::max(peak_kib, status_kib(d.pid(), "VmRSS"));
+    peak_kib = std::max(peak_kib, proc_status_kib(d.pid(), "VmRSS"));
   }
   const double drop_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
-  const long hwm_kib = status_kib(d.pid(), "VmHWM");
+  const long hwm_kib = proc_status_kib(d.pid(), "VmHWM");
   for (int fd : readers_not) ::close(fd);
   std::printf(
       "8 non-readers × 200 pipelined JOB (reply %.1f MB, 20 000 poses): RSS %.1f MB before, peak "

@@ -66,15 +66,12 @@ struct EllipsoidOracle {
 };
 EllipsoidOracle fit_ellipsoid_oracle(const std::vector<Observation>& obs, const sim::SensorModel& s,
                                      double field) {
-  const Mat3 w0 = s.sensor_matrix.inverse();
-  const Mat3 w_sym = 0.5 * (w0 + w0.transpose());  // start: the symmetric part is close
-  Eigen::VectorXd theta(9);
-  theta << s.offset_nT, w_sym(0, 0), w_sym(1, 1), w_sym(2, 2), w_sym(0, 1), w_sym(0, 2),
-      w_sym(1, 2);
-  // Put the start on the truth's own ellipsoid: W = (A Aᵀ)^(-1/2).
+  // Start on the truth's own ellipsoid: W = (A Aᵀ)^(-1/2).
   Eigen::SelfAdjointEigenSolver<Mat3> e(s.sensor_matrix * s.sensor_matrix.transpose());
   const Mat3 w_true = e.eigenvectors() * e.eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() *
                       e.eigenvectors().transpose();
+  Eigen::VectorXd theta(9);
+  theta.head<3>() = s.offset_nT;
   theta.segment<6>(3) << w_true(0, 0), w_true(1, 1), w_true(2, 2), w_true(0, 1), w_true(0, 2),
       w_true(1, 2);
   const auto residuals = [&](const Eigen::VectorXd& p) {

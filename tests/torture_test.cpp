@@ -18,6 +18,7 @@
 #include "sim_process.hpp"
 
 using magrig::testing::DaemonProcess;
+using magrig::testing::proc_status_kib;
 using magrig::testing::SimProcess;
 using magrig::testing::TempDir;
 using nlohmann::json;
@@ -74,18 +75,6 @@ std::vector<std::string> bad_lines(std::mt19937_64& rng) {
     }
   }
   return lines;
-}
-
-long rss_kib(pid_t pid) {
-  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
-  std::string key;
-  long value = -1;
-  while (in >> key)
-    if (key == "VmRSS:") {
-      in >> value;
-      break;
-    }
-  return value;
 }
 
 struct RoundResult {
@@ -195,7 +184,7 @@ TEST(Torture, BadLinesManyClientsAndNonReadersEveryErrorCodedMemoryBounded) {
     EXPECT_EQ(r.too_long, kOversized) << "round " << round;
     EXPECT_EQ(r.codes, (std::set<std::string>{"bad_json", "bad_request", "unknown_command",
                                               "invalid_spec", "not_found"}));
-    rss.push_back(rss_kib(d.pid()));
+    rss.push_back(proc_status_kib(d.pid(), "VmRSS"));
   }
   done = true;
   probe.join();
