@@ -17,17 +17,16 @@ std::string_view trim(std::string_view s) {
   return s;
 }
 
-std::vector<std::string> split(std::string_view line) {
-  std::vector<std::string> out;
+void split(std::string_view line, std::vector<std::string_view>& out) {
+  out.clear();
   size_t start = 0;
   while (true) {
     const size_t comma = line.find(',', start);
-    out.emplace_back(trim(line.substr(
+    out.push_back(trim(line.substr(
         start, comma == std::string_view::npos ? std::string_view::npos : comma - start)));
     if (comma == std::string_view::npos) break;
     start = comma + 1;
   }
-  return out;
 }
 
 std::optional<double> to_number(std::string_view s) {
@@ -40,135 +39,149 @@ std::optional<double> to_number(std::string_view s) {
 
 }  // namespace
 
-Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view source) {
-  const std::string where(source);
-  auto fail = [&](int line, const std::string& why) {
-    return make_error(Errc::bad_input, where + ":" + std::to_string(line) + ": " + why);
+std::optional<std::string_view> SampleCsvParser::cell(std::string_view column) const {
+  const auto it = column_.find(column);
+  if (it == column_.end() || static_cast<size_t>(it->second) >= cells_.size()) return std::nullopt;
+  return cells_[static_cast<size_t>(it->second)];
+}
+
+std::optional<Error> SampleCsvParser::finish() const {
+  if (header_.empty())
+    return make_error(Errc::bad_input,
+                      source_ + ": no header row (the file is empty or all comments)");
+  return std::nullopt;
+}
+
+Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_view raw) {
+  ++line_no_;
+  auto fail = [&](const std::string& why) {
+    return make_error(Errc::bad_input, source_ + ":" + std::to_string(line_no_) + ": " + why);
   };
-  std::vector<std::string> header;
-  std::map<std::string, int> column;
+  const std::string_view trimmed = trim(raw);
+  if (trimmed.empty() || trimmed.front() == '#') return std::optional<Row>();
+  if (trimmed.find('\0') != std::string_view::npos) return fail("line contains a NUL byte");
+  text_.assign(trimmed);
+  split(text_, cells_);
+  if (header_.empty()) {
+    for (size_t i = 0; i < cells_.size(); ++i) {
+      if (cells_[i].empty()) return fail("header column " + std::to_string(i + 1) + " has no name");
+      if (!column_.emplace(std::string(cells_[i]), static_cast<int>(i)).second)
+        return fail("header names column '" + std::string(cells_[i]) + "' twice");
+    }
+    const auto has = [&](const char* c) { return column_.count(c) > 0; };
+    has_vector_ = has("bx_nT") || has("by_nT") || has("bz_nT");
+    for (const char* c : {"bx_nT", "by_nT", "bz_nT"})
+      if (has_vector_ && !has(c)) return fail(std::string("missing column ") + c);
+    if (!has_vector_) {
+      if (!has("total_nT"))
+        return fail(
+            "no field columns: need bx_nT,by_nT,bz_nT (vector form) or "
+            "phi_deg,theta_deg,total_nT (scalar form)");
+      for (const char* c : {"phi_deg", "theta_deg"})
+        if (!has(c)) return fail(std::string("missing column ") + c + " (scalar form)");
+    }
+    for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"}) attitude_columns_ += has(c);
+    if (has_vector_ && attitude_columns_ != 0 && attitude_columns_ != 3)
+      return fail("attitude needs all of yaw_deg, pitch_deg, roll_deg");
+    header_.assign(cells_.begin(), cells_.end());
+    cells_.clear();
+    return std::optional<Row>();
+  }
+  if (cells_.size() != header_.size())
+    return fail("expected " + std::to_string(header_.size()) + " fields, found " +
+                std::to_string(cells_.size()));
+  Row row;
+  row.line = line_no_;
+  auto text_of = [&](const char* name) {
+    return cells_[static_cast<size_t>(column_.find(name)->second)];
+  };
+  auto number = [&](const char* name) -> Result<double> {
+    const std::string_view cell = text_of(name);
+    auto v = to_number(cell);
+    if (!v)
+      return fail(std::string("column ") + name + ": cannot read '" + std::string(cell) +
+                  "' as a number");
+    if (!std::isfinite(*v)) return fail(std::string("column ") + name + ": value is not finite");
+    return *v;
+  };
+  Observation& o = row.observation;
+  if (has_vector_) {
+    for (int k = 0; k < 3; ++k) {
+      auto v = number(k == 0 ? "bx_nT" : k == 1 ? "by_nT" : "bz_nT");
+      if (!v) return v.error();
+      o.field_nT[k] = *v;
+    }
+    if (has_attitudes()) {
+      auto y = number("yaw_deg"), p = number("pitch_deg"), r = number("roll_deg");
+      if (!y) return y.error();
+      if (!p) return p.error();
+      if (!r) return r.error();
+      o.attitude = Attitude{*y, *p, *r};
+    }
+  } else {
+    auto phi = number("phi_deg"), theta = number("theta_deg"), total = number("total_nT");
+    if (!phi) return phi.error();
+    if (!theta) return theta.error();
+    if (!total) return total.error();
+    if (*total <= 0) return fail("column total_nT: must be positive");
+    o.field_nT = paper_eq1_vector(*phi, *theta, *total);
+  }
+  if (column_.count("pose")) {
+    auto v = number("pose");
+    if (!v) return v.error();
+    if (!(*v >= 0 && *v <= 1e6) || *v != std::floor(*v))
+      return fail("column pose: must be a whole number 0–1000000");
+    o.pose = static_cast<int>(*v);
+  }
+  if (column_.count("num_samples")) {
+    auto v = number("num_samples");
+    if (!v) return v.error();
+    if (!(*v >= 1 && *v <= 1e9) || *v != std::floor(*v))
+      return fail("column num_samples: must be a whole number 1–1000000000");
+    o.num_samples = static_cast<int>(*v);
+  }
+  if (column_.count("spread_nT")) {
+    auto v = number("spread_nT");
+    if (!v) return v.error();
+    if (*v < 0) return fail("column spread_nT: must be ≥ 0");
+    o.spread_nT = *v;
+  }
+  if (column_.count("session")) {
+    const std::string_view s = text_of("session");
+    row.session = parse_session(s);
+    if (!row.session)
+      return fail("column session: '" + std::string(s) + "' is neither without_iron nor with_iron");
+  } else if (column_.count("iron")) {
+    const std::string_view s = text_of("iron");
+    if (s == "0")
+      row.session = SessionKind::without_iron;
+    else if (s == "1")
+      row.session = SessionKind::with_iron;
+    else
+      return fail("column iron: '" + std::string(s) + "' must be 0 or 1");
+  }
+  return std::optional<Row>(std::move(row));
+}
+
+Result<SampleTable> parse_sample_csv(std::string_view text, std::string_view source) {
+  SampleCsvParser parser{std::string(source)};
   SampleTable table;
-  int line_no = 0;
   size_t pos = 0;
-  bool has_vector = false, has_scalar = false;
-  int attitude_columns = 0;
   while (pos <= text.size()) {
     const size_t nl = text.find('\n', pos);
     const std::string_view raw =
         text.substr(pos, nl == std::string_view::npos ? std::string_view::npos : nl - pos);
     pos = nl == std::string_view::npos ? text.size() + 1 : nl + 1;
-    ++line_no;
-    const std::string_view line = trim(raw);
-    if (line.empty() || line.front() == '#') continue;
-    if (line.find('\0') != std::string_view::npos) return fail(line_no, "line contains a NUL byte");
-    auto cells = split(line);
-    if (header.empty()) {
-      header = cells;
-      for (size_t i = 0; i < header.size(); ++i) {
-        if (header[i].empty())
-          return fail(line_no, "header column " + std::to_string(i + 1) + " has no name");
-        if (!column.emplace(header[i], static_cast<int>(i)).second)
-          return fail(line_no, "header names column '" + header[i] + "' twice");
-      }
-      has_vector = column.count("bx_nT") || column.count("by_nT") || column.count("bz_nT");
-      has_scalar = column.count("total_nT") > 0;
-      for (const char* c : {"bx_nT", "by_nT", "bz_nT"})
-        if (has_vector && !column.count(c))
-          return fail(line_no, std::string("missing column ") + c);
-      if (!has_vector) {
-        if (!has_scalar)
-          return fail(line_no,
-                      "no field columns: need bx_nT,by_nT,bz_nT (vector form) or "
-                      "phi_deg,theta_deg,total_nT (scalar form)");
-        for (const char* c : {"phi_deg", "theta_deg"})
-          if (!column.count(c))
-            return fail(line_no, std::string("missing column ") + c + " (scalar form)");
-      }
-      for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"})
-        attitude_columns += column.count(c);
-      if (has_vector && attitude_columns != 0 && attitude_columns != 3)
-        return fail(line_no, "attitude needs all of yaw_deg, pitch_deg, roll_deg");
-      table.scalar_form = !has_vector;
-      table.has_attitudes = has_vector && attitude_columns == 3;
-      continue;
-    }
-    if (cells.size() != header.size())
-      return fail(line_no, "expected " + std::to_string(header.size()) + " fields, found " +
-                               std::to_string(cells.size()));
-    SampleRow row;
-    row.line = line_no;
-    for (size_t i = 0; i < header.size(); ++i) row.fields[header[i]] = cells[i];
-    auto number = [&](const char* name) -> Result<double> {
-      const std::string& cell = cells[column.at(name)];
-      auto v = to_number(cell);
-      if (!v)
-        return fail(line_no,
-                    std::string("column ") + name + ": cannot read '" + cell + "' as a number");
-      if (!std::isfinite(*v))
-        return fail(line_no, std::string("column ") + name + ": value is not finite");
-      return *v;
-    };
-    Observation& o = row.observation;
-    if (has_vector) {
-      for (int k = 0; k < 3; ++k) {
-        auto v = number(k == 0 ? "bx_nT" : k == 1 ? "by_nT" : "bz_nT");
-        if (!v) return v.error();
-        o.field_nT[k] = *v;
-      }
-      if (table.has_attitudes) {
-        auto y = number("yaw_deg"), p = number("pitch_deg"), r = number("roll_deg");
-        if (!y) return y.error();
-        if (!p) return p.error();
-        if (!r) return r.error();
-        o.attitude = Attitude{*y, *p, *r};
-      }
-    } else {
-      auto phi = number("phi_deg"), theta = number("theta_deg"), total = number("total_nT");
-      if (!phi) return phi.error();
-      if (!theta) return theta.error();
-      if (!total) return total.error();
-      if (*total <= 0) return fail(line_no, "column total_nT: must be positive");
-      o.field_nT = paper_eq1_vector(*phi, *theta, *total);
-    }
-    if (column.count("pose")) {
-      auto v = number("pose");
-      if (!v) return v.error();
-      if (!(*v >= 0 && *v <= 1e6) || *v != std::floor(*v))
-        return fail(line_no, "column pose: must be a whole number 0–1000000");
-      o.pose = static_cast<int>(*v);
-    }
-    if (column.count("num_samples")) {
-      auto v = number("num_samples");
-      if (!v) return v.error();
-      if (!(*v >= 1 && *v <= 1e9) || *v != std::floor(*v))
-        return fail(line_no, "column num_samples: must be a whole number 1–1000000000");
-      o.num_samples = static_cast<int>(*v);
-    }
-    if (column.count("spread_nT")) {
-      auto v = number("spread_nT");
-      if (!v) return v.error();
-      if (*v < 0) return fail(line_no, "column spread_nT: must be ≥ 0");
-      o.spread_nT = *v;
-    }
-    if (column.count("session")) {
-      const std::string& s = cells[column.at("session")];
-      row.session = parse_session(s);
-      if (!row.session)
-        return fail(line_no, "column session: '" + s + "' is neither without_iron nor with_iron");
-    } else if (column.count("iron")) {
-      const std::string& s = cells[column.at("iron")];
-      if (s == "0")
-        row.session = SessionKind::without_iron;
-      else if (s == "1")
-        row.session = SessionKind::with_iron;
-      else
-        return fail(line_no, "column iron: '" + s + "' must be 0 or 1");
-    }
-    table.rows.push_back(std::move(row));
+    auto row = parser.line(raw);
+    if (!row) return row.error();
+    if (!*row) continue;
+    SampleRow out{(*row)->observation, (*row)->session, (*row)->line, {}};
+    for (const auto& c : parser.columns()) out.fields[c] = std::string(*parser.cell(c));
+    table.rows.push_back(std::move(out));
   }
-  if (header.empty())
-    return make_error(Errc::bad_input,
-                      where + ": no header row (the file is empty or all comments)");
+  if (auto e = parser.finish()) return *e;
+  table.scalar_form = parser.scalar_form();
+  table.has_attitudes = parser.has_attitudes();
   return table;
 }
 

@@ -6,9 +6,9 @@
 #include <fstream>
 #include <iostream>
 #include <set>
-#include <sstream>
 
 #include "calib/calibration.hpp"
+#include "calib/pose_grouping.hpp"
 #include "calib/sample_csv.hpp"
 #include "protocol/fit_json.hpp"
 
@@ -95,40 +95,78 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     err << "magrigctl fit: " << args.file << ": cannot open: " << std::strerror(errno) << "\n";
     return kExitInput;
   }
-  std::stringstream text;
-  text << in.rdbuf();
-  auto table = parse_sample_csv(text.str(), args.file);
-  if (!table) {
-    err << "magrigctl fit: " << table.error().message << "\n";
-    return kExitInput;
-  }
-  if (*method == Method::vector && table->scalar_form) {
-    err << "magrigctl fit: " << args.file
-        << ": the vector method needs field vectors and attitudes; this file has total field "
-           "only\n";
-    return kExitInput;
-  }
-  std::set<std::string> sessions_seen;
+  // Read a line at a time: memory in proportion to the poses, not the readings, when rows name
+  // their pose (the rows of one pose become one observation); else one observation per row.
+  SampleCsvParser parser(args.file);
+  PoseGrouper grouper;
   std::vector<Observation> obs;
-  for (const auto& row : table->rows) {
-    bool keep = true;
-    for (const auto& [column, value] : filters) {
-      const auto it = row.fields.find(column);
-      if (it == row.fields.end()) {
-        err << "magrigctl fit: --select " << column << ": the file has no such column\n";
+  std::set<std::string> sessions_seen, phases_seen;
+  bool filters_checked = false, grouped = false;
+  std::string line, key;
+  while (std::getline(in, line)) {
+    auto row = parser.line(line);
+    if (!row) {
+      err << "magrigctl fit: " << row.error().message << "\n";
+      return kExitInput;
+    }
+    if (!*row) continue;
+    if (!filters_checked) {
+      for (const auto& [column, value] : filters)
+        if (!parser.cell(column)) {
+          err << "magrigctl fit: --select " << column << ": the file has no such column\n";
+          return kExitInput;
+        }
+      if (*method == Method::vector && parser.scalar_form()) {
+        err << "magrigctl fit: " << args.file
+            << ": the vector method needs field vectors and attitudes; this file has total "
+               "field only\n";
         return kExitInput;
       }
-      keep = keep && it->second == value;
+      grouped = parser.cell("pose").has_value();
+      filters_checked = true;
     }
-    if (session && row.session != session) keep = false;
+    bool keep = true;
+    for (const auto& [column, value] : filters) keep = keep && *parser.cell(column) == value;
+    if (session && (*row)->session != session) keep = false;
     if (!keep) continue;
-    if (row.session) sessions_seen.insert(std::string(to_string(*row.session)));
-    obs.push_back(row.observation);
+    const std::string_view session_text =
+        (*row)->session ? to_string(*(*row)->session) : std::string_view();
+    if ((*row)->session && sessions_seen.size() < 2) sessions_seen.emplace(session_text);
+    const auto phase = parser.cell("phase");
+    if (phase && phases_seen.size() < 2) phases_seen.emplace(*phase);
+    if (!grouped) {
+      obs.push_back((*row)->observation);
+      continue;
+    }
+    key.assign(session_text);
+    key += '\x1f';
+    if (phase) key += *phase;
+    key += '\x1f';
+    key += std::to_string((*row)->observation.pose);
+    if (auto why = grouper.add(key, (*row)->observation, (*row)->line)) {
+      err << "magrigctl fit: " << args.file << ":" << (*row)->line << ": " << *why << "\n";
+      return kExitInput;
+    }
   }
+  if (in.bad()) {
+    err << "magrigctl fit: " << args.file << ": read error: " << std::strerror(errno) << "\n";
+    return kExitInput;
+  }
+  if (auto e = parser.finish()) {
+    err << "magrigctl fit: " << e->message << "\n";
+    return kExitInput;
+  }
+  if (grouped) obs = grouper.poses();
   if (sessions_seen.size() > 1) {
     err << "magrigctl fit: " << args.file
         << ": the rows hold both sessions (without_iron and with_iron); choose one with "
            "--session\n";
+    return kExitInput;
+  }
+  if (phases_seen.size() > 1) {
+    err << "magrigctl fit: " << args.file
+        << ": the rows hold more than one phase (calibration and validation poses share pose "
+           "numbers); choose one with --select phase=calibration\n";
     return kExitInput;
   }
   if (obs.empty()) {

@@ -33,8 +33,8 @@ nlohmann::json vec(const Vec3& v) {
 }
 
 int generate(std::uint64_t seed, const std::string& schedule, int poses, double noise_nT,
-             int readings, const std::string& truth_file, const std::string& validation_file,
-             sim::SiteField site) {
+             int readings, bool raw, const std::string& truth_file,
+             const std::string& validation_file, sim::SiteField site) {
   std::mt19937_64 rng(seed);
   const Vec3 m = site.vector_lab_nT();
   std::vector<Attitude> attitudes;
@@ -58,6 +58,17 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
     for (size_t i = 0; i < attitudes.size(); ++i) {
       SampleRow r;
       r.session = s;
+      if (raw) {  // every reading its own row, with its pose
+        std::normal_distribution<double> noise(0, noise_nT);
+        const Vec3 truth = sim::true_reading(model, m, attitudes[i]);
+        r.observation.attitude = attitudes[i];
+        r.observation.pose = static_cast<int>(i);
+        for (int k = 0; k < readings; ++k) {
+          r.observation.field_nT = truth + Vec3(noise(rng), noise(rng), noise(rng));
+          rows.push_back(r);
+        }
+        continue;
+      }
       r.observation =
           sim::measure_pose(model, m, attitudes[i], noise_nT, readings, rng, static_cast<int>(i));
       rows.push_back(r);
@@ -83,7 +94,8 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
     }
   }
   std::cout << "# magrig-sim generate --seed " << seed << " --schedule " << schedule
-            << " --noise-nT " << noise_nT << " --readings " << readings << "\n"
+            << " --noise-nT " << noise_nT << " --readings " << readings << (raw ? " --raw" : "")
+            << "\n"
             << write_sample_csv(rows);
   if (!truth_file.empty()) {
     auto session_truth = [&](const sim::SensorModel& s) {
@@ -160,6 +172,10 @@ int main(int argc, char** argv) {
   gen->add_option("--readings", readings, "readings averaged per pose")
       ->check(CLI::Range(1, 100000))
       ->capture_default_str();
+  bool raw = false;
+  gen->add_flag("--raw", raw,
+                "one row per reading (with its pose number) instead of one per pose with "
+                "num_samples and spread_nT");
   gen->add_option("--field-nT", site.total_nT, "total field of the site")->capture_default_str();
   gen->add_option("--inclination-deg", site.inclination_deg, "inclination of the site")
       ->capture_default_str();
@@ -228,5 +244,6 @@ int main(int argc, char** argv) {
   }
   if (*srv) return sim::serve(serve);
   if (*ctl) return control(ctl_port, ctl_words);
-  return generate(seed, schedule, poses, noise_nT, readings, truth_file, validation_file, site);
+  return generate(seed, schedule, poses, noise_nT, readings, raw, truth_file, validation_file,
+                  site);
 }

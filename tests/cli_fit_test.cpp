@@ -5,10 +5,12 @@
 #include <sys/wait.h>
 #include <unistd.h>
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <map>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -175,4 +177,92 @@ TEST_F(CliFit, SeedTableSelection) {
   const ProcessRun bad = run(ctl() + " fit --select nosuch=1 " + seed);
   EXPECT_EQ(bad.status, 2);
   EXPECT_NE(bad.err.find("no such column"), std::string::npos);
+}
+
+// A file of raw readings, one row each with its pose, fits as the per-pose means computed here
+// from the same readings: the rows of a pose are one observation (its mean, count and spread).
+TEST_F(CliFit, RawReadingsGroupedByPoseFitAsTheirPoseMeans) {
+  const auto raw = dir_ / "raw.csv";
+  ASSERT_EQ(
+      std::system((sim() + " generate --seed 9 --raw --readings 25 > " + raw.string()).c_str()), 0);
+  // session,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples
+  std::ifstream in(raw);
+  std::string line;
+  struct Sum {
+    std::string attitude;
+    double n = 0, s[3] = {0, 0, 0}, ss = 0;
+    std::vector<std::array<double, 3>> readings;
+  };
+  std::map<std::pair<std::string, int>, Sum> sums;
+  std::vector<std::pair<std::string, int>> order;
+  int rows = 0;
+  while (std::getline(in, line)) {
+    if (line.empty() || line[0] == '#' || line.rfind("session", 0) == 0) continue;
+    std::vector<std::string> c;
+    std::stringstream ls(line);
+    for (std::string cell; std::getline(ls, cell, ',');) c.push_back(cell);
+    ASSERT_EQ(c.size(), 9u) << line;
+    const auto key = std::make_pair(c[0], std::stoi(c[1]));
+    if (!sums.count(key)) order.push_back(key);
+    Sum& s = sums[key];
+    s.attitude = c[2] + "," + c[3] + "," + c[4];
+    s.readings.push_back({std::stod(c[5]), std::stod(c[6]), std::stod(c[7])});
+    ++rows;
+  }
+  EXPECT_EQ(rows, 2 * 18 * 25);
+  std::string means =
+      "session,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
+  for (const auto& key : order) {
+    const Sum& s = sums[key];
+    double mean[3] = {0, 0, 0};
+    for (const auto& r : s.readings)
+      for (int k = 0; k < 3; ++k) mean[k] += r[k] / double(s.readings.size());
+    double ss = 0;
+    for (const auto& r : s.readings)
+      for (int k = 0; k < 3; ++k) ss += (r[k] - mean[k]) * (r[k] - mean[k]);
+    char buf[256];
+    std::snprintf(buf, sizeof buf, "%s,%d,%s,%.9f,%.9f,%.9f,%zu,%.9f\n", key.first.c_str(),
+                  key.second, s.attitude.c_str(), mean[0], mean[1], mean[2], s.readings.size(),
+                  std::sqrt(ss / (3.0 * double(s.readings.size() - 1))));
+    means += buf;
+  }
+  const auto mean_csv = file("means.csv", means);
+  for (const std::string method : {"ellipsoid", "vector"}) {
+    const ProcessRun a =
+        run(ctl() + " fit --json --method " + method + " --session with_iron " + raw.string());
+    const ProcessRun b =
+        run(ctl() + " fit --json --method " + method + " --session with_iron " + mean_csv.string());
+    ASSERT_EQ(a.status, 0) << a.err;
+    ASSERT_EQ(b.status, 0) << b.err;
+    const auto ja = nlohmann::json::parse(a.out), jb = nlohmann::json::parse(b.out);
+    EXPECT_EQ(ja["poses"], 18);
+    EXPECT_EQ(ja["samples"], 18 * 25);
+    EXPECT_EQ(ja["samples"], jb["samples"]);
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_NEAR(double(ja["offset_nT"][k]), double(jb["offset_nT"][k]), 1e-5) << method;
+      EXPECT_NEAR(double(ja["sd"]["offset_nT"][k]), double(jb["sd"]["offset_nT"][k]), 1e-6);
+    }
+    EXPECT_NEAR(double(ja["noise_nT"]), double(jb["noise_nT"]), 1e-6) << method;
+  }
+}
+
+TEST_F(CliFit, MixedPhasesOrOnePoseAtTwoAttitudesAreInputErrorsThatSayWhich) {
+  std::string text = "phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT\n";
+  for (int i = 0; i < 12; ++i)
+    text += std::string(i < 9 ? "calibration," : "validation,") + std::to_string(i % 9) + "," +
+            std::to_string(i * 30) + ",20,0,20000,1000,40000\n";
+  const auto phases = file("phases.csv", text);
+  ProcessRun r = run(ctl() + " fit " + phases.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("more than one phase"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("--select phase=calibration"), std::string::npos) << r.err;
+  const auto moved = file("moved.csv",
+                          "pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT\n"
+                          "3,10,20,0,20000,1000,40000\n"
+                          "3,10,20,0,20001,1000,40000\n"
+                          "3,40,20,0,20000,1000,40000\n");
+  r = run(ctl() + " fit " + moved.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("moved.csv:4: pose 3"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("line 2"), std::string::npos) << r.err;
 }
