@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <boost/math/distributions/fisher_f.hpp>
 #include <cmath>
+#include <map>
 #include <optional>
 #include <string>
 #include <vector>
@@ -181,8 +182,12 @@ struct RobustSolver {
       }
       std::vector<bool> next(n);
       std::vector<std::pair<double, size_t>> by_excess;
+      // The quantile takes microseconds and the tests have two degrees of freedom between them.
+      std::map<int, double> limits;
       for (size_t i = 0; i < n; ++i) {
-        const double limit = threshold_for(tests->dof[i]);
+        auto [it, added] = limits.try_emplace(tests->dof[i], 0.0);
+        if (added) it->second = threshold_for(tests->dof[i]);
+        const double limit = it->second;
         next[i] = tests->f[i] <= limit;
         out.statistic[i] = tests->f[i];
         by_excess.push_back({tests->f[i] / limit, i});
