@@ -316,9 +316,9 @@ Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
 // 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its breakdown
 // point is about half the poses. Only where the poses are few per parameter (up to kMaxPoses),
 // where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
-template <typename Solver>
-std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale,
-                                                  const Solver& solver) {
+std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
+  RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
+  for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
   constexpr std::size_t kMaxPoses = 200, kSubset = 12;
   constexpr int kSubsets = 300;
   const std::size_t n = obs.size();
@@ -352,8 +352,37 @@ std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> o
   return best;
 }
 
-Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale,
-                                  const FitOptions& opt) {
+// θ of the restricted model nearest a symmetric ellipsoid's: its diagonal, or one scale.
+template <int kParams>
+Eigen::VectorXd reduce_theta(const Eigen::VectorXd& full) {
+  Eigen::VectorXd theta(kParams);
+  theta.head<3>() = full.head<3>();
+  if constexpr (kParams == 4)
+    theta[3] = std::cbrt(full[3] * full[4] * full[5]);
+  else
+    theta.tail<kParams - 3>() = full.segment<kParams - 3>(3);
+  return theta;
+}
+
+template <int kParams>
+Eigen::VectorXd expand_theta(const Eigen::VectorXd& theta) {
+  Eigen::VectorXd full(model::kEllipsoidParams);
+  model::expand_ellipsoid<kParams>(theta.data(), full.data());
+  return full;
+}
+
+template <int kParams>
+constexpr Method shaped_method() {
+  return kParams == 4 ? Method::sphere : kParams == 6 ? Method::diagonal : Method::ellipsoid;
+}
+
+// The ellipsoid fits (sphere, diagonal, symmetric): direct fit, robust start, refinement of the
+// model's own parameters. `test_outliers` false: a plain fit of every observation given (auto
+// compares the models on one set of poses).
+template <int kParams>
+Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
+                               const FitOptions& opt, bool test_outliers = true) {
+  constexpr Method method = shaped_method<kParams>();
   ScatterAccumulator acc(scale);
   for (const auto& o : obs) acc.add(o.field_nT);
   auto quadric = li_griffiths_fit(acc.scatter());
@@ -361,30 +390,47 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   auto start = ellipsoid_from_quadric(*quadric);
   if (!start) return make_error(start.error().code, "direct fit: " + start.error().message);
 
-  Eigen::VectorXd theta = ellipsoid_theta(*start);
-
-  RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;
-  solver.family_alpha = opt.outlier_alpha;
-  solver.max_iterations = opt.max_iterations;
-  solver.min_inliers = min_poses(Method::ellipsoid) + 1;
-  for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
+  Eigen::VectorXd full = ellipsoid_theta(*start);
   // With few poses per parameter an M-estimator can be bent by two or three outliers (its
   // breakdown point is about 1/p); a start from the best of many small subsets cannot.
-  if (auto lmeds = least_median_start(obs, scale, solver)) theta = *lmeds;
-  ceres::Problem problem;
-  const auto outcome = solver.solve(problem, theta.data());
-  if (!outcome.converged)
-    return make_error(Errc::not_converged,
-                      "ellipsoid refinement did not converge: " + outcome.message);
+  if (test_outliers)
+    if (auto lmeds = least_median_start(obs, scale)) full = *lmeds;
+  Eigen::VectorXd theta = reduce_theta<kParams>(full);
 
-  const GeometryFn fn = detail::ellipsoid_geometry;
+  using Functor = model::ShapedEllipsoidResidual<kParams>;
+  RobustSolver<Functor, 1, kParams> solver;
+  solver.family_alpha = opt.outlier_alpha;
+  solver.max_iterations = opt.max_iterations;
+  solver.min_inliers = min_poses(method) + 1;
+  for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
+  ceres::Problem problem;
+  SolveOutcome outcome;
+  if (test_outliers) {
+    outcome = solver.solve(problem, theta.data());
+  } else {
+    const std::vector<bool> all(obs.size(), true);
+    const auto s = solver.run(problem, theta.data(), all, 0);
+    outcome.inlier = all;
+    outcome.statistic.assign(obs.size(), 0);
+    outcome.iterations = static_cast<int>(s.iterations.size());
+    outcome.converged = s.IsSolutionUsable() && s.termination_type != ceres::NO_CONVERGENCE;
+    outcome.message = s.message;
+  }
+  if (!outcome.converged)
+    return make_error(Errc::not_converged, std::string(to_string(method)) +
+                                               " refinement did not converge: " + outcome.message);
+
+  const GeometryFn fn = [](const Eigen::VectorXd& t) {
+    return detail::ellipsoid_geometry(expand_theta<kParams>(t));
+  };
   const auto g = fn(theta);
   if (!g)
-    return make_error(Errc::not_ellipsoid,
-                      "ellipsoid refinement left a non-ellipsoid (W not positive definite)");
+    return make_error(Errc::not_ellipsoid, std::string(to_string(method)) +
+                                               " refinement left a non-ellipsoid (W not "
+                                               "positive definite)");
 
   Calibration cal;
-  cal.method = Method::ellipsoid;
+  cal.method = method;
   cal.iterations = outcome.iterations;
   std::vector<double> norms = solver.residual_norms(theta.data());
   for (auto& r : norms) r *= scale;
@@ -398,6 +444,117 @@ Result<Calibration> fit_ellipsoid(std::span<const Observation> obs, double scale
   refinement_uncertainty(cal, obs, problem, theta, weighted, outcome.inlier, 1, fn, scale, opt);
   warn_poorly_determined(cal, opt);
   return cal;
+}
+
+// Sum of squared weighted total-field residuals (in units of one reading) over the inliers.
+double weighted_ss(const Calibration& cal, std::span<const Observation> obs) {
+  double ss = 0;
+  std::set<int> rejected(cal.rejected.begin(), cal.rejected.end());
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (!rejected.count(static_cast<int>(i))) {
+      const double r = cal.residuals_nT[i] * weight_of(obs[i]);
+      ss += r * r;
+    }
+  return ss;
+}
+
+// `auto`: outliers decided once, by the largest model the poses can determine; then sphere,
+// diagonal and symmetric fitted to the same inliers and each larger one kept only when an F test
+// says its extra parameters reduce the residuals beyond chance (at model_alpha).
+Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
+                             const FitOptions& opt) {
+  struct Candidate {
+    Method method;
+    int params;
+  };
+  const Candidate candidates[] = {
+      {Method::sphere, 4}, {Method::diagonal, 6}, {Method::ellipsoid, 9}};
+  std::string excluded;
+  int largest = -1;
+  for (int c = 2; c >= 0 && largest < 0; --c) {
+    FitOptions o = opt;
+    o.method = candidates[c].method;
+    if (count_poses(obs) < min_poses(o.method)) {
+      excluded += std::string(to_string(o.method)) + " needs " +
+                  std::to_string(min_poses(o.method)) + " poses; ";
+      continue;
+    }
+    if (auto e = check_pose_information(obs, o)) {
+      excluded += std::string(to_string(o.method)) + ": " + e->message + "; ";
+      continue;
+    }
+    largest = c;
+  }
+  if (largest < 0) return make_error(Errc::degenerate, "auto: no model fits: " + excluded);
+  auto outer = largest == 2   ? fit_shaped<9>(obs, scale, opt)
+               : largest == 1 ? fit_shaped<6>(obs, scale, opt)
+                              : fit_shaped<4>(obs, scale, opt);
+  if (!outer) return outer;
+  std::vector<Observation> inliers;
+  std::set<int> rejected(outer->rejected.begin(), outer->rejected.end());
+  for (size_t i = 0; i < obs.size(); ++i)
+    if (!rejected.count(static_cast<int>(i))) inliers.push_back(obs[i]);
+  std::optional<Calibration> chosen;
+  int chosen_params = 0;
+  double chosen_ss = 0;
+  std::string why;
+  for (int c = 0; c <= largest; ++c) {
+    auto fit_c = c == largest ? outer
+                 : c == 1     ? fit_shaped<6>(inliers, scale, opt, false)
+                              : fit_shaped<4>(inliers, scale, opt, false);
+    if (!fit_c) {
+      why += std::string(to_string(candidates[c].method)) + " failed (" + fit_c.error().message +
+             "); ";
+      continue;
+    }
+    const double ss = c == largest ? weighted_ss(*fit_c, obs) : weighted_ss(*fit_c, inliers);
+    if (!chosen) {
+      chosen = *fit_c;
+      chosen_params = candidates[c].params;
+      chosen_ss = ss;
+      continue;
+    }
+    const int n = static_cast<int>(inliers.size());
+    const int extra = candidates[c].params - chosen_params, dof = n - candidates[c].params;
+    if (dof < 1) break;
+    const double f = std::max(0.0, (chosen_ss - ss) / extra) / std::max(ss / dof, 1e-300);
+    const double p_value =
+        boost::math::cdf(boost::math::complement(boost::math::fisher_f(extra, dof), f));
+    const std::string test =
+        std::string(to_string(candidates[c].method)) + " over " +
+        std::string(to_string(chosen->method)) + ": F(" + std::to_string(extra) + ", " +
+        std::to_string(dof) + ") = " + fmt(f, 2) +
+        ", p " + (p_value < 1e-4 ? std::string("< 0.0001") : "= " + fmt(p_value, 4));
+    if (p_value < opt.model_alpha) {
+      why += test + " (kept); ";
+      chosen = *fit_c;
+      chosen_params = candidates[c].params;
+      chosen_ss = ss;
+    } else {
+      why += test + " (not significant at " + fmt(100 * opt.model_alpha, 1) + " %); ";
+    }
+  }
+  if (!chosen) return outer;
+  if (chosen->method != outer->method) {
+    // The outliers were decided by the larger model: carry them over, by their index in `obs`.
+    Calibration& cal = *chosen;
+    cal.rejected = outer->rejected;
+    std::vector<double> full(obs.size(), 0);
+    for (size_t i = 0, k = 0; i < obs.size(); ++i)
+      full[i] = rejected.count(static_cast<int>(i))
+                    ? cal.apply(obs[i].field_nT).norm() - cal.field_nT
+                    : cal.residuals_nT[k++];
+    cal.residuals_nT = full;
+    for (const auto& w : outer->warnings)
+      if (w.find("rejected as an outlier") != std::string::npos ||
+          w.rfind("outliers not tested", 0) == 0)
+        cal.warnings.insert(cal.warnings.begin(), w);
+  }
+  chosen->model_choice = std::string(to_string(chosen->method)) + ": " + excluded + why;
+  while (!chosen->model_choice.empty() &&
+         (chosen->model_choice.back() == ' ' || chosen->model_choice.back() == ';'))
+    chosen->model_choice.pop_back();
+  return *chosen;
 }
 
 // Linear start for the vector model: h = K·vec(R) + b is linear in K = [m_k·A]_k and b; the
@@ -507,8 +664,14 @@ Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt)
   switch (opt.method) {
     case Method::paper:
       return fit_paper(obs, scale, opt);
+    case Method::sphere:
+      return fit_shaped<4>(obs, scale, opt);
+    case Method::diagonal:
+      return fit_shaped<6>(obs, scale, opt);
     case Method::ellipsoid:
-      return fit_ellipsoid(obs, scale, opt);
+      return fit_shaped<model::kEllipsoidParams>(obs, scale, opt);
+    case Method::automatic:
+      return fit_auto(obs, scale, opt);
     case Method::vector:
       return fit_vector(obs, scale, opt);
   }

@@ -14,25 +14,51 @@ namespace magrig {
 
 enum class Method {
   paper,      // the seed's 9-term algebraic fit of eq. (4), as written, for comparison
-  ellipsoid,  // Li–Griffiths direct fit, then robust maximum-likelihood refinement (default)
-  vector,     // uses encoder attitudes: full A, offset and the lab-frame field vector
+  sphere,     // offset and one scale: hard iron only (4 parameters)
+  diagonal,   // offset and a scale per axis, no cross terms (6)
+  ellipsoid,  // Li–Griffiths direct fit, then robust maximum-likelihood refinement (default; 9)
+  vector,     // uses encoder attitudes: full A, offset and the lab-frame field vector (14)
+  automatic,  // "auto": the smallest of sphere, diagonal, ellipsoid that the data do not reject
 };
 // Inline, so that code that only names methods (job specs) needs no Ceres.
 constexpr std::string_view to_string(Method m) {
   switch (m) {
     case Method::paper:
       return "paper";
+    case Method::sphere:
+      return "sphere";
+    case Method::diagonal:
+      return "diagonal";
     case Method::ellipsoid:
       return "ellipsoid";
     case Method::vector:
       return "vector";
+    case Method::automatic:
+      return "auto";
   }
   return "?";
 }
 constexpr std::optional<Method> parse_method(std::string_view s) {
-  for (Method m : {Method::paper, Method::ellipsoid, Method::vector})
+  for (Method m : {Method::paper, Method::sphere, Method::diagonal, Method::ellipsoid,
+                   Method::vector, Method::automatic})
     if (s == to_string(m)) return m;
   return std::nullopt;
+}
+// Poses a method needs at the least (as many observations as it has parameters; `vector` has
+// three residuals per pose; `auto` can fall back to the sphere).
+constexpr int min_poses(Method m) {
+  switch (m) {
+    case Method::sphere:
+    case Method::automatic:
+      return 4;
+    case Method::diagonal:
+    case Method::vector:
+      return 6;
+    case Method::paper:
+    case Method::ellipsoid:
+      return 9;
+  }
+  return 9;
 }
 
 // How the field magnitude (not observable from an ellipsoid alone) was fixed.
@@ -69,6 +95,9 @@ struct FitOptions {
   // do not reach. The seed's 18 attitudes give about 66 (offset z); a yaw sweep with pitch
   // within ±5° gives 10⁵ and more.
   double max_sd_per_noise = 300;
+  // `auto`: a larger model is chosen only when it reduces the residuals more than chance would
+  // at this level (an F test of the nested models on the same poses; docs/method.md).
+  double model_alpha = 0.01;
 
   // Empty when valid, else what is wrong ("FitOptions::max_iterations = 0, must be ≥ 1").
   std::optional<std::string> validate() const;
@@ -107,6 +136,8 @@ struct Calibration {
   ParameterSd sd;
   std::vector<int> rejected;  // indices into the input of rejected observations
   std::vector<std::string> warnings;
+  // `auto`: which model was chosen and why (the F tests against the smaller ones); else empty.
+  std::string model_choice;
   std::optional<VectorSolution> vector;
   int iterations = 0;
 

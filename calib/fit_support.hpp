@@ -16,10 +16,6 @@ namespace magrig::detail {
 
 inline constexpr double kRadToDeg = 180.0 / std::numbers::pi;
 
-inline int min_poses(Method m) {
-  return m == Method::vector ? 6 : 9;
-}
-
 inline int count_poses(std::span<const Observation> obs) {
   std::set<int> ids;
   int unnamed = 0;

@@ -39,6 +39,27 @@ struct EllipsoidResidual {
   }
 };
 
+// The restricted ellipsoids: θ of kParams (4: b and one scale, the sphere; 6: b and a scale per
+// axis; 9: the symmetric W) as the nine parameters above.
+template <int kParams, typename T>
+void expand_ellipsoid(const T* p, T* q) {
+  static_assert(kParams == 4 || kParams == 6 || kParams == kEllipsoidParams);
+  for (int k = 0; k < 3; ++k) q[k] = p[k];
+  for (int k = 3; k < 6; ++k) q[k] = kParams == 4 ? p[3] : p[k];
+  for (int k = 6; k < 9; ++k) q[k] = kParams == kEllipsoidParams ? p[k] : T(0);
+}
+
+template <int kParams>
+struct ShapedEllipsoidResidual {
+  EllipsoidResidual full;
+  template <typename T>
+  bool operator()(const T* p, T* r) const {
+    T q[kEllipsoidParams];
+    expand_ellipsoid<kParams>(p, q);
+    return full(q, r);
+  }
+};
+
 // Vector parameters θ = [A_unit (9, row-major), b (3), inclination_rad, declination_rad]:
 // h = A_unit · R(attitude) · u(I, D) + b, with u a unit vector, all normalised.
 inline constexpr int kVectorParams = 14;

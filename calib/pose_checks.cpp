@@ -76,24 +76,63 @@ std::optional<Error> check_pose_geometry(std::span<const Observation> obs, Metho
   return std::nullopt;
 }
 
+namespace {
+
+// The information of the poses for a restricted ellipsoid of kParams parameters (see
+// check_pose_information), accumulated at an ideal sensor.
+template <int kParams>
+Eigen::MatrixXd shaped_information(std::span<const Observation> obs) {
+  using Row = Eigen::Matrix<double, 1, kParams, Eigen::RowMajor>;
+  Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
+  double theta[kParams];
+  for (int k = 0; k < kParams; ++k) theta[k] = k >= 3 && k < 6 ? 1 : 0;
+  for (const auto& o : obs) {
+    const model::ShapedEllipsoidResidual<kParams> f{{o.field_nT.normalized(), weight_of(o)}};
+    Eigen::Matrix<double, 1, 1> r;
+    Row j;
+    if (!model::evaluate<model::ShapedEllipsoidResidual<kParams>, 1, kParams>(f, theta, r, j))
+      continue;
+    info += j.transpose() * j;
+  }
+  return info;
+}
+
+}  // namespace
+
 std::optional<Error> check_pose_information(std::span<const Observation> obs,
                                             const FitOptions& opt) {
   // An ideal sensor (W = I, b = 0, unit field) seeing each pose's field direction: the Jacobian
   // of the ellipsoid residual there, weighted by the readings averaged. In these units the sd of
   // a parameter per unit of reading noise is nT of offset (or of corrected field, for W) per nT.
-  using Info = Eigen::Matrix<double, model::kEllipsoidParams, model::kEllipsoidParams>;
-  Info info = Info::Zero();
-  const double theta[model::kEllipsoidParams] = {0, 0, 0, 1, 1, 1, 0, 0, 0};
+  // For the sphere and the diagonal model, their own parameters; `auto` is gated by each model
+  // it considers, and here by the smallest.
+  static const char* kNames9[] = {"offset x", "offset y", "offset z", "W xx", "W yy",
+                                  "W zz",     "W xy",     "W xz",     "W yz"};
+  static const char* kNames6[] = {"offset x", "offset y", "offset z", "W xx", "W yy", "W zz"};
+  static const char* kNames4[] = {"offset x", "offset y", "offset z", "the scale"};
+  Eigen::MatrixXd info;
+  const char* const* names = kNames9;
+  switch (opt.method) {
+    case Method::sphere:
+    case Method::automatic:
+      info = shaped_information<4>(obs);
+      names = kNames4;
+      break;
+    case Method::diagonal:
+      info = shaped_information<6>(obs);
+      names = kNames6;
+      break;
+    case Method::paper:
+    case Method::ellipsoid:
+    case Method::vector:
+      info = shaped_information<model::kEllipsoidParams>(obs);
+      break;
+  }
+  const int p = static_cast<int>(info.rows());
   Mat3 directions = Mat3::Zero();
   for (const auto& o : obs) {
     const Vec3 u = o.field_nT.normalized();
     directions += u * u.transpose();
-    const model::EllipsoidResidual f{u, weight_of(o)};
-    Eigen::Matrix<double, 1, 1> r;
-    Eigen::Matrix<double, 1, model::kEllipsoidParams, Eigen::RowMajor> j;
-    if (!model::evaluate<model::EllipsoidResidual, 1, model::kEllipsoidParams>(f, theta, r, j))
-      continue;
-    info += j.transpose() * j;
   }
   // The direction the field seldom points along, in the sensor's frame, and how far it reaches.
   const Eigen::SelfAdjointEigenSolver<Mat3> spread(directions);
@@ -108,24 +147,22 @@ std::optional<Error> check_pose_information(std::span<const Observation> obs,
       "direction too";
   // Symmetric and positive semi-definite: its eigenvalues (ascending) are the information
   // along each combination of parameters.
-  const Eigen::SelfAdjointEigenSolver<Info> eig(info);
-  const Eigen::Matrix<double, model::kEllipsoidParams, 1> lambda = eig.eigenvalues();
-  if (eig.info() != Eigen::Success || !(lambda[0] > 1e-12 * lambda[model::kEllipsoidParams - 1]))
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
+  const Eigen::VectorXd lambda = eig.eigenvalues();
+  if (eig.info() != Eigen::Success || !(lambda[0] > 1e-12 * lambda[p - 1]))
     return make_error(Errc::degenerate,
                       "these attitudes cannot determine the calibration (the information is "
                       "singular): " +
                           advice);
-  const Info cov =
+  const Eigen::MatrixXd cov =
       eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
-  static const char* kNames[model::kEllipsoidParams] = {
-      "offset x", "offset y", "offset z", "W xx", "W yy", "W zz", "W xy", "W xz", "W yz"};
   int worst = 0;
-  for (int k = 1; k < model::kEllipsoidParams; ++k)
+  for (int k = 1; k < p; ++k)
     if (cov(k, k) > cov(worst, worst)) worst = k;
   const double sd = std::sqrt(std::max(0.0, cov(worst, worst)));
   if (sd > opt.max_sd_per_noise)
     return make_error(Errc::degenerate,
-                      std::string("these attitudes cannot determine ") + kNames[worst] +
+                      std::string("these attitudes cannot determine ") + names[worst] +
                           ": its sd would be " + fmt(sd, 0) + "× the reading noise (limit " +
                           fmt(opt.max_sd_per_noise, 0) + ", max_sd_per_noise); " + advice);
   return std::nullopt;

@@ -34,6 +34,7 @@ std::string vec(const Vec3& v, const char* format = "%10.2f") {
 
 void print_table(const Calibration& c, std::ostream& out) {
   out << "method            " << to_string(c.method) << "\n";
+  if (!c.model_choice.empty()) out << "model_choice      " << c.model_choice << "\n";
   out << "poses / samples   " << c.num_poses << " / " << c.num_samples << "\n";
   out << "offset_nT         " << vec(c.offset_nT);
   if (c.sd.available) out << "  sd " << vec(c.sd.offset_nT, "%7.2f");
@@ -70,7 +71,7 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   const auto method = parse_method(args.method);
   if (!method) {
     err << "magrigctl fit: --method " << args.method
-        << ": unknown (use paper, ellipsoid or vector)\n";
+        << ": unknown (use paper, sphere, diagonal, ellipsoid, vector or auto)\n";
     return kExitInput;
   }
   std::optional<SessionKind> session;

@@ -13,7 +13,9 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", std::string("magrigctl ") + magrig::protocol::kRelease);
   magrig::cli::FitArgs fit;
   auto* fit_cmd = app.add_subcommand("fit", "fit a CSV of samples offline (no daemon needed)");
-  fit_cmd->add_option("--method", fit.method, "paper | ellipsoid | vector")->capture_default_str();
+  fit_cmd
+      ->add_option("--method", fit.method, "paper | sphere | diagonal | ellipsoid | vector | auto")
+      ->capture_default_str();
   fit_cmd->add_option("--reference-field-nT", fit.reference_field_nT,
                       "known total field; fixes the magnitude convention to `reference`");
   fit_cmd->add_option("--resolution-nT", fit.resolution_nT,
@@ -53,7 +55,8 @@ int main(int argc, char** argv) {
   submit->add_option("--sessions", d.submit.sessions, "without_iron,with_iron (default both)");
   submit->add_option("--samples", d.submit.samples_per_pose, "readings per pose");
   submit->add_option("--settle-s", d.submit.settle_s, "settle time after each move");
-  submit->add_option("--method", d.submit.method, "paper | ellipsoid | vector");
+  submit->add_option("--method", d.submit.method,
+                     "paper | sphere | diagonal | ellipsoid | vector | auto");
   submit->add_option("--reference-field-nT", d.submit.reference_field_nT, "known total field");
   submit->add_flag("--json", d.json, "print the SUBMITTED reply");
   for (const char* name :

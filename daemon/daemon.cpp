@@ -465,9 +465,12 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     }
     FitOptions opt;
     if (r.body.contains("method") && !r.body["method"].is_string())
-      return error(r.id, errc::bad_request, "method: must be a string: paper, ellipsoid or vector");
+      return error(r.id, errc::bad_request,
+                   "method: must be a string: paper, sphere, diagonal, ellipsoid, vector or auto");
     const auto m = parse_method(r.body.value("method", std::string("ellipsoid")));
-    if (!m) return error(r.id, errc::bad_request, "method: use paper, ellipsoid or vector");
+    if (!m)
+      return error(r.id, errc::bad_request,
+                   "method: use paper, sphere, diagonal, ellipsoid, vector or auto");
     opt.method = *m;
     if (r.body.contains("reference_field_nT")) {
       const auto& ref = r.body["reference_field_nT"];

@@ -151,7 +151,7 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   r.integer("discard_per_pose", s.discard_per_pose, 0, 10000);
   r.number("settle_s", s.settle_s, 0, 600);
   std::string method = "ellipsoid";
-  r.choice("method", method, {"paper", "ellipsoid", "vector"});
+  r.choice("method", method, {"paper", "sphere", "diagonal", "ellipsoid", "vector", "auto"});
   s.method = *parse_method(method);
   std::string steps = "wait";
   r.choice("operator_steps", steps, {"wait", "auto"});
@@ -213,7 +213,7 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   };
   if (auto e = check(s.attitudes, "spec.schedule")) return *e;
   if (auto e = check(s.validation, "spec.validation")) return *e;
-  const int needed = s.method == Method::vector ? 6 : 9;
+  const int needed = min_poses(s.method);
   if (static_cast<int>(s.attitudes.size()) < needed)
     return "spec.schedule: " + std::to_string(s.attitudes.size()) + " poses; the " + method +
            " method needs at least " + std::to_string(needed);

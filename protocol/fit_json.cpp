@@ -40,6 +40,7 @@ nlohmann::json to_json(const Calibration& c) {
   j["sd"] = sd;
   j["rejected"] = c.rejected;
   j["warnings"] = c.warnings;
+  if (!c.model_choice.empty()) j["model_choice"] = c.model_choice;
   if (c.vector) {
     j["misalignment_deg"] = vec(c.vector->misalignment_deg);
     j["field_vector_nT"] = vec(c.vector->field_vector_nT);
