@@ -68,16 +68,17 @@ void fill_sd(ParameterSd& sd, const Eigen::MatrixXd& cov_derived, const FitOptio
   sd.field_nT = opt.reference_field_nT ? 0.0 : s[12];
 }
 
-std::optional<Eigen::MatrixXd> ceres_covariance(ceres::Problem& problem, double* theta, int p) {
-  ceres::Covariance::Options options;
-  options.algorithm_type = ceres::DENSE_SVD;
-  options.null_space_rank = 0;  // rank deficiency is a failure, not a pseudo-inverse
-  ceres::Covariance covariance(options);
-  std::vector<std::pair<const double*, const double*>> blocks = {{theta, theta}};
-  if (!covariance.Compute(blocks, &problem)) return std::nullopt;
-  Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor> c(p, p);
-  covariance.GetCovarianceBlock(theta, theta, c.data());
-  return Eigen::MatrixXd(c);
+// (JᵀJ)⁻¹ from the information, refused when it is rank-deficient (as Ceres' covariance with
+// null_space_rank 0 refuses: an eigenvalue below 10⁻¹⁴ of the largest). From the p×p normal
+// matrix, not an SVD of the n×p Jacobian, so 10⁶ readings take no more memory than 18.
+std::optional<Eigen::MatrixXd> covariance_from(const std::optional<Eigen::MatrixXd>& info) {
+  if (!info) return std::nullopt;
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(*info);
+  const Eigen::VectorXd lambda = eig.eigenvalues();
+  if (eig.info() != Eigen::Success || !(lambda[0] > 1e-14 * lambda[lambda.size() - 1]))
+    return std::nullopt;
+  return Eigen::MatrixXd(eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() *
+                         eig.eigenvectors().transpose());
 }
 
 // Noise of one reading: from the residuals when there is redundancy, else from the pose spread.
@@ -223,10 +224,10 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
 // Noise, covariance and the sd of the derived quantities after a Ceres refinement; returns the
 // scaled parameter covariance (for method-specific extras), or nullopt when none could be given.
 std::optional<Eigen::MatrixXd> refinement_uncertainty(
-    Calibration& cal, std::span<const Observation> obs, ceres::Problem& problem,
-    Eigen::VectorXd& theta, const std::vector<double>& weighted_norms,
-    const std::vector<bool>& inlier, int residuals_per_obs, const GeometryFn& fn, double scale,
-    const FitOptions& opt) {
+    Calibration& cal, std::span<const Observation> obs,
+    const std::optional<Eigen::MatrixXd>& information, Eigen::VectorXd& theta,
+    const std::vector<double>& weighted_norms, const std::vector<bool>& inlier,
+    int residuals_per_obs, const GeometryFn& fn, double scale, const FitOptions& opt) {
   double ss = 0;
   int n_in = 0;
   for (size_t i = 0; i < obs.size(); ++i)
@@ -246,7 +247,7 @@ std::optional<Eigen::MatrixXd> refinement_uncertainty(
   estimate_noise(cal, obs, ss, residuals_per_obs * n_in - p, scale, opt,
                  scale * median(kept) / typical * dof_factor);
   if (cal.noise_nT <= 0) return std::nullopt;
-  auto cov = ceres_covariance(problem, theta.data(), p);
+  auto cov = covariance_from(information);
   if (!cov) {
     cal.warnings.push_back(
         "covariance is rank-deficient: these poses do not determine every parameter");
@@ -413,7 +414,7 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
     outcome.inlier = all;
     outcome.statistic.assign(obs.size(), 0);
     outcome.iterations = static_cast<int>(s.iterations.size());
-    outcome.converged = s.IsSolutionUsable() && s.termination_type != ceres::NO_CONVERGENCE;
+    outcome.converged = decltype(solver)::converged(s);
     outcome.message = s.message;
   }
   if (!outcome.converged)
@@ -441,7 +442,9 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
 
   std::vector<double> weighted(norms);
   for (auto& r : weighted) r /= scale;
-  refinement_uncertainty(cal, obs, problem, theta, weighted, outcome.inlier, 1, fn, scale, opt);
+  std::optional<Eigen::MatrixXd> info;
+  if (auto i = solver.information(theta.data(), outcome.inlier)) info = *i;
+  refinement_uncertainty(cal, obs, info, theta, weighted, outcome.inlier, 1, fn, scale, opt);
   warn_poorly_determined(cal, opt);
   return cal;
 }
@@ -520,11 +523,11 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
     const double f = std::max(0.0, (chosen_ss - ss) / extra) / std::max(ss / dof, 1e-300);
     const double p_value =
         boost::math::cdf(boost::math::complement(boost::math::fisher_f(extra, dof), f));
-    const std::string test =
-        std::string(to_string(candidates[c].method)) + " over " +
-        std::string(to_string(chosen->method)) + ": F(" + std::to_string(extra) + ", " +
-        std::to_string(dof) + ") = " + fmt(f, 2) +
-        ", p " + (p_value < 1e-4 ? std::string("< 0.0001") : "= " + fmt(p_value, 4));
+    const std::string test = std::string(to_string(candidates[c].method)) + " over " +
+                             std::string(to_string(chosen->method)) + ": F(" +
+                             std::to_string(extra) + ", " + std::to_string(dof) +
+                             ") = " + fmt(f, 2) + ", p " +
+                             (p_value < 1e-4 ? std::string("< 0.0001") : "= " + fmt(p_value, 4));
     if (p_value < opt.model_alpha) {
       why += test + " (kept); ";
       chosen = *fit_c;
@@ -645,8 +648,10 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
   cal.vector = v;
 
-  if (auto cov = refinement_uncertainty(cal, obs, problem, theta, norms, outcome.inlier, 3, fn,
-                                        scale, opt))
+  std::optional<Eigen::MatrixXd> info;
+  if (auto i = solver.information(theta.data(), outcome.inlier)) info = *i;
+  if (auto cov =
+          refinement_uncertainty(cal, obs, info, theta, norms, outcome.inlier, 3, fn, scale, opt))
     cal.sd.inclination_deg = std::sqrt(std::max(0.0, (*cov)(12, 12))) * kRadToDeg;
   warn_poorly_determined(cal, opt);
   return cal;

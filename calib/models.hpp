@@ -5,6 +5,7 @@
 #include <Eigen/Core>
 
 #include <cmath>
+#include <vector>
 
 #include "calib/types.hpp"
 
@@ -88,16 +89,76 @@ struct VectorResidual {
   }
 };
 
-// Residual and Jacobian of one functor at θ, by Ceres' automatic differentiation.
+// Residual and Jacobian of one functor at θ, by automatic differentiation with Ceres' Jets
+// (nothing allocated: the outlier tests and the covariance call this once per observation).
 template <typename Functor, int kResiduals, int kParams>
 bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResiduals, 1>& residual,
               Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>& jacobian) {
-  ceres::AutoDiffCostFunction<Functor, kResiduals, kParams> cost(new Functor(f));
-  residual.setZero();
-  jacobian.setZero();
-  double* jacobians[] = {jacobian.data()};
-  const double* params[] = {theta};
-  return cost.Evaluate(params, residual.data(), jacobians);
+  using Jet = ceres::Jet<double, kParams>;
+  Jet p[kParams], r[kResiduals];
+  for (int k = 0; k < kParams; ++k) p[k] = Jet(theta[k], k);
+  if (!f(p, r)) return false;
+  for (int i = 0; i < kResiduals; ++i) {
+    residual[i] = r[i].a;
+    jacobian.row(i) = r[i].v.transpose();
+  }
+  return residual.allFinite() && jacobian.allFinite();
 }
+
+// Many observations in one Ceres residual block, so that Ceres' cost per block is paid once per
+// chunk rather than once per reading (10⁶ readings: 10³ blocks). A Cauchy loss of scale c, when
+// given, is applied per observation as Ceres applies it per block, in its square-root form
+// r·sqrt(ρ(s)/s) with s = |r|², ρ(s) = c²·log(1 + s/c²): the same objective Σ ρ(|r_i|²).
+template <typename Functor, int kResiduals, int kParams>
+class ChunkCost final : public ceres::CostFunction {
+ public:
+  ChunkCost(const Functor* functors, std::vector<int> index, double cauchy_scale)
+      : functors_(functors), index_(std::move(index)), c2_(cauchy_scale * cauchy_scale) {
+    set_num_residuals(static_cast<int>(index_.size()) * kResiduals);
+    mutable_parameter_block_sizes()->push_back(kParams);
+  }
+  bool Evaluate(double const* const* parameters, double* residuals,
+                double** jacobians) const override {
+    const double* theta = parameters[0];
+    for (size_t n = 0; n < index_.size(); ++n) {
+      const Functor& f = functors_[index_[n]];
+      double* r_out = residuals + n * kResiduals;
+      if (jacobians && jacobians[0]) {
+        using Jet = ceres::Jet<double, kParams>;
+        Jet p[kParams], r[kResiduals];
+        for (int k = 0; k < kParams; ++k) p[k] = Jet(theta[k], k);
+        if (!f(p, r)) return false;
+        robust(r);
+        double* j_out = jacobians[0] + n * kResiduals * kParams;  // row-major
+        for (int i = 0; i < kResiduals; ++i) {
+          r_out[i] = r[i].a;
+          for (int k = 0; k < kParams; ++k) j_out[i * kParams + k] = r[i].v[k];
+        }
+      } else {
+        if (!f(theta, r_out)) return false;
+        robust(r_out);
+      }
+    }
+    return true;
+  }
+
+ private:
+  template <typename T>
+  void robust(T* r) const {
+    if (c2_ <= 0) return;
+    using std::log1p;
+    using std::sqrt;
+    T s = r[0] * r[0];
+    for (int i = 1; i < kResiduals; ++i) s += r[i] * r[i];
+    // ρ(s)/s → 1 − s/(2c²) as s → 0, where the quotient itself loses its digits.
+    const T factor =
+        s < T(1e-8 * c2_) ? T(1.0) - s / T(4 * c2_) : sqrt(T(c2_) * log1p(s / T(c2_)) / s);
+    for (int i = 0; i < kResiduals; ++i) r[i] *= factor;
+  }
+
+  const Functor* functors_;
+  std::vector<int> index_;
+  double c2_;
+};
 
 }  // namespace magrig::model

@@ -44,6 +44,8 @@ struct RobustSolver {
   static constexpr int kMinTestDof = 2;
   // Robust-fit residuals beyond this many robust sd are only candidates: each is then tested.
   static constexpr double kCandidateSd = 3.5;
+  // Observations per Ceres residual block.
+  static constexpr size_t kChunk = 256;
 
   std::vector<double> residual_norms(const double* theta) const {
     std::vector<double> out;
@@ -76,12 +78,15 @@ struct RobustSolver {
 
   ceres::Solver::Summary run(ceres::Problem& problem, double* theta, const std::vector<bool>& use,
                              double cauchy_scale) const {
-    for (size_t i = 0; i < functors.size(); ++i) {
-      if (!use[i]) continue;
-      auto* cost =
-          new ceres::AutoDiffCostFunction<Functor, kResiduals, kParams>(new Functor(functors[i]));
-      problem.AddResidualBlock(
-          cost, cauchy_scale > 0 ? new ceres::CauchyLoss(cauchy_scale) : nullptr, theta);
+    std::vector<int> chunk;
+    for (size_t i = 0; i <= functors.size(); ++i) {
+      if (i < functors.size() && use[i]) chunk.push_back(static_cast<int>(i));
+      if (chunk.size() == kChunk || (i == functors.size() && !chunk.empty())) {
+        problem.AddResidualBlock(new model::ChunkCost<Functor, kResiduals, kParams>(
+                                     functors.data(), std::move(chunk), cauchy_scale),
+                                 nullptr, theta);
+        chunk.clear();
+      }
     }
     ceres::Solver::Options options;
     options.linear_solver_type = ceres::DENSE_QR;
@@ -91,11 +96,40 @@ struct RobustSolver {
     options.gradient_tolerance = 1e-14;
     options.logging_type = ceres::SILENT;
     ceres::Solver::Summary summary;
+    // Keep the last accepted step in θ even if Ceres ends in FAILURE (see converged()).
+    options.update_state_every_iteration = true;
     ceres::Solve(options, &problem, &summary);
     return summary;
   }
 
   using Outcome = SolveOutcome;
+
+  // Whether a solve ended at a solution. At the minimum the trust-region model's predicted
+  // decrease is round-off and may come out negative; Ceres then counts "invalid steps" and ends
+  // in FAILURE although the point reached is the solution (its own comment says the value is
+  // then usually usable): accepted when nothing got worse.
+  static bool converged(const ceres::Solver::Summary& s) {
+    if (s.IsSolutionUsable()) return s.termination_type != ceres::NO_CONVERGENCE;
+    return s.termination_type == ceres::FAILURE &&
+           s.message.find("consecutive invalid steps") != std::string::npos &&
+           std::isfinite(s.final_cost) && s.final_cost <= s.initial_cost;
+  }
+
+  // The information JᵀJ of the observations in `use` at θ (the inverse of the covariance per
+  // unit variance), accumulated in the parameters' size.
+  std::optional<Eigen::Matrix<double, kParams, kParams>> information(
+      const double* theta, const std::vector<bool>& use) const {
+    Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
+    Eigen::Matrix<double, kResiduals, 1> r;
+    Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor> j;
+    for (size_t i = 0; i < functors.size(); ++i) {
+      if (!use[i]) continue;
+      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j))
+        return std::nullopt;
+      info += j.transpose() * j;
+    }
+    return info;
+  }
 
   // The outlier test of each observation against a plain fit on `use` (at θ, linearised):
   // an observation in the fit by its deletion residual (judged against the fit made without
@@ -262,7 +296,7 @@ struct RobustSolver {
     }
     const auto s2 = run(final_problem, theta, out.inlier, 0);
     out.iterations += static_cast<int>(s2.iterations.size());
-    out.converged = s2.IsSolutionUsable() && s2.termination_type != ceres::NO_CONVERGENCE;
+    out.converged = converged(s2);
     out.message = s2.message;
     return out;
   }
