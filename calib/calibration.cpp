@@ -563,20 +563,25 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
 // Linear start for the vector model: h = K·vec(R) + b is linear in K = [m_k·A]_k and b; the
 // rank-one factorisation of K then gives A and the unit field direction.
 Eigen::VectorXd vector_start(std::span<const Observation> obs, double scale) {
-  const int n = static_cast<int>(obs.size());
-  Eigen::MatrixXd m = Eigen::MatrixXd::Zero(3 * n, 30);
-  Eigen::VectorXd y(3 * n);
-  for (int i = 0; i < n; ++i) {
-    const Mat3 r = sensor_from_lab(*obs[i].attitude);
+  // The normal equations of the 30 linear unknowns, accumulated pose by pose (memory does not
+  // grow with the readings; in normalised units they are well conditioned for any set that
+  // passed the information gate).
+  Eigen::Matrix<double, 30, 30> normal = Eigen::Matrix<double, 30, 30>::Zero();
+  Eigen::Matrix<double, 30, 1> rhs = Eigen::Matrix<double, 30, 1>::Zero();
+  Eigen::Matrix<double, 3, 30> m;
+  for (const auto& o : obs) {
+    const Mat3 r = sensor_from_lab(*o.attitude);
     const Eigen::Map<const Eigen::Matrix<double, 9, 1>> vec_r(
         r.data());  // column-major: r(j,k) at j+3k
+    m.setZero();
     for (int k = 0; k < 3; ++k) {
-      m.block<1, 9>(3 * i + k, 9 * k) = vec_r.transpose();
-      m(3 * i + k, 27 + k) = 1;
-      y[3 * i + k] = obs[i].field_nT[k] / scale;
+      m.block<1, 9>(k, 9 * k) = vec_r.transpose();
+      m(k, 27 + k) = 1;
     }
+    normal += m.transpose() * m;
+    rhs += m.transpose() * (o.field_nT / scale);
   }
-  const Eigen::VectorXd x = m.completeOrthogonalDecomposition().solve(y);
+  const Eigen::Matrix<double, 30, 1> x = normal.completeOrthogonalDecomposition().solve(rhs);
   // K(row, j + 3k) = A(row, j)·u_k; column k of z holds vec(A·u_k).
   Eigen::Matrix<double, 9, 3> z;
   for (int k = 0; k < 3; ++k)

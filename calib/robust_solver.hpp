@@ -145,17 +145,18 @@ struct RobustSolver {
     using Block = Eigen::Matrix<double, kResiduals, 1>;
     using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
     using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
-    std::vector<Block> r(functors.size());
-    std::vector<Jac> j(functors.size());
+    // Two passes, the second re-evaluating, so that memory does not grow with the readings.
+    Block r;
+    Jac j;
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
     double ss = 0;
     int used = 0;
     for (size_t i = 0; i < functors.size(); ++i) {
-      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r[i], j[i]))
+      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j))
         return std::nullopt;
       if (!use[i]) continue;
-      info += j[i].transpose() * j[i];
-      ss += r[i].squaredNorm();
+      info += j.transpose() * j;
+      ss += r.squaredNorm();
       ++used;
     }
     const int dof = used * kResiduals - kParams;
@@ -163,16 +164,19 @@ struct RobustSolver {
     Eigen::LDLT<Eigen::Matrix<double, kParams, kParams>> ldlt(info);
     if (ldlt.info() != Eigen::Success) return std::nullopt;
     Tests out;
+    out.f.reserve(functors.size());
+    out.dof.reserve(functors.size());
     for (size_t i = 0; i < functors.size(); ++i) {
-      const Small h = j[i] * ldlt.solve(j[i].transpose());
+      model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j);
+      const Small h = j * ldlt.solve(j.transpose());
       if (use[i]) {
-        const double d2 = r[i].dot((Small::Identity() - h).ldlt().solve(r[i]));
+        const double d2 = r.dot((Small::Identity() - h).ldlt().solve(r));
         const int d = dof - kResiduals;
         const double s2 = std::max(ss - d2, 1e-300) / d;  // σ² without observation i
         out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * s2)));
         out.dof.push_back(d);
       } else {
-        const double d2 = r[i].dot((Small::Identity() + h).ldlt().solve(r[i]));
+        const double d2 = r.dot((Small::Identity() + h).ldlt().solve(r));
         out.f.push_back(std::sqrt(std::max(0.0, d2) / (kResiduals * std::max(ss, 1e-300) / dof)));
         out.dof.push_back(dof);
       }
