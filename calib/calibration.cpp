@@ -4,6 +4,7 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <functional>
 #include <limits>
@@ -45,6 +46,23 @@ std::optional<std::string> FitOptions::validate() const {
     os << "FitOptions::resolution_nT = " << *resolution_nT << ", must be a positive number";
   else if (!(max_sd_per_noise > 1))
     os << "FitOptions::max_sd_per_noise = " << max_sd_per_noise << ", must be > 1";
+  else if (!(model_alpha > 0 && model_alpha < 0.5))
+    os << "FitOptions::model_alpha = " << model_alpha << ", must be in (0, 0.5)";
+  else if (!(min_scale > 0 && max_scale > min_scale && std::isfinite(max_scale)))
+    os << "FitOptions::min_scale, max_scale = " << min_scale << ", " << max_scale
+       << ", must be 0 < min_scale < max_scale";
+  else if (!(max_cross_axis > 0))
+    os << "FitOptions::max_cross_axis = " << max_cross_axis << ", must be > 0";
+  else if (expected_field_nT && !(std::isfinite(*expected_field_nT) && *expected_field_nT > 0))
+    os << "FitOptions::expected_field_nT = " << *expected_field_nT << ", must be a positive number";
+  else if (!(field_tolerance > 0 && field_tolerance < 1))
+    os << "FitOptions::field_tolerance = " << field_tolerance << ", must be in (0, 1)";
+  else if (reachable && !(reachable->max_abs_pitch_deg > 0 && reachable->max_abs_pitch_deg <= 90 &&
+                          reachable->max_abs_roll_deg >= 0 && reachable->max_abs_roll_deg <= 180))
+    os << "FitOptions::reachable = pitch ±" << reachable->max_abs_pitch_deg << "°, roll ±"
+       << reachable->max_abs_roll_deg << "°, must be pitch in (0, 90], roll in [0, 180]";
+  else if (!(std::abs(site_inclination_deg) <= 90))
+    os << "FitOptions::site_inclination_deg = " << site_inclination_deg << ", must be in [−90, 90]";
   else if (max_iterations < 1)
     os << "FitOptions::max_iterations = " << max_iterations << ", must be ≥ 1";
   else
@@ -54,6 +72,23 @@ std::optional<std::string> FitOptions::validate() const {
 
 namespace {
 using namespace detail;
+
+void warn(Calibration& cal, std::string code, std::string message) {
+  cal.warnings.push_back({std::move(code), std::move(message)});
+}
+
+// RMS per residual component (nT, one reading) over the observations in `use` (all if empty).
+double rms_nT(const std::vector<double>& norms, int residuals_per_obs, double scale,
+              const std::vector<bool>& use = {}) {
+  double ss = 0;
+  int n = 0;
+  for (size_t i = 0; i < norms.size(); ++i)
+    if (use.empty() || use[i]) {
+      ss += norms[i] * norms[i];
+      ++n;
+    }
+  return n ? scale * std::sqrt(ss / (double(n) * residuals_per_obs)) : 0;
+}
 using detail::derived;
 using detail::Geometry;
 using detail::GeometryFn;
@@ -107,35 +142,36 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
     const double floor = std::hypot(spread_sigma, quantisation * per_pose);
     if (all_spread && dof >= 5 && cal.noise_nT > 3 * spread_sigma) {
       if (quantisation > 0 && cal.noise_nT <= 3 * floor)
-        cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT (" +
-                               fmt(cal.noise_nT / per_pose, 2) +
-                               " nT per pose) is the instrument's quantisation, not a disturbance: "
-                               "its resolution of " +
-                               fmt(*opt.resolution_nT, 2) + " nT gives " + fmt(quantisation, 2) +
-                               " nT, which readings that do not dither (spread " +
-                               fmt(spread_sigma, 2) + " nT within poses) cannot average away");
+        warn(cal, "noise_quantisation",
+             "residual noise " + fmt(cal.noise_nT) + " nT (" + fmt(cal.noise_nT / per_pose, 2) +
+                 " nT per pose) is the instrument's quantisation, not a disturbance: "
+                 "its resolution of " +
+                 fmt(*opt.resolution_nT, 2) + " nT gives " + fmt(quantisation, 2) +
+                 " nT, which readings that do not dither (spread " + fmt(spread_sigma, 2) +
+                 " nT within poses) cannot average away");
       else if (spread_sigma > 0 || quantisation > 0)
-        cal.warnings.push_back(
+        warn(
+            cal, "noise_exceeds_spread",
             "residual noise " + fmt(cal.noise_nT) + " nT is " + fmt(cal.noise_nT / floor) +
-            "× the reading spread within poses (" + fmt(spread_sigma) + " nT" +
-            (quantisation > 0 ? " with the resolution's " + fmt(quantisation, 2) + " nT" : "") +
-            "): model error, drift or a disturbance between poses");
+                "× the reading spread within poses (" + fmt(spread_sigma) + " nT" +
+                (quantisation > 0 ? " with the resolution's " + fmt(quantisation, 2) + " nT" : "") +
+                "): model error, drift or a disturbance between poses");
     }
     if (robust_nT > 0 && dof >= 10 && cal.noise_nT > 1.5 * robust_nT)
-      cal.warnings.push_back("residual noise " + fmt(cal.noise_nT) + " nT is " +
-                             fmt(cal.noise_nT / robust_nT) + "× the residuals' robust scale (" +
-                             fmt(robust_nT) +
-                             " nT): a few large residuals inflate it, so the sd are pessimistic");
+      warn(cal, "noise_inflated",
+           "residual noise " + fmt(cal.noise_nT) + " nT is " + fmt(cal.noise_nT / robust_nT) +
+               "× the residuals' robust scale (" + fmt(robust_nT) +
+               " nT): a few large residuals inflate it, so the sd are pessimistic");
   } else if (all_spread) {
     cal.noise_nT = spread_sigma;
     cal.noise_source = "pose_spread";
   } else {
     cal.noise_nT = 0;
     cal.noise_source = "none";
-    cal.warnings.push_back(
-        "no redundancy: " + std::to_string(cal.num_poses) +
-        " poses determine the parameters exactly, so no uncertainty can be given; "
-        "measure more poses or supply per-pose reading spread");
+    warn(cal, "no_redundancy",
+         "no redundancy: " + std::to_string(cal.num_poses) +
+             " poses determine the parameters exactly, so no uncertainty can be given; "
+             "measure more poses or supply per-pose reading spread");
   }
 }
 
@@ -145,21 +181,34 @@ void warn_poorly_determined(Calibration& cal, const FitOptions& opt) {
   const double pose_sigma = cal.noise_nT / std::sqrt(std::max(1.0, mean_readings));
   // N poses spread over the whole sphere give sd(offset) = σ·sqrt(3/N) per axis and sd(R) = σ/√N
   // (the Cramér–Rao figures of calib/cramer_rao.hpp for such a set; docs/method.md).
-  const double ideal_offset = pose_sigma * std::sqrt(3.0 / cal.num_poses);
+  // With the rig's reach known, against the same count spread evenly over what it reaches.
+  Vec3 ideal_offset = Vec3::Constant(pose_sigma * std::sqrt(3.0 / cal.num_poses));
+  double ideal_field = pose_sigma / std::sqrt(double(cal.num_poses));
+  std::string set = "poses spread over the whole sphere";
+  if (opt.reachable) {
+    const auto reach =
+        reachable_sd_per_noise(*opt.reachable, opt.site_inclination_deg, cal.num_poses);
+    ideal_offset = pose_sigma * reach.offset;
+    ideal_field = pose_sigma * reach.field;
+    set = "poses spread over the attitudes this rig reaches (pitch ±" +
+          fmt(opt.reachable->max_abs_pitch_deg, 0) + "°, roll ±" +
+          fmt(opt.reachable->max_abs_roll_deg, 0) + "°)";
+  }
   const char* axis = "xyz";
   for (int k = 0; k < 3; ++k) {
-    const double ratio = cal.sd.offset_nT[k] / ideal_offset;
+    const double ratio = cal.sd.offset_nT[k] / ideal_offset[k];
     if (ratio > opt.poorly_determined_ratio)
-      cal.warnings.push_back(
-          std::string("offset ") + axis[k] + " is poorly determined by these attitudes: sd " +
-          fmt(cal.sd.offset_nT[k], 2) + " nT, " + fmt(ratio) + "× the " + fmt(ideal_offset, 2) +
-          " nT that " + std::to_string(cal.num_poses) + " well-spread poses would give");
+      warn(cal, "poorly_determined",
+           std::string("offset ") + axis[k] + " is poorly determined by these attitudes: sd " +
+               fmt(cal.sd.offset_nT[k], 2) + " nT, " + fmt(ratio) + "× the " +
+               fmt(ideal_offset[k], 2) + " nT that " + std::to_string(cal.num_poses) + " " + set +
+               " would give");
   }
-  const double ideal_field = pose_sigma / std::sqrt(double(cal.num_poses));
   if (!opt.reference_field_nT && cal.sd.field_nT / ideal_field > opt.poorly_determined_ratio)
-    cal.warnings.push_back("total field is poorly determined by these attitudes: sd " +
-                           fmt(cal.sd.field_nT, 2) + " nT, " + fmt(cal.sd.field_nT / ideal_field) +
-                           "× the " + fmt(ideal_field, 2) + " nT of a well-spread set");
+    warn(cal, "poorly_determined",
+         "total field is poorly determined by these attitudes: sd " + fmt(cal.sd.field_nT, 2) +
+             " nT, " + fmt(cal.sd.field_nT / ideal_field) + "× the " + fmt(ideal_field, 2) +
+             " nT that " + std::to_string(cal.num_poses) + " " + set + " would give");
 }
 
 void set_geometry(Calibration& cal, const Geometry& g, double scale, const FitOptions& opt) {
@@ -196,19 +245,20 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
                                      const SolveOutcome& outcome,
                                      const std::vector<double>& norms_nT) {
   std::vector<Observation> kept;
-  if (!outcome.skipped.empty()) cal.warnings.push_back("outliers not tested: " + outcome.skipped);
+  if (!outcome.skipped.empty())
+    warn(cal, "outliers_not_tested", "outliers not tested: " + outcome.skipped);
   for (size_t i = 0; i < obs.size(); ++i) {
     if (outcome.inlier[i]) {
       kept.push_back(obs[i]);
       continue;
     }
     cal.rejected.push_back(static_cast<int>(i));
-    cal.warnings.push_back("observation " + std::to_string(i + 1) +
-                           (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
-                           " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT, " +
-                           fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
-                           fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) +
-                           " observations)");
+    warn(cal, "outliers_rejected",
+         "observation " + std::to_string(i + 1) +
+             (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
+             " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT, " +
+             fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
+             fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) + " observations)");
   }
   cal.num_poses = count_poses(kept);
   cal.num_samples = 0;
@@ -249,8 +299,8 @@ std::optional<Eigen::MatrixXd> refinement_uncertainty(
   if (cal.noise_nT <= 0) return std::nullopt;
   auto cov = covariance_from(information);
   if (!cov) {
-    cal.warnings.push_back(
-        "covariance is rank-deficient: these poses do not determine every parameter");
+    warn(cal, "covariance_rank_deficient",
+         "covariance is rank-deficient: these poses do not determine every parameter");
     return std::nullopt;
   }
   const double sigma_norm = cal.noise_nT / scale;
@@ -276,6 +326,7 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
   total_field_residuals(cal, obs);
   residual_stats(cal);
   const int n = static_cast<int>(obs.size());
+  cal.summary.termination = "direct (one linear solve, no iterations)";
   // Weighted by the readings behind each pose, as the other methods' residuals are, so that the
   // noise is that of one reading (comparable with the spread within poses).
   double ss = 0;
@@ -284,6 +335,7 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
     weighted.push_back(cal.residuals_nT[i] * weight_of(obs[i]));
     ss += weighted.back() * weighted.back();
   }
+  cal.summary.initial_rms_nT = cal.summary.final_rms_nT = std::sqrt(ss / n);
   estimate_noise(cal, obs, ss / (scale * scale), n - 9, scale, opt,
                  n > 9 ? robust_sd(weighted) * std::sqrt(double(n) / (n - 9)) : 0);
   if (n > 9) {
@@ -299,7 +351,8 @@ Result<Calibration> fit_paper(std::span<const Observation> obs, double scale,
     };
     if (auto cd = propagate(cov, pf->c, fn, scale, opt)) fill_sd(cal.sd, *cd, opt);
   }
-  cal.warnings.push_back(
+  warn(
+      cal, "paper_method",
       "paper method: algebraic fit of eq. (4) without an ellipsoid constraint or noise model, kept "
       "for comparison; prefer `ellipsoid`");
   warn_poorly_determined(cal, opt);
@@ -404,6 +457,7 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(method) + 1;
   for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
+  const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 1, scale);
   ceres::Problem problem;
   SolveOutcome outcome;
   if (test_outliers) {
@@ -432,8 +486,10 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
 
   Calibration cal;
   cal.method = method;
-  cal.iterations = outcome.iterations;
+  cal.summary.iterations = outcome.iterations;
+  cal.summary.initial_rms_nT = initial_rms;
   std::vector<double> norms = solver.residual_norms(theta.data());
+  cal.summary.final_rms_nT = rms_nT(norms, 1, scale, outcome.inlier);
   for (auto& r : norms) r *= scale;
   if (auto e = apply_rejection(cal, obs, outcome, norms)) return *e;
   set_geometry(cal, *g, scale, opt);
@@ -549,9 +605,12 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
                     : cal.residuals_nT[k++];
     cal.residuals_nT = full;
     for (const auto& w : outer->warnings)
-      if (w.find("rejected as an outlier") != std::string::npos ||
-          w.rfind("outliers not tested", 0) == 0)
+      if (w.code == "outliers_rejected" || w.code == "outliers_not_tested")
         cal.warnings.insert(cal.warnings.begin(), w);
+    cal.summary.num_inliers = outer->summary.num_inliers;
+    cal.summary.num_outliers = outer->summary.num_outliers;
+    cal.summary.initial_rms_nT = outer->summary.initial_rms_nT;
+    cal.summary.iterations += outer->summary.iterations;
   }
   chosen->model_choice = std::string(to_string(chosen->method)) + ": " + excluded + why;
   while (!chosen->model_choice.empty() &&
@@ -613,6 +672,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   solver.min_inliers = min_poses(Method::vector) + 1;
   for (const auto& o : obs)
     solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});
+  const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 3, scale);
   ceres::Problem problem;
   const auto outcome = solver.solve(problem, theta.data());
   if (!outcome.converged)
@@ -627,8 +687,10 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
 
   Calibration cal;
   cal.method = Method::vector;
-  cal.iterations = outcome.iterations;
+  cal.summary.iterations = outcome.iterations;
+  cal.summary.initial_rms_nT = initial_rms;
   std::vector<double> norms = solver.residual_norms(theta.data());
+  cal.summary.final_rms_nT = rms_nT(norms, 3, scale, outcome.inlier);
   std::vector<double> norms_nT;
   for (size_t i = 0; i < obs.size(); ++i) norms_nT.push_back(norms[i] * scale / weight_of(obs[i]));
   std::vector<double> weighted_nT;
@@ -662,9 +724,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   return cal;
 }
 
-}  // namespace
-
-Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt) {
+Result<Calibration> fit_method(std::span<const Observation> obs, const FitOptions& opt) {
   if (auto why = opt.validate()) return make_error(Errc::bad_input, *why);
   if (auto e = check_pose_geometry(obs, opt.method)) return *e;
   if (auto e = check_pose_information(obs, opt)) return *e;
@@ -686,6 +746,70 @@ Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt)
       return fit_vector(obs, scale, opt);
   }
   return make_error(Errc::unsupported, "unknown method");
+}
+
+// The sanity bounds of FitOptions: each failure a coded warning and a reason the result is not
+// usable.
+void check_sanity(Calibration& cal, const FitOptions& opt) {
+  auto fail = [&](const std::string& code, const std::string& why) {
+    warn(cal, code, why);
+    cal.summary.reasons.push_back(why);
+  };
+  const Vec3 scales = Eigen::SelfAdjointEigenSolver<Mat3>(cal.matrix.transpose() * cal.matrix)
+                          .eigenvalues()
+                          .cwiseMax(0)
+                          .cwiseSqrt();  // the singular values
+  if (scales.minCoeff() < opt.min_scale || scales.maxCoeff() > opt.max_scale)
+    fail("scale_out_of_range",
+         "scale factors " + fmt(scales.minCoeff(), 3) + "–" + fmt(scales.maxCoeff(), 3) +
+             " are outside " + fmt(opt.min_scale, 2) + "–" + fmt(opt.max_scale, 2) +
+             ": the readings are not a magnetometer's, or the units are wrong");
+  double cross = 0;
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c)
+      if (r != c)
+        cross = std::max(cross, std::abs(cal.matrix(r, c)) /
+                                    std::max(1e-300, std::min(std::abs(cal.matrix(r, r)),
+                                                              std::abs(cal.matrix(c, c)))));
+  if (cross > opt.max_cross_axis)
+    fail("cross_axis_large", "a cross-axis term is " + fmt(cross, 2) + "× its axes' scale (limit " +
+                                 fmt(opt.max_cross_axis, 2) +
+                                 "): the axes are swapped or the sensor is mounted wrongly");
+  if (opt.expected_field_nT && !opt.reference_field_nT) {
+    const double ratio = cal.field_nT / *opt.expected_field_nT;
+    if (std::abs(ratio - 1) > opt.field_tolerance)
+      fail("field_out_of_range", "the fitted total field " + fmt(cal.field_nT) + " nT is " +
+                                     fmt(100 * (ratio - 1)) + " % from the site's " +
+                                     fmt(*opt.expected_field_nT) + " nT (limit ±" +
+                                     fmt(100 * opt.field_tolerance, 0) +
+                                     " %): a disturbance, iron near the rig, or "
+                                     "the wrong units");
+  }
+  cal.summary.usable = cal.summary.reasons.empty();
+}
+
+}  // namespace
+
+std::string FitSummary::brief() const {
+  std::ostringstream os;
+  os << termination << ", " << iterations << " iterations, residual RMS " << fmt(initial_rms_nT, 2)
+     << " → " << fmt(final_rms_nT, 2) << " nT, " << num_inliers << " inliers, " << num_outliers
+     << " outliers, " << fmt(time_s * 1000, 1) << " ms: "
+     << (usable ? std::string("usable") : "NOT usable (" + std::to_string(reasons.size()) + ")");
+  return os.str();
+}
+
+Result<Calibration> fit(std::span<const Observation> obs, const FitOptions& opt) {
+  const auto start = std::chrono::steady_clock::now();
+  auto cal = fit_method(obs, opt);
+  if (!cal) return cal;
+  FitSummary& s = cal->summary;
+  if (s.termination == "not run") s.termination = "converged";
+  s.num_outliers = static_cast<int>(cal->rejected.size());
+  s.num_inliers = static_cast<int>(obs.size()) - s.num_outliers;
+  check_sanity(*cal, opt);
+  s.time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+  return cal;
 }
 
 }  // namespace magrig

@@ -7,6 +7,7 @@
 #include <string_view>
 #include <vector>
 
+#include "calib/pose_planning.hpp"
 #include "calib/result.hpp"
 #include "calib/types.hpp"
 
@@ -83,6 +84,11 @@ struct FitOptions {
   // the same number of poses spread over the whole sphere would give (pitch and roll within ±60°
   // give up to about 4× on the vertical offset; the seed's 18 attitudes about 150×).
   double poorly_determined_ratio = 5.0;
+  // What the rig can reach (pitch and roll limits, yaw all round) and the site's inclination:
+  // when given, "poorly determined" is judged against the same number of poses spread evenly over
+  // those attitudes, rather than over the whole sphere that no such rig reaches.
+  std::optional<AttitudeLimits> reachable;
+  double site_inclination_deg = 57.4;
   int max_iterations = 200;
   // The instrument's resolution (one count), when known: readings that do not dither carry
   // resolution/√12 of quantisation noise that averaging cannot remove, and a residual noise of
@@ -98,9 +104,43 @@ struct FitOptions {
   // `auto`: a larger model is chosen only when it reduces the residuals more than chance would
   // at this level (an F test of the nested models on the same poses; docs/method.md).
   double model_alpha = 0.01;
+  // Sanity bounds (as ArduPilot's compass calibrator has them): a result outside any of them is
+  // reported not usable. Scale factors are the singular values of the matrix; a cross-axis
+  // term is an off-diagonal element over the smaller of its two diagonal ones.
+  double min_scale = 0.2, max_scale = 5.0;
+  double max_cross_axis = 1.0;
+  // The site's total field, when known: a fitted magnitude (det1) further from it than
+  // field_tolerance (a fraction) is not usable; it is also the reference for the raw
+  // readings' magnitude under the reference convention.
+  std::optional<double> expected_field_nT;
+  double field_tolerance = 0.2;
 
   // Empty when valid, else what is wrong ("FitOptions::max_iterations = 0, must be ≥ 1").
   std::optional<std::string> validate() const;
+};
+
+// A warning: a stable code for scripts, a message for people (docs/method.md lists the codes).
+struct FitWarning {
+  std::string code;  // e.g. "outliers_rejected", "poorly_determined", "scale_out_of_range"
+  std::string message;
+  bool operator==(const FitWarning&) const = default;
+};
+
+// How the fit went (after Ceres' Solver::Summary): what a script checks before it trusts the
+// numbers, and what a person reads first.
+struct FitSummary {
+  std::string termination = "not run";  // "converged", or why not
+  int iterations = 0;                   // solver iterations over all passes
+  double initial_rms_nT = 0;            // residual RMS (one reading) at the direct fit's start
+  double final_rms_nT = 0;              // and at the result, over the inliers
+  double time_s = 0;
+  int num_inliers = 0, num_outliers = 0;  // observations
+  // False when a sanity bound failed (scale factors, cross-axis terms, field): `reasons` says
+  // which. Other warnings leave a result usable.
+  bool usable = false;
+  std::vector<std::string> reasons;
+
+  std::string brief() const;  // one line
 };
 
 struct ParameterSd {
@@ -135,11 +175,11 @@ struct Calibration {
   std::string noise_source = "none";  // "residuals", "pose_spread" or "none"
   ParameterSd sd;
   std::vector<int> rejected;  // indices into the input of rejected observations
-  std::vector<std::string> warnings;
+  std::vector<FitWarning> warnings;
   // `auto`: which model was chosen and why (the F tests against the smaller ones); else empty.
   std::string model_choice;
   std::optional<VectorSolution> vector;
-  int iterations = 0;
+  FitSummary summary;
 
   Vec3 apply(const Vec3& raw_nT) const { return matrix * (raw_nT - offset_nT); }
 };

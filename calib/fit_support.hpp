@@ -47,6 +47,16 @@ inline std::string fmt(double x, int precision = 1) {
   return os.str();
 }
 
+// The offset's and the det1 field's sd per unit of reading noise (nT per nT, one reading per
+// pose) that `count` poses
+// spread evenly over the attitudes within `limits` (a grid: yaw all round, pitch and roll
+// within their limits) would give an ideal sensor, for the ellipsoid model; pose_checks.cpp.
+struct ReachableSd {
+  Vec3 offset = Vec3::Zero();
+  double field = 0;  // the det1 magnitude's
+};
+ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg, int count);
+
 // A pose's mean of n readings weighs √n against one reading.
 inline double weight_of(const Observation& o) {
   return std::sqrt(double(std::max(1, o.num_samples)));

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "calib/attitude.hpp"
 #include "calib/calibration.hpp"
 #include "calib/fit_support.hpp"
 #include "calib/models.hpp"
@@ -98,6 +99,38 @@ Eigen::MatrixXd shaped_information(std::span<const Observation> obs) {
 }
 
 }  // namespace
+
+namespace detail {
+
+ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg,
+                                   int count) {
+  const double inc = inclination_deg / kRadToDeg;
+  const Vec3 u_lab(std::cos(inc), 0, std::sin(inc));
+  std::vector<Observation> grid;
+  constexpr int kYaw = 24, kTilt = 9;
+  for (int y = 0; y < kYaw; ++y)
+    for (int p = 0; p < kTilt; ++p)
+      for (int r = 0; r < kTilt; ++r) {
+        const Attitude a{360.0 * y / kYaw, limits.max_abs_pitch_deg * (2.0 * p / (kTilt - 1) - 1),
+                         limits.max_abs_roll_deg * (2.0 * r / (kTilt - 1) - 1)};
+        Observation o;
+        o.field_nT = sensor_from_lab(a) * u_lab;
+        grid.push_back(o);
+      }
+  const Eigen::MatrixXd info =
+      shaped_information<model::kEllipsoidParams>(grid) * (double(count) / double(grid.size()));
+  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
+  const Eigen::VectorXd lambda = eig.eigenvalues().cwiseMax(1e-300);
+  const Eigen::MatrixXd cov =
+      eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
+  // At W = I the det1 magnitude moves by −(δw_xx + δw_yy + δw_zz)/3.
+  Eigen::VectorXd g = Eigen::VectorXd::Zero(model::kEllipsoidParams);
+  g.segment<3>(3).setConstant(-1.0 / 3);
+  return {cov.diagonal().head<3>().cwiseMax(0).cwiseSqrt(),
+          std::sqrt(std::max(0.0, g.dot(cov * g)))};
+}
+
+}  // namespace detail
 
 std::optional<Error> check_pose_information(std::span<const Observation> obs,
                                             const FitOptions& opt) {

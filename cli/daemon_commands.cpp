@@ -45,7 +45,20 @@ void print_result(const nlohmann::json& result, std::ostream& out) {
         << f("%.1f", fit["offset_nT"][1].get<double>()) << ", "
         << f("%.1f", fit["offset_nT"][2].get<double>()) << "] nT, residual rms "
         << f("%.2f", fit["residual_rms_nT"].get<double>()) << " nT\n";
-    for (const auto& w : fit["warnings"]) out << "  warning: " << w.get<std::string>() << "\n";
+    if (fit.contains("summary")) {
+      const auto& s = fit["summary"];
+      out << "  fit: " << s.value("termination", "") << ", " << s.value("inliers", 0)
+          << " inliers, " << s.value("outliers", 0) << " outliers, "
+          << (s.value("usable", false) ? "usable" : "NOT usable") << "\n";
+      for (const auto& why : s.value("reasons", nlohmann::json::array()))
+        out << "  not usable: " << why.get<std::string>() << "\n";
+    }
+    // Results stored before warnings had codes hold the message alone.
+    for (const auto& w : fit["warnings"])
+      if (w.is_string())
+        out << "  warning: " << w.get<std::string>() << "\n";
+      else
+        out << "  warning [" << w.value("code", "") << "]: " << w.value("message", "") << "\n";
   }
   if (result.contains("comparison")) {
     const auto& c = result["comparison"];

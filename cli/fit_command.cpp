@@ -17,6 +17,7 @@ namespace {
 
 constexpr int kExitInput = 2;
 constexpr int kExitUnfittable = 3;
+constexpr int kExitNotUsable = 4;  // fitted, printed, but a sanity bound failed
 
 std::string f(const char* format, double v) {
   char buf[64];
@@ -62,7 +63,8 @@ void print_table(const Calibration& c, std::ostream& out) {
   out << "residual_nT       rms " << f("%.2f", c.residual_rms_nT) << ", max "
       << f("%.2f", c.residual_max_nT) << "\n";
   out << "noise_nT          " << f("%.2f", c.noise_nT) << " per axis (" << c.noise_source << ")\n";
-  for (const auto& w : c.warnings) out << "warning: " << w << "\n";
+  out << "summary           " << c.summary.brief() << "\n";
+  for (const auto& w : c.warnings) out << "warning [" << w.code << "]: " << w.message << "\n";
 }
 
 }  // namespace
@@ -179,6 +181,13 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   options.method = *method;
   options.reference_field_nT = args.reference_field_nT;
   options.resolution_nT = args.resolution_nT;
+  options.expected_field_nT = args.site_field_nT;
+  if (args.reach_deg) options.reachable = AttitudeLimits{*args.reach_deg, *args.reach_deg};
+  options.site_inclination_deg = args.inclination_deg;
+  if (auto why = options.validate()) {
+    err << "magrigctl fit: " << *why << "\n";
+    return kExitInput;
+  }
   auto cal = fit(obs, options);
   if (!cal) {
     const bool input = cal.error().code == Errc::bad_input || cal.error().code == Errc::unsupported;
@@ -189,6 +198,11 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     out << protocol::to_json(*cal).dump() << "\n";
   else
     print_table(*cal, out);
+  if (!cal->summary.usable) {
+    for (const auto& why : cal->summary.reasons)
+      err << "magrigctl fit: " << args.file << ": not usable: " << why << "\n";
+    return kExitNotUsable;
+  }
   return 0;
 }
 

@@ -20,6 +20,14 @@ int main(int argc, char** argv) {
                       "known total field; fixes the magnitude convention to `reference`");
   fit_cmd->add_option("--resolution-nT", fit.resolution_nT,
                       "the instrument's resolution (one count): names quantisation noise");
+  fit_cmd->add_option("--site-field-nT", fit.site_field_nT,
+                      "the site's total field: a fitted magnitude further than 20 % from it is "
+                      "not usable (exit 4)");
+  fit_cmd->add_option("--reach-deg", fit.reach_deg,
+                      "the rig reaches pitch and roll within ±DEG: judge \"poorly determined\" "
+                      "against poses spread over that, not the whole sphere");
+  fit_cmd->add_option("--inclination-deg", fit.inclination_deg, "the site's, with --reach-deg")
+      ->capture_default_str();
   fit_cmd->add_flag("--json", fit.json, "print one JSON object instead of a table");
   fit_cmd->add_option("--session", fit.session, "fit only this session: without_iron | with_iron");
   fit_cmd->add_option("--select", fit.selections,

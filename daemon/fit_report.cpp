@@ -1,5 +1,6 @@
 // The fits of a finished job and the paper's Table 5. Each session's fit, or its failure, is
 // stored on its own: one failed fit leaves the other session's result.
+#include <algorithm>
 #include <map>
 
 #include "calib/compensation.hpp"
@@ -38,6 +39,13 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
     FitOptions opt;
     opt.method = spec.method;
     opt.reference_field_nT = reference;
+    // The instrument's count, so that quantisation is named as such rather than as a disturbance.
+    opt.resolution_nT = magnetometer_.resolution_nT();
+    // "Poorly determined" against what this table reaches, at this site.
+    const auto& axes = config_.turntable.axes;
+    opt.reachable = AttitudeLimits{std::min(90.0, (axes[1].max_deg - axes[1].min_deg) / 2),
+                                   std::min(180.0, (axes[2].max_deg - axes[2].min_deg) / 2)};
+    opt.site_inclination_deg = config_.site_inclination_deg;
     if (kind == SessionKind::with_iron && fits.count("without_iron"))
       opt.reference_field_nT =
           fits.at("without_iron").field_nT;  // the sensor alone is the reference

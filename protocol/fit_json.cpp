@@ -39,7 +39,19 @@ nlohmann::json to_json(const Calibration& c) {
   }
   j["sd"] = sd;
   j["rejected"] = c.rejected;
-  j["warnings"] = c.warnings;
+  auto warnings = nlohmann::json::array();
+  for (const auto& w : c.warnings) warnings.push_back({{"code", w.code}, {"message", w.message}});
+  j["warnings"] = warnings;
+  const FitSummary& s = c.summary;
+  j["summary"] = {{"termination", s.termination},
+                  {"iterations", s.iterations},
+                  {"initial_rms_nT", s.initial_rms_nT},
+                  {"final_rms_nT", s.final_rms_nT},
+                  {"time_s", s.time_s},
+                  {"inliers", s.num_inliers},
+                  {"outliers", s.num_outliers},
+                  {"usable", s.usable},
+                  {"reasons", s.reasons}};
   if (!c.model_choice.empty()) j["model_choice"] = c.model_choice;
   if (c.vector) {
     j["misalignment_deg"] = vec(c.vector->misalignment_deg);

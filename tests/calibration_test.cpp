@@ -112,7 +112,8 @@ TEST(Ellipsoid, OutlierPoseIsRejectedAndNamed) {
   EXPECT_EQ(cal->rejected[0], 5);
   EXPECT_EQ(cal->num_poses, 17);
   bool named = false;
-  for (const auto& w : cal->warnings) named = named || w.find("pose 5") != std::string::npos;
+  for (const auto& w : cal->warnings)
+    named = named || w.message.find("pose 5") != std::string::npos;
   EXPECT_TRUE(named);
   std::vector<Attitude> kept = c.attitudes;
   kept.erase(kept.begin() + 5);
@@ -321,7 +322,7 @@ TEST(Noise, QuantisationAndInflatedNoiseAreNamed) {
   ASSERT_TRUE(named) << named.error().message;
   const auto has = [](const Calibration& c, const std::string& text) {
     for (const auto& w : c.warnings)
-      if (w.find(text) != std::string::npos) return true;
+      if (w.message.find(text) != std::string::npos) return true;
     return false;
   };
   EXPECT_TRUE(has(*named, "quantisation")) << ::testing::PrintToString(named->warnings);

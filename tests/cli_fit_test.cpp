@@ -266,3 +266,24 @@ TEST_F(CliFit, MixedPhasesOrOnePoseAtTwoAttitudesAreInputErrorsThatSayWhich) {
   EXPECT_NE(r.err.find("moved.csv:4: pose 3"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("line 2"), std::string::npos) << r.err;
 }
+
+// A result outside the sanity bounds is printed, but a script sees exit 4 and the reason.
+TEST_F(CliFit, AResultOutsideTheSanityBoundsExitsFourWithTheReason) {
+  const auto csv = dir_ / "data.csv";
+  ASSERT_EQ(std::system((sim() + " generate --seed 5 > " + csv.string()).c_str()), 0);
+  ProcessRun r =
+      run(ctl() + " fit --json --session without_iron --site-field-nT 46520 " + csv.string());
+  ASSERT_EQ(r.status, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["summary"]["usable"], true);
+  EXPECT_EQ(j["summary"]["termination"], "converged");
+  // The same site named in µT by mistake: the fitted field is 1000× the site's.
+  r = run(ctl() + " fit --json --session without_iron --site-field-nT 46.52 " + csv.string());
+  EXPECT_EQ(r.status, 4) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["summary"]["usable"], false);
+  bool coded = false;
+  for (const auto& w : j["warnings"]) coded = coded || w["code"] == "field_out_of_range";
+  EXPECT_TRUE(coded) << r.out;
+  EXPECT_NE(r.err.find("not usable: the fitted total field"), std::string::npos) << r.err;
+}

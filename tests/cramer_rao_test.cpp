@@ -1,5 +1,7 @@
 #include <gtest/gtest.h>
 
+#include <cstdio>
+
 #include "calib/attitude.hpp"
 #include "calib/cramer_rao.hpp"
 #include "test_support.hpp"
@@ -62,12 +64,12 @@ TEST(CramerRao, FitWarnsAboutTheSeedAttitudes) {
   ASSERT_TRUE(cal) << cal.error().message;
   bool warned = false;
   for (const auto& w : cal->warnings)
-    warned = warned || w.find("offset z is poorly determined") != std::string::npos;
+    warned = warned || w.message.find("offset z is poorly determined") != std::string::npos;
   EXPECT_TRUE(warned);
   auto good = fit(observe(sensor, seed_site().vector_lab_nT(), spread18(), 1.0, rng), {});
   ASSERT_TRUE(good);
   for (const auto& w : good->warnings)
-    EXPECT_EQ(w.find("poorly determined"), std::string::npos) << w;
+    EXPECT_EQ(w.message.find("poorly determined"), std::string::npos) << w.message;
 }
 
 TEST(CramerRao, SingularPoseSetIsNamed) {
@@ -76,4 +78,55 @@ TEST(CramerRao, SingularPoseSetIsNamed) {
   auto p = predict_uncertainty(level, unit_truth(), Method::vector);
   ASSERT_FALSE(p);
   EXPECT_EQ(p.error().code, Errc::degenerate);
+}
+
+// "Poorly determined" against what the rig reaches: the reference is the same count of poses
+// spread over the attitudes within the table's limits, which a fit of such poses meets.
+TEST(CramerRao, PoorlyDeterminedIsJudgedAgainstTheRigsReach) {
+  std::mt19937_64 rng(31);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = seed_site().vector_lab_nT();
+  FitOptions rig;
+  rig.reachable = AttitudeLimits{60, 60};
+  rig.site_inclination_deg = seed_site().inclination_deg;
+  FitOptions sphere;  // the whole sphere as the reference
+  const auto poorly = [](const Calibration& c) {
+    std::string out;
+    for (const auto& w : c.warnings)
+      if (w.code == "poorly_determined") out += w.message + "\n";
+    return out;
+  };
+  // Random attitudes within the table's ±60°: random designs are up to ~3× worse than an even
+  // spread (their Cramér–Rao bound says so), never 5×; against the sphere most are blamed.
+  std::uniform_real_distribution<double> yaw(0, 360), tilt(-60, 60);
+  int blamed_by_sphere = 0;
+  for (int trial = 0; trial < 20; ++trial) {
+    std::vector<Attitude> random;
+    for (int i = 0; i < 30; ++i) random.push_back({yaw(rng), tilt(rng), tilt(rng)});
+    const auto obs = observe(sensor, m, random, 1.0, rng);
+    auto cal = fit(obs, rig);
+    ASSERT_TRUE(cal) << cal.error().message;
+    EXPECT_EQ(poorly(*cal), "") << trial;
+    auto against_sphere = fit(obs, sphere);
+    ASSERT_TRUE(against_sphere);
+    blamed_by_sphere += !poorly(*against_sphere).empty();
+  }
+  EXPECT_GE(blamed_by_sphere, 10);
+  // The seed's attitudes (tilts 0–45°, roll 0) stay poor on this rig, and the message says
+  // against what.
+  auto seed = fit(observe(sensor, m, paper_18_attitudes(), 1.0, rng), rig);
+  ASSERT_TRUE(seed);
+  EXPECT_NE(poorly(*seed).find("offset z is poorly determined"), std::string::npos)
+      << poorly(*seed);
+  EXPECT_NE(poorly(*seed).find("this rig reaches (pitch ±60°, roll ±60°)"), std::string::npos);
+  // An even spread within the limits, judged strictly (3×): blamed against the sphere (about
+  // 4× on z), not against the rig (about 1×).
+  rig.poorly_determined_ratio = sphere.poorly_determined_ratio = 3;
+  const auto spread = observe(sensor, m, spread18(), 1.0, rng);
+  auto vs_sphere = fit(spread, sphere), vs_rig = fit(spread, rig);
+  ASSERT_TRUE(vs_sphere && vs_rig);
+  EXPECT_NE(poorly(*vs_sphere).find("offset z"), std::string::npos) << poorly(*vs_sphere);
+  EXPECT_EQ(poorly(*vs_rig), "");
+  std::printf("random sets within ±60° blamed: %d of 20 against the sphere, 0 against the rig\n",
+              blamed_by_sphere);
 }

@@ -28,6 +28,8 @@ void expect_same(const nlohmann::json& doc, const nlohmann::json& live, const st
     ASSERT_EQ(doc.size(), live.size()) << where;
     for (size_t i = 0; i < doc.size(); ++i)
       expect_same(doc[i], live[i], where + "[" + std::to_string(i) + "]");
+  } else if (doc.is_number() && where.size() >= 7 && where.substr(where.size() - 7) == ".time_s") {
+    // A timing differs from run to run: documented, but not compared.
   } else if (doc.is_number()) {
     EXPECT_NEAR(doc.get<double>(), live.get<double>(), 1e-6 * (1 + std::abs(live.get<double>())))
         << where;

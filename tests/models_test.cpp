@@ -132,6 +132,6 @@ TEST(Models, AutoRejectsOutliersOnceAndReportsThem) {
   EXPECT_EQ(cal->num_poses, 29);
   bool named = false;
   for (const auto& w : cal->warnings)
-    named = named || w.find("(pose 4) rejected") != std::string::npos;
+    named = named || w.message.find("(pose 4) rejected") != std::string::npos;
   EXPECT_TRUE(named);
 }

@@ -56,7 +56,8 @@ TEST(SeedTables, NinePoseFitsSayTheyHaveNoUncertainty) {
     ASSERT_TRUE(cal) << "table " << table << ": " << cal.error().message;
     EXPECT_FALSE(cal->sd.available);
     bool said = false;
-    for (const auto& w : cal->warnings) said = said || w.find("no redundancy") != std::string::npos;
+    for (const auto& w : cal->warnings)
+      said = said || w.message.find("no redundancy") != std::string::npos;
     EXPECT_TRUE(said) << table;
   }
 }
