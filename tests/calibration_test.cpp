@@ -239,10 +239,15 @@ TEST(Degenerate, NarrowCone) {
   std::vector<Attitude> narrow;
   for (int i = 0; i < 18; ++i) narrow.push_back({3.0 * (i % 6), 4.0 * (i / 6), 2.0 * (i % 3)});
   const Case c = make_case(3, narrow);
-  auto r = fit(c.obs, {});
-  ASSERT_FALSE(r);
-  EXPECT_EQ(r.error().code, Errc::degenerate);
-  EXPECT_NE(r.error().message.find("narrow cone"), std::string::npos) << r.error().message;
+  for (Method m : {Method::paper, Method::sphere, Method::diagonal, Method::ellipsoid,
+                   Method::vector, Method::automatic}) {
+    FitOptions opt;
+    opt.method = m;
+    auto r = fit(c.obs, opt);
+    ASSERT_FALSE(r) << to_string(m);
+    EXPECT_EQ(r.error().code, Errc::degenerate);
+    EXPECT_NE(r.error().message.find("narrow cone"), std::string::npos) << r.error().message;
+  }
 }
 
 // A yaw sweep with pitch within ±5° passes the 2 % planarity check, but its bound is 10⁵ nT per
@@ -252,7 +257,8 @@ TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
   std::vector<Attitude> sweep;
   for (int i = 0; i < 18; ++i) sweep.push_back({20.0 * i, i % 2 ? 5.0 : -5.0, 0});
   const Case c = make_case(4, sweep);
-  for (Method m : {Method::paper, Method::ellipsoid, Method::vector}) {
+  for (Method m : {Method::paper, Method::sphere, Method::diagonal, Method::ellipsoid,
+                   Method::vector, Method::automatic}) {
     FitOptions opt;
     opt.method = m;
     auto r = fit(c.obs, opt);
