@@ -612,6 +612,15 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
     cal.summary.initial_rms_nT = outer->summary.initial_rms_nT;
     cal.summary.iterations += outer->summary.iterations;
   }
+  if (largest < 2)
+    warn(*chosen, "model_limited",
+         "auto: these poses cannot determine the symmetric ellipsoid" +
+             std::string(largest < 1 ? " or the diagonal model" : "") + ", so " +
+             std::string(to_string(chosen->method)) +
+             " was fitted: a sensor with cross-axis terms" +
+             (largest < 1 ? std::string(" or unequal scale factors") : std::string()) +
+             " is then mis-corrected, which only residuals above the noise show (" +
+             fmt(chosen->residual_rms_nT, 2) + " nT RMS here)");
   chosen->model_choice = std::string(to_string(chosen->method)) + ": " + excluded + why;
   while (!chosen->model_choice.empty() &&
          (chosen->model_choice.back() == ' ' || chosen->model_choice.back() == ';'))

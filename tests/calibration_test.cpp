@@ -257,8 +257,7 @@ TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
   std::vector<Attitude> sweep;
   for (int i = 0; i < 18; ++i) sweep.push_back({20.0 * i, i % 2 ? 5.0 : -5.0, 0});
   const Case c = make_case(4, sweep);
-  for (Method m : {Method::paper, Method::sphere, Method::diagonal, Method::ellipsoid,
-                   Method::vector, Method::automatic}) {
+  for (Method m : {Method::paper, Method::diagonal, Method::ellipsoid, Method::vector}) {
     FitOptions opt;
     opt.method = m;
     auto r = fit(c.obs, opt);
@@ -268,6 +267,23 @@ TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
     EXPECT_NE(r.error().message.find("tilt the sensor so that the field points"), std::string::npos)
         << r.error().message;
   }
+  // ±5° of pitch take the field ±4 000 nT off the sweep's plane, which fixes a sphere's four
+  // parameters (sd about 7 per nT of noise) but not a scale per axis: `sphere` fits, and `auto`
+  // falls back to it saying what it could not determine.
+  FitOptions sphere;
+  sphere.method = Method::sphere;
+  EXPECT_TRUE(fit(c.obs, sphere));
+  FitOptions automatic;
+  automatic.method = Method::automatic;
+  auto fallback = fit(c.obs, automatic);
+  ASSERT_TRUE(fallback) << fallback.error().message;
+  EXPECT_EQ(fallback->method, Method::sphere);
+  ASSERT_FALSE(fallback->warnings.empty());
+  bool limited = false;
+  for (const auto& w : fallback->warnings) limited = limited || w.code == "model_limited";
+  EXPECT_TRUE(limited);
+  EXPECT_NE(fallback->model_choice.find("cannot determine W zz"), std::string::npos)
+      << fallback->model_choice;
   // The seed's own 18 attitudes are poor for the vertical offset but can determine it.
   const Case seed = make_case(5, paper_18_attitudes());
   EXPECT_TRUE(fit(seed.obs, {})) << "the seed's attitudes refused";
