@@ -285,8 +285,11 @@ TEST(CleanPoses, FalseRejectionsAtMostOnePercent) {
       }
       std::printf("%-9s clean, %2d poses: a pose rejected in %d of %d fits\n",
                   std::string(to_string(method)).c_str(), poses, lost, trials);
-      // 1 % of 400 is 4; the binomial's 99th percentile at p = 0.01 is 9.
-      EXPECT_LE(lost, 9) << to_string(method) << ", " << poses << " poses";
+      // At p = 0.01 the binomial's 99th percentile: 9 of 400; for other counts its normal
+      // approximation, np + 2.33·sqrt(np(1 − p)) + 1.
+      const double np = 0.01 * trials;
+      const int limit = trials == 400 ? 9 : static_cast<int>(np + 2.33 * std::sqrt(np * 0.99) + 1);
+      EXPECT_LE(lost, limit) << to_string(method) << ", " << poses << " poses";
     }
 }
 
