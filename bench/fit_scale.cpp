@@ -84,8 +84,8 @@ int main(int argc, char** argv) {
   std::vector<long> per_pose_cases;
   for (int i = 2; i < argc; ++i) per_pose_cases.push_back(std::atol(argv[i]));
   if (per_pose_cases.empty()) per_pose_cases = {1000, 10000, 1};
-  const auto dir = std::filesystem::temp_directory_path() /
-                   ("magrig-bench-scale-" + std::to_string(::getpid()));
+  const auto dir =
+      std::filesystem::temp_directory_path() / ("magrig-bench-scale-" + std::to_string(::getpid()));
   std::filesystem::create_directories(dir);
   std::printf("%10s %10s %10s %10s %12s %6s\n", "readings", "per_pose", "method", "wall_s",
               "max_rss_MB", "exit");

@@ -458,13 +458,12 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   solver.min_inliers = min_poses(method) + 1;
   for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 1, scale);
-  ceres::Problem problem;
   SolveOutcome outcome;
   if (test_outliers) {
-    outcome = solver.solve(problem, theta.data());
+    outcome = solver.solve(theta.data());
   } else {
     const std::vector<bool> all(obs.size(), true);
-    const auto s = solver.run(problem, theta.data(), all, 0);
+    const auto s = solver.run(theta.data(), all, 0);
     outcome.inlier = all;
     outcome.statistic.assign(obs.size(), 0);
     outcome.iterations = static_cast<int>(s.iterations.size());
@@ -682,8 +681,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   for (const auto& o : obs)
     solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 3, scale);
-  ceres::Problem problem;
-  const auto outcome = solver.solve(problem, theta.data());
+  const auto outcome = solver.solve(theta.data());
   if (!outcome.converged)
     return make_error(Errc::not_converged,
                       "vector refinement did not converge: " + outcome.message);

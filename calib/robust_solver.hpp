@@ -1,7 +1,7 @@
 #pragma once
 // The robust solver the ellipsoid and vector fits share: a Cauchy pass from a given start, then
 // outliers decided by F tests against plain fits (the rule is in docs/method.md), then the plain
-// maximum-likelihood solve on the inliers, left in a Ceres problem for the covariance.
+// maximum-likelihood solve on the inliers (the covariance then comes from information()).
 // Internal to calib/.
 #include <ceres/ceres.h>
 
@@ -32,7 +32,6 @@ struct SolveOutcome {
 
 // Two-stage robust least squares: a Cauchy loss first so that an outlier pose cannot drag the fit,
 // then rejection of poses beyond the threshold and a plain (maximum-likelihood) solve on the rest.
-// The final problem is left in `problem` for the covariance.
 template <typename Functor, int kResiduals, int kParams>
 struct RobustSolver {
   std::vector<Functor> functors;
@@ -76,8 +75,11 @@ struct RobustSolver {
     return robust_sd(residual_components(theta)) * std::sqrt(n / dof);
   }
 
-  ceres::Solver::Summary run(ceres::Problem& problem, double* theta, const std::vector<bool>& use,
+  // One Ceres solve of the observations in `use` from θ (updated), with a Cauchy loss of this
+  // scale, or none when it is 0.
+  ceres::Solver::Summary run(double* theta, const std::vector<bool>& use,
                              double cauchy_scale) const {
+    ceres::Problem problem;
     std::vector<int> chunk;
     for (size_t i = 0; i <= functors.size(); ++i) {
       if (i < functors.size() && use[i]) chunk.push_back(static_cast<int>(i));
@@ -194,8 +196,7 @@ struct RobustSolver {
 
   // Sum of squared residuals of the plain fit on `use` (θ updated to it).
   double plain_ss(double* theta, const std::vector<bool>& use, SolveOutcome& out) const {
-    ceres::Problem plain;
-    const auto s = run(plain, theta, use, 0);
+    const auto s = run(theta, use, 0);
     out.iterations += static_cast<int>(s.iterations.size());
     double ss = 0;
     const auto norms = residual_norms(theta);
@@ -210,8 +211,7 @@ struct RobustSolver {
   std::vector<bool> settle(std::vector<bool> set, double* theta, SolveOutcome& out) const {
     const size_t n = functors.size();
     for (int round = 0; round < 6; ++round) {
-      ceres::Problem plain;
-      const auto s = run(plain, theta, set, 0);
+      const auto s = run(theta, set, 0);
       out.iterations += static_cast<int>(s.iterations.size());
       const auto tests = outlier_tests(theta, set);
       if (!tests) {
@@ -244,15 +244,14 @@ struct RobustSolver {
     return set;
   }
 
-  Outcome solve(ceres::Problem& final_problem, double* theta) const {
+  Outcome solve(double* theta) const {
     Outcome out;
     const size_t n = functors.size();
     // Graduated robust pass: a Cauchy loss whose scale follows the robust sd of the residuals,
     // so that outliers cannot drag the fit from which they are judged.
     double sigma = std::max(dof_corrected_sd(theta), sigma_floor);
     for (int round = 0; round < 12; ++round) {
-      ceres::Problem robust;
-      const auto s1 = run(robust, theta, std::vector<bool>(n, true), 3 * sigma);
+      const auto s1 = run(theta, std::vector<bool>(n, true), 3 * sigma);
       out.iterations += static_cast<int>(s1.iterations.size());
       const double next = std::max(dof_corrected_sd(theta), sigma_floor);
       const bool settled = next > 0.9 * sigma;
@@ -298,7 +297,7 @@ struct RobustSolver {
         }
       }
     }
-    const auto s2 = run(final_problem, theta, out.inlier, 0);
+    const auto s2 = run(theta, out.inlier, 0);
     out.iterations += static_cast<int>(s2.iterations.size());
     out.converged = converged(s2);
     out.message = s2.message;
