@@ -188,9 +188,9 @@ struct RobustSolver {
 
   // The test's threshold in sd: sqrt of the F(k, d) quantile at 1 − α/n (Bonferroni over the
   // n observations tested, so that a clean set loses a pose in at most α of fits).
-  double threshold_for(int d) const {
+  double threshold_for(int d, double tests = 0) const {
     const boost::math::fisher_f dist(kResiduals, d);
-    const double per_test = family_alpha / double(functors.size());
+    const double per_test = family_alpha / (tests > 0 ? tests : double(functors.size()));
     return std::sqrt(boost::math::quantile(boost::math::complement(dist, per_test)));
   }
 
@@ -244,6 +244,144 @@ struct RobustSolver {
     return set;
   }
 
+  // Sets of k observations searched exhaustively while C(n, k) is at most this (18 poses: k ≤ 4;
+  // 30: k ≤ 3; beyond, forward selection and exchanges), and only for at most this many
+  // observations.
+  static constexpr double kSubsetBudget = 20000;
+  static constexpr size_t kMaxSubsetObservations = 100;
+
+  // The drop in the plain fit's sum of squares when the set S is deleted, by the exact formula
+  // of a linear model at the fit on all (residuals r, hat matrix h): r_Sᵀ(I − H_SS)⁻¹r_S.
+  static double deletion_drop(const Eigen::MatrixXd& h, const Eigen::VectorXd& r,
+                              const std::vector<int>& set) {
+    const long rows = long(set.size()) * kResiduals;
+    const auto row = [&](long a) {
+      return long(set[static_cast<size_t>(a / kResiduals)]) * kResiduals + a % kResiduals;
+    };
+    Eigen::MatrixXd block(rows, rows);
+    Eigen::VectorXd rs(rows);
+    for (long a = 0; a < rows; ++a) {
+      rs[a] = r[row(a)];
+      for (long b = 0; b < rows; ++b) block(a, b) = (a == b) - h(row(a), row(b));
+    }
+    return rs.dot(block.ldlt().solve(rs));
+  }
+
+  // The set of k observations whose deletion drops the sum of squares most: over every set of k
+  // while there are at most kSubsetBudget of them, else `previous` grown by the one observation
+  // that adds most (forward selection).
+  static std::vector<int> best_deletion(const Eigen::MatrixXd& h, const Eigen::VectorXd& r, int n,
+                                        int k, const std::vector<int>& previous) {
+    const double log_choices =
+        std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+    std::vector<int> best;
+    double best_drop = -1;
+    const auto outside = [](const std::vector<int>& set, int i) {
+      return std::find(set.begin(), set.end(), i) == set.end();
+    };
+    if (log_choices > std::log(kSubsetBudget)) {
+      for (int i = 0; i < n; ++i) {
+        if (!outside(previous, i)) continue;
+        std::vector<int> set = previous;
+        set.push_back(i);
+        const double drop = deletion_drop(h, r, set);
+        if (drop > best_drop) best_drop = drop, best = std::move(set);
+      }
+      // Then exchanges, one member for one non-member, while the drop grows (a member chosen
+      // early may not belong to the best set of k).
+      for (bool improved = true; improved;) {
+        improved = false;
+        for (size_t m = 0; m < best.size(); ++m)
+          for (int i = 0; i < n; ++i) {
+            if (!outside(best, i)) continue;
+            std::vector<int> set = best;
+            set[m] = i;
+            const double drop = deletion_drop(h, r, set);
+            if (drop > best_drop * (1 + 1e-12))
+              best_drop = drop, best = std::move(set), improved = true;
+          }
+      }
+      return best;
+    }
+    std::vector<int> set(static_cast<size_t>(k));
+    for (int i = 0; i < k; ++i) set[static_cast<size_t>(i)] = i;
+    while (true) {
+      const double drop = deletion_drop(h, r, set);
+      if (drop > best_drop) best_drop = drop, best = set;
+      int at = k - 1;  // the next k-subset in lexicographic order
+      while (at >= 0 && set[static_cast<size_t>(at)] == n - k + at) --at;
+      if (at < 0) break;
+      ++set[static_cast<size_t>(at)];
+      for (int b = at + 1; b < k; ++b)
+        set[static_cast<size_t>(b)] = set[static_cast<size_t>(b - 1)] + 1;
+    }
+    return best;
+  }
+
+  // Where it is affordable, the likelihood-ratio test for k outlying observations (step 5 of
+  // docs/method.md): the best set of k to delete, for each k above what the tests found, from
+  // the most; taken when deleting it jointly passes the F test at α/C(n, k) and each of its
+  // members, against the fit on the rest, fails its own prediction test. Three equal outliers
+  // inflate the noise of every fit that keeps one of them, and a one-at-a-time rule can then
+  // stop at two; the joint search cannot be masked that way.
+  void best_subset(double* theta, const Eigen::VectorXd& with_all, double ss_all,
+                   SolveOutcome& out) const {
+    const int n = static_cast<int>(functors.size());
+    const int found = static_cast<int>(std::count(out.inlier.begin(), out.inlier.end(), false));
+    const int k_max = std::min(n / 5, n - min_inliers);
+    if (functors.size() > kMaxSubsetObservations || k_max <= found) return;
+    Eigen::MatrixXd j(n * kResiduals, kParams);
+    Eigen::VectorXd r(n * kResiduals);
+    Eigen::Matrix<double, kResiduals, 1> ri;
+    Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor> ji;
+    for (int i = 0; i < n; ++i) {
+      if (!model::evaluate<Functor, kResiduals, kParams>(functors[static_cast<size_t>(i)],
+                                                         with_all.data(), ri, ji))
+        return;
+      j.middleRows(i * kResiduals, kResiduals) = ji;
+      r.segment(i * kResiduals, kResiduals) = ri;
+    }
+    const Eigen::LDLT<Eigen::MatrixXd> info(j.transpose() * j);
+    if (info.info() != Eigen::Success) return;
+    const Eigen::MatrixXd h = j * info.solve(j.transpose());
+    std::vector<std::vector<int>> sets(1);
+    for (int k = 1; k <= k_max; ++k) sets.push_back(best_deletion(h, r, n, k, sets.back()));
+    for (int k = k_max; k > found; --k) {
+      const double log_choices =
+          std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+      const int dof = (n - k) * kResiduals - kParams;
+      if (dof - kResiduals < kMinTestDof) continue;
+      const std::vector<int>& set = sets[static_cast<size_t>(k)];
+      std::vector<bool> use(functors.size(), true);
+      for (int i : set) use[static_cast<size_t>(i)] = false;
+      Eigen::VectorXd candidate = with_all;
+      SolveOutcome scratch;
+      const double ss = plain_ss(candidate.data(), use, scratch);
+      const double f = ((ss_all - ss) / (k * kResiduals)) / (ss / dof);
+      const boost::math::fisher_f dist(k * kResiduals, dof);
+      // Bonferroni over the C(n, k) sets and the k_max sizes tried.
+      const double level = std::max(family_alpha * std::exp(-log_choices) / k_max, 1e-300);
+      const auto tests = outlier_tests(candidate.data(), use);
+      // Each member at α/k: the k are tested, not the n (that the set as a whole stands out
+      // was the joint test's to say). Not more lenient: the set was chosen for its large
+      // residuals, so the rest fit too well and a good pose in it looks worse than it is
+      // (at 5 % per member, 60 poses with 2 displaced lost 9 good ones).
+      const double limit = threshold_for(dof, k);
+      if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) continue;
+      if (!tests) continue;
+      if (!std::all_of(set.begin(), set.end(),
+                       [&](int i) { return tests->f[static_cast<size_t>(i)] > limit; }))
+        continue;
+      out.iterations += scratch.iterations;
+      out.inlier = use;
+      for (int i = 0; i < n; ++i)
+        out.statistic[static_cast<size_t>(i)] = tests->f[static_cast<size_t>(i)];
+      out.threshold = limit;
+      Eigen::Map<Eigen::VectorXd>(theta, kParams) = candidate;
+      return;
+    }
+  }
+
   Outcome solve(double* theta) const {
     Outcome out;
     const size_t n = functors.size();
@@ -282,9 +420,11 @@ struct RobustSolver {
       // Bonferroni-corrected for the C(n, k) sets of k that could have been chosen. Spurious
       // candidates of a clean set fail it; a masked group of outliers passes it by far. When it
       // fails, the classical procedure from all observations decides.
+      Eigen::VectorXd with_all = robust_theta;
+      double ss_all = 0;
+      if (k > 0 || n <= kMaxSubsetObservations)
+        ss_all = plain_ss(with_all.data(), std::vector<bool>(n, true), out);
       if (k > 0) {
-        Eigen::VectorXd with_all = robust_theta;
-        const double ss_all = plain_ss(with_all.data(), std::vector<bool>(n, true), out);
         const double ss_set = plain_ss(theta, out.inlier, out);
         const int dof_set = (static_cast<int>(n) - k) * kResiduals - kParams;
         const double f = ((ss_all - ss_set) / (k * kResiduals)) / (ss_set / dof_set);
@@ -296,6 +436,7 @@ struct RobustSolver {
           out.inlier = settle(std::vector<bool>(n, true), theta, out);
         }
       }
+      if (n <= kMaxSubsetObservations) best_subset(theta, with_all, ss_all, out);
     }
     const auto s2 = run(theta, out.inlier, 0);
     out.iterations += static_cast<int>(s2.iterations.size());

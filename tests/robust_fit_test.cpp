@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <numeric>
 #include <random>
 
@@ -33,20 +34,29 @@ Mat3 sym(const Eigen::VectorXd& p, int at) {
   return w;
 }
 
+// The Jacobian of `residuals` at θ by central differences (and the residuals there).
+template <typename Residuals>
+Eigen::MatrixXd numerical_jacobian(const Eigen::VectorXd& theta, const Residuals& residuals,
+                                   Eigen::VectorXd* r) {
+  *r = residuals(theta);
+  Eigen::MatrixXd j(r->size(), theta.size());
+  for (int k = 0; k < theta.size(); ++k) {
+    const double h = 1e-6 * std::max(1.0, std::abs(theta[k]));
+    Eigen::VectorXd up = theta, down = theta;
+    up[k] += h;
+    down[k] -= h;
+    j.col(k) = (residuals(up) - residuals(down)) / (2 * h);
+  }
+  return j;
+}
+
 // Minimises Σ r(θ)ᵀr(θ) by Gauss–Newton with central differences, from `start` (the truth:
 // the oracle only has to find the optimum near it).
 template <typename Residuals>
 Eigen::VectorXd gauss_newton(Eigen::VectorXd theta, const Residuals& residuals) {
   for (int it = 0; it < 30; ++it) {
-    const Eigen::VectorXd r = residuals(theta);
-    Eigen::MatrixXd j(r.size(), theta.size());
-    for (int k = 0; k < theta.size(); ++k) {
-      const double h = 1e-6 * std::max(1.0, std::abs(theta[k]));
-      Eigen::VectorXd up = theta, down = theta;
-      up[k] += h;
-      down[k] -= h;
-      j.col(k) = (residuals(up) - residuals(down)) / (2 * h);
-    }
+    Eigen::VectorXd r;
+    const Eigen::MatrixXd j = numerical_jacobian(theta, residuals, &r);
     const Eigen::VectorXd step = (j.transpose() * j).ldlt().solve(-j.transpose() * r);
     theta += step;
     if (step.norm() < 1e-12 * (1 + theta.norm())) break;
@@ -64,8 +74,12 @@ struct EllipsoidOracle {
     return (w * (h - offset)).norm() - field;
   }
 };
+
+// With `jacobian`, also the residuals and their Jacobian at the optimum (for the
+// best-subset test below).
 EllipsoidOracle fit_ellipsoid_oracle(const std::vector<Observation>& obs, const sim::SensorModel& s,
-                                     double field) {
+                                     double field, Eigen::MatrixXd* jacobian = nullptr,
+                                     Eigen::VectorXd* residual = nullptr) {
   // Start on the truth's own ellipsoid: W = (A Aᵀ)^(-1/2).
   Eigen::SelfAdjointEigenSolver<Mat3> e(s.sensor_matrix * s.sensor_matrix.transpose());
   const Mat3 w_true = e.eigenvectors() * e.eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() *
@@ -87,6 +101,7 @@ EllipsoidOracle fit_ellipsoid_oracle(const std::vector<Observation>& obs, const 
     return r;
   };
   const Eigen::VectorXd p = gauss_newton(theta, residuals);
+  if (jacobian) *jacobian = numerical_jacobian(p, residuals, residual);
   return {p.head<3>(), sym(p, 3), field};
 }
 
@@ -100,7 +115,8 @@ struct VectorOracle {
   }
 };
 VectorOracle fit_vector_oracle(const std::vector<Observation>& obs, const sim::SensorModel& s,
-                               const Vec3& m) {
+                               const Vec3& m, Eigen::MatrixXd* jacobian = nullptr,
+                               Eigen::VectorXd* residual = nullptr) {
   Eigen::VectorXd theta(14);
   for (int r = 0; r < 3; ++r)
     for (int c = 0; c < 3; ++c) theta[3 * r + c] = s.sensor_matrix(r, c);
@@ -127,6 +143,7 @@ VectorOracle fit_vector_oracle(const std::vector<Observation>& obs, const sim::S
     return r;
   };
   const Eigen::VectorXd p = gauss_newton(theta, residuals);
+  if (jacobian) *jacobian = numerical_jacobian(p, residuals, residual);
   VectorOracle o;
   unpack(p, o.a, o.offset, o.field_vector);
   return o;
@@ -155,6 +172,38 @@ struct Outcome {
   double worst_trial = 0;                        // the largest ratio of one trial
 };
 
+// One trial of a case: a random sensor, its poses, `displaced` of them moved.
+struct Trial {
+  sim::SensorModel sensor;
+  std::vector<Observation> obs, inliers;
+  std::vector<bool> displaced;
+};
+Trial make_trial(const Case& c, const std::vector<Attitude>& attitudes, const Vec3& m,
+                 std::mt19937_64& rng) {
+  Trial t;
+  t.sensor = sim::random_sensor(rng);
+  for (int i = 0; i < c.poses; ++i)
+    t.obs.push_back(sim::measure_pose(t.sensor, m, attitudes[static_cast<size_t>(i)], kSigma,
+                                      kReadings, rng, i));
+  std::vector<int> order(static_cast<size_t>(c.poses));
+  std::iota(order.begin(), order.end(), 0);
+  std::shuffle(order.begin(), order.end(), rng);
+  t.displaced.assign(static_cast<size_t>(c.poses), false);
+  std::normal_distribution<double> g(0, 1);
+  for (int k = 0; k < c.displaced; ++k) {
+    const auto i = static_cast<size_t>(order[static_cast<size_t>(k)]);
+    Vec3 dir = c.direction == Direction::radial ? (t.obs[i].field_nT - t.sensor.offset_nT)
+                                                : Vec3(g(rng), g(rng), g(rng));
+    // Away from or towards the centre, as a nearby magnet would either way.
+    const double sign = c.direction == Direction::radial && (k % 2) ? -1 : 1;
+    t.obs[i].field_nT += sign * c.displacement_sigma * kPoseSigma * dir.normalized();
+    t.displaced[i] = true;
+  }
+  for (size_t i = 0; i < t.obs.size(); ++i)
+    if (!t.displaced[i]) t.inliers.push_back(t.obs[i]);
+  return t;
+}
+
 Outcome run(const Case& c, int trials, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
   const sim::SiteField site;
@@ -164,27 +213,7 @@ Outcome run(const Case& c, int trials, std::uint64_t seed) {
   double ss_fit = 0, ss_oracle = 0;
   Outcome out;
   for (int t = 0; t < trials; ++t) {
-    const auto sensor = sim::random_sensor(rng);
-    std::vector<Observation> obs, inliers;
-    for (int i = 0; i < c.poses; ++i)
-      obs.push_back(sim::measure_pose(sensor, m, attitudes[static_cast<size_t>(i)], kSigma,
-                                      kReadings, rng, i));
-    std::vector<int> order(static_cast<size_t>(c.poses));
-    std::iota(order.begin(), order.end(), 0);
-    std::shuffle(order.begin(), order.end(), rng);
-    std::vector<bool> displaced(static_cast<size_t>(c.poses), false);
-    std::normal_distribution<double> g(0, 1);
-    for (int k = 0; k < c.displaced; ++k) {
-      const auto i = static_cast<size_t>(order[static_cast<size_t>(k)]);
-      Vec3 dir = c.direction == Direction::radial ? (obs[i].field_nT - sensor.offset_nT)
-                                                  : Vec3(g(rng), g(rng), g(rng));
-      // Away from or towards the centre, as a nearby magnet would either way.
-      const double sign = c.direction == Direction::radial && (k % 2) ? -1 : 1;
-      obs[i].field_nT += sign * c.displacement_sigma * kPoseSigma * dir.normalized();
-      displaced[i] = true;
-    }
-    for (size_t i = 0; i < obs.size(); ++i)
-      if (!displaced[i]) inliers.push_back(obs[i]);
+    auto [sensor, obs, inliers, displaced] = make_trial(c, attitudes, m, rng);
     FitOptions opt;
     opt.method = c.method;
     opt.reference_field_nT = m.norm();
@@ -239,11 +268,13 @@ TEST_P(DisplacedPoses, WithinAQuarterOfTheOracleOnTheTrueInliers) {
               std::string(to_string(method)).c_str(), poses, displaced, amount, name(d), r.ratio,
               r.worst_trial, r.rejected_true, displaced, r.rejected_false, r.failures);
           EXPECT_EQ(r.failures, 0) << poses << " poses, " << displaced << " displaced";
-          // Where the 1.25× is met today (docs/method.md has the whole table): from 30
-          // poses (ellipsoid) or 18 (vector) and 30 σ. Below, fewer degrees of freedom than
-          // outliers can be told apart: a 10 σ pose among 18 is within what the fit can
-          // absorb, and 30 σ for the ellipsoid's 9 parameters at 18 poses sometimes too.
-          const bool claimed = amount >= 30 && (method == Method::vector || poses >= 30);
+          // Where the 1.25× is met today (docs/method.md has the whole table): `vector`
+          // everywhere; `ellipsoid` from 30 σ radially, from 30 σ in any direction from 30
+          // poses, everything at 60 poses and at 1 000 σ. Below, DisplacedPosesLimit shows that
+          // no rule at 1 % false rejections meets it either (the total field sees only the
+          // radial part of a displacement: in a random direction, any size from 0 up).
+          const bool claimed = method == Method::vector || poses >= 60 || amount >= 1000 ||
+                               (amount >= 30 && (d == Direction::radial || poses >= 30));
           if (claimed) {
             EXPECT_LT(r.ratio, 1.25) << to_string(method) << ", " << poses << " poses, "
                                      << displaced << " displaced by " << amount << " σ " << name(d);
@@ -326,5 +357,178 @@ TEST(CleanPoses, ReportedSdMatchesTheBound) {
       EXPECT_GT(ratio, 1 / 1.1);
       EXPECT_LT(ratio, 1.1);
     }
+  }
+}
+
+namespace {
+
+// The best that any rule can do at the 10 σ with 3 of 18 poses displaced, given the
+// clean-data bound of 1 % false rejections: the likelihood-ratio test for k outlying poses
+// (mean shifts), told k. For every set S of k poses, the drop in the ML fit's sum of squares
+// when S is deleted (linearised at the fit on all: r_Sᵀ(I − H_SS)⁻¹r_S) as an F ratio; the
+// largest over the C(n, k) sets; a threshold set at the 99th percentile of that largest F over
+// clean trials (so the rule loses a pose in exactly 1 % of clean fits, whatever its
+// distribution); above it S is deleted and the ML fit made on the rest.
+struct BestSubset {
+  double f = 0;
+  std::vector<int> set;
+};
+BestSubset best_subset(const Eigen::MatrixXd& j, const Eigen::VectorXd& r, int per_pose, int k) {
+  const int n = static_cast<int>(r.size()) / per_pose;
+  const long p = j.cols();
+  const Eigen::MatrixXd h = j * (j.transpose() * j).ldlt().solve(j.transpose());
+  const double ss = r.squaredNorm();
+  const double dof_rest = double(r.size() - p - k * per_pose);
+  BestSubset best;
+  std::vector<int> set(static_cast<size_t>(k));
+  std::iota(set.begin(), set.end(), 0);
+  const long rows = k * per_pose;
+  Eigen::MatrixXd hs(rows, rows);
+  Eigen::VectorXd rs(rows);
+  while (true) {
+    for (long a = 0; a < rows; ++a) {
+      const long ia = set[static_cast<size_t>(a / per_pose)] * per_pose + a % per_pose;
+      rs[a] = r[ia];
+      for (long b = 0; b < rows; ++b)
+        hs(a, b) = h(ia, set[static_cast<size_t>(b / per_pose)] * per_pose + b % per_pose);
+    }
+    const Eigen::MatrixXd i_minus_h = Eigen::MatrixXd::Identity(rows, rows) - hs;
+    const double drop = rs.dot(i_minus_h.ldlt().solve(rs));
+    const double f = (drop / double(rows)) / (std::max(ss - drop, 1e-300) / dof_rest);
+    if (f > best.f) best = {f, set};
+    // The next k-subset in lexicographic order.
+    int at = k - 1;
+    while (at >= 0 && set[static_cast<size_t>(at)] == n - k + at) --at;
+    if (at < 0) break;
+    ++set[static_cast<size_t>(at)];
+    for (int b = at + 1; b < k; ++b)
+      set[static_cast<size_t>(b)] = set[static_cast<size_t>(b - 1)] + 1;
+  }
+  return best;
+}
+
+// The largest F over the sets of c.displaced poses, at the ML fit on all of the trial's poses.
+BestSubset largest_f(const Case& c, const Trial& t, const Vec3& m) {
+  Eigen::MatrixXd j;
+  Eigen::VectorXd r;
+  if (c.method == Method::vector)
+    fit_vector_oracle(t.obs, t.sensor, m, &j, &r);
+  else
+    fit_ellipsoid_oracle(t.obs, t.sensor, m.norm(), &j, &r);
+  return best_subset(j, r, c.method == Method::vector ? 3 : 1, c.displaced);
+}
+
+// The rule's threshold: the 99th percentile of the largest F over clean sets of this case's
+// method and poses (seeded by the case, so the same for every displacement).
+double clean_threshold(const Case& c, int clean_trials) {
+  std::mt19937_64 rng(7000 + c.poses * 10 + c.displaced + (c.method == Method::vector ? 1 : 0));
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, 900);
+  Case clean = c;
+  clean.displaced = 0;
+  std::vector<double> f;
+  for (int t = 0; t < clean_trials; ++t)
+    f.push_back(largest_f(c, make_trial(clean, attitudes, m, rng), m).f);
+  std::sort(f.begin(), f.end());
+  return f[static_cast<size_t>(0.99 * clean_trials)];
+}
+
+struct LimitOutcome {
+  double ideal = 0, ours = 0;  // validation RMS / the oracle's on the true inliers
+  int caught = 0;              // trials where the rule deleted exactly the displaced poses
+};
+
+// On the same displaced sets: that rule's validation RMS and the calibration's, each over the
+// oracle's on the true inliers.
+LimitOutcome compare_with_best_subset(const Case& c, double threshold, int trials,
+                                      std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, 900);
+  const auto validation = spread_attitudes(36, {60, 60}, m, 901);
+  const bool vector = c.method == Method::vector;
+  double ss_rule = 0, ss_ours = 0, ss_oracle = 0;
+  LimitOutcome out;
+  for (int t = 0; t < trials; ++t) {
+    const Trial trial = make_trial(c, attitudes, m, rng);
+    const BestSubset s = largest_f(c, trial, m);
+    std::vector<Observation> kept;
+    for (size_t i = 0; i < trial.obs.size(); ++i)
+      if (s.f <= threshold ||
+          std::find(s.set.begin(), s.set.end(), static_cast<int>(i)) == s.set.end())
+        kept.push_back(trial.obs[i]);
+    out.caught += s.f > threshold && std::all_of(s.set.begin(), s.set.end(), [&](int i) {
+                    return trial.displaced[static_cast<size_t>(i)];
+                  });
+    FitOptions opt;
+    opt.method = c.method;
+    opt.reference_field_nT = m.norm();
+    const auto cal = fit(trial.obs, opt);
+    if (!cal) {
+      ADD_FAILURE() << cal.error().message;
+      continue;
+    }
+    const auto rule_v = fit_vector_oracle(kept, trial.sensor, m);
+    const auto rule_e = fit_ellipsoid_oracle(kept, trial.sensor, m.norm());
+    const auto true_v = fit_vector_oracle(trial.inliers, trial.sensor, m);
+    const auto true_e = fit_ellipsoid_oracle(trial.inliers, trial.sensor, m.norm());
+    for (const auto& a : validation) {
+      const Vec3 h = sim::true_reading(trial.sensor, m, a);
+      ss_rule +=
+          std::pow(vector ? rule_v.validation_error(h, a) : rule_e.validation_error(h, a), 2);
+      ss_oracle +=
+          std::pow(vector ? true_v.validation_error(h, a) : true_e.validation_error(h, a), 2);
+      ss_ours += std::pow(calibration_error(*cal, h, a), 2);
+    }
+  }
+  out.ideal = std::sqrt(ss_rule / ss_oracle);
+  out.ours = std::sqrt(ss_ours / ss_oracle);
+  return out;
+}
+
+}  // namespace
+
+// Where the 1.25× is not met (docs/method.md), whether any rule could meet it: the
+// likelihood-ratio rule above, told how many poses are displaced and with its threshold set on
+// clean sets to the 1 % false rejections allowed, on the same displaced sets as the
+// calibration. Where the calibration misses 1.25×, that rule must miss it too (the data cannot
+// tell the displaced poses apart), and the calibration must stay within 1.7× of it (the gap
+// left, at 30 σ in random directions: the rule knows how many to delete and its threshold is
+// the clean sets' own percentile, where the calibration has only the Bonferroni bound).
+TEST(DisplacedPosesLimit, WhereTheTargetIsMissedNoRuleAtOnePercentMeetsIt) {
+  struct Cell {
+    Method method;
+    int poses, displaced;
+    double amount;
+    Direction d;
+  };
+  std::vector<Cell> cells;
+  for (int displaced : {2, 3})
+    for (double amount : {10.0, 30.0, 100.0})
+      for (Direction d : {Direction::radial, Direction::random})
+        cells.push_back({Method::ellipsoid, 18, displaced, amount, d});
+  for (Direction d : {Direction::radial, Direction::random})
+    cells.push_back({Method::ellipsoid, 30, 2, 10, d});
+  cells.push_back({Method::vector, 18, 3, 10, Direction::random});
+  std::map<std::pair<int, int>, double> thresholds;
+  std::uint64_t seed = 950;
+  for (const Cell& cell : cells) {
+    const Case c{cell.method, cell.poses, cell.displaced, cell.amount, cell.d};
+    auto [it, added] = thresholds.try_emplace(
+        {cell.poses * 10 + cell.displaced, cell.method == Method::vector}, 0.0);
+    if (added) it->second = clean_threshold(c, 500);
+    const auto r = compare_with_best_subset(c, it->second, 24, ++seed);
+    std::printf(
+        "%-9s %2d poses, %d displaced %4.0f σ %-6s: best-subset rule at 1 %% (F > %.1f) "
+        "finds them in %2d of 24, RMS %.2f× oracle; the calibration %.2f×\n",
+        std::string(to_string(c.method)).c_str(), c.poses, c.displaced, c.displacement_sigma,
+        name(c.direction), it->second, r.caught, r.ideal, r.ours);
+    const auto what = [&] {
+      return std::string(to_string(c.method)) + ", " + std::to_string(c.poses) + " poses, " +
+             std::to_string(c.displaced) + " displaced by " + std::to_string(c.displacement_sigma) +
+             " σ " + name(c.direction);
+    };
+    EXPECT_TRUE(r.ours < 1.25 || r.ideal > 1.25) << what();
+    EXPECT_LT(r.ours, 1.7 * std::max(1.0, r.ideal)) << what();
   }
 }
