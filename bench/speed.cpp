@@ -1,9 +1,11 @@
 // Speed benchmarks (Google Benchmark): the one-pass direct fit of 10⁶ samples (target ≤ 30 ms on
-// the 2-core machine) and the robust refinement of 18 poses (target ≤ 2 ms).
+// the 2-core machine), the robust refinement of 18 poses (target ≤ 2 ms), and planning 18 poses
+// (issue 12: ≤ 1 s, three- and two-axis tables, ellipsoid and vector).
 #include <benchmark/benchmark.h>
 
 #include "calib/calibration.hpp"
 #include "calib/direct_fit.hpp"
+#include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
 #include "sim/physics.hpp"
 
@@ -53,6 +55,20 @@ void BM_Refine18(benchmark::State& state) {
   }
 }
 BENCHMARK(BM_Refine18)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
+
+void BM_Plan18(benchmark::State& state) {
+  PlanRequest req;
+  req.model = state.range(0) == 0 ? Method::ellipsoid : Method::vector;
+  if (state.range(1) == 2) req.reach.roll = {0, 0};
+  for (auto _ : state) {
+    auto plan = plan_attitudes(req);
+    benchmark::DoNotOptimize(plan);
+  }
+}
+BENCHMARK(BM_Plan18)
+    ->ArgsProduct({{0, 1}, {3, 2}})
+    ->ArgNames({"vector", "axes"})
+    ->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
