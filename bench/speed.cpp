@@ -1,10 +1,11 @@
 // Speed benchmarks (Google Benchmark): the one-pass direct fit of 10⁶ samples (target ≤ 30 ms on
 // the 2-core machine), the robust refinement of 18 poses (target ≤ 2 ms), and planning 18 poses
-// (issue 12: ≤ 1 s, three- and two-axis tables, ellipsoid and vector).
+// (issue 12: ≤ 1 s, three- and two-axis tables, ellipsoid and vector) and ordering them.
 #include <benchmark/benchmark.h>
 
 #include "calib/calibration.hpp"
 #include "calib/direct_fit.hpp"
+#include "calib/pose_order.hpp"
 #include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
 #include "sim/physics.hpp"
@@ -69,6 +70,19 @@ BENCHMARK(BM_Plan18)
     ->ArgsProduct({{0, 1}, {3, 2}})
     ->ArgNames({"vector", "axes"})
     ->Unit(benchmark::kMillisecond);
+
+// Ordering: exact (Held–Karp) at 18 poses, the heuristic at 60.
+void BM_Order(benchmark::State& state) {
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> yaw(0, 360), tilt(-60, 60);
+  std::vector<Attitude> att;
+  for (int i = 0; i < state.range(0); ++i) att.push_back({yaw(rng), tilt(rng), tilt(rng)});
+  for (auto _ : state) {
+    auto order = order_attitudes(att, RigMotion{});
+    benchmark::DoNotOptimize(order);
+  }
+}
+BENCHMARK(BM_Order)->Arg(18)->Arg(60)->ArgName("poses")->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
