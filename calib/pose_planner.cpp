@@ -3,6 +3,7 @@
 #include <Eigen/Dense>
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <limits>
 #include <numeric>
 #include <random>
@@ -280,6 +281,12 @@ Result<Plan> check(const PlanRequest& req) {
   return Plan{};
 }
 
+std::string reach_text(const AxisReach& r) {
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%g:%g", r.min_deg, r.max_deg);
+  return buf;
+}
+
 Vec3 field_direction(const PlanRequest& req) {
   return field_vector_lab(1.0, req.inclination_deg, req.declination_deg);
 }
@@ -334,7 +341,14 @@ Result<Plan> plan_attitudes(const PlanRequest& req) {
           : plan_with<3, model::kVectorParams>(req, Model<3, model::kVectorParams>(u));
   if (!found) return found;
   auto plan = evaluate_attitudes(found->attitudes, req);
-  if (!plan) return plan;
+  if (!plan)
+    return make_error(Errc::degenerate,
+                      "no " + std::to_string(req.count) + " attitudes within this reach (yaw " +
+                          reach_text(req.reach.yaw) + ", pitch " + reach_text(req.reach.pitch) +
+                          ", roll " + reach_text(req.reach.roll) + " deg) determine the " +
+                          std::string(to_string(req.model)) +
+                          " model: the field's direction must vary in all three sensor axes "
+                          "(widen pitch or roll)");
   plan->restarts = found->restarts;
   return plan;
 }

@@ -5,6 +5,7 @@
 
 #include "cli/daemon_commands.hpp"
 #include "cli/fit_command.hpp"
+#include "cli/plan_command.hpp"
 #include "protocol/api.hpp"
 
 int main(int argc, char** argv) {
@@ -33,6 +34,35 @@ int main(int argc, char** argv) {
   fit_cmd->add_option("--select", fit.selections,
                       "keep rows whose COLUMN equals VALUE (repeatable)");
   fit_cmd->add_option("FILE.csv", fit.file, "samples")->required();
+  magrig::cli::PlanArgs plan;
+  auto* plan_cmd = app.add_subcommand(
+      "plan", "optimal attitudes for a rig, ordered, with predicted sd and session time (offline)");
+  plan_cmd->add_option("--count", plan.count, "poses")->capture_default_str();
+  plan_cmd->add_option("--criterion", plan.criterion, "d | a | offset")->capture_default_str();
+  plan_cmd->add_option("--model", plan.model, "ellipsoid | vector")->capture_default_str();
+  plan_cmd->add_option("--yaw", plan.yaw, "the yaw axis' reach MIN:MAX, degrees")
+      ->capture_default_str();
+  plan_cmd->add_option("--pitch", plan.pitch, "the pitch axis' reach")->capture_default_str();
+  plan_cmd->add_option("--roll", plan.roll, "the roll axis' reach (0:0 on a two-axis table)")
+      ->capture_default_str();
+  plan_cmd->add_option("--inclination-deg", plan.inclination_deg, "the site's field")
+      ->capture_default_str();
+  plan_cmd
+      ->add_option("--declination-deg", plan.declination_deg, "the site's, east of the yaw zero")
+      ->capture_default_str();
+  plan_cmd->add_option("--rate-deg-s", plan.rate_deg_per_s, "every axis' rate limit")
+      ->capture_default_str();
+  plan_cmd->add_option("--accel-deg-s2", plan.acceleration_deg_per_s2, "every axis' acceleration")
+      ->capture_default_str();
+  plan_cmd->add_option("--settle-s", plan.settle_s, "after each move")->capture_default_str();
+  plan_cmd->add_option("--samples", plan.samples, "readings kept per pose")->capture_default_str();
+  plan_cmd->add_option("--discard", plan.discard, "readings discarded per pose")
+      ->capture_default_str();
+  plan_cmd->add_option("--sample-rate-hz", plan.sample_rate_hz, "the instrument's")
+      ->capture_default_str();
+  plan_cmd->add_option("--restarts", plan.restarts, "random starts of the exchange")
+      ->capture_default_str();
+  plan_cmd->add_flag("--json", plan.json, "one JSON object");
   magrig::cli::DaemonArgs d;
   const char* env_socket = std::getenv("MAGRIG_SOCKET");
   d.socket = env_socket ? env_socket : "/run/magrigd/magrigd.sock";
@@ -100,6 +130,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
+  if (*plan_cmd) return magrig::cli::run_plan(plan, std::cout, std::cerr);
   for (const auto& [name, cmd] : daemon_cmds)
     if (*cmd) return magrig::cli::run_daemon_command(name, d, std::cout, std::cerr);
   return 2;

@@ -287,3 +287,59 @@ TEST_F(CliFit, AResultOutsideTheSanityBoundsExitsFourWithTheReason) {
   EXPECT_TRUE(coded) << r.out;
   EXPECT_NE(r.err.find("not usable: the fitted total field"), std::string::npos) << r.err;
 }
+
+// `magrigctl plan` as a script sees it: the ordered plan beside paper-18 and the generated
+// set, each with its predicted sd and session time, consistent with the options given.
+TEST_F(CliFit, PlanBeatsPaper18AndAddsUpItsSessionTime) {
+  const auto r =
+      run(ctl() + " plan --json --settle-s 2 --samples 20 --discard 5 --sample-rate-hz 25");
+  ASSERT_EQ(r.status, 0) << r.err;
+  const auto j = nlohmann::json::parse(r.out);
+  const auto& plan = j.at("plan");
+  ASSERT_EQ(plan.at("attitudes").size(), 18u);
+  nlohmann::json paper;
+  for (const auto& c : j.at("compare"))
+    if (c.at("name") == "paper-18") paper = c;
+  ASSERT_FALSE(paper.is_null()) << r.out;
+  const auto sd = plan.at("sd_per_nT_noise").at("offset_nT");
+  const auto sd_paper = paper.at("sd_per_nT_noise").at("offset_nT");
+  const double target[3] = {45, 22, 65};  // issue 12
+  for (int k = 0; k < 3; ++k)
+    EXPECT_GE(sd_paper[k].get<double>() / sd[k].get<double>(), target[k]) << "axis " << k;
+  for (const nlohmann::json* s : {&plan, static_cast<const nlohmann::json*>(&paper)}) {
+    const nlohmann::json& t = s->at("session_time_s");
+    EXPECT_NEAR(t.at("settle").get<double>(), 18 * 2.0, 1e-9);
+    EXPECT_NEAR(t.at("readings").get<double>(), 18 * 25 / 25.0, 1e-9);
+    EXPECT_NEAR(
+        t.at("total").get<double>(),
+        t.at("moves").get<double>() + t.at("settle").get<double>() + t.at("readings").get<double>(),
+        1e-9);
+    EXPECT_LE(s->at("travel_s").get<double>(), s->at("travel_as_given_s").get<double>());
+    EXPECT_LE(s->at("travel_lower_bound_s").get<double>(), s->at("travel_s").get<double>());
+    EXPECT_TRUE(s->at("order_exact").get<bool>());
+  }
+  // A two-axis table: roll stays at 0.
+  const auto two = run(ctl() + " plan --json --roll 0:0 --count 12");
+  ASSERT_EQ(two.status, 0) << two.err;
+  for (const auto& a : nlohmann::json::parse(two.out).at("plan").at("attitudes"))
+    EXPECT_EQ(a.at("roll_deg").get<double>(), 0.0);
+  // And the table a person reads names the schedules.
+  const auto text = run(ctl() + " plan");
+  ASSERT_EQ(text.status, 0) << text.err;
+  EXPECT_NE(text.out.find("paper-18"), std::string::npos);
+  EXPECT_NE(text.out.find("generated 18"), std::string::npos);
+}
+
+TEST_F(CliFit, PlanRefusesWhatCannotBePlanned) {
+  const auto level = run(ctl() + " plan --pitch 0:0 --roll 0:0");
+  EXPECT_EQ(level.status, 3);
+  EXPECT_TRUE(level.out.empty());
+  EXPECT_NE(level.err.find("widen pitch or roll"), std::string::npos) << level.err;
+  for (const char* bad : {"--pitch x", "--pitch 10:-10", "--count 5", "--model paper",
+                          "--criterion e", "--rate-deg-s 0"}) {
+    const auto r = run(ctl() + " plan " + bad);
+    EXPECT_EQ(r.status, 2) << bad << ": " << r.err;
+    EXPECT_TRUE(r.out.empty()) << bad;
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << bad << ": " << r.err;
+  }
+}

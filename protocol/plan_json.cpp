@@ -1,0 +1,38 @@
+#include "protocol/plan_json.hpp"
+
+namespace magrig::protocol {
+
+namespace {
+nlohmann::json vec(const Vec3& v) {
+  return {v.x(), v.y(), v.z()};
+}
+}  // namespace
+
+nlohmann::json to_json(const ScheduleForecast& f) {
+  nlohmann::json att = nlohmann::json::array();
+  for (const auto& a : f.attitudes)
+    att.push_back({{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}});
+  nlohmann::json matrix = nlohmann::json::array();
+  for (int r = 0; r < 3; ++r)
+    matrix.push_back(
+        {f.sd_per_noise.matrix(r, 0), f.sd_per_noise.matrix(r, 1), f.sd_per_noise.matrix(r, 2)});
+  nlohmann::json sd = {{"offset_nT", vec(f.sd_per_noise.offset_nT)}, {"matrix", matrix}};
+  if (f.sd_per_noise.field_nT > 0) sd["field_nT"] = f.sd_per_noise.field_nT;
+  if (f.sd_per_noise.inclination_deg > 0) sd["inclination_deg"] = f.sd_per_noise.inclination_deg;
+  return {{"name", f.name},
+          {"poses", f.attitudes.size()},
+          {"attitudes", att},
+          {"sd_per_nT_noise", sd},
+          {"log_det", f.log_det},
+          {"travel_as_given_s", f.travel_as_given_s},
+          {"travel_s", f.order.travel_s},
+          {"travel_lower_bound_s", f.order.lower_bound_s},
+          {"order_exact", f.order.exact},
+          {"session_time_s",
+           {{"moves", f.time.moves_s},
+            {"settle", f.time.settle_s},
+            {"readings", f.time.readings_s},
+            {"total", f.time.total_s()}}}};
+}
+
+}  // namespace magrig::protocol
