@@ -92,7 +92,9 @@ std::vector<double> axis_grid(const AxisReach& r, int points, bool full_turn) {
   if (r.max_deg <= r.min_deg) return {r.min_deg};
   std::vector<double> out;
   if (full_turn)
-    for (int k = 0; k < points; ++k) out.push_back(r.min_deg + 360.0 * k / points);
+    // Any angle of a full turn is reachable: planned in [0, 360), mapped into the axis by the
+    // caller.
+    for (int k = 0; k < points; ++k) out.push_back(360.0 * k / points);
   else
     for (int k = 0; k < points; ++k)
       out.push_back(r.min_deg + (r.max_deg - r.min_deg) * k / (points - 1));

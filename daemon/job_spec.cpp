@@ -6,6 +6,8 @@
 #include <fstream>
 
 #include "calib/attitude.hpp"
+#include "calib/pose_order.hpp"
+#include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
 #include "config/json_reader.hpp"
 
@@ -43,6 +45,76 @@ Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a
   return out;
 }
 
+// {"plan": {"count": N, "criterion": "d", "model": "ellipsoid", "seed": S}}: optimal attitudes
+// within the table's axis limits for the site's field (calib/pose_planner), in the order of
+// least travel at the axes' rates and accelerations (calib/pose_order).
+constexpr int kMaxPlannedPoses = 100;  // a vector plan of 100 takes about 3 s (on a worker)
+Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
+                                                   const std::string& where,
+                                                   const config::DaemonConfig& config,
+                                                   std::string* name) {
+  const std::string at = where + ".plan";
+  for (auto it = v.begin(); it != v.end(); ++it)
+    if (it.key() != "plan") return where + "." + it.key() + ": unknown key beside \"plan\"";
+  const auto& p = v["plan"];
+  if (!p.is_object()) return at + ": must be an object such as {\"count\": 18}";
+  PlanRequest req;
+  for (auto it = p.begin(); it != p.end(); ++it) {
+    const std::string key = it.key();
+    const auto& x = it.value();
+    if (key == "count") {
+      const bool ok = (x.is_number_unsigned() && x.get<std::uint64_t>() >= 1 &&
+                       x.get<std::uint64_t>() <= kMaxPlannedPoses) ||
+                      (x.is_number_integer() && x.get<std::int64_t>() >= 1 &&
+                       x.get<std::int64_t>() <= kMaxPlannedPoses);
+      if (!ok)
+        return at + ".count: must be a whole number up to " + std::to_string(kMaxPlannedPoses) +
+               ", got " + x.dump();
+      req.count = x.get<int>();
+    } else if (key == "criterion") {
+      const auto c = x.is_string() ? parse_plan_criterion(x.get<std::string>()) : std::nullopt;
+      if (!c) return at + ".criterion: one of \"d\", \"a\", \"offset\", got " + x.dump();
+      req.criterion = *c;
+    } else if (key == "model") {
+      const auto m = x.is_string() ? parse_method(x.get<std::string>()) : std::nullopt;
+      if (!m || (*m != Method::ellipsoid && *m != Method::vector))
+        return at + ".model: \"ellipsoid\" or \"vector\", got " + x.dump();
+      req.model = *m;
+    } else if (key == "seed") {
+      if (!x.is_number_unsigned()) return at + ".seed: a whole number ≥ 0, got " + x.dump();
+      req.seed = x.get<std::uint64_t>();
+    } else {
+      return at + "." + key + ": unknown key (count, criterion, model, seed)";
+    }
+  }
+  if (!p.contains("count")) return at + ".count: required";
+  const auto& axes = config.turntable.axes;
+  req.reach = {{axes[0].min_deg, axes[0].max_deg},
+               {axes[1].min_deg, axes[1].max_deg},
+               {axes[2].min_deg, axes[2].max_deg}};
+  req.inclination_deg = config.site_inclination_deg;
+  req.declination_deg = config.site_declination_deg;
+  auto plan = plan_attitudes(req);
+  if (!plan) return at + ": " + plan.error().message;
+  auto a = plan->attitudes;
+  // A full-turn yaw is planned in [min, min + 360): keep it inside the table's range.
+  for (auto& t : a) {
+    while (t.yaw_deg > axes[0].max_deg) t.yaw_deg -= 360;
+    while (t.yaw_deg < axes[0].min_deg) t.yaw_deg += 360;
+  }
+  RigMotion motion;
+  for (int k = 0; k < 3; ++k)
+    motion[static_cast<size_t>(k)] = {axes[static_cast<size_t>(k)].rate_deg_per_s,
+                                      axes[static_cast<size_t>(k)].acceleration_deg_per_s2, false};
+  const auto order = order_attitudes(a, motion);
+  std::vector<Attitude> out;
+  for (int i : order.order) out.push_back(a[static_cast<size_t>(i)]);
+  if (name)
+    *name = "planned " + std::to_string(req.count) + " (" + std::string(to_string(req.criterion)) +
+            ", " + std::string(to_string(req.model)) + ")";
+  return out;
+}
+
 Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
                                                    const std::string& where,
                                                    const Schedules& schedules,
@@ -59,6 +131,7 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     if (name) *name = it->first;
     return it->second;
   }
+  if (v.is_object() && v.contains("plan")) return planned(v, where, config, name);
   if (v.is_object()) {
     // Range-checked as the 64-bit number it is: 4294967305 must not become 9.
     const auto& n = v.contains("count") ? v["count"] : nlohmann::json();

@@ -34,8 +34,11 @@ struct JobSpec {
   nlohmann::json to_json() const;  // normalised: explicit attitudes, every field present
 };
 
-// Forms of "schedule" and "validation": a name, a list of attitudes, or {"count": N, "seed": S}
-// (well-spread attitudes within the axis limits). Errors name the field and the reason.
+// Forms of "schedule" and "validation": a name, a list of attitudes, {"count": N, "seed": S}
+// (well-spread attitudes within the axis limits), or {"plan": {"count": N, "criterion":
+// "d|a|offset", "model": "ellipsoid|vector", "seed": S}} (optimal attitudes within the axis
+// limits for the site's field, in the order of least travel). Errors name the field and the
+// reason.
 Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& spec, const Schedules& schedules,
                                             const config::DaemonConfig& config);
 

@@ -9,6 +9,7 @@
 
 #include "calib/attitude.hpp"
 #include "calib/cramer_rao.hpp"
+#include "calib/pose_order.hpp"
 #include "config/daemon_config.hpp"
 
 using namespace magrig;
@@ -56,4 +57,76 @@ TEST(JobSpec, TheSitesDirectionIsRangeChecked) {
   auto c = config::parse_daemon_config(j);
   ASSERT_FALSE(c);
   EXPECT_NE(c.error().find("site.inclination_deg"), std::string::npos) << c.error();
+}
+
+// {"plan": {...}}: optimal attitudes within the table's axis limits for the site, in the order of
+// least travel at the axes' rates, better determined than the generated set of the same count.
+TEST(JobSpec, PlannedSchedulesAreOptimalOrderedAndWithinTheAxes) {
+  nlohmann::json j = {{"turntable",
+                       {{"port", 1},
+                        {"axes",
+                         {{{"min_deg", -180}, {"max_deg", 180}},
+                          {{"min_deg", -45}, {"max_deg", 30}},
+                          {{"min_deg", -20}, {"max_deg", 50}}}}}},
+                      {"magnetometer", {{"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 1}}},
+                      {"site", {{"inclination_deg", 65}, {"declination_deg", 3}}}};
+  auto config = config::parse_daemon_config(j);
+  ASSERT_TRUE(config) << config.error();
+  auto planned = daemon::parse_job_spec(
+      {{"schedule", {{"plan", {{"count", 18}, {"criterion", "d"}, {"model", "ellipsoid"}}}}}}, {},
+      *config);
+  auto generated = daemon::parse_job_spec({{"schedule", {{"count", 18}}}}, {}, *config);
+  ASSERT_TRUE(planned) << planned.error();
+  ASSERT_TRUE(generated) << generated.error();
+  EXPECT_EQ(planned->schedule_name, "planned 18 (d, ellipsoid)");
+  ASSERT_EQ(planned->attitudes.size(), 18u);
+  for (const auto& a : planned->attitudes) {
+    EXPECT_GE(a.yaw_deg, -180);
+    EXPECT_LE(a.yaw_deg, 180);
+    EXPECT_GE(a.pitch_deg, -45);
+    EXPECT_LE(a.pitch_deg, 30);
+    EXPECT_GE(a.roll_deg, -20);
+    EXPECT_LE(a.roll_deg, 50);
+  }
+  const Vec3 field = field_vector_lab(50000, 65, 3);
+  const double plan_sd = worst_offset_sd(planned->attitudes, field);
+  const double generated_sd = worst_offset_sd(generated->attitudes, field);
+  std::printf("18 poses within the axes: worst offset sd %.3f nT planned, %.3f nT generated\n",
+              plan_sd, generated_sd);
+  EXPECT_LT(plan_sd, generated_sd);
+  // In the order of least travel: ordering it again finds nothing shorter.
+  RigMotion motion;
+  for (size_t k = 0; k < 3; ++k)
+    motion[k] = {config->turntable.axes[k].rate_deg_per_s,
+                 config->turntable.axes[k].acceleration_deg_per_s2, false};
+  std::vector<int> given(18);
+  for (int i = 0; i < 18; ++i) given[static_cast<size_t>(i)] = i;
+  EXPECT_NEAR(travel_s(planned->attitudes, given, motion),
+              order_attitudes(planned->attitudes, motion).travel_s, 1e-6);
+  // The stored spec is the resolved attitudes: it parses back to the same job.
+  auto again = daemon::parse_job_spec(planned->to_json(), {}, *config);
+  ASSERT_TRUE(again) << again.error();
+  EXPECT_EQ(again->attitudes.size(), 18u);
+  EXPECT_EQ(again->attitudes.front().yaw_deg, planned->attitudes.front().yaw_deg);
+}
+
+TEST(JobSpec, PlanFormErrorsNameTheKey) {
+  const auto config = config_with(nullptr);
+  const std::pair<nlohmann::json, const char*> cases[] = {
+      {{{"plan", {{"count", 0}}}}, "schedule.plan.count"},
+      {{{"plan", {{"count", 101}}}}, "schedule.plan.count"},
+      {{{"plan", {{"count", 8}}}}, "at least 9"},
+      {{{"plan", {{"criterion", "d"}}}}, "schedule.plan.count: required"},
+      {{{"plan", {{"count", 18}, {"criterion", "e"}}}}, "schedule.plan.criterion"},
+      {{{"plan", {{"count", 18}, {"model", "paper"}}}}, "schedule.plan.model"},
+      {{{"plan", {{"count", 18}, {"order", 1}}}}, "schedule.plan.order: unknown key"},
+      {{{"plan", 18}}, "schedule.plan: must be an object"},
+      {{{"plan", {{"count", 18}}}, {"count", 3}}, "schedule.count: unknown key"},
+  };
+  for (const auto& [schedule, expected] : cases) {
+    auto spec = daemon::parse_job_spec({{"schedule", schedule}}, {}, config);
+    ASSERT_FALSE(spec) << schedule.dump();
+    EXPECT_NE(spec.error().find(expected), std::string::npos)
+        << schedule.dump() << ": " << spec.error();
+  }
 }
