@@ -157,6 +157,15 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
                 (quantisation > 0 ? " with the resolution's " + fmt(quantisation, 2) + " nT" : "") +
                 "): model error, drift or a disturbance between poses");
     }
+    // The other way: residuals far smaller than the readings' own scatter. Chance gives a third
+    // of it in under 0.5 % of fits from 6 degrees of freedom; a good pose falsely rejected, or
+    // readings correlated within a pose, give it more often, and then the sd are optimistic.
+    if (all_spread && dof >= 6 && cal.noise_nT < spread_sigma / 3)
+      warn(cal, "noise_deflated",
+           "residual noise " + fmt(cal.noise_nT) + " nT is " + fmt(cal.noise_nT / spread_sigma, 2) +
+               "× the reading spread within poses (" + fmt(spread_sigma) +
+               " nT): the poses fit better than their readings scatter — a rejected pose may "
+               "have been good, or readings within a pose are correlated; the sd are optimistic");
     if (robust_nT > 0 && dof >= 10 && cal.noise_nT > 1.5 * robust_nT)
       warn(cal, "noise_inflated",
            "residual noise " + fmt(cal.noise_nT) + " nT is " + fmt(cal.noise_nT / robust_nT) +

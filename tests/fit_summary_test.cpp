@@ -136,3 +136,45 @@ TEST(FitSummary, InvalidBoundsAreNamed) {
   opt.expected_field_nT = -3;
   EXPECT_NE(opt.validate()->find("expected_field_nT"), std::string::npos);
 }
+
+// Residuals far below the readings' own scatter are named (noise_deflated): readings within a
+// pose correlated (the pose means scatter 0.1 nT while each pose's readings spread 1 nT), and
+// not named when the spread is what the readings show.
+TEST(FitSummary, NoiseFarBelowTheSpreadWithinPosesIsNamed) {
+  const Vec3 m = seed_site().vector_lab_nT();
+  for (Method method : {Method::ellipsoid, Method::vector, Method::paper}) {
+    std::mt19937_64 rng(31);
+    const auto s = sim::random_sensor(rng);
+    auto obs = observe(s, m, spread_attitudes(18, AttitudeLimits{60, 60}, m, 7), 0.2, rng, 4);
+    FitOptions opt;
+    opt.method = method;
+    auto honest = fit(obs, opt);
+    ASSERT_TRUE(honest) << honest.error().message;
+    EXPECT_FALSE(has_code(*honest, "noise_deflated")) << to_string(method);
+    for (auto& o : obs) o.spread_nT = 2.0;  // ten times what the means scatter
+    auto correlated = fit(obs, opt);
+    ASSERT_TRUE(correlated) << correlated.error().message;
+    EXPECT_TRUE(has_code(*correlated, "noise_deflated")) << to_string(method);
+  }
+}
+
+// On clean data the check stays quiet (a pose's readings independent, 1 nT): at most the chance
+// rate, well under 1 % of 400 fits of 18 poses.
+TEST(FitSummary, NoiseDeflatedIsRareOnCleanData) {
+  const Vec3 m = seed_site().vector_lab_nT();
+  std::mt19937_64 rng(32);
+  int named = 0;
+  for (int t = 0; t < 400; ++t) {
+    const auto s = sim::random_sensor(rng);
+    auto cal = fit(observe(s, m, spread_attitudes(18, AttitudeLimits{60, 60}, m, 7), 1.0, rng, 4),
+                   FitOptions{});
+    ASSERT_TRUE(cal) << cal.error().message;
+    if (has_code(*cal, "noise_deflated")) {
+      ++named;
+      std::printf("  named with %zu poses rejected, noise %.2f nT\n", cal->rejected.size(),
+                  cal->noise_nT);
+    }
+  }
+  std::printf("noise_deflated in %d of 400 clean fits\n", named);
+  EXPECT_LE(named, 4);
+}
