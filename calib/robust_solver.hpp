@@ -320,10 +320,10 @@ struct RobustSolver {
 
   // Where it is affordable, the likelihood-ratio test for k outlying observations (step 5 of
   // docs/method.md): the best set of k to delete, for each k above what the tests found, from
-  // the most; taken when deleting it jointly passes the F test at α/C(n, k) and each of its
-  // members, against the fit on the rest, fails its own prediction test. Three equal outliers
-  // inflate the noise of every fit that keeps one of them, and a one-at-a-time rule can then
-  // stop at two; the joint search cannot be masked that way.
+  // the most; taken when deleting it jointly passes the F test at α/(C(n, k)·k_max) and each of
+  // its members, against the fit on the rest, fails its own prediction test at α/k. Three equal
+  // outliers inflate the noise of every fit that keeps one of them, and a one-at-a-time rule
+  // can then stop at two; the joint search cannot be masked that way.
   void best_subset(double* theta, const Eigen::VectorXd& with_all, double ss_all,
                    SolveOutcome& out) const {
     const int n = static_cast<int>(functors.size());
@@ -361,13 +361,13 @@ struct RobustSolver {
       const boost::math::fisher_f dist(k * kResiduals, dof);
       // Bonferroni over the C(n, k) sets and the k_max sizes tried.
       const double level = std::max(family_alpha * std::exp(-log_choices) / k_max, 1e-300);
-      const auto tests = outlier_tests(candidate.data(), use);
+      if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) continue;
       // Each member at α/k: the k are tested, not the n (that the set as a whole stands out
       // was the joint test's to say). Not more lenient: the set was chosen for its large
       // residuals, so the rest fit too well and a good pose in it looks worse than it is
       // (at 5 % per member, 60 poses with 2 displaced lost 9 good ones).
       const double limit = threshold_for(dof, k);
-      if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) continue;
+      const auto tests = outlier_tests(candidate.data(), use);
       if (!tests) continue;
       if (!std::all_of(set.begin(), set.end(),
                        [&](int i) { return tests->f[static_cast<size_t>(i)] > limit; }))
