@@ -293,6 +293,17 @@ Vec3 field_direction(const PlanRequest& req) {
   return field_vector_lab(1.0, req.inclination_deg, req.declination_deg);
 }
 
+// The information of a set of attitudes, and its criterion's value.
+template <int kResiduals, int kParams>
+Eigen::MatrixXd information_of(const Vec3& u, const std::vector<Attitude>& attitudes,
+                               const PlanRequest& req, double* criterion) {
+  const Model<kResiduals, kParams> m(u);
+  typename Model<kResiduals, kParams>::Info info = Model<kResiduals, kParams>::Info::Zero();
+  for (const auto& a : attitudes) info += m.rows(a).transpose() * m.rows(a);
+  *criterion = criterion_of<kParams>(info, req.criterion, m.offset_at);
+  return info;
+}
+
 }  // namespace
 
 Result<Plan> evaluate_attitudes(std::vector<Attitude> attitudes, const PlanRequest& req) {
@@ -300,24 +311,10 @@ Result<Plan> evaluate_attitudes(std::vector<Attitude> attitudes, const PlanReque
   Plan plan;
   plan.attitudes = std::move(attitudes);
   const Vec3 u = field_direction(req);
-  Eigen::MatrixXd info;
-  int offset_at = 0;
-  if (req.model == Method::ellipsoid) {
-    const Model<1, model::kEllipsoidParams> m(u);
-    Model<1, model::kEllipsoidParams>::Info i = Model<1, model::kEllipsoidParams>::Info::Zero();
-    for (const auto& a : plan.attitudes) i += m.rows(a).transpose() * m.rows(a);
-    plan.criterion = criterion_of<model::kEllipsoidParams>(i, req.criterion, m.offset_at);
-    info = i;
-    offset_at = m.offset_at;
-  } else {
-    const Model<3, model::kVectorParams> m(u);
-    Model<3, model::kVectorParams>::Info i = Model<3, model::kVectorParams>::Info::Zero();
-    for (const auto& a : plan.attitudes) i += m.rows(a).transpose() * m.rows(a);
-    plan.criterion = criterion_of<model::kVectorParams>(i, req.criterion, m.offset_at);
-    info = i;
-    offset_at = m.offset_at;
-  }
-  (void)offset_at;
+  const Eigen::MatrixXd info =
+      req.model == Method::ellipsoid
+          ? information_of<1, model::kEllipsoidParams>(u, plan.attitudes, req, &plan.criterion)
+          : information_of<3, model::kVectorParams>(u, plan.attitudes, req, &plan.criterion);
   const Eigen::LDLT<Eigen::MatrixXd> ldlt(info);
   plan.log_det = ldlt.info() == Eigen::Success && ldlt.vectorD().minCoeff() > 0
                      ? ldlt.vectorD().array().log().sum()
