@@ -321,7 +321,8 @@ TEST_F(CliFit, PlanBeatsPaper18AndAddsUpItsSessionTime) {
   // A two-axis table: roll stays at 0.
   const auto two = run(ctl() + " plan --json --roll 0:0 --count 12");
   ASSERT_EQ(two.status, 0) << two.err;
-  for (const auto& a : nlohmann::json::parse(two.out).at("plan").at("attitudes"))
+  const auto two_axis = nlohmann::json::parse(two.out);  // alive for the loop below
+  for (const auto& a : two_axis.at("plan").at("attitudes"))
     EXPECT_EQ(a.at("roll_deg").get<double>(), 0.0);
   // And the table a person reads names the schedules.
   const auto text = run(ctl() + " plan");
