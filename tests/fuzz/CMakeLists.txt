@@ -32,8 +32,13 @@ magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
 magrig_fuzzer(hmr2300)
 magrig_fuzzer(ascii_line)
 magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
+# Job specs plan attitudes ({"plan": …}): the planner, its order and the Cramér–Rao bound come
+# with it (their models are Ceres' Jets, headers only).
 magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
               ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp
+              ${PROJECT_SOURCE_DIR}/calib/pose_planner.cpp
+              ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp
+              ${PROJECT_SOURCE_DIR}/calib/cramer_rao.cpp
               ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
               ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
               ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
