@@ -281,6 +281,17 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
       print_result(r["result"], out);
     return r["state"] == "done" ? 0 : kExitError;
   }
+  if (command == "calibration") {
+    auto r = call({{"class", "JOB"}, {"job", a.job}});
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    if (!r.contains("result")) {
+      err << "magrigctl calibration: job " << a.job << " has no result (it is "
+          << r["state"].get<std::string>() << ")\n";
+      return kExitError;
+    }
+    return write_job_calibration(a.job, r["result"], a.calibration, out, err);
+  }
   if (command == "confirm" || command == "abort" || command == "resume") {
     std::string cls = command;
     for (auto& c : cls) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));

@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include "cli/calibration_command.hpp"
+
 namespace magrig::cli {
 
 struct SubmitArgs {
@@ -31,6 +33,7 @@ struct DaemonArgs {
   double timeout_s = 0;  // wait: 0 = forever
   std::string session, phase;
   SubmitArgs submit;
+  CalibrationArgs calibration;  // `calibration JOB`
 };
 
 int run_daemon_command(const std::string& command, const DaemonArgs& args, std::ostream& out,

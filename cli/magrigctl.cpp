@@ -64,6 +64,28 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   plan_cmd->add_flag("--json", plan.json, "one JSON object");
   magrig::cli::DaemonArgs d;
+  auto& cal = d.calibration;
+  auto* cal_cmd = app.add_subcommand(
+      "calibration",
+      "a job's calibration in the form firmware or tools read (docs/calibration-export.md)");
+  cal_cmd->add_option("JOB", d.job, "job number (or --fit)");
+  cal_cmd->add_option("--fit", cal.fit_file,
+                      "FILE.json: the output of `magrigctl fit --json` instead");
+  cal_cmd->add_option("--session", cal.session, "without_iron | with_iron (a job with both)");
+  cal_cmd->add_option("--format", cal.format, "json | yaml | ardupilot | px4 | c-header | matlab")
+      ->capture_default_str();
+  cal_cmd->add_option("--units", cal.units,
+                      "nT | uT | mG | G for json, yaml, c-header, matlab (default nT)");
+  cal_cmd->add_option("--instance", cal.instance, "ArduPilot compass 1-3, PX4 CAL_MAG0-3");
+  cal_cmd->add_option("--name", cal.name, "the C header's identifier prefix")
+      ->capture_default_str();
+  cal_cmd->add_option("-o,--output", cal.output, "FILE (written whole or not at all)");
+  magrig::cli::ApplyArgs apply;
+  auto* apply_cmd = app.add_subcommand(
+      "apply", "apply a calibration (magrigctl calibration --format json) to readings");
+  apply_cmd->add_option("CAL.json", apply.calibration, "calibration")->required();
+  apply_cmd->add_option("RAW.csv", apply.file, "readings with bx_nT,by_nT,bz_nT")->required();
+  apply_cmd->add_option("-o,--output", apply.output, "FILE (written whole or not at all)");
   const char* env_socket = std::getenv("MAGRIG_SOCKET");
   d.socket = env_socket ? env_socket : "/run/magrigd/magrigd.sock";
   app.add_option("--socket", d.socket, "magrigd's API socket (or MAGRIG_SOCKET)")
@@ -131,6 +153,19 @@ int main(int argc, char** argv) {
   }
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
   if (*plan_cmd) return magrig::cli::run_plan(plan, std::cout, std::cerr);
+  if (*apply_cmd) return magrig::cli::run_apply(apply, std::cout, std::cerr);
+  if (*cal_cmd) {
+    if (!cal.fit_file.empty() && d.job) {
+      std::cerr << "magrigctl calibration: give a JOB or --fit FILE.json, not both\n";
+      return 2;
+    }
+    if (!cal.fit_file.empty()) return magrig::cli::run_calibration_file(cal, std::cout, std::cerr);
+    if (!d.job) {
+      std::cerr << "magrigctl calibration: give a JOB or --fit FILE.json\n";
+      return 2;
+    }
+    return magrig::cli::run_daemon_command("calibration", d, std::cout, std::cerr);
+  }
   for (const auto& [name, cmd] : daemon_cmds)
     if (*cmd) return magrig::cli::run_daemon_command(name, d, std::cout, std::cerr);
   return 2;

@@ -5,7 +5,7 @@ MAGRIG_PACKAGES=(
   build-essential cmake pkg-config python3 clang libclang-rt-14-dev
   libmodbus-dev libboost-dev libspdlog-dev nlohmann-json3-dev libgtest-dev libgmock-dev
   libeigen3-dev libceres-dev libsqlite3-dev libsystemd-dev libcli11-dev libbenchmark-dev
-  mbpoll python3-pymodbus python3-serial python3-serial-asyncio socat systemd
+  mbpoll python3-pymodbus python3-serial python3-serial-asyncio python3-yaml socat systemd
 )
 missing=()
 for p in "${MAGRIG_PACKAGES[@]}"; do

@@ -6,9 +6,11 @@ magrig_test(calib_tests
 
 # The command-line tools, run as processes.
 magrig_test(cli_tests
-  SOURCES cli_fit_test.cpp docs_test.cpp
+  SOURCES cli_fit_test.cpp docs_test.cpp calibration_formats_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(cli_tests magrigctl magrig-sim)
+# The C header export is compiled as firmware compiles it, with the compiler that built us.
+target_compile_definitions(cli_tests PRIVATE MAGRIG_CXX="${CMAKE_CXX_COMPILER}")
 
 magrig_test(driver_tests
   SOURCES hmr2300_codec_test.cpp turntable_driver_test.cpp magnetometer_driver_test.cpp

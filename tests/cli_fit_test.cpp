@@ -344,3 +344,101 @@ TEST_F(CliFit, PlanRefusesWhatCannotBePlanned) {
     EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << bad << ": " << r.err;
   }
 }
+
+// A user's round trip: fit offline, export the calibration, apply it to the readings. The
+// corrected field is computed here again from the fit's own JSON (W·(raw − b)); with the
+// truth's sensor the corrected readings lie on a sphere of the fitted radius.
+TEST_F(CliFit, CalibrationExportedAndAppliedCorrectsTheReadingsItWasFittedOn) {
+  const auto csv = dir_ / "data.csv";
+  ASSERT_EQ(std::system((sim() + " generate --seed 5 --readings 4 > " + csv.string()).c_str()), 0);
+  const ProcessRun fit =
+      run(ctl() + " fit --json --method vector --session with_iron " + csv.string());
+  ASSERT_EQ(fit.status, 0) << fit.err;
+  const auto fit_json = file("fit.json", fit.out);
+  const auto f = nlohmann::json::parse(fit.out);
+  const auto cal = dir_ / "cal.json";
+  const ProcessRun exp = run(ctl() + " calibration --fit " + fit_json.string() +
+                             " --format json --units uT -o " + cal.string());
+  ASSERT_EQ(exp.status, 0) << exp.err;
+  EXPECT_TRUE(exp.out.empty());
+  EXPECT_EQ(nlohmann::json::parse(read(cal))["unit"], "uT");
+  // The firmware forms of a vector fit say what they drop.
+  const ProcessRun ap =
+      run(ctl() + " calibration --fit " + fit_json.string() + " --format ardupilot");
+  ASSERT_EQ(ap.status, 0) << ap.err;
+  EXPECT_NE(ap.out.find("COMPASS_OFS_X "), std::string::npos);
+  EXPECT_NE(ap.err.find("note: ArduPilot holds a symmetric matrix"), std::string::npos) << ap.err;
+
+  const ProcessRun applied = run(ctl() + " apply " + cal.string() + " " + csv.string());
+  ASSERT_EQ(applied.status, 0) << applied.err;
+  std::istringstream in(applied.out);
+  std::string line;
+  std::vector<std::string> header;
+  int rows = 0;
+  double worst_nT = 0;
+  while (std::getline(in, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::vector<std::string> cells;
+    std::stringstream ss(line);
+    for (std::string c; std::getline(ss, c, ',');) cells.push_back(c);
+    if (header.empty()) {
+      header = cells;
+      ASSERT_EQ(header.back(), "corrected_total_nT");
+      continue;
+    }
+    auto col = [&](const std::string& name) {
+      const auto at = std::find(header.begin(), header.end(), name) - header.begin();
+      return std::stod(cells.at(at));
+    };
+    if (cells[0] != "with_iron") continue;
+    ++rows;
+    double d[3], want[3];
+    const char* raw[3] = {"bx_nT", "by_nT", "bz_nT"};
+    for (int k = 0; k < 3; ++k) d[k] = col(raw[k]) - double(f["offset_nT"][k]);
+    double total = 0;
+    for (int i = 0; i < 3; ++i) {
+      want[i] = 0;
+      for (int k = 0; k < 3; ++k) want[i] += double(f["matrix"][i][k]) * d[k];
+      total += want[i] * want[i];
+    }
+    const char* corrected[3] = {"corrected_bx_nT", "corrected_by_nT", "corrected_bz_nT"};
+    for (int i = 0; i < 3; ++i) EXPECT_NEAR(col(corrected[i]), want[i], 2e-3);
+    EXPECT_NEAR(col("corrected_total_nT"), std::sqrt(total), 2e-3);
+    worst_nT = std::max(worst_nT, std::abs(col("corrected_total_nT") - double(f["field_nT"])));
+  }
+  EXPECT_EQ(rows, 18);
+  EXPECT_LT(worst_nT, 5.0);  // 4 readings of 1 nT noise per pose: the sphere within a few nT
+}
+
+TEST_F(CliFit, CalibrationAndApplyRefuseBadInputAndLeaveAnEarlierOutputAlone) {
+  const auto fit = file("fit.json", R"({"offset_nT":[1,2,3],"matrix":[[1,0,0],[0,1,0],[0,0,1]],)"
+                                    R"("field_nT":47000,"field_convention":"det1"})");
+  const auto kept = file("kept.h", "an earlier export\n");
+  struct Case {
+    std::string args, expect;
+    int status;
+  };
+  for (const Case& c : {
+           Case{"calibration --fit " + fit.string() + " --format firmware", "--format firmware", 2},
+           Case{"calibration --fit " + fit.string() + " --format ardupilot --units nT -o " +
+                    kept.string(),
+                "ardupilot is in mG", 2},
+           Case{"calibration --fit " + fit.string() + " --format c-header --name 1x -o " +
+                    kept.string(),
+                "not a C identifier", 2},
+           Case{"calibration --fit " + fit.string() + " 4", "not both", 2},
+           Case{"calibration", "give a JOB or --fit", 2},
+           Case{"calibration --fit /nonexistent.json", "cannot open", 2},
+           Case{"apply " + fit.string() + " /work/none.csv", "cannot open", 2},
+           Case{"apply " + fit.string() + " " + std::string(MAGRIG_SOURCE_DIR) +
+                    "/tests/data/paper-tables.csv -o " + kept.string(),
+                "needs the readings as vectors", 2},
+           Case{"apply " + kept.string() + " x.csv", "not JSON", 2},
+       }) {
+    const ProcessRun r = run(ctl() + " " + c.args);
+    EXPECT_EQ(r.status, c.status) << c.args << ": " << r.err;
+    EXPECT_NE(r.err.find(c.expect), std::string::npos) << c.args << ": " << r.err;
+  }
+  EXPECT_EQ(read(kept), "an earlier export\n");
+  EXPECT_FALSE(fs::exists(kept.string() + ".partial"));
+}

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <fstream>
 #include <random>
+#include <sstream>
 #include <thread>
 
 #include "api_test_helpers.hpp"
@@ -175,6 +176,44 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
       std::string(MAGRIG_BIN_DIR) + "/magrigctl fit --json --session without_iron " + csv));
   for (int k = 0; k < 3; ++k)
     EXPECT_NEAR(double(offline["offset_nT"][k]), double(fit0["offset_nT"][k]), 0.05);
+  // The with-iron calibration exported and applied to the exported validation poses gives the
+  // daemon's own corrected totals of Table 5.
+  const std::string cal = dir.path + "/cal.json", all = dir.path + "/all.csv";
+  ASSERT_EQ(std::system((ctl + " calibration " + std::to_string(id) +
+                         " --session with_iron --format json --units mG -o " + cal)
+                            .c_str()),
+            0);
+  ASSERT_EQ(std::system((ctl + " export " + std::to_string(id) + " > " + all).c_str()), 0);
+  std::istringstream applied(
+      run_command(std::string(MAGRIG_BIN_DIR) + "/magrigctl apply " + cal + " " + all));
+  std::string line;
+  std::vector<std::string> header;
+  int matched = 0;
+  while (std::getline(applied, line)) {
+    if (line.empty() || line[0] == '#') continue;
+    std::vector<std::string> cells;
+    std::stringstream ss(line);
+    for (std::string cell; std::getline(ss, cell, ',');) cells.push_back(cell);
+    if (header.empty()) {
+      header = cells;
+      continue;
+    }
+    auto col = [&](const std::string& name) {
+      const auto at = std::find(header.begin(), header.end(), name) - header.begin();
+      return cells.at(static_cast<size_t>(at));
+    };
+    if (col("session") != "with_iron" || col("phase") != "validation") continue;
+    for (const auto& r : cmp["rows"]) {
+      if (std::abs(double(r["attitude_deg"]["yaw"]) - std::stod(col("yaw_deg"))) > 0.05 ||
+          std::abs(double(r["attitude_deg"]["pitch"]) - std::stod(col("pitch_deg"))) > 0.05 ||
+          std::abs(double(r["attitude_deg"]["roll"]) - std::stod(col("roll_deg"))) > 0.05)
+        continue;
+      EXPECT_NEAR(std::stod(col("corrected_total_nT")), double(r["with_iron_corrected_nT"]), 0.01)
+          << line;
+      ++matched;
+    }
+  }
+  EXPECT_EQ(matched, 4);
 }
 
 // The crash campaign: SIGKILL at 20 random moments of one job (waiting for the operator,

@@ -1,11 +1,14 @@
-// Keeps docs/api.md true: its transcript is re-run and compared with the documented object.
+// Keeps docs/api.md and docs/calibration-export.md true: their transcripts are re-run and
+// compared with what they document.
 #include <gtest/gtest.h>
 
 #include <unistd.h>
 #include <cstdlib>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <regex>
 #include <sstream>
+#include <vector>
 
 namespace {
 std::string slurp(const std::string& path) {
@@ -59,4 +62,45 @@ TEST(Docs, ApiTranscriptMatchesLiveOutput) {
   const auto live = nlohmann::json::parse(slurp(dir + "/out.json"));
   expect_same(documented, live, "fit");
   std::system(("rm -rf " + dir).c_str());
+}
+
+// docs/calibration-export.md's YAML transcript, re-run: the text the same, its numbers within
+// 10⁻⁶ (the fit's last digits differ between optimised and sanitised builds).
+TEST(Docs, CalibrationExportTranscriptMatchesLiveOutput) {
+  const std::string doc = slurp(std::string(MAGRIG_SOURCE_DIR) + "/docs/calibration-export.md");
+  const std::string marker = "$ magrigctl calibration --fit fit.json --format yaml --units uT\n";
+  const auto at = doc.find(marker);
+  ASSERT_NE(at, std::string::npos);
+  const auto end = doc.find("```", at);
+  const std::string documented = doc.substr(at + marker.size(), end - at - marker.size());
+  const std::string dir = ::testing::TempDir() + "magrig-docs-cal-" + std::to_string(::getpid());
+  const std::string bin = MAGRIG_BIN_DIR;
+  ASSERT_EQ(
+      std::system(("mkdir -p " + dir + " && cd " + dir + " && " + bin +
+                   "/magrig-sim generate --seed 2026 --readings 4 > demo.csv && " + bin +
+                   "/magrigctl fit --json --session without_iron demo.csv > fit.json && " + bin +
+                   "/magrigctl calibration --fit fit.json --format yaml --units uT > "
+                   "out.yaml")
+                      .c_str()),
+      0);
+  const std::string live = slurp(dir + "/out.yaml");
+  std::system(("rm -rf " + dir).c_str());
+  const std::regex number(R"([-+]?[0-9]+\.[0-9]+(e[-+][0-9]+)?)");
+  auto split = [&](const std::string& text, std::vector<double>& numbers) {
+    std::string skeleton;
+    auto last = text.cbegin();
+    for (std::sregex_iterator it(text.begin(), text.end(), number), e; it != e; ++it) {
+      skeleton.append(last, (*it)[0].first);
+      skeleton += "#";
+      numbers.push_back(std::stod(it->str()));
+      last = (*it)[0].second;
+    }
+    skeleton.append(last, text.cend());
+    return skeleton;
+  };
+  std::vector<double> doc_numbers, live_numbers;
+  EXPECT_EQ(split(documented, doc_numbers), split(live, live_numbers)) << live;
+  ASSERT_EQ(doc_numbers.size(), live_numbers.size());
+  for (size_t i = 0; i < doc_numbers.size(); ++i)
+    EXPECT_NEAR(doc_numbers[i], live_numbers[i], 1e-6 * (1 + std::abs(live_numbers[i]))) << i;
 }

@@ -1,0 +1,236 @@
+#include "cli/calibration_command.hpp"
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <iostream>
+#include <sstream>
+
+#include "calib/sample_csv.hpp"
+#include "protocol/calibration_formats.hpp"
+
+namespace magrig::cli {
+namespace {
+
+constexpr int kExitInput = 2, kExitUnsupported = 3;
+
+// Output to -o FILE goes to FILE.partial first and is renamed when complete: a failed run
+// leaves an older FILE as it was.
+class Output {
+ public:
+  Output(const std::string& path, std::ostream& fallback) : path_(path), out_(&fallback) {
+    if (path_.empty()) return;
+    file_.open(path_ + ".partial", std::ios::binary | std::ios::trunc);
+    out_ = &file_;
+  }
+  ~Output() {
+    if (!path_.empty() && !committed_) std::remove((path_ + ".partial").c_str());
+  }
+  std::optional<std::string> open_error() const {
+    if (!path_.empty() && !file_.is_open())
+      return path_ + ".partial: cannot create: " + std::strerror(errno);
+    return std::nullopt;
+  }
+  std::ostream& stream() { return *out_; }
+  std::optional<std::string> commit() {
+    out_->flush();
+    if (path_.empty())
+      return out_->good() ? std::nullopt : std::optional<std::string>("write failed");
+    file_.close();
+    if (!file_) return path_ + ".partial: write failed";
+    if (std::rename((path_ + ".partial").c_str(), path_.c_str()) != 0)
+      return path_ + ": cannot rename into place: " + std::strerror(errno);
+    committed_ = true;
+    return std::nullopt;
+  }
+
+ private:
+  std::string path_;
+  std::ofstream file_;
+  std::ostream* out_;
+  bool committed_ = false;
+};
+
+std::optional<std::string> read_file(const std::string& path, std::string& text) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return path + ": cannot open: " + std::strerror(errno);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  if (in.bad()) return path + ": read error: " + std::strerror(errno);
+  text = ss.str();
+  return std::nullopt;
+}
+
+std::optional<protocol::CalibrationForExport> load_calibration(const std::string& path,
+                                                               const char* command,
+                                                               std::ostream& err) {
+  std::string text;
+  if (auto e = read_file(path, text)) {
+    err << "magrigctl " << command << ": " << *e << "\n";
+    return std::nullopt;
+  }
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::parse_error& e) {
+    err << "magrigctl " << command << ": " << path << ": not JSON: " << e.what() << "\n";
+    return std::nullopt;
+  }
+  auto c = protocol::calibration_from_json(j, path);
+  if (!c) {
+    err << "magrigctl " << command << ": " << c.error().message << "\n";
+    return std::nullopt;
+  }
+  return *c;
+}
+
+}  // namespace
+
+int write_calibration(const nlohmann::json& fit, const std::string& source,
+                      const CalibrationArgs& args, std::ostream& out, std::ostream& err) {
+  const auto format = protocol::parse_calibration_format(args.format);
+  if (!format) {
+    err << "magrigctl calibration: --format " << args.format
+        << ": use json, yaml, ardupilot, px4, c-header or matlab\n";
+    return kExitInput;
+  }
+  protocol::ExportOptions options;
+  options.format = *format;
+  options.instance = args.instance;
+  options.c_prefix = args.name;
+  if (args.units) {
+    options.unit = protocol::parse_field_unit(*args.units);
+    if (!options.unit) {
+      err << "magrigctl calibration: --units " << *args.units << ": use nT, uT, mG or G\n";
+      return kExitInput;
+    }
+  }
+  auto calibration = protocol::calibration_from_json(fit, source);
+  if (!calibration) {
+    err << "magrigctl calibration: " << calibration.error().message << "\n";
+    return kExitInput;
+  }
+  auto exported = protocol::export_calibration(*calibration, options);
+  if (!exported) {
+    err << "magrigctl calibration: " << exported.error().message << "\n";
+    return exported.error().code == Errc::unsupported ? kExitUnsupported : kExitInput;
+  }
+  Output o(args.output, out);
+  if (auto e = o.open_error()) {
+    err << "magrigctl calibration: " << *e << "\n";
+    return kExitInput;
+  }
+  o.stream() << exported->text;
+  if (auto e = o.commit()) {
+    err << "magrigctl calibration: " << *e << "\n";
+    return kExitInput;
+  }
+  for (const auto& note : exported->notes) err << "magrigctl calibration: note: " << note << "\n";
+  return 0;
+}
+
+int run_calibration_file(const CalibrationArgs& args, std::ostream& out, std::ostream& err) {
+  std::string text;
+  if (auto e = read_file(args.fit_file, text)) {
+    err << "magrigctl calibration: " << *e << "\n";
+    return kExitInput;
+  }
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const nlohmann::json::parse_error& e) {
+    err << "magrigctl calibration: " << args.fit_file << ": not JSON: " << e.what() << "\n";
+    return kExitInput;
+  }
+  return write_calibration(j, args.fit_file, args, out, err);
+}
+
+int write_job_calibration(long job, const nlohmann::json& result, const CalibrationArgs& args,
+                          std::ostream& out, std::ostream& err) {
+  const auto sessions = result.value("sessions", nlohmann::json::object());
+  std::string session = args.session;
+  if (session.empty()) {
+    if (sessions.size() > 1) {
+      err << "magrigctl calibration: job " << job
+          << " has fits of both sessions; choose one with --session without_iron or "
+             "--session with_iron\n";
+      return kExitInput;
+    }
+    if (sessions.size() == 1) session = sessions.begin().key();
+  }
+  if (session.empty() || !sessions.contains(session)) {
+    err << "magrigctl calibration: job " << job << " has no fit"
+        << (session.empty() ? "" : " of session " + session);
+    const auto errors = result.value("fit_errors", nlohmann::json::object());
+    if (!session.empty() && errors.contains(session))
+      err << " (" << errors[session].value("code", "") << ": "
+          << errors[session].value("message", "") << ")";
+    err << "\n";
+    return kExitInput;
+  }
+  return write_calibration(sessions[session],
+                           "magrigd job " + std::to_string(job) + ", session " + session, args, out,
+                           err);
+}
+
+int run_apply(const ApplyArgs& args, std::ostream& out, std::ostream& err) {
+  const auto cal = load_calibration(args.calibration, "apply", err);
+  if (!cal) return kExitInput;
+  std::ifstream in(args.file, std::ios::binary);
+  if (!in) {
+    err << "magrigctl apply: " << args.file << ": cannot open: " << std::strerror(errno) << "\n";
+    return kExitInput;
+  }
+  Output o(args.output, out);
+  if (auto e = o.open_error()) {
+    err << "magrigctl apply: " << *e << "\n";
+    return kExitInput;
+  }
+  SampleCsvParser parser(args.file);
+  std::string line;
+  char buf[160];
+  while (std::getline(in, line)) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    const bool had_header = parser.has_header();
+    auto row = parser.line(line);
+    if (!row) {
+      err << "magrigctl apply: " << row.error().message << "\n";
+      return kExitInput;
+    }
+    if (!*row) {
+      if (!had_header && parser.has_header()) {
+        if (parser.scalar_form()) {
+          err << "magrigctl apply: " << args.file
+              << ": needs the readings as vectors (columns bx_nT, by_nT, bz_nT); this file has "
+                 "total field only\n";
+          return kExitInput;
+        }
+        o.stream() << line
+                   << ",corrected_bx_nT,corrected_by_nT,corrected_bz_nT,corrected_total_nT\n";
+      } else {
+        o.stream() << line << "\n";  // comments and blank lines as they were
+      }
+      continue;
+    }
+    const Vec3 c = cal->matrix * ((*row)->observation.field_nT - cal->offset_nT);
+    std::snprintf(buf, sizeof buf, ",%.3f,%.3f,%.3f,%.3f", c[0], c[1], c[2], c.norm());
+    o.stream() << line << buf << "\n";
+  }
+  if (in.bad()) {
+    err << "magrigctl apply: " << args.file << ": read error: " << std::strerror(errno) << "\n";
+    return kExitInput;
+  }
+  if (auto e = parser.finish()) {
+    err << "magrigctl apply: " << e->message << "\n";
+    return kExitInput;
+  }
+  if (auto e = o.commit()) {
+    err << "magrigctl apply: " << *e << "\n";
+    return kExitInput;
+  }
+  return 0;
+}
+
+}  // namespace magrig::cli
