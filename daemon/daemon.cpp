@@ -10,6 +10,7 @@
 #include <set>
 #include <thread>
 
+#include "daemon/journal_log.hpp"
 #include "daemon/service_manager.hpp"
 #include "drivers/ascii_line.hpp"
 #include "drivers/hmr2300.hpp"
@@ -18,6 +19,26 @@
 namespace magrig::daemon {
 
 namespace asio = boost::asio;
+
+namespace {
+
+// An event in the log: at the priority its news has (a job that ended failed or aborted, an
+// alarm, a reset that failed: warning), with its job, session, phase and pose as the journal's
+// fields.
+void log_event(const nlohmann::json& e) {
+  const std::string kind = e.value("event", "");
+  const std::string state = e.value("state", "");
+  const bool bad =
+      (kind == "state" && (state == "failed" || state == "aborted" || state == "interrupted")) ||
+      kind == "alarm" || (kind == "reset" && !e.value("ok", false));
+  const LogScope scope({.job = e.value("job", 0L),
+                        .session = e.value("session", ""),
+                        .phase = e.value("phase", ""),
+                        .pose = e.value("pose", 0)});
+  spdlog::log(bad ? spdlog::level::warn : spdlog::level::info, "{}", e.dump());
+}
+
+}  // namespace
 
 double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -92,7 +113,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
         std::make_unique<drivers::AsciiLineMagnetometer>(config_.magnetometer.ascii_line);
   // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
   auto sink = [this](nlohmann::json e) {
-    if (e.value("event", "") != "progress") spdlog::info("{}", e.dump());
+    if (e.value("event", "") != "progress") log_event(e);
     asio::post(io_, [this, e] {
       if (server_) server_->broadcast(e);
     });
@@ -262,6 +283,7 @@ nlohmann::json Daemon::job_json(long id, bool with_poses) {
 }
 
 namespace {
+
 // A job number: a whole number 1 … 2^63 − 1, read without truncation (18446744073709551615 is
 // not job −1).
 std::optional<long> job_id(const protocol::Request& r) {

@@ -1,6 +1,5 @@
 // magrigd: the calibration rig daemon. A short main: arguments, configuration, logging, the
 // parts, the io loop, the exit status.
-#include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 
 #include <CLI/CLI.hpp>
@@ -11,6 +10,7 @@
 #include "config/daemon_config.hpp"
 #include "daemon/daemon.hpp"
 #include "daemon/instance_lock.hpp"
+#include "daemon/journal_log.hpp"
 #include "daemon/service_manager.hpp"
 
 namespace {
@@ -59,9 +59,9 @@ int main(int argc, char** argv) {
   app.set_version_flag("--version", std::string("magrigd ") + magrig::protocol::kRelease);
   CLI11_PARSE(app, argc, argv);
 
-  auto sink = std::make_shared<spdlog::sinks::stderr_color_sink_mt>(spdlog::color_mode::automatic);
-  auto logger = std::make_shared<spdlog::logger>("magrigd", sink);
-  logger->set_pattern("%l: %v");  // journald adds the time
+  // journald adds the time; in the journal the priority stands for the level's name.
+  auto logger = std::make_shared<spdlog::logger>("magrigd", magrig::daemon::make_log_sink());
+  logger->set_pattern(magrig::daemon::stderr_is_journal() ? "%v" : "%l: %v");
   spdlog::set_default_logger(logger);
 
   auto loaded = load_all(config_file);

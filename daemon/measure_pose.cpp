@@ -6,6 +6,7 @@
 #include <algorithm>
 
 #include "calib/pose_statistics.hpp"
+#include "daemon/journal_log.hpp"
 #include "daemon/runner.hpp"
 
 namespace magrig::daemon {
@@ -26,6 +27,7 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
                                                        const Attitude& target,
                                                        const JobSpec& spec) {
   const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
+  const LogScope log_scope({.job = id, .session = session, .phase = phase, .pose = k + 1});
   set_progress([&](Progress& p) { p.reason = "moving"; });
   // A move that failed on the link or met a restarted controller is issued again (the driver
   // has reconnected with backoff and re-applies its settings first); a fault of the table

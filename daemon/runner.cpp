@@ -1,5 +1,7 @@
 #include "daemon/runner.hpp"
 
+#include "daemon/journal_log.hpp"
+
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
@@ -373,6 +375,9 @@ void Runner::end_job(long id, const std::string& state, const std::string& reaso
 }
 
 void Runner::run_job(long id) {
+  LogFields fields;
+  fields.job = id;
+  const LogScope log_scope(fields);
   auto rec = store_.job(id);
   if (!rec) return;
   {

@@ -35,6 +35,6 @@ magrig_test(lifecycle_tests
 add_dependencies(lifecycle_tests magrigd magrigctl magrig-sim)
 
 magrig_test(systemd_tests
-  SOURCES systemd_test.cpp
+  SOURCES systemd_test.cpp journal_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
-add_dependencies(systemd_tests magrigd)
+add_dependencies(systemd_tests magrigd magrig-sim)
