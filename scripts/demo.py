@@ -104,6 +104,10 @@ def rig(tmp):
         watch.terminate()
         print("\n".join("   " + l for l in run(ctl, *sock, "job", job).splitlines()))
         print("\n   The paper: errors up to 520 nT with iron, 25 nT after correction.")
+        print("\n3. The with-iron calibration as ArduPilot loads it"
+              f" (magrigctl calibration {job} --session with_iron --format ardupilot):\n")
+        params = run(ctl, *sock, "calibration", job, "--session", "with_iron", "--format", "ardupilot")
+        print("\n".join("   " + l for l in params.splitlines() if not l.startswith("#")))
     finally:
         d.terminate()
         d.wait()
