@@ -4,10 +4,12 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <functional>
 #include <iostream>
 #include <sstream>
 
 #include "cli/api_client.hpp"
+#include "cli/output_file.hpp"
 
 namespace magrig::cli {
 namespace {
@@ -178,6 +180,53 @@ std::optional<nlohmann::json> build_spec(const SubmitArgs& a, std::ostream& err)
   return spec;
 }
 
+bool selected(const DaemonArgs& a, const std::string& session, const std::string& phase) {
+  return (a.session.empty() || a.session == session) && (a.phase.empty() || a.phase == phase);
+}
+
+// `export --raw`: the pages of EXPORT raw, one after the other, as one CSV or one JSON object;
+// written as they come, so memory stays one page whatever the job's size.
+int export_readings(const DaemonArgs& a, const std::function<nlohmann::json(nlohmann::json)>& call,
+                    std::ostream& out, std::ostream& err) {
+  long after = 0;
+  bool first = true;
+  if (a.json) out << "{\"job\":" << a.job << ",\"readings\":[";
+  while (true) {
+    nlohmann::json request{{"class", "EXPORT"}, {"job", a.job}, {"raw", true}, {"after", after}};
+    if (a.json) request["format"] = "json";
+    const nlohmann::json r = call(request);
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    if (a.json) {
+      const auto readings = r.value("readings", nlohmann::json::array());
+      for (const auto& x : readings) {
+        if (!selected(a, x.value("session", ""), x.value("phase", ""))) continue;
+        out << (first ? "" : ",") << x.dump();
+        first = false;
+      }
+    } else {
+      std::stringstream in(r.value("csv", ""));
+      std::string line;
+      while (std::getline(in, line)) {
+        const auto c1 = line.find(','), c2 = line.find(',', c1 + 1);
+        const bool header = line.rfind("session,", 0) == 0;
+        if (header || selected(a, line.substr(0, c1), line.substr(c1 + 1, c2 - c1 - 1)))
+          out << line << "\n";
+      }
+    }
+    if (!r.value("more", false)) break;
+    const long next = r.value("next", after);
+    if (next <= after) {  // a page that moves nothing on would repeat for ever
+      err << "magrigctl: EXPORT raw: the page after " << after << " did not move on\n";
+      return kExitError;
+    }
+    after = next;
+  }
+  if (a.json) out << "]}\n";
+  out.flush();
+  return 0;
+}
+
 }  // namespace
 
 int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ostream& out,
@@ -281,6 +330,22 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
       print_result(r["result"], out);
     return r["state"] == "done" ? 0 : kExitError;
   }
+  if (command == "report") {
+    auto r = call({{"class", "REPORT"}, {"job", a.job}});
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    Output o(a.output, out);
+    if (auto e = o.open_error()) {
+      err << "magrigctl report: " << *e << "\n";
+      return kExitUsage;
+    }
+    o.stream() << r.value("html", "");
+    if (auto e = o.commit()) {
+      err << "magrigctl report: " << *e << "\n";
+      return kExitError;
+    }
+    return 0;
+  }
   if (command == "calibration") {
     auto r = call({{"class", "JOB"}, {"job", a.job}});
     if (r.is_null()) return kExitUnreachable;
@@ -311,6 +376,7 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
       print_job(r, out);
     return 0;
   }
+  if (command == "export" && a.raw) return export_readings(a, call, out, err);
   if (command == "export") {
     auto r = call({{"class", "EXPORT"}, {"job", a.job}});
     if (r.is_null()) return kExitUnreachable;

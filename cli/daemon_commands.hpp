@@ -32,6 +32,8 @@ struct DaemonArgs {
   long job = 0;
   double timeout_s = 0;  // wait: 0 = forever
   std::string session, phase;
+  bool raw = false;    // export: every reading instead of the pose means
+  std::string output;  // report: -o FILE (else stdout)
   SubmitArgs submit;
   CalibrationArgs calibration;  // `calibration JOB`
 };

@@ -140,8 +140,14 @@ int main(int argc, char** argv) {
     if (name == std::string("export")) {
       c->add_option("--session", d.session, "without_iron | with_iron");
       c->add_option("--phase", d.phase, "calibration | validation");
+      c->add_flag("--raw", d.raw,
+                  "every reading with its time, attitude and rejection flag (CSV, or --json)");
     }
   }
+  auto* report =
+      add("report", "the job's calibration report: one HTML file that opens offline and prints");
+  report->add_option("JOB", d.job, "job number")->required();
+  report->add_option("-o,--output", d.output, "FILE.html (written whole or not at all)");
   // Global options (--socket, --tcp, --token-file) after the subcommand too.
   for (auto* sub : app.get_subcommands({})) sub->fallthrough();
   try {

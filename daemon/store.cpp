@@ -326,6 +326,22 @@ std::vector<SampleRecord> Store::samples(long job, const std::string& session,
   return out;
 }
 
+std::vector<ReadingRecord> Store::readings(long job, long after, long limit) {
+  std::lock_guard lock(mutex_);
+  // The rowid as a cursor: each page costs its own rows, not all the rows before it (OFFSET).
+  Stmt s(db_,
+         "SELECT s.rowid, s.session, s.phase, s.pose, s.t, p.yaw, p.pitch, p.roll, s.bx, s.by, "
+         "s.bz, s.rejected FROM samples s JOIN poses p ON p.job = s.job AND p.session = s.session "
+         "AND p.phase = s.phase AND p.pose = s.pose WHERE s.job = ? AND s.rowid > ? "
+         "ORDER BY s.rowid LIMIT ?");
+  s.bind(1, job).bind(2, after).bind(3, limit);
+  std::vector<ReadingRecord> out;
+  while (s.step() == SQLITE_ROW)
+    out.push_back({s.l(0), s.t(1), s.t(2), static_cast<int>(s.l(3)), s.d(4),
+                   Attitude{s.d(5), s.d(6), s.d(7)}, Vec3(s.d(8), s.d(9), s.d(10)), s.l(11) != 0});
+  return out;
+}
+
 long Store::count_samples(long job) {
   std::lock_guard lock(mutex_);
   Stmt s(db_, "SELECT COUNT(*) FROM samples WHERE job = ?");

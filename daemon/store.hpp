@@ -54,6 +54,17 @@ struct SampleRecord {
   bool rejected = false;
 };
 
+// One stored reading with its pose's names and encoder attitude (EXPORT raw).
+struct ReadingRecord {
+  long rowid = 0;  // the store's order: a cursor for the next page
+  std::string session, phase;
+  int pose = 0;  // 0-based, as PoseRecord
+  double t = 0;  // Unix seconds
+  Attitude actual;
+  Vec3 field_nT = Vec3::Zero();
+  bool rejected = false;  // left out of the pose's mean as a spike
+};
+
 class Store {
  public:
   // Read-write; if the file exists but cannot be written (a read-only filesystem or file), it is
@@ -76,6 +87,9 @@ class Store {
   std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase,
                                     int pose);
   long count_samples(long job);
+  // At most `limit` readings of the job stored after the reading `after` (0: from the first), in
+  // the order they were stored.
+  std::vector<ReadingRecord> readings(long job, long after, long limit);
   // At start-up: jobs left running (or waiting for the operator, or fitting) by a crash become
   // `interrupted`; returns their ids.
   std::vector<long> mark_interrupted(const std::string& reason);

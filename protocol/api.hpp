@@ -12,6 +12,11 @@ namespace magrig::protocol {
 inline constexpr int kProtoMajor = 1;
 inline constexpr int kProtoMinor = 0;
 inline constexpr const char* kRelease = "0.1.0";
+// EXPORT with "raw": true: the readings a page holds at most (about 2 MB of CSV, far below a
+// client's output limit), and the CSV's columns.
+inline constexpr long kMaxReadingsPerPage = 20000;
+inline constexpr const char* kReadingsCsvHeader =
+    "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected";
 
 // Stable error codes for scripts.
 namespace errc {

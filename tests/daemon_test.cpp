@@ -6,6 +6,7 @@
 #include <sys/wait.h>
 #include <cstdio>
 #include <fstream>
+#include <map>
 #include <random>
 #include <sstream>
 #include <thread>
@@ -400,4 +401,113 @@ TEST(Daemon, TcpListenerIsOffByDefaultAndReadOnlyWhenOn) {
   EXPECT_NE(out.find("\"code\":\"permission_denied\",\"id\":3"), std::string::npos) << out;
   auto c = connect(d);
   EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 0u);  // nothing was submitted
+}
+
+// EXPORT raw: every reading, as a user's DAQ tool expects it. Checked against the job's own pose
+// records: each pose's mean is the mean of its readings not flagged rejected, its rejected
+// count the flags, its attitude the readings' attitude; pages of any size add up to the whole.
+TEST(Daemon, RawExportHoldsEveryReadingWithItsTimeAttitudeAndRejectionFlag) {
+  TempDir dir;
+  // A polled fluxgate: readings are made when asked for, so the spikes land in the first pose.
+  SimProcess sim({"--magnetometer-protocol", "ascii-line"});
+  DaemonProcess d(magrig::testing::sim_daemon_config(sim, dir.path, true), dir.path);
+  auto c = connect(d);
+  EXPECT_EQ(sim.ctl("mag spikes 3"), "OK");  // one discarded, two kept and flagged
+  const json spec{{"schedule", {{"count", 9}, {"seed", 4}}},
+                  {"sessions", {"without_iron"}},
+                  {"operator_steps", "auto"},
+                  {"validation", json::array({{{"yaw_deg", 30}, {"pitch_deg", 20}}})},
+                  {"settle_s", 0.05}};
+  auto sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
+  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
+  const long id = sub["job"];
+  const auto j = until(*c, id, [](const json& j) { return j["state"] == "done"; });
+  ASSERT_EQ(j["state"], "done") << j.dump();
+  const long stored = j["samples_stored"];
+
+  const std::string ctl = std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
+  std::istringstream csv(run_command(ctl + " export --raw " + std::to_string(id)));
+  std::string line;
+  std::getline(csv, line);
+  EXPECT_EQ(line, "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected");
+  struct Pose {
+    Vec3 sum = Vec3::Zero();
+    int kept = 0, rejected = 0;
+    std::vector<double> t;
+    Vec3 attitude;
+  };
+  std::map<std::pair<std::string, int>, Pose> poses;
+  long rows = 0;
+  while (std::getline(csv, line)) {
+    std::vector<std::string> f;
+    std::stringstream ss(line);
+    for (std::string cell; std::getline(ss, cell, ',');) f.push_back(cell);
+    ASSERT_EQ(f.size(), 11u) << line;
+    ++rows;
+    auto& p = poses[{f[1], std::stoi(f[2])}];
+    p.t.push_back(std::stod(f[3]));
+    p.attitude = Vec3(std::stod(f[4]), std::stod(f[5]), std::stod(f[6]));
+    if (f[10] == "1") {
+      ++p.rejected;
+    } else {
+      ASSERT_EQ(f[10], "0");
+      p.sum += Vec3(std::stod(f[7]), std::stod(f[8]), std::stod(f[9]));
+      ++p.kept;
+    }
+  }
+  EXPECT_EQ(rows, stored);
+  ASSERT_EQ(j["poses"].size(), 10u);
+  int rejected = 0;
+  for (const auto& rec : j["poses"]) {
+    const auto& p = poses.at({rec["phase"], rec["pose"]});
+    EXPECT_EQ(p.kept, rec["samples"]);
+    EXPECT_EQ(p.rejected, rec["rejected"]);
+    rejected += p.rejected;
+    for (int k = 0; k < 3; ++k) {
+      EXPECT_NEAR(p.sum[k] / p.kept, double(rec["field_nT"][k]), 2e-3) << rec.dump();
+      EXPECT_NEAR(p.attitude[k], double(rec["attitude_deg"][k]), 1e-4);
+    }
+    // In reading order (readings that arrived in one read share its time).
+    for (size_t i = 1; i < p.t.size(); ++i) EXPECT_GE(p.t[i], p.t[i - 1]);
+    EXPECT_NEAR(p.t.front(), double(j["created"]), 600);  // Unix seconds
+  }
+  EXPECT_GE(rejected, 1);  // the spikes are there, flagged, not dropped
+
+  // Pages of 7 through the API add up to the same readings, in the same order.
+  std::string paged;
+  long after = 0, pages = 0;
+  for (bool more = true; more; ++pages) {
+    auto r =
+        call(*c, {{"class", "EXPORT"}, {"job", id}, {"raw", true}, {"after", after}, {"limit", 7}});
+    ASSERT_EQ(r["class"], "EXPORT") << r.dump();
+    EXPECT_EQ(r["total"], stored);
+    EXPECT_LE(r["count"].get<long>(), 7);
+    paged += r["csv"].get<std::string>();
+    more = r["more"];
+    after = r["next"];
+  }
+  EXPECT_EQ(pages, (stored + 6) / 7);
+  EXPECT_EQ(paged, run_command(ctl + " export --raw " + std::to_string(id)));
+  // JSON: the same readings; --phase selects.
+  const auto js = json::parse(
+      run_command(ctl + " export --raw --json --phase validation " + std::to_string(id)));
+  ASSERT_EQ(js["readings"].size(), poses.at({"validation", 1}).t.size());
+  EXPECT_EQ(js["readings"][0]["phase"], "validation");
+  EXPECT_EQ(js["readings"][0]["field_nT"].size(), 3u);
+  EXPECT_TRUE(js["readings"][0]["rejected"].is_boolean());
+
+  for (const auto& [request, expect] : std::vector<std::pair<json, std::string>>{
+           {{{"raw", "yes"}}, "raw: true or false"},
+           {{{"raw", true}, {"limit", 0}}, "limit: a whole number 1–20000"},
+           {{{"raw", true}, {"limit", 20001}}, "limit"},
+           {{{"raw", true}, {"after", -1}}, "after"},
+           {{{"raw", true}, {"format", "xml"}}, "format: csv or json"}}) {
+    json r = request;
+    r["class"] = "EXPORT";
+    r["job"] = id;
+    auto e = call(*c, r);
+    EXPECT_EQ(e["class"], "ERROR") << r.dump();
+    EXPECT_EQ(e["code"], "bad_request");
+    EXPECT_NE(e.value("message", "").find(expect), std::string::npos) << e.dump();
+  }
 }

@@ -5,6 +5,8 @@
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 
+#include <fstream>
+#include <sstream>
 #include <string>
 
 #include "daemon_process.hpp"
@@ -71,4 +73,41 @@ TEST(Store, TheJobListDoesNotReadSpecs) {
   const auto jobs = (*store)->jobs();
   ASSERT_EQ(jobs.size(), 1u);
   EXPECT_EQ(jobs[0].schedule_name, "kept-name");
+}
+
+// docs/store.md names every column of every table a store has, in that table's section.
+TEST(Store, TheDocumentedSchemaIsTheStoresSchema) {
+  TempDir dir;
+  const std::string path = dir.path + "/store.db";
+  ASSERT_TRUE(daemon::Store::open(path).ok());
+  std::ifstream in(std::string(MAGRIG_SOURCE_DIR) + "/docs/store.md");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  const std::string doc = ss.str();
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
+  sqlite3_stmt* tables = nullptr;
+  sqlite3_prepare_v2(db,
+                     "SELECT name FROM sqlite_master WHERE type = 'table' AND name NOT LIKE "
+                     "'sqlite_%'",
+                     -1, &tables, nullptr);
+  int checked = 0;
+  while (sqlite3_step(tables) == SQLITE_ROW) {
+    const std::string table = reinterpret_cast<const char*>(sqlite3_column_text(tables, 0));
+    const auto at = doc.find("## `" + table + "`");
+    ASSERT_NE(at, std::string::npos) << "table " << table << " undocumented";
+    const std::string section = doc.substr(at, doc.find("\n## ", at + 1) - at);
+    sqlite3_stmt* cols = nullptr;
+    sqlite3_prepare_v2(db, ("PRAGMA table_info(" + table + ")").c_str(), -1, &cols, nullptr);
+    while (sqlite3_step(cols) == SQLITE_ROW) {
+      const std::string column = reinterpret_cast<const char*>(sqlite3_column_text(cols, 1));
+      EXPECT_NE(section.find("`" + column + "`"), std::string::npos)
+          << table << "." << column << " undocumented in docs/store.md";
+      ++checked;
+    }
+    sqlite3_finalize(cols);
+  }
+  sqlite3_finalize(tables);
+  sqlite3_close(db);
+  EXPECT_GE(checked, 30);
 }
