@@ -7,6 +7,7 @@ project(magrig VERSION 0.1.0 LANGUAGES CXX)
 #   drivers/  turntable and magnetometer drivers            <- calib (types only)
 #   config/   configuration loading and validation          <- calib, protocol
 #   daemon/   magrigd                                       <- everything above
+#   report/   the calibration report (HTML, SVG, three.js)  <- calib
 #   cli/      magrigctl                                     <- calib, protocol
 #   sim/      magrig-sim (shares no wire-format code with drivers/)
 #   systemd/ units · tests/ · bench/ · docs/
@@ -63,6 +64,7 @@ enable_testing()
 
 add_subdirectory(calib)
 add_subdirectory(protocol)
+add_subdirectory(report)
 add_subdirectory(drivers)
 add_subdirectory(config)
 add_subdirectory(daemon)

@@ -122,6 +122,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   root.text("schedules_dir", c.schedules_dir);
   if (Reader* log = keep(root.object("logging")))
     log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
+  if (Reader* report = keep(root.object("report"))) report->text("three_js", c.report_three_js);
 
   if (auto e = root.finish()) return *e;
   for (const auto& r : children)

@@ -68,6 +68,8 @@ struct DaemonConfig {
   std::string store_path = "/var/lib/magrigd/magrigd.db";  // store.path
   std::string schedules_dir = "/etc/magrigd/schedules";    // schedules_dir
   std::string log_level = "info";                          // logging.level
+  // report.three_js: three.js (Debian's libjs-three), inlined in REPORT's HTML for its 3-D view.
+  std::string report_three_js = "/usr/share/javascript/three/three.min.js";
 };
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j);

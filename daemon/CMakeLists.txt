@@ -4,7 +4,7 @@ find_package(SQLite3 REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
 add_library(magrig_daemon access.cpp store.cpp job_spec.cpp runner.cpp runner_devices.cpp measure_pose.cpp fit_report.cpp keepalive.cpp instance_lock.cpp api_server.cpp daemon.cpp service_manager.cpp journal_log.cpp)
-target_link_libraries(magrig_daemon PUBLIC magrig_config magrig_protocol magrig_drivers spdlog::spdlog SQLite::SQLite3 Boost::headers PkgConfig::SYSTEMD)
+target_link_libraries(magrig_daemon PUBLIC magrig_config magrig_protocol magrig_report magrig_drivers spdlog::spdlog SQLite::SQLite3 Boost::headers PkgConfig::SYSTEMD)
 add_executable(magrigd magrigd.cpp)
 target_link_libraries(magrigd PRIVATE magrig_daemon CLI11::CLI11)
 # The configuration's directory from GNUInstallDirs: /etc for the prefix /usr, PREFIX/etc else;

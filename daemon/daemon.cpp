@@ -10,11 +10,13 @@
 #include <set>
 #include <thread>
 
+#include "config/json_reader.hpp"
 #include "daemon/journal_log.hpp"
 #include "daemon/service_manager.hpp"
 #include "drivers/ascii_line.hpp"
 #include "drivers/hmr2300.hpp"
 #include "protocol/fit_json.hpp"
+#include "report/job_report.hpp"
 
 namespace magrig::daemon {
 
@@ -302,9 +304,10 @@ std::optional<long> job_id(const protocol::Request& r) {
 
 nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
   using namespace protocol;
-  auto j = job_json(id, r.cls == "JOB" && r.body.value("poses", true));
+  auto j = job_json(id, r.cls == "REPORT" || (r.cls == "JOB" && r.body.value("poses", true)));
   if (j.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(id));
   if (r.cls == "JOB") return reply(r, "JOB", j);
+  if (r.cls == "REPORT") return reply(r, "REPORT", {{"job", id}, {"html", report_html(j, id)}});
   if (r.cls == "POSES") {
     // A page of the poses, so that no reply needs to be huge.
     const auto& b = r.body;
@@ -326,18 +329,107 @@ nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
     return reply(r, "POSES",
                  {{"job", id}, {"offset", offset}, {"total", stored.size()}, {"poses", page}});
   }
-  // EXPORT: the poses as the CSV `magrigctl fit` reads.
+  const auto& b = r.body;
+  if (b.contains("raw") && !b["raw"].is_boolean())
+    return error(r.id, errc::bad_request, "raw: true or false");
+  if (b.value("raw", false)) return export_readings(r, id);
+  // EXPORT: the poses as the CSV `magrigctl fit` reads; poses numbered from 1, as in events.
   std::string csv =
       "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
   char line[256];
   for (const auto& p : store_->poses(id)) {
     std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
-                  p.session.c_str(), p.phase.c_str(), p.pose, p.actual.yaw_deg, p.actual.pitch_deg,
-                  p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z(), p.num_samples,
-                  p.spread_nT);
+                  p.session.c_str(), p.phase.c_str(), p.pose + 1, p.actual.yaw_deg,
+                  p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(),
+                  p.mean_nT.z(), p.num_samples, p.spread_nT);
     csv += line;
   }
   return reply(r, "EXPORT", {{"job", id}, {"csv", csv}});
+}
+
+// The job's calibration report (report/job_report.hpp): its readings subsampled to what the
+// 3-D view shows, three.js read now (an install without libjs-three still gets the rest).
+std::string Daemon::report_html(const nlohmann::json& job, long id) {
+  report::ReportInput in;
+  in.job = job;
+  const long total = store_->count_samples(id);
+  const long stride = std::max(1L, (total + static_cast<long>(report::kMaxReportPoints) - 1) /
+                                       static_cast<long>(report::kMaxReportPoints));
+  long after = 0, seen = 0;
+  while (true) {
+    const auto page = store_->readings(id, after, protocol::kMaxReadingsPerPage);
+    for (const auto& x : page)
+      if (seen++ % stride == 0) in.readings.push_back({x.session, x.phase, x.field_nT, x.rejected});
+    if (static_cast<long>(page.size()) < protocol::kMaxReadingsPerPage) break;
+    after = page.back().rowid;
+  }
+  in.site = {{"inclination_deg", config_.site_inclination_deg},
+             {"declination_deg", config_.site_declination_deg}};
+  if (config_.site_field_nT) in.site["field_nT"] = *config_.site_field_nT;
+  if (auto three = config::read_regular_file(config_.report_three_js, 16u << 20))
+    in.three_js = std::move(three->text);
+  else
+    in.three_js_missing = three.error() + " (report.three_js; Debian's libjs-three provides it)";
+  in.generator = std::string("magrigd ") + protocol::kRelease;
+  in.generated_unix_s = unix_now();
+  return report::render_report(in);
+}
+
+// EXPORT with `raw`: every stored reading, a page at a time (a page stays far below a client's
+// output limit, api.max_queued_bytes), the next page after the cursor `next`.
+nlohmann::json Daemon::export_readings(const protocol::Request& r, long id) {
+  using namespace protocol;
+  const auto& b = r.body;
+  long after = 0, limit = kMaxReadingsPerPage;
+  for (auto [key, out, min, max] : {std::tuple{"after", &after, 0L, 1L << 62},
+                                    std::tuple{"limit", &limit, 1L, kMaxReadingsPerPage}}) {
+    if (!b.contains(key)) continue;
+    if (!b[key].is_number_integer() || b[key].get<std::int64_t>() < min ||
+        b[key].get<std::int64_t>() > max)
+      return error(
+          r.id, errc::bad_request,
+          std::string(key) + ": a whole number " + std::to_string(min) + "–" + std::to_string(max));
+    *out = static_cast<long>(b[key].get<std::int64_t>());
+  }
+  const std::string format = b.contains("format") && b["format"].is_string()
+                                 ? b["format"].get<std::string>()
+                                 : (b.contains("format") ? "?" : "csv");
+  if (format != "csv" && format != "json")
+    return error(r.id, errc::bad_request, "format: csv or json");
+  // One more than the page: whether another page follows, without a second query.
+  auto rows = store_->readings(id, after, limit + 1);
+  const bool more = static_cast<long>(rows.size()) > limit;
+  if (more) rows.pop_back();
+  nlohmann::json j{{"job", id},
+                   {"raw", true},
+                   {"total", store_->count_samples(id)},
+                   {"count", rows.size()},
+                   {"next", rows.empty() ? after : rows.back().rowid},
+                   {"more", more}};
+  if (format == "json") {
+    auto list = nlohmann::json::array();
+    for (const auto& x : rows)
+      list.push_back({{"session", x.session},
+                      {"phase", x.phase},
+                      {"pose", x.pose + 1},
+                      {"t_s", x.t},
+                      {"attitude_deg", {x.actual.yaw_deg, x.actual.pitch_deg, x.actual.roll_deg}},
+                      {"field_nT", {x.field_nT.x(), x.field_nT.y(), x.field_nT.z()}},
+                      {"rejected", x.rejected}});
+    j["readings"] = std::move(list);
+    return reply(r, "EXPORT", j);
+  }
+  std::string csv = after == 0 ? std::string(kReadingsCsvHeader) + "\n" : std::string();
+  char line[256];
+  for (const auto& x : rows) {
+    std::snprintf(line, sizeof line, "%s,%s,%d,%.6f,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d\n",
+                  x.session.c_str(), x.phase.c_str(), x.pose + 1, x.t, x.actual.yaw_deg,
+                  x.actual.pitch_deg, x.actual.roll_deg, x.field_nT.x(), x.field_nT.y(),
+                  x.field_nT.z(), x.rejected ? 1 : 0);
+    csv += line;
+  }
+  j["csv"] = std::move(csv);
+  return reply(r, "EXPORT", j);
 }
 
 std::string Daemon::busy_message(const std::string& cls) {
@@ -416,7 +508,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
         busy_message(r.cls));
   }
   if (r.cls == "JOB" || r.cls == "POSES" || r.cls == "CONFIRM" || r.cls == "ABORT" ||
-      r.cls == "RESUME" || r.cls == "EXPORT") {
+      r.cls == "RESUME" || r.cls == "EXPORT" || r.cls == "REPORT") {
     const auto id = need_job();
     if (!id)
       return error(r.id, errc::bad_request,
@@ -521,7 +613,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +
                    "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
-                   "RESET, FIT, EXPORT, POSES)");
+                   "RESET, FIT, EXPORT, POSES, REPORT)");
 }
 
 }  // namespace magrig::daemon

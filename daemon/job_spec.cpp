@@ -4,6 +4,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <tuple>
 
 #include "calib/attitude.hpp"
 #include "calib/pose_order.hpp"
@@ -206,6 +207,12 @@ nlohmann::json JobSpec::to_json() const {
   j["method"] = std::string(to_string(method));
   if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
   j["operator_steps"] = operator_steps_auto ? "auto" : "wait";
+  if (!operator_name.empty()) j["operator"] = operator_name;
+  nlohmann::json sensor = nlohmann::json::object();
+  if (!sensor_model.empty()) sensor["model"] = sensor_model;
+  if (!sensor_serial.empty()) sensor["serial"] = sensor_serial;
+  if (!sensor_notes.empty()) sensor["notes"] = sensor_notes;
+  if (!sensor.empty()) j["sensor"] = sensor;
   return j;
 }
 
@@ -232,7 +239,22 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   double ref = 0;
   r.number("reference_field_nT", ref, 1000, 100000);
   if (r.has("reference_field_nT")) s.reference_field_nT = ref;
+  r.text("operator", s.operator_name);
+  if (auto sensor = r.object("sensor")) {
+    sensor->text("model", s.sensor_model);
+    sensor->text("serial", s.sensor_serial);
+    sensor->text("notes", s.sensor_notes);
+    if (auto e = sensor->finish()) return *e;
+  }
   if (auto e = r.finish()) return *e;
+  // Words for people, bounded: a report is not a place for a megabyte of notes.
+  for (auto [key, text, max] : {std::tuple{"spec.operator", &s.operator_name, 200u},
+                                std::tuple{"spec.sensor.model", &s.sensor_model, 200u},
+                                std::tuple{"spec.sensor.serial", &s.sensor_serial, 200u},
+                                std::tuple{"spec.sensor.notes", &s.sensor_notes, 4000u}})
+    if (text->size() > max)
+      return std::string(key) + ": " + std::to_string(text->size()) + " characters; at most " +
+             std::to_string(max);
   if (!j.contains("schedule"))
     return std::string(
         "spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");

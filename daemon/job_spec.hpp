@@ -31,6 +31,10 @@ struct JobSpec {
   // spec.operator_steps: "wait" (a person confirms each step) or "auto" (a script or fixture
   // mounts the block: the prompt is still sent as an event, and the job goes on at once).
   bool operator_steps_auto = false;
+  // For the report and the exports: who ran the job and on what (spec.operator; spec.sensor
+  // {model, serial, notes}, each a string, all optional).
+  std::string operator_name;
+  std::string sensor_model, sensor_serial, sensor_notes;
   nlohmann::json to_json() const;  // normalised: explicit attitudes, every field present
 };
 

@@ -21,7 +21,7 @@ constexpr int kExitCantCreate = 73;
 void resolve_paths(magrig::config::DaemonConfig& c, const std::filesystem::path& file) {
   const auto dir = std::filesystem::absolute(file).parent_path();
   for (std::string* p : {&c.store_path, &c.schedules_dir, &c.api.unix_socket,
-                         &c.api.read_only_socket, &c.api.tcp_token_file})
+                         &c.api.read_only_socket, &c.api.tcp_token_file, &c.report_three_js})
     if (!p->empty() && std::filesystem::path(*p).is_relative()) *p = (dir / *p).string();
 }
 struct Loaded {

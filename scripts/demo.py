@@ -108,6 +108,10 @@ def rig(tmp):
               f" (magrigctl calibration {job} --session with_iron --format ardupilot):\n")
         params = run(ctl, *sock, "calibration", job, "--session", "with_iron", "--format", "ardupilot")
         print("\n".join("   " + l for l in params.splitlines() if not l.startswith("#")))
+        report = repo / "build" / "demo-report.html"
+        run(ctl, *sock, "report", job, "-o", str(report))
+        print(f"\n4. The calibration report (magrigctl report {job} -o FILE.html): {report.relative_to(repo)}"
+              f" ({report.stat().st_size // 1024} kB, opens offline in a browser)")
     finally:
         d.terminate()
         d.wait()

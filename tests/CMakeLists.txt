@@ -38,3 +38,9 @@ magrig_test(systemd_tests
   SOURCES systemd_test.cpp journal_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(systemd_tests magrigd magrig-sim)
+
+# The calibration report in a real browser (Debian's chromium, headless).
+magrig_test(report_tests
+  SOURCES report_test.cpp
+  LIBS magrig_report magrig_cli_commands nlohmann_json::nlohmann_json)
+add_dependencies(report_tests magrigd magrigctl magrig-sim)

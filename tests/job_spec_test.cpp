@@ -130,3 +130,38 @@ TEST(JobSpec, PlanFormErrorsNameTheKey) {
         << schedule.dump() << ": " << spec.error();
   }
 }
+
+TEST(JobSpec, SensorAndOperatorAreKeptForTheReportAndBounded) {
+  const auto c = config_with(nullptr);
+  nlohmann::json spec{{"schedule", {{"count", 12}}},
+                      {"operator", "A. Engineer"},
+                      {"sensor", {{"model", "HMR2300"}, {"serial", "S/N 0042"}}}};
+  auto s = daemon::parse_job_spec(spec, {}, c);
+  ASSERT_TRUE(s) << s.error();
+  const auto normal = s->to_json();
+  EXPECT_EQ(normal["operator"], "A. Engineer");
+  EXPECT_EQ(normal["sensor"], (nlohmann::json{{"model", "HMR2300"}, {"serial", "S/N 0042"}}));
+  // The stored (normalised) spec reads back the same: the runner parses it again.
+  auto again = daemon::parse_job_spec(normal, {}, c);
+  ASSERT_TRUE(again) << again.error();
+  EXPECT_EQ(again->to_json()["operator"], normal["operator"]);
+  EXPECT_EQ(again->to_json()["sensor"], normal["sensor"]);
+  EXPECT_FALSE(
+      daemon::parse_job_spec({{"schedule", {{"count", 12}}}}, {}, c)->to_json().contains("sensor"));
+  struct Case {
+    nlohmann::json field;
+    std::string expect;
+  };
+  for (const auto& [field, expect] : std::vector<Case>{
+           {{{"sensor", "FVM-400"}}, "spec.sensor: must be an object"},
+           {{{"sensor", {{"model", 400}}}}, "spec.sensor.model: must be a string"},
+           {{{"sensor", {{"colour", "red"}}}}, "spec.sensor.colour"},
+           {{{"operator", std::string(201, 'x')}}, "spec.operator: 201 characters; at most 200"},
+           {{{"sensor", {{"notes", std::string(4001, 'n')}}}}, "spec.sensor.notes: 4001"}}) {
+    nlohmann::json bad{{"schedule", {{"count", 12}}}};
+    bad.update(field);
+    auto r = daemon::parse_job_spec(bad, {}, c);
+    ASSERT_FALSE(r) << bad.dump().substr(0, 100);
+    EXPECT_NE(r.error().find(expect), std::string::npos) << r.error();
+  }
+}
