@@ -6,7 +6,7 @@ MAGRIG_PACKAGES=(
   libmodbus-dev libboost-dev libspdlog-dev nlohmann-json3-dev libgtest-dev libgmock-dev
   libeigen3-dev libceres-dev libsqlite3-dev libsystemd-dev libcli11-dev libbenchmark-dev
   mbpoll python3-pymodbus python3-serial python3-serial-asyncio python3-yaml socat systemd
-  chromium libjs-three
+  chromium libjs-three python3-venv python3-setuptools python3-wheel
 )
 missing=()
 for p in "${MAGRIG_PACKAGES[@]}"; do

@@ -44,3 +44,13 @@ magrig_test(report_tests
   SOURCES report_test.cpp
   LIBS magrig_report magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(report_tests magrigd magrigctl magrig-sim)
+
+# The Python client (python/magrig) against a real daemon, and installed with pip.
+add_test(NAME Python.ClientAgainstDaemon
+         COMMAND python3 -m unittest -v test_client
+         WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+set_tests_properties(Python.ClientAgainstDaemon PROPERTIES
+  ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/python;MAGRIG_BIN_DIR=${CMAKE_BINARY_DIR}/bin;MAGRIG_SOURCE_DIR=${PROJECT_SOURCE_DIR};PYTHONDONTWRITEBYTECODE=1"
+  TIMEOUT 600)
+add_test(NAME Python.PipInstall
+         COMMAND ${PROJECT_SOURCE_DIR}/tests/python/pip_install.sh ${PROJECT_SOURCE_DIR})
