@@ -71,6 +71,51 @@ add_subdirectory(daemon)
 add_subdirectory(cli)
 add_subdirectory(sim)
 add_subdirectory(tests)
+
+# Man pages from the programs' real --help (help2man) and docs/configuration.md, and bash
+# completion from magrigctl's --help (scripts/manpages.py): nothing written twice by hand.
+find_program(MAGRIG_HELP2MAN help2man)
+find_package(Python3 COMPONENTS Interpreter)
+if(MAGRIG_HELP2MAN AND Python3_FOUND)
+  set(man ${CMAKE_BINARY_DIR}/man)
+  set(gen ${PROJECT_SOURCE_DIR}/scripts/manpages.py)
+  set(h2m ${MAGRIG_HELP2MAN} --locale=C.UTF-8 --no-info --no-discard-stderr)
+  add_custom_command(OUTPUT ${man}/magrigctl-commands.h2m
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${man}
+    COMMAND ${Python3_EXECUTABLE} ${gen} commands $<TARGET_FILE:magrigctl> ${man}/magrigctl-commands.h2m
+    DEPENDS magrigctl ${gen} VERBATIM)
+  add_custom_command(OUTPUT ${man}/magrigctl.1
+    COMMAND ${h2m} --section=1 "--name=magnetometer calibration rig client"
+            --include=${PROJECT_SOURCE_DIR}/docs/man/magrigctl.h2m
+            --include=${man}/magrigctl-commands.h2m --output=${man}/magrigctl.1
+            $<TARGET_FILE:magrigctl>
+    DEPENDS magrigctl ${man}/magrigctl-commands.h2m docs/man/magrigctl.h2m VERBATIM)
+  add_custom_command(OUTPUT ${man}/magrigd.8
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${man}
+    COMMAND ${h2m} --section=8 "--name=magnetometer calibration rig daemon"
+            --include=${PROJECT_SOURCE_DIR}/docs/man/magrigd.h2m --output=${man}/magrigd.8
+            $<TARGET_FILE:magrigd>
+    DEPENDS magrigd docs/man/magrigd.h2m VERBATIM)
+  add_custom_command(OUTPUT ${man}/magrigd.json.5
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${man}
+    COMMAND ${Python3_EXECUTABLE} ${gen} config ${PROJECT_SOURCE_DIR}/docs/configuration.md ${man}/magrigd.json.5
+    DEPENDS ${gen} docs/configuration.md VERBATIM)
+  add_custom_command(OUTPUT ${man}/magrigctl.bash
+    COMMAND ${CMAKE_COMMAND} -E make_directory ${man}
+    COMMAND ${Python3_EXECUTABLE} ${gen} completion $<TARGET_FILE:magrigctl> ${man}/magrigctl.bash
+    DEPENDS magrigctl ${gen} VERBATIM)
+  add_custom_target(magrig_man ALL DEPENDS ${man}/magrigctl.1 ${man}/magrigd.8 ${man}/magrigd.json.5
+                                           ${man}/magrigctl.bash)
+  install(FILES ${man}/magrigctl.1 DESTINATION ${CMAKE_INSTALL_MANDIR}/man1)
+  install(FILES ${man}/magrigd.8 DESTINATION ${CMAKE_INSTALL_MANDIR}/man8)
+  install(FILES ${man}/magrigd.json.5 DESTINATION ${CMAKE_INSTALL_MANDIR}/man5)
+  install(FILES ${man}/magrigctl.bash DESTINATION ${CMAKE_INSTALL_DATADIR}/bash-completion/completions
+          RENAME magrigctl)
+  add_test(NAME Man.PagesAndCompletion
+           COMMAND ${PROJECT_SOURCE_DIR}/tests/man_test.sh ${man} $<TARGET_FILE:magrigctl>)
+else()
+  message(STATUS "help2man or Python 3 not found: no man pages or completion")
+endif()
 if(MAGRIG_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
