@@ -10,7 +10,9 @@ trap 'rm -rf "$venv"' EXIT
 py=/usr/bin/python3
 [ -x "$py" ] || py=python3
 "$py" -m venv --system-site-packages "$venv"
-"$venv/bin/pip" install --quiet --no-index --no-build-isolation "$src/python"
+# From a copy: setuptools writes build/ and *.egg-info beside the sources it builds.
+cp -r "$src/python" "$venv/src"
+"$venv/bin/pip" install --quiet --no-index --no-build-isolation "$venv/src"
 cd "$venv"
 "$venv/bin/python" -c '
 import magrig, sys
