@@ -120,3 +120,8 @@ if(MAGRIG_BENCH)
   find_package(benchmark REQUIRED)
   add_subdirectory(bench)
 endif()
+
+# The Python client, where Debian's python3 finds it (also under /usr/local).
+install(DIRECTORY python/magrig DESTINATION lib/python3/dist-packages
+        PATTERN "__pycache__" EXCLUDE)
+include(cmake/Packaging.cmake)

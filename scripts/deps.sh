@@ -7,7 +7,7 @@ MAGRIG_PACKAGES=(
   libeigen3-dev libceres-dev libsqlite3-dev libsystemd-dev libcli11-dev libbenchmark-dev
   mbpoll python3-pymodbus python3-serial python3-serial-asyncio python3-yaml socat systemd
   chromium libjs-three python3-venv python3-setuptools python3-wheel
-  help2man groff-base
+  help2man groff-base dpkg-dev
 )
 missing=()
 for p in "${MAGRIG_PACKAGES[@]}"; do
