@@ -82,11 +82,12 @@ int run_plan(const PlanArgs& args, std::ostream& out, std::ostream& err) {
     err << "magrigctl plan: " << plan.error().message << "\n";
     return plan.error().code == Errc::degenerate ? kExitUnplannable : kExitInput;
   }
-  const auto forecast =
-      [&](std::string name,
-          const std::vector<Attitude>& att) -> std::optional<protocol::ScheduleForecast> {
-    auto e = evaluate_attitudes(att, req);
+  // A schedule with its predicted sd (the plan's own, computed as it was planned; the others'
+  // evaluated here), ordered and timed.
+  const auto forecast = [&](std::string name,
+                            const Result<Plan>& e) -> std::optional<protocol::ScheduleForecast> {
     if (!e) return std::nullopt;
+    const auto& att = e->attitudes;
     protocol::ScheduleForecast f;
     f.name = std::move(name);
     f.sd_per_noise = e->sd_per_noise;
@@ -102,15 +103,16 @@ int run_plan(const PlanArgs& args, std::ostream& out, std::ostream& err) {
   std::vector<protocol::ScheduleForecast> all;
   all.push_back(*forecast("plan " + std::to_string(req.count) + " (" +
                               std::string(to_string(req.criterion)) + ", " + args.model + ")",
-                          plan->attitudes));
+                          plan));
   const AttitudeLimits limits{
       std::min(std::abs(req.reach.pitch.min_deg), std::abs(req.reach.pitch.max_deg)),
       std::min(std::abs(req.reach.roll.min_deg), std::abs(req.reach.roll.max_deg))};
   const Vec3 u = field_vector_lab(1, req.inclination_deg, req.declination_deg);
   if (auto g = forecast("generated " + std::to_string(req.count),
-                        spread_attitudes(req.count, limits, u, 1)))
+                        evaluate_attitudes(spread_attitudes(req.count, limits, u, 1), req)))
     all.push_back(*g);
-  if (auto p = forecast("paper-18", paper_18_attitudes())) all.push_back(*p);
+  if (auto p = forecast("paper-18", evaluate_attitudes(paper_18_attitudes(), req)))
+    all.push_back(*p);
 
   if (args.json) {
     nlohmann::json j = {{"plan", protocol::to_json(all[0])}, {"compare", nlohmann::json::array()}};

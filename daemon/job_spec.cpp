@@ -46,6 +46,16 @@ Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a
   return out;
 }
 
+// Planned and generated yaws lie in [0, 360) or [min, min + 360): the same headings, turned by
+// whole turns into the table's yaw range.
+template <typename Axis>
+void keep_yaw_within(std::vector<Attitude>& attitudes, const Axis& yaw) {
+  for (auto& t : attitudes) {
+    while (t.yaw_deg > yaw.max_deg) t.yaw_deg -= 360;
+    while (t.yaw_deg < yaw.min_deg) t.yaw_deg += 360;
+  }
+}
+
 // {"plan": {"count": N, "criterion": "d", "model": "ellipsoid", "seed": S}}: optimal attitudes
 // within the table's axis limits for the site's field (calib/pose_planner), in the order of
 // least travel at the axes' rates and accelerations (calib/pose_order).
@@ -98,11 +108,7 @@ Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
   auto plan = plan_attitudes(req);
   if (!plan) return at + ": " + plan.error().message;
   auto a = plan->attitudes;
-  // A full-turn yaw is planned in [min, min + 360): keep it inside the table's range.
-  for (auto& t : a) {
-    while (t.yaw_deg > axes[0].max_deg) t.yaw_deg -= 360;
-    while (t.yaw_deg < axes[0].min_deg) t.yaw_deg += 360;
-  }
+  keep_yaw_within(a, axes[0]);
   RigMotion motion;
   for (int k = 0; k < 3; ++k)
     motion[static_cast<size_t>(k)] = {axes[static_cast<size_t>(k)].rate_deg_per_s,
@@ -151,9 +157,7 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     auto a = spread_attitudes(
         v["count"].get<int>(), limits,
         field_vector_lab(1, config.site_inclination_deg, config.site_declination_deg), seed);
-    // Keep yaw inside the table's range too.
-    for (auto& t : a)
-      if (t.yaw_deg > axes[0].max_deg) t.yaw_deg -= 360;
+    keep_yaw_within(a, axes[0]);
     if (name) *name = "generated " + std::to_string(v["count"].get<int>());
     return a;
   }
