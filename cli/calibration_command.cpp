@@ -27,22 +27,28 @@ std::optional<std::string> read_file(const std::string& path, std::string& text)
   return std::nullopt;
 }
 
-std::optional<protocol::CalibrationForExport> load_calibration(const std::string& path,
-                                                               const char* command,
-                                                               std::ostream& err) {
+// A JSON file for `command`; nullopt after saying why on err.
+std::optional<nlohmann::json> read_json(const std::string& path, const char* command,
+                                        std::ostream& err) {
   std::string text;
   if (auto e = read_file(path, text)) {
     err << "magrigctl " << command << ": " << *e << "\n";
     return std::nullopt;
   }
-  nlohmann::json j;
   try {
-    j = nlohmann::json::parse(text);
+    return nlohmann::json::parse(text);
   } catch (const nlohmann::json::parse_error& e) {
     err << "magrigctl " << command << ": " << path << ": not JSON: " << e.what() << "\n";
     return std::nullopt;
   }
-  auto c = protocol::calibration_from_json(j, path);
+}
+
+std::optional<protocol::CalibrationForExport> load_calibration(const std::string& path,
+                                                               const char* command,
+                                                               std::ostream& err) {
+  const auto j = read_json(path, command, err);
+  if (!j) return std::nullopt;
+  auto c = protocol::calibration_from_json(*j, path);
   if (!c) {
     err << "magrigctl " << command << ": " << c.error().message << "\n";
     return std::nullopt;
@@ -96,19 +102,9 @@ int write_calibration(const nlohmann::json& fit, const std::string& source,
 }
 
 int run_calibration_file(const CalibrationArgs& args, std::ostream& out, std::ostream& err) {
-  std::string text;
-  if (auto e = read_file(args.fit_file, text)) {
-    err << "magrigctl calibration: " << *e << "\n";
-    return kExitInput;
-  }
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(text);
-  } catch (const nlohmann::json::parse_error& e) {
-    err << "magrigctl calibration: " << args.fit_file << ": not JSON: " << e.what() << "\n";
-    return kExitInput;
-  }
-  return write_calibration(j, args.fit_file, args, out, err);
+  const auto j = read_json(args.fit_file, "calibration", err);
+  if (!j) return kExitInput;
+  return write_calibration(*j, args.fit_file, args, out, err);
 }
 
 int write_job_calibration(long job, const nlohmann::json& result, const CalibrationArgs& args,

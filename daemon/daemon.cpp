@@ -391,9 +391,8 @@ nlohmann::json Daemon::export_readings(const protocol::Request& r, long id) {
           std::string(key) + ": a whole number " + std::to_string(min) + "–" + std::to_string(max));
     *out = static_cast<long>(b[key].get<std::int64_t>());
   }
-  const std::string format = b.contains("format") && b["format"].is_string()
-                                 ? b["format"].get<std::string>()
-                                 : (b.contains("format") ? "?" : "csv");
+  std::string format = "csv";
+  if (b.contains("format")) format = b["format"].is_string() ? b["format"].get<std::string>() : "?";
   if (format != "csv" && format != "json")
     return error(r.id, errc::bad_request, "format: csv or json");
   // One more than the page: whether another page follows, without a second query.

@@ -37,9 +37,9 @@ class Daemon {
   void beat_io();
   std::string stalled() const;  // "" while the io loop and the runner are alive
   nlohmann::json job_json(long id, bool with_poses = true);
-  nlohmann::json job_request(const protocol::Request& r, long id);  // JOB, POSES, EXPORT
+  nlohmann::json job_request(const protocol::Request& r, long id);      // JOB, POSES, EXPORT
   nlohmann::json export_readings(const protocol::Request& r, long id);  // EXPORT raw
-  std::string report_html(const nlohmann::json& job, long id);         // REPORT
+  std::string report_html(const nlohmann::json& job, long id);          // REPORT
   // Runs `work` on `worker` and sends what it returns as the reply; ERROR busy (with `busy`)
   // when the worker's queue is full.
   nlohmann::json defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
