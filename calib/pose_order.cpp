@@ -117,18 +117,11 @@ std::vector<int> held_karp(const std::vector<double>& t, int n) {
   return order;
 }
 
-double path_s(const std::vector<double>& t, size_t stride, const std::vector<int>& order) {
-  double s = 0;
-  size_t at = 0;
-  for (int i : order) {
-    s += t[at * stride + static_cast<size_t>(i) + 1];
-    at = static_cast<size_t>(i) + 1;
-  }
-  return s;
-}
-
 std::vector<int> heuristic(const std::vector<double>& t, int n) {
   const size_t stride = static_cast<size_t>(n) + 1;
+  // Nodes: 0 the start, pose p is p + 1; kEnd: past the last pose (no move).
+  constexpr size_t kEnd = static_cast<size_t>(-1);
+  const auto T = [&](size_t a, size_t b) { return b == kEnd ? 0.0 : t[a * stride + b]; };
   // Nearest neighbour from the start.
   std::vector<int> order;
   std::vector<bool> seen(static_cast<size_t>(n), false);
@@ -143,29 +136,43 @@ std::vector<int> heuristic(const std::vector<double>& t, int n) {
     order.push_back(best);
     at = static_cast<size_t>(best) + 1;
   }
-  // 2-opt (reversing a stretch; moves are symmetric in time) and Or-opt (moving a run of one to
-  // three poses elsewhere) while either shortens the path.
-  double best_s = path_s(t, stride, order);
+  // 2-opt (reversing a stretch; moves are symmetric in time, so only its two ends change) and
+  // Or-opt (moving a run of one to three poses elsewhere) while either shortens the path; each
+  // trial costed by the moves it changes, so that a thousand poses order in a fraction of a
+  // second.
+  const auto node = [&](int k) { return static_cast<size_t>(order[static_cast<size_t>(k)]) + 1; };
   for (bool improved = true; improved;) {
     improved = false;
     for (int i = 0; i < n - 1; ++i)
       for (int j = i + 1; j < n; ++j) {
-        std::vector<int> trial = order;
-        std::reverse(trial.begin() + i, trial.begin() + j + 1);
-        const double s = path_s(t, stride, trial);
-        if (s < best_s - 1e-9) best_s = s, order = std::move(trial), improved = true;
+        const size_t prev = i == 0 ? 0 : node(i - 1), next = j == n - 1 ? kEnd : node(j + 1);
+        const double delta =
+            T(prev, node(j)) + T(node(i), next) - T(prev, node(i)) - T(node(j), next);
+        if (delta < -1e-9) {
+          std::reverse(order.begin() + i, order.begin() + j + 1);
+          improved = true;
+        }
       }
     for (int len = 1; len <= 3; ++len)
       for (int i = 0; i + len <= n; ++i)
         for (int to = 0; to + len <= n; ++to) {
           if (to == i) continue;
-          std::vector<int> run(order.begin() + i, order.begin() + i + len), rest;
-          rest.insert(rest.end(), order.begin(), order.begin() + i);
-          rest.insert(rest.end(), order.begin() + i + len, order.end());
-          rest.insert(rest.begin() + std::min<int>(to, static_cast<int>(rest.size())), run.begin(),
-                      run.end());
-          const double s = path_s(t, stride, rest);
-          if (s < best_s - 1e-9) best_s = s, order = std::move(rest), improved = true;
+          const size_t first = node(i), last = node(i + len - 1);
+          const size_t prev = i == 0 ? 0 : node(i - 1), next = i + len < n ? node(i + len) : kEnd;
+          // The rest without the run: rest[k] is order[k] before the run, order[k + len] after.
+          const auto rest = [&](int k) { return k < i ? node(k) : node(k + len); };
+          const int rest_size = n - len;
+          const size_t a = to == 0 ? 0 : rest(to - 1), b = to < rest_size ? rest(to) : kEnd;
+          const double removed = T(prev, first) + T(last, next) - T(prev, next);
+          const double added = T(a, first) + T(last, b) - T(a, b);
+          if (added - removed < -1e-9) {
+            std::vector<int> run(order.begin() + i, order.begin() + i + len), moved;
+            moved.insert(moved.end(), order.begin(), order.begin() + i);
+            moved.insert(moved.end(), order.begin() + i + len, order.end());
+            moved.insert(moved.begin() + to, run.begin(), run.end());
+            order = std::move(moved);
+            improved = true;
+          }
         }
   }
   return order;

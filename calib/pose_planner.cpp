@@ -304,7 +304,86 @@ Eigen::MatrixXd information_of(const Vec3& u, const std::vector<Attitude>& attit
   return info;
 }
 
+// The sequential step: the criterion of the measured set with one attitude more, minimised
+// over the planning grid and then along each axis with halving steps.
+template <int kResiduals, int kParams>
+Attitude next_with(const std::vector<Attitude>& measured, const PlanRequest& req,
+                   const Model<kResiduals, kParams>& m) {
+  using Info = typename Model<kResiduals, kParams>::Info;
+  Info info = Info::Identity() * kRidge;
+  for (const auto& a : measured) info += m.rows(a).transpose() * m.rows(a);
+  const auto value_with = [&](const Attitude& a) {
+    const auto j = m.rows(a);
+    return criterion_of<kParams>(info + j.transpose() * j, req.criterion, m.offset_at);
+  };
+  const bool turn = full_turn(req.reach.yaw);
+  Attitude best{req.reach.yaw.min_deg, req.reach.pitch.min_deg, req.reach.roll.min_deg};
+  double best_value = std::numeric_limits<double>::infinity();
+  for (double y : axis_grid(req.reach.yaw, turn ? 24 : 13, turn))
+    for (double p : axis_grid(req.reach.pitch, 7, false))
+      for (double r : axis_grid(req.reach.roll, 7, false)) {
+        const double v = value_with({y, p, r});
+        if (v < best_value) {
+          best_value = v;
+          best = {y, p, r};
+        }
+      }
+  const double steps[3] = {turn ? 7.5 : (req.reach.yaw.max_deg - req.reach.yaw.min_deg) / 24,
+                           (req.reach.pitch.max_deg - req.reach.pitch.min_deg) / 12,
+                           (req.reach.roll.max_deg - req.reach.roll.min_deg) / 12};
+  for (double scale = 1; scale * std::max({steps[0], steps[1], steps[2]}) >= 0.1; scale /= 2)
+    for (int axis = 0; axis < 3; ++axis) {
+      if (!(steps[axis] > 0)) continue;
+      for (double sign : {1.0, -1.0}) {
+        Attitude a = best;
+        double& angle = axis == 0 ? a.yaw_deg : axis == 1 ? a.pitch_deg : a.roll_deg;
+        angle += sign * scale * steps[axis];
+        if (axis == 0 && turn)
+          angle = std::fmod(angle + 360.0, 360.0);
+        else
+          angle = clamp_to(angle, axis == 0   ? req.reach.yaw
+                                  : axis == 1 ? req.reach.pitch
+                                              : req.reach.roll);
+        const double v = value_with(a);
+        if (v < best_value - 1e-12 * std::abs(best_value)) {
+          best_value = v;
+          best = a;
+        }
+      }
+    }
+  best.yaw_deg = std::fmod(std::round(best.yaw_deg * 10) / 10, 360.0);
+  best.pitch_deg = std::round(best.pitch_deg * 10) / 10;
+  best.roll_deg = std::round(best.roll_deg * 10) / 10;
+  return best;
+}
+
 }  // namespace
+
+Result<Attitude> next_attitude(const std::vector<Attitude>& measured, const PlanRequest& request) {
+  PlanRequest req = request;
+  req.count = std::max(req.count, min_poses(req.model));  // not used here
+  if (auto c = check(req); !c) return c.error();
+  const Vec3 u = field_direction(req);
+  return req.model == Method::ellipsoid
+             ? next_with<1, model::kEllipsoidParams>(measured, req,
+                                                     Model<1, model::kEllipsoidParams>(u))
+             : next_with<3, model::kVectorParams>(measured, req, Model<3, model::kVectorParams>(u));
+}
+
+void keep_yaw_within(std::vector<Attitude>& attitudes, const AxisReach& yaw) {
+  if (yaw.max_deg - yaw.min_deg < 360) {
+    // A yaw range shorter than a turn: the heading's turn that lies within it, if any.
+    for (auto& t : attitudes) {
+      while (t.yaw_deg > yaw.max_deg && t.yaw_deg - 360 >= yaw.min_deg) t.yaw_deg -= 360;
+      while (t.yaw_deg < yaw.min_deg && t.yaw_deg + 360 <= yaw.max_deg) t.yaw_deg += 360;
+    }
+    return;
+  }
+  for (auto& t : attitudes) {
+    while (t.yaw_deg > yaw.max_deg) t.yaw_deg -= 360;
+    while (t.yaw_deg < yaw.min_deg) t.yaw_deg += 360;
+  }
+}
 
 Result<Plan> evaluate_attitudes(std::vector<Attitude> attitudes, const PlanRequest& req) {
   if (auto c = check(req); !c) return c.error();

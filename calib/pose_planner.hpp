@@ -63,8 +63,18 @@ struct Plan {
 // (every attitude level, e.g.).
 Result<Plan> plan_attitudes(const PlanRequest& request);
 
+// Yaws turned by whole turns into the axis' range (planned yaws lie in [0, 360)): the same
+// headings, where the table can go.
+void keep_yaw_within(std::vector<Attitude>& attitudes, const AxisReach& yaw);
+
 // The information criterion of a given set (for comparing a plan with paper-18 or with
 // today's spread_attitudes on the same footing).
 Result<Plan> evaluate_attitudes(std::vector<Attitude> attitudes, const PlanRequest& request);
+
+// A sequential design (adaptive sessions): the attitude within the reach that, measured next
+// beside `measured`, most improves the criterion — the planning grid searched, then refined
+// continuously. For the ideal sensor at the site's field, as plan_attitudes. Errors: bad_input as
+// plan_attitudes' (the count is not used).
+Result<Attitude> next_attitude(const std::vector<Attitude>& measured, const PlanRequest& request);
 
 }  // namespace magrig

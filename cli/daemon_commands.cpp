@@ -274,6 +274,19 @@ int run_daemon_command(const std::string& command, const DaemonArgs& a, std::ost
     out << r.dump(a.json ? -1 : 2) << "\n";
     return 0;
   }
+  if (command == "plan") {
+    auto r = call(plan_message(a.plan));
+    if (r.is_null()) return kExitUnreachable;
+    if (r["class"] == "ERROR") return api_error(r, err);
+    if (a.json) {
+      r.erase("class");
+      r.erase("id");
+      out << r.dump() << "\n";
+    } else {
+      print_plan(r, out);
+    }
+    return 0;
+  }
   if (command == "submit") {
     auto r = call({{"class", "SUBMIT"}, {"spec", *spec}});
     if (r.is_null()) return kExitUnreachable;

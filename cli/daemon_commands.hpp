@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "cli/calibration_command.hpp"
+#include "cli/plan_command.hpp"
 
 namespace magrig::cli {
 
@@ -36,6 +37,7 @@ struct DaemonArgs {
   std::string output;  // report: -o FILE (else stdout)
   SubmitArgs submit;
   CalibrationArgs calibration;  // `calibration JOB`
+  PlanArgs plan;                // `plan --daemon`
 };
 
 int run_daemon_command(const std::string& command, const DaemonArgs& args, std::ostream& out,

@@ -54,15 +54,20 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   plan_cmd->add_option("--accel-deg-s2", plan.acceleration_deg_per_s2, "every axis' acceleration")
       ->capture_default_str();
-  plan_cmd->add_option("--settle-s", plan.settle_s, "after each move")->capture_default_str();
-  plan_cmd->add_option("--samples", plan.samples, "readings kept per pose")->capture_default_str();
-  plan_cmd->add_option("--discard", plan.discard, "readings discarded per pose")
-      ->capture_default_str();
+  plan_cmd->add_option("--settle-s", plan.settle_s,
+                       "after each move (default 0.5; with --daemon the job's default)");
+  plan_cmd->add_option("--samples", plan.samples,
+                       "readings kept per pose (default 10; with --daemon the configuration's)");
+  plan_cmd->add_option("--discard", plan.discard,
+                       "readings discarded per pose (default 0; with --daemon the "
+                       "configuration's)");
   plan_cmd->add_option("--sample-rate-hz", plan.sample_rate_hz, "the instrument's")
       ->capture_default_str();
   plan_cmd->add_option("--restarts", plan.restarts, "random starts of the exchange")
       ->capture_default_str();
   plan_cmd->add_flag("--json", plan.json, "one JSON object");
+  plan_cmd->add_flag("--daemon", plan.daemon,
+                     "ask magrigd (PLAN): the rig, site and instrument of its configuration");
   magrig::cli::DaemonArgs d;
   auto& cal = d.calibration;
   auto* cal_cmd = app.add_subcommand(
@@ -158,7 +163,19 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
-  if (*plan_cmd) return magrig::cli::run_plan(plan, std::cout, std::cerr);
+  if (*plan_cmd) {
+    if (!plan.daemon) return magrig::cli::run_plan(plan, std::cout, std::cerr);
+    for (const char* rig : {"--yaw", "--pitch", "--roll", "--inclination-deg", "--declination-deg",
+                            "--rate-deg-s", "--accel-deg-s2", "--sample-rate-hz"})
+      if (plan_cmd->count(rig) > 0) {
+        std::cerr << "magrigctl plan: " << rig
+                  << " describes the rig; with --daemon, magrigd's configuration does\n";
+        return 2;
+      }
+    d.plan = plan;
+    d.json = plan.json;
+    return magrig::cli::run_daemon_command("plan", d, std::cout, std::cerr);
+  }
   if (*apply_cmd) return magrig::cli::run_apply(apply, std::cout, std::cerr);
   if (*cal_cmd) {
     if (!cal.fit_file.empty() && d.job) {

@@ -3,8 +3,7 @@
 #include <cstdio>
 #include <iostream>
 
-#include "calib/attitude.hpp"
-#include "calib/pose_planning.hpp"
+#include "calib/schedule_forecast.hpp"
 #include "protocol/plan_json.hpp"
 
 namespace magrig::cli {
@@ -35,7 +34,58 @@ std::string fmt(const char* format, double v) {
   return buf;
 }
 
+std::string range_text(const nlohmann::json& r) {
+  return fmt("%g", r[0].get<double>()) + ":" + fmt("%g", r[1].get<double>());
+}
+
 }  // namespace
+
+nlohmann::json plan_message(const PlanArgs& args) {
+  nlohmann::json m = {{"class", "PLAN"},
+                      {"count", args.count},
+                      {"criterion", args.criterion},
+                      {"model", args.model},
+                      {"restarts", args.restarts}};
+  if (args.settle_s) m["settle_s"] = *args.settle_s;
+  if (args.samples) m["samples_per_pose"] = *args.samples;
+  if (args.discard) m["discard_per_pose"] = *args.discard;
+  return m;
+}
+
+void print_plan(const nlohmann::json& j, std::ostream& out) {
+  const auto& q = j["request"];
+  out << "plan: " << q["count"].get<int>() << " poses for the " << q["model"].get<std::string>()
+      << " model, criterion " << q["criterion"].get<std::string>() << "; reach yaw "
+      << range_text(q["reach"]["yaw_deg"]) << ", pitch " << range_text(q["reach"]["pitch_deg"])
+      << ", roll " << range_text(q["reach"]["roll_deg"]) << " deg; site inclination "
+      << fmt("%.1f", q["site"]["inclination_deg"].get<double>()) << ", declination "
+      << fmt("%.1f", q["site"]["declination_deg"].get<double>()) << " deg\n";
+  out << "   # yaw_deg pitch_deg roll_deg   (in visiting order)\n";
+  const auto& att = j["plan"]["attitudes"];
+  for (size_t i = 0; i < att.size(); ++i)
+    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", att[i]["yaw_deg"].get<double>())
+        << fmt("%10.1f", att[i]["pitch_deg"].get<double>())
+        << fmt("%9.1f", att[i]["roll_deg"].get<double>()) << "\n";
+  const auto& t = q["timing"];
+  out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
+      << "(moves + settle " << fmt("%g", t["settle_s"].get<double>()) << " s + "
+      << t["discard"].get<int>() << " discarded and " << t["readings"].get<int>() << " readings at "
+      << fmt("%g", t["sample_rate_hz"].get<double>())
+      << " Hz per pose; operator steps excluded):\n";
+  out << "  schedule                      sd x     sd y     sd z   time_s  (moves as given)\n";
+  std::vector<nlohmann::json> all{j["plan"]};
+  for (const auto& c : j["compare"]) all.push_back(c);
+  for (const auto& f : all) {
+    std::string name = f["name"];
+    name.resize(28, ' ');
+    const auto& sd = f["sd_per_nT_noise"]["offset_nT"];
+    out << "  " << name << fmt("%8.3f", sd[0].get<double>()) << fmt("%9.3f", sd[1].get<double>())
+        << fmt("%9.3f", sd[2].get<double>())
+        << fmt("%9.1f", f["session_time_s"]["total"].get<double>()) << "  ("
+        << fmt("%.1f", f["session_time_s"]["moves"].get<double>()) << " s of moves; "
+        << fmt("%.1f", f["travel_as_given_s"].get<double>()) << " as given)\n";
+  }
+}
 
 int run_plan(const PlanArgs& args, std::ostream& out, std::ostream& err) {
   PlanRequest req;
@@ -67,80 +117,28 @@ int run_plan(const PlanArgs& args, std::ostream& out, std::ostream& err) {
     }
     *reach[k] = *r;
   }
-  if (!(args.rate_deg_per_s > 0) || !(args.acceleration_deg_per_s2 > 0) || args.settle_s < 0 ||
-      args.samples < 1 || args.discard < 0 || !(args.sample_rate_hz > 0)) {
+  const SessionTiming timing{args.settle_s.value_or(0.5), args.discard.value_or(0),
+                             args.samples.value_or(10), args.sample_rate_hz};
+  if (!(args.rate_deg_per_s > 0) || !(args.acceleration_deg_per_s2 > 0) ||
+      !(timing.settle_s >= 0) || timing.readings < 1 || timing.discard < 0 ||
+      !(timing.sample_rate_hz > 0)) {
     err << "magrigctl plan: rates, acceleration and sample rate must be > 0, settle ≥ 0, "
            "samples ≥ 1, discard ≥ 0\n";
     return kExitInput;
   }
   RigMotion motion;
   for (auto& a : motion) a = {args.rate_deg_per_s, args.acceleration_deg_per_s2, false};
-  const SessionTiming timing{args.settle_s, args.discard, args.samples, args.sample_rate_hz};
-
-  auto plan = plan_attitudes(req);
-  if (!plan) {
-    err << "magrigctl plan: " << plan.error().message << "\n";
-    return plan.error().code == Errc::degenerate ? kExitUnplannable : kExitInput;
+  auto c = plan_and_compare(req, motion, timing);
+  if (!c) {
+    err << "magrigctl plan: " << c.error().message << "\n";
+    return c.error().code == Errc::degenerate ? kExitUnplannable : kExitInput;
   }
-  // A schedule with its predicted sd (the plan's own, computed as it was planned; the others'
-  // evaluated here), ordered and timed.
-  const auto forecast = [&](std::string name,
-                            const Result<Plan>& e) -> std::optional<protocol::ScheduleForecast> {
-    if (!e) return std::nullopt;
-    const auto& att = e->attitudes;
-    protocol::ScheduleForecast f;
-    f.name = std::move(name);
-    f.sd_per_noise = e->sd_per_noise;
-    f.log_det = e->log_det;
-    std::vector<int> given(att.size());
-    for (size_t i = 0; i < att.size(); ++i) given[i] = static_cast<int>(i);
-    f.travel_as_given_s = travel_s(att, given, motion);
-    f.order = order_attitudes(att, motion);
-    for (int i : f.order.order) f.attitudes.push_back(att[static_cast<size_t>(i)]);
-    f.time = predict_session_time(att, f.order.order, motion, timing);
-    return f;
-  };
-  std::vector<protocol::ScheduleForecast> all;
-  all.push_back(*forecast("plan " + std::to_string(req.count) + " (" +
-                              std::string(to_string(req.criterion)) + ", " + args.model + ")",
-                          plan));
-  const AttitudeLimits limits{
-      std::min(std::abs(req.reach.pitch.min_deg), std::abs(req.reach.pitch.max_deg)),
-      std::min(std::abs(req.reach.roll.min_deg), std::abs(req.reach.roll.max_deg))};
-  const Vec3 u = field_vector_lab(1, req.inclination_deg, req.declination_deg);
-  if (auto g = forecast("generated " + std::to_string(req.count),
-                        evaluate_attitudes(spread_attitudes(req.count, limits, u, 1), req)))
-    all.push_back(*g);
-  if (auto p = forecast("paper-18", evaluate_attitudes(paper_18_attitudes(), req)))
-    all.push_back(*p);
-
-  if (args.json) {
-    nlohmann::json j = {{"plan", protocol::to_json(all[0])}, {"compare", nlohmann::json::array()}};
-    for (size_t i = 1; i < all.size(); ++i) j["compare"].push_back(protocol::to_json(all[i]));
+  nlohmann::json j = protocol::to_json(*c);
+  j["request"] = protocol::to_json(req, timing);
+  if (args.json)
     out << j.dump() << "\n";
-    return 0;
-  }
-  out << "plan: " << req.count << " poses for the " << args.model << " model, criterion "
-      << to_string(req.criterion) << "; reach yaw " << args.yaw << ", pitch " << args.pitch
-      << ", roll " << args.roll << " deg; site inclination " << fmt("%.1f", req.inclination_deg)
-      << ", declination " << fmt("%.1f", req.declination_deg) << " deg\n";
-  out << "   # yaw_deg pitch_deg roll_deg   (in visiting order)\n";
-  for (size_t i = 0; i < all[0].attitudes.size(); ++i) {
-    const auto& a = all[0].attitudes[i];
-    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", a.yaw_deg) << fmt("%10.1f", a.pitch_deg)
-        << fmt("%9.1f", a.roll_deg) << "\n";
-  }
-  out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
-      << "(moves + settle + readings; operator steps excluded):\n";
-  out << "  schedule                      sd x     sd y     sd z   time_s  (moves as given)\n";
-  for (const auto& f : all) {
-    std::string name = f.name;
-    name.resize(28, ' ');
-    out << "  " << name << fmt("%8.3f", f.sd_per_noise.offset_nT.x())
-        << fmt("%9.3f", f.sd_per_noise.offset_nT.y()) << fmt("%9.3f", f.sd_per_noise.offset_nT.z())
-        << fmt("%9.1f", f.time.total_s()) << "  (" << fmt("%.1f", f.time.moves_s) << " s of moves; "
-        << fmt("%.1f", f.travel_as_given_s) << " as given)\n";
-  }
+  else
+    print_plan(j, out);
   return 0;
 }
 

@@ -95,6 +95,7 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
       c.magnetometer.ascii_line.separator = sep[0];
     mag->number("scale_to_nT", c.magnetometer.ascii_line.scale_to_nT, -1e12, 1e12);
     mag->number("resolution_nT", c.magnetometer.ascii_line.resolution_nT, 1e-6, 1e6);
+    mag->number("sample_rate_hz", c.magnetometer.ascii_line.sample_rate_hz, 1e-3, 1e4);
     if (mag->has("columns")) {
       const auto& cols = j["magnetometer"]["columns"];
       if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() ||

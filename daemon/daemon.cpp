@@ -12,7 +12,9 @@
 
 #include "config/json_reader.hpp"
 #include "daemon/journal_log.hpp"
+#include "daemon/plan_request.hpp"
 #include "daemon/service_manager.hpp"
+#include "daemon/session_time.hpp"
 #include "drivers/ascii_line.hpp"
 #include "drivers/hmr2300.hpp"
 #include "protocol/fit_json.hpp"
@@ -502,7 +504,14 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
           if (!spec) return error(r.id, errc::invalid_spec, spec.error());
           auto id = runner_->submit(*spec);
           if (!id) return error(r.id, id.error().code, id.error().message);
-          return reply(r, "SUBMITTED", {{"job", *id}, {"spec", spec->to_json()}});
+          // The time model's forecast, from where the table stands now (an adaptive session's
+          // for its start: how many poses follow is known when it stops).
+          return reply(
+              r, "SUBMITTED",
+              {{"job", *id},
+               {"spec", spec->to_json()},
+               {"predicted_time_s",
+                predict_job_time(*spec, config_, runner_->last_attitude().value_or(Attitude{}))}});
         },
         busy_message(r.cls));
   }
@@ -558,6 +567,17 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (auto e = runner_->reset()) return error(r.id, e->code, e->message);
     return reply(r, "OK", {{"reset", "requested"}});
   }
+  if (r.cls == "PLAN") {
+    // Planning is computation: on the fit worker, as FIT is.
+    return defer(
+        *fit_worker_, r, client,
+        [this, r]() -> nlohmann::json {
+          auto p = plan_reply(r.body, config_);
+          return p ? reply(r, "PLAN", *p) : error(r.id, p.error().code, p.error().message);
+        },
+        "PLAN: " + std::to_string(kFitQueue) +
+            " fits or plans are already waiting or running; try again when one has ended");
+  }
   if (r.cls == "FIT") {
     if (!r.body.contains("samples") || !r.body["samples"].is_array())
       return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
@@ -612,7 +632,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
   return error(r.id, errc::unknown_command,
                "unknown class \"" + r.cls +
                    "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
-                   "RESET, FIT, EXPORT, POSES, REPORT)");
+                   "RESET, FIT, PLAN, EXPORT, POSES, REPORT)");
 }
 
 }  // namespace magrig::daemon

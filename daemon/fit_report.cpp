@@ -5,9 +5,65 @@
 
 #include "calib/compensation.hpp"
 #include "daemon/runner.hpp"
+#include "daemon/session_time.hpp"
 #include "protocol/fit_json.hpp"
+#include "protocol/plan_json.hpp"
 
 namespace magrig::daemon {
+
+// The session's time as measured (first move to last pose, in one run) beside the time model's
+// for the same poses in the order measured, from where the table stood.
+nlohmann::json Runner::session_time_json(const std::string& session,
+                                         const std::vector<PoseRecord>& poses,
+                                         const JobSpec& spec) const {
+  std::vector<Attitude> visited;
+  for (const char* phase : {"calibration", "validation"})
+    for (const auto& p : poses)  // the store orders them by phase, then pose
+      if (p.session == session && p.phase == phase) visited.push_back(p.target);
+  nlohmann::json j;
+  const auto clock = clocks_.find(session);
+  const Attitude start = clock != clocks_.end() ? clock->second.start : Attitude{};
+  std::vector<int> order(visited.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
+  const SessionTime predicted = magrig::predict_session_time(visited, order, rig_motion(config_),
+                                                             session_timing(spec, config_), start);
+  j["predicted"] = protocol::to_json(predicted);
+  j["poses"] = visited.size();
+  if (clock != clocks_.end() && clock->second.whole && clock->second.end_s > 0) {
+    const double measured = clock->second.end_s - clock->second.start_s;
+    j["measured"] = measured;
+    j["measured_over_predicted"] = measured / predicted.total_s();
+  } else {
+    j["measured"] = nullptr;
+    j["why_not_measured"] = "the session was measured over more than one run of the job";
+  }
+  return j;
+}
+
+FitOptions Runner::fit_options(const JobSpec& spec) const {
+  FitOptions opt;
+  opt.method = spec.method;
+  opt.reference_field_nT =
+      spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
+  // The instrument's count, so that quantisation is named as such rather than as a disturbance.
+  opt.resolution_nT = magnetometer_.resolution_nT();
+  // "Poorly determined" against what this table reaches, at this site.
+  const auto& axes = config_.turntable.axes;
+  opt.reachable = AttitudeLimits{std::min(90.0, (axes[1].max_deg - axes[1].min_deg) / 2),
+                                 std::min(180.0, (axes[2].max_deg - axes[2].min_deg) / 2)};
+  opt.site_inclination_deg = config_.site_inclination_deg;
+  return opt;
+}
+
+Observation observation_of(const PoseRecord& p) {
+  Observation o;
+  o.field_nT = p.mean_nT;
+  o.attitude = p.actual;
+  o.num_samples = p.num_samples;
+  o.spread_nT = p.spread_nT;
+  o.pose = p.pose;
+  return o;
+}
 
 std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec& spec) {
   (void)store_.set_state(id, "fitting", "");
@@ -20,32 +76,15 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
       "state");
   liveness_.busy_for(std::chrono::seconds(60));  // a fit of the job's poses is bounded
   std::map<std::string, std::vector<Observation>> calibration, validation;
-  for (const auto& p : store_.poses(id)) {
-    Observation o;
-    o.field_nT = p.mean_nT;
-    o.attitude = p.actual;
-    o.num_samples = p.num_samples;
-    o.spread_nT = p.spread_nT;
-    o.pose = p.pose;
-    (p.phase == "calibration" ? calibration : validation)[p.session].push_back(o);
-  }
+  const auto poses = store_.poses(id);
+  for (const auto& p : poses)
+    (p.phase == "calibration" ? calibration : validation)[p.session].push_back(observation_of(p));
   nlohmann::json result;
   std::map<std::string, Calibration> fits;
   std::string failure;
-  const std::optional<double> reference =
-      spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
-    FitOptions opt;
-    opt.method = spec.method;
-    opt.reference_field_nT = reference;
-    // The instrument's count, so that quantisation is named as such rather than as a disturbance.
-    opt.resolution_nT = magnetometer_.resolution_nT();
-    // "Poorly determined" against what this table reaches, at this site.
-    const auto& axes = config_.turntable.axes;
-    opt.reachable = AttitudeLimits{std::min(90.0, (axes[1].max_deg - axes[1].min_deg) / 2),
-                                   std::min(180.0, (axes[2].max_deg - axes[2].min_deg) / 2)};
-    opt.site_inclination_deg = config_.site_inclination_deg;
+    FitOptions opt = fit_options(spec);
     if (kind == SessionKind::with_iron && fits.count("without_iron"))
       opt.reference_field_nT =
           fits.at("without_iron").field_nT;  // the sensor alone is the reference
@@ -60,6 +99,12 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
     }
     fits[session] = *cal;
     result["sessions"][session] = protocol::to_json(*cal);
+  }
+  for (SessionKind kind : spec.sessions) {
+    const std::string session(to_string(kind));
+    if (auto a = adaptive_outcomes_.find(session); a != adaptive_outcomes_.end())
+      result["adaptive"][session] = a->second;
+    result["session_time_s"][session] = session_time_json(session, poses, spec);
   }
   if (fits.count("without_iron") && fits.count("with_iron") &&
       !validation["without_iron"].empty()) {

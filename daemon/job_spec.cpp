@@ -11,6 +11,7 @@
 #include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
 #include "config/json_reader.hpp"
+#include "daemon/session_time.hpp"
 
 #include <cmath>
 
@@ -46,19 +47,8 @@ Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a
   return out;
 }
 
-// Planned and generated yaws lie in [0, 360) or [min, min + 360): the same headings, turned by
-// whole turns into the table's yaw range.
-template <typename Axis>
-void keep_yaw_within(std::vector<Attitude>& attitudes, const Axis& yaw) {
-  for (auto& t : attitudes) {
-    while (t.yaw_deg > yaw.max_deg) t.yaw_deg -= 360;
-    while (t.yaw_deg < yaw.min_deg) t.yaw_deg += 360;
-  }
-}
-
 // {"plan": {"count": N, "criterion": "d", "model": "ellipsoid", "seed": S}}: optimal attitudes
-// within the table's axis limits for the site's field (calib/pose_planner), in the order of
-// least travel at the axes' rates and accelerations (calib/pose_order).
+// within the table's axis limits for the site's field (calib/pose_planner).
 constexpr int kMaxPlannedPoses = 100;  // a vector plan of 100 takes about 3 s (on a worker)
 Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
                                                    const std::string& where,
@@ -99,23 +89,13 @@ Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
     }
   }
   if (!p.contains("count")) return at + ".count: required";
-  const auto& axes = config.turntable.axes;
-  req.reach = {{axes[0].min_deg, axes[0].max_deg},
-               {axes[1].min_deg, axes[1].max_deg},
-               {axes[2].min_deg, axes[2].max_deg}};
+  req.reach = rig_reach(config);
   req.inclination_deg = config.site_inclination_deg;
   req.declination_deg = config.site_declination_deg;
   auto plan = plan_attitudes(req);
   if (!plan) return at + ": " + plan.error().message;
-  auto a = plan->attitudes;
-  keep_yaw_within(a, axes[0]);
-  RigMotion motion;
-  for (int k = 0; k < 3; ++k)
-    motion[static_cast<size_t>(k)] = {axes[static_cast<size_t>(k)].rate_deg_per_s,
-                                      axes[static_cast<size_t>(k)].acceleration_deg_per_s2, false};
-  const auto order = order_attitudes(a, motion);
-  std::vector<Attitude> out;
-  for (int i : order.order) out.push_back(a[static_cast<size_t>(i)]);
+  auto out = plan->attitudes;
+  keep_yaw_within(out, req.reach.yaw);
   if (name)
     *name = "planned " + std::to_string(req.count) + " (" + std::string(to_string(req.criterion)) +
             ", " + std::string(to_string(req.model)) + ")";
@@ -157,7 +137,7 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     auto a = spread_attitudes(
         v["count"].get<int>(), limits,
         field_vector_lab(1, config.site_inclination_deg, config.site_declination_deg), seed);
-    keep_yaw_within(a, axes[0]);
+    keep_yaw_within(a, {axes[0].min_deg, axes[0].max_deg});
     if (name) *name = "generated " + std::to_string(v["count"].get<int>());
     return a;
   }
@@ -166,6 +146,12 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
 }
 
 }  // namespace
+
+int adaptive_start_poses(Method method) {
+  // Ellipsoid: 9 parameters and 6 degrees of freedom for the noise; vector: 14 parameters from
+  // three residuals a pose, 10 to spare.
+  return method == Method::vector ? 8 : 15;
+}
 
 Result<Schedules, std::string> load_schedules(const std::string& dir) {
   Schedules out;
@@ -211,6 +197,10 @@ nlohmann::json JobSpec::to_json() const {
   j["method"] = std::string(to_string(method));
   if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
   j["operator_steps"] = operator_steps_auto ? "auto" : "wait";
+  j["order"] = "as_given";  // the schedule above is in visiting order already
+  if (stop_when)
+    j["stop_when"] = {{"offset_sd_nT", stop_when->offset_sd_nT},
+                      {"max_poses", stop_when->max_poses}};
   if (!operator_name.empty()) j["operator"] = operator_name;
   nlohmann::json sensor = nlohmann::json::object();
   if (!sensor_model.empty()) sensor["model"] = sensor_model;
@@ -243,6 +233,17 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   double ref = 0;
   r.number("reference_field_nT", ref, 1000, 100000);
   if (r.has("reference_field_nT")) s.reference_field_nT = ref;
+  std::string order;  // empty: the schedule's form decides
+  if (r.has("order")) r.choice("order", order, {"fastest", "as_given"});
+  if (auto stop = r.object("stop_when")) {
+    JobSpec::StopWhen w;
+    stop->number("offset_sd_nT", w.offset_sd_nT, 1e-6, 1e5);
+    stop->integer("max_poses", w.max_poses, 1, kMaxAdaptivePoses);
+    if (!stop->has("offset_sd_nT"))
+      stop->fail("offset_sd_nT", "required: the offset sd (nT, every axis) at which to stop");
+    if (auto e = stop->finish()) return *e;
+    s.stop_when = w;
+  }
   r.text("operator", s.operator_name);
   if (auto sensor = r.object("sensor")) {
     sensor->text("model", s.sensor_model);
@@ -259,7 +260,11 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     if (text->size() > max)
       return std::string(key) + ": " + std::to_string(text->size()) + " characters; at most " +
              std::to_string(max);
-  if (!j.contains("schedule"))
+  if (s.stop_when && s.method != Method::ellipsoid && s.method != Method::vector)
+    return "spec.stop_when: adaptive sessions choose poses for the ellipsoid or vector model, "
+           "not " +
+           method;
+  if (!j.contains("schedule") && !s.stop_when)
     return std::string(
         "spec.schedule: required (a schedule name, a list of attitudes, or {\"count\": N})");
   // Counted before anything is parsed: the cost of a spec is bounded whatever it holds.
@@ -270,9 +275,27 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     return "spec: " + std::to_string(listed) + " attitudes; at most " +
            std::to_string(config.limits.max_attitudes_per_job) +
            " per job (limits.max_attitudes_per_job)";
-  auto a = resolve(j["schedule"], "spec.schedule", schedules, config, &s.schedule_name);
+  // An adaptive session without a schedule starts from a small plan that determines the model
+  // with a few degrees of freedom to spare for the noise.
+  const nlohmann::json schedule =
+      j.contains("schedule") ? j["schedule"]
+                             : nlohmann::json{{"plan",
+                                               {{"count", adaptive_start_poses(s.method)},
+                                                {"model", std::string(to_string(s.method))}}}};
+  auto a = resolve(schedule, "spec.schedule", schedules, config, &s.schedule_name);
   if (!a) return a.error();
   s.attitudes = *a;
+  // Visiting order: least travel, unless the spec keeps its own (an explicit list keeps it by
+  // default: a script that lists attitudes may count on pose k being its k-th).
+  if (order.empty() ? s.schedule_name != "explicit" : order == "fastest") {
+    const auto o = order_attitudes(s.attitudes, rig_motion(config));
+    std::vector<Attitude> visiting;
+    for (int i : o.order) visiting.push_back(s.attitudes[static_cast<size_t>(i)]);
+    s.attitudes = std::move(visiting);
+  }
+  if (s.stop_when && s.stop_when->max_poses < static_cast<int>(s.attitudes.size()))
+    return "spec.stop_when.max_poses: " + std::to_string(s.stop_when->max_poses) +
+           ", fewer than the " + std::to_string(s.attitudes.size()) + " poses of the start";
   if (j.contains("validation")) {
     auto v = resolve(j["validation"], "spec.validation", schedules, config, nullptr);
     if (!v) return v.error();

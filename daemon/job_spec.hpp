@@ -35,14 +35,29 @@ struct JobSpec {
   // {model, serial, notes}, each a string, all optional).
   std::string operator_name;
   std::string sensor_model, sensor_serial, sensor_notes;
+  // spec.stop_when: an adaptive calibration phase. The schedule is its start; then, after each
+  // pose, a fit, and the attitude that most reduces the offset's variance, until every axis'
+  // offset sd is at most offset_sd_nT or max_poses are measured (calib/pose_planner).
+  struct StopWhen {
+    double offset_sd_nT = 0;
+    int max_poses = 100;
+  };
+  std::optional<StopWhen> stop_when;
   nlohmann::json to_json() const;  // normalised: explicit attitudes, every field present
 };
 
 // Forms of "schedule" and "validation": a name, a list of attitudes, {"count": N, "seed": S}
 // (well-spread attitudes within the axis limits), or {"plan": {"count": N, "criterion":
 // "d|a|offset", "model": "ellipsoid|vector", "seed": S}} (optimal attitudes within the axis
-// limits for the site's field, in the order of least travel). Errors name the field and the
-// reason.
+// limits for the site's field). spec.order: "fastest" puts the schedule's attitudes in the
+// order of least travel at the axes' rates and accelerations, "as_given" keeps them; named,
+// generated and planned schedules are fastest unless as_given, an explicit list as given unless
+// fastest (validation attitudes keep their order: Table 5's rows follow it). The normalised spec
+// holds the visiting order. Errors name the field and the reason.
+// Poses of an adaptive session's start when the spec names no schedule.
+int adaptive_start_poses(Method method);
+inline constexpr int kMaxAdaptivePoses = 1000;
+
 Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& spec, const Schedules& schedules,
                                             const config::DaemonConfig& config);
 

@@ -236,6 +236,11 @@ RequestResult Runner::reset() {
   return std::nullopt;
 }
 
+std::optional<Attitude> Runner::last_attitude() const {
+  std::lock_guard lock(mutex_);
+  return last_attitude_;
+}
+
 nlohmann::json Runner::status() const {
   std::lock_guard lock(mutex_);
   nlohmann::json j;
@@ -392,8 +397,13 @@ void Runner::run_job(long id) {
   if (!spec) return end_job(id, "failed", "stored spec no longer valid: " + spec.error());
   int total = 0, done = 0;
   const auto stored = store_.poses(id);  // read once, not once per session
+  clocks_.clear();
+  adaptive_outcomes_.clear();
   for (SessionKind k : spec->sessions) {
-    total += static_cast<int>(spec->attitudes.size() + spec->validation.size());
+    // An adaptive session's length is known when it stops: its bound counts until then.
+    total +=
+        (spec->stop_when ? spec->stop_when->max_poses : static_cast<int>(spec->attitudes.size())) +
+        static_cast<int>(spec->validation.size());
     for (const auto& p : stored) done += p.session == to_string(k);
   }
   set_progress(
@@ -468,13 +478,31 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
   for (const auto& p : store_.poses(id)) done.insert({p.session, p.phase, p.pose});
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
-    const size_t in_session = spec.attitudes.size() + spec.validation.size();
-    size_t done_here = 0;
-    for (const auto& d : done) done_here += std::get<0>(d) == session;
-    if (done_here >= in_session) continue;  // measured before an interruption: nothing to ask
+    size_t done_here = 0, calibrated = 0, validated = 0;
+    for (const auto& d : done)
+      if (std::get<0>(d) == session) {
+        ++done_here;
+        (std::get<1>(d) == "calibration" ? calibrated : validated)++;
+      }
+    // Measured before an interruption: nothing to ask. An adaptive session is complete when
+    // its stop rule holds for the poses stored and its validation is measured.
+    bool complete = validated >= spec.validation.size() && calibrated >= spec.attitudes.size();
+    if (complete && spec.stop_when) {
+      auto step = adaptive_step(id, session, spec);
+      complete = !step.next;
+      if (complete) note_adaptive_stop(session, step.outcome, spec);
+    }
+    if (complete) continue;
     if (auto f = operator_step(id, kind, done_here > 0, spec)) return f;
+    SessionClock& clock = clocks_[session];
+    clock.start_s = now_s();
+    clock.start = last_attitude().value_or(Attitude{});
+    clock.whole = done_here == 0;
     for (const char* phase : {"calibration", "validation"}) {
       const auto& list = std::string(phase) == "calibration" ? spec.attitudes : spec.validation;
+      if (std::string(phase) == "validation" && spec.stop_when)
+        if (auto f = run_adaptive(id, session, spec, static_cast<int>(spec.attitudes.size())))
+          return f;
       for (size_t k = 0; k < list.size(); ++k) {
         if (done.count({session, phase, static_cast<int>(k)}))
           continue;  // measured before an interruption
@@ -495,6 +523,7 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
         if (abort_) return aborted();
       }
     }
+    clock.end_s = now_s();
   }
   return std::nullopt;
 }

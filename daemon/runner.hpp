@@ -20,6 +20,7 @@
 #include <thread>
 #include <vector>
 
+#include "calib/calibration.hpp"
 #include "config/daemon_config.hpp"
 #include "daemon/job_spec.hpp"
 #include "daemon/keepalive.hpp"
@@ -27,6 +28,9 @@
 #include "drivers/device.hpp"
 
 namespace magrig::daemon {
+
+// A stored pose as the fits take it.
+Observation observation_of(const PoseRecord& pose);
 
 // The outcome of a control request: empty when done, else a stable code and a message.
 struct RequestError {
@@ -66,6 +70,8 @@ class Runner {
   // stored, so JOB never says `running` for a job that is not. {state, reason}.
   std::optional<std::pair<std::string, std::string>> unsaved_state(long job) const;
   const Liveness& liveness() const { return liveness_; }
+  // Where the table was last seen (a job's predicted time starts there).
+  std::optional<Attitude> last_attitude() const;
 
  private:
   struct Progress {
@@ -93,6 +99,29 @@ class Runner {
                                          const std::string& phase, int k, const Attitude& target,
                                          const JobSpec& spec);
   std::optional<JobFailure> fit_and_report(long id, const JobSpec& spec);
+  FitOptions fit_options(const JobSpec& spec) const;  // the job's (site's reference field)
+  nlohmann::json session_time_json(const std::string& session, const std::vector<PoseRecord>& poses,
+                                   const JobSpec& spec) const;
+
+  // adaptive_session.cpp: spec.stop_when. After each pose of the calibration phase a fit of the
+  // session's poses so far; the next attitude, or why the session stops (kept for the result).
+  struct AdaptiveStep {
+    std::optional<Attitude> next;  // empty: stop
+    nlohmann::json outcome;        // {poses, offset_sd_nT, target_offset_sd_nT, reason, ...}
+  };
+  AdaptiveStep adaptive_step(long id, const std::string& session, const JobSpec& spec);
+  void note_adaptive_stop(const std::string& session, const nlohmann::json& outcome,
+                          const JobSpec& spec);
+  std::optional<JobFailure> run_adaptive(long id, const std::string& session, const JobSpec& spec,
+                                         int first_pose);
+
+  // A session measured from its first move to its last pose within one run of the job: its
+  // time, held against the time model for the same poses in the result.
+  struct SessionClock {
+    double start_s = 0, end_s = 0;
+    Attitude start;
+    bool whole = false;  // false when it began in an earlier run (interrupted, resumed)
+  };
   std::optional<JobFailure> aborted() const;  // the abort's failure, with its reason
 
   // runner_devices.cpp
@@ -133,6 +162,9 @@ class Runner {
   std::vector<std::string> table_faults_;  // latched, as last read
   bool estop_requested_ = false;           // until a RESET reads the e-stop released
   std::optional<Attitude> last_attitude_;
+  // Of the job being run, by session (runner thread only).
+  std::map<std::string, SessionClock> clocks_;
+  std::map<std::string, nlohmann::json> adaptive_outcomes_;
   std::map<long, std::pair<std::string, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };

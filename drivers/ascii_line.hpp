@@ -20,6 +20,7 @@ struct AsciiLineConfig {
   std::array<int, 3> columns = {0, 1, 2};  // fields holding x, y, z (0-based)
   double scale_to_nT = 1.0;                // field value × scale = nT
   double resolution_nT = 1.0;              // the instrument's smallest step, in nT
+  double sample_rate_hz = 10;  // readings per second it delivers (for session-time forecasts)
   std::chrono::milliseconds reply_timeout{1000};
   std::optional<std::string> validate() const;
 };

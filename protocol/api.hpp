@@ -30,6 +30,7 @@ inline constexpr const char* too_long = "too_long";            // request over t
 inline constexpr const char* device_error = "device_error";
 inline constexpr const char* store_error = "store_error";
 inline constexpr const char* fit_error = "fit_error";
+inline constexpr const char* unplannable = "unplannable";  // PLAN: the reach cannot fix the model
 inline constexpr const char* permission_denied = "permission_denied";
 inline constexpr const char* rig_fault = "rig_fault";    // latched table faults: check, then RESET
 inline constexpr const char* queue_full = "queue_full";  // limits.max_queued_jobs reached

@@ -28,11 +28,38 @@ nlohmann::json to_json(const ScheduleForecast& f) {
           {"travel_s", f.order.travel_s},
           {"travel_lower_bound_s", f.order.lower_bound_s},
           {"order_exact", f.order.exact},
-          {"session_time_s",
-           {{"moves", f.time.moves_s},
-            {"settle", f.time.settle_s},
-            {"readings", f.time.readings_s},
-            {"total", f.time.total_s()}}}};
+          {"session_time_s", to_json(f.time)}};
+}
+
+nlohmann::json to_json(const SessionTime& t) {
+  return {{"moves", t.moves_s},
+          {"settle", t.settle_s},
+          {"readings", t.readings_s},
+          {"total", t.total_s()}};
+}
+
+nlohmann::json to_json(const PlanRequest& r, const SessionTiming& t) {
+  const auto range = [](const AxisReach& a) { return nlohmann::json{a.min_deg, a.max_deg}; };
+  return {
+      {"count", r.count},
+      {"criterion", std::string(to_string(r.criterion))},
+      {"model", std::string(to_string(r.model))},
+      {"reach",
+       {{"yaw_deg", range(r.reach.yaw)},
+        {"pitch_deg", range(r.reach.pitch)},
+        {"roll_deg", range(r.reach.roll)}}},
+      {"site", {{"inclination_deg", r.inclination_deg}, {"declination_deg", r.declination_deg}}},
+      {"timing",
+       {{"settle_s", t.settle_s},
+        {"discard", t.discard},
+        {"readings", t.readings},
+        {"sample_rate_hz", t.sample_rate_hz}}}};
+}
+
+nlohmann::json to_json(const PlanComparison& c) {
+  nlohmann::json j = {{"plan", to_json(c.plan)}, {"compare", nlohmann::json::array()}};
+  for (const auto& f : c.compare) j["compare"].push_back(to_json(f));
+  return j;
 }
 
 }  // namespace magrig::protocol

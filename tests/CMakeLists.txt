@@ -2,6 +2,7 @@ magrig_test(calib_tests
   SOURCES attitude_test.cpp direct_fit_test.cpp calibration_test.cpp cramer_rao_test.cpp robust_fit_test.cpp
           compensation_test.cpp models_test.cpp fit_summary_test.cpp sample_csv_test.cpp
           pose_grouping_test.cpp seed_tables_test.cpp pose_planner_test.cpp pose_order_test.cpp
+          adaptive_design_test.cpp
   LIBS magrig_calib magrig_sim_physics magrig_protocol)
 
 # The command-line tools, run as processes.
@@ -26,6 +27,7 @@ add_dependencies(interop_tests magrig-sim)
 magrig_test(daemon_tests
   SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp torture_test.cpp faults_test.cpp
           pose_statistics_test.cpp store_faults_test.cpp store_test.cpp job_spec_test.cpp keepalive_test.cpp hostile_test.cpp
+          planning_test.cpp
   LIBS magrig_daemon magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 

@@ -5,11 +5,14 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cstdio>
+#include <tuple>
 
 #include "calib/attitude.hpp"
 #include "calib/cramer_rao.hpp"
 #include "calib/pose_order.hpp"
+#include "calib/pose_planning.hpp"
 #include "config/daemon_config.hpp"
 
 using namespace magrig;
@@ -163,5 +166,94 @@ TEST(JobSpec, SensorAndOperatorAreKeptForTheReportAndBounded) {
     auto r = daemon::parse_job_spec(bad, {}, c);
     ASSERT_FALSE(r) << bad.dump().substr(0, 100);
     EXPECT_NE(r.error().find(expect), std::string::npos) << r.error();
+  }
+}
+
+// spec.order: a named schedule is put in the order of least travel unless the spec keeps its
+// own; an explicit list keeps its order unless the spec asks for the fastest. Either way the
+// set of attitudes is the same, and the stored spec reads back in the same visiting order.
+TEST(JobSpec, NamedSchedulesAreOrderedUnlessAsGivenAndExplicitListsKeptUnlessFastest) {
+  const auto c = config_with(nullptr);
+  const daemon::Schedules named = {{"paper-18", paper_18_attitudes()}};
+  RigMotion motion;
+  for (size_t k = 0; k < 3; ++k)
+    motion[k] = {c.turntable.axes[k].rate_deg_per_s, c.turntable.axes[k].acceleration_deg_per_s2,
+                 false};
+  const auto travel = [&](const std::vector<Attitude>& a) {
+    std::vector<int> given(a.size());
+    for (size_t i = 0; i < a.size(); ++i) given[i] = static_cast<int>(i);
+    return travel_s(a, given, motion);
+  };
+  const auto key = [](std::vector<Attitude> a) {
+    std::vector<std::tuple<double, double, double>> k;
+    for (const auto& t : a) k.emplace_back(t.yaw_deg, t.pitch_deg, t.roll_deg);
+    std::sort(k.begin(), k.end());
+    return k;
+  };
+  auto fastest = daemon::parse_job_spec({{"schedule", "paper-18"}}, named, c);
+  auto as_given =
+      daemon::parse_job_spec({{"schedule", "paper-18"}, {"order", "as_given"}}, named, c);
+  ASSERT_TRUE(fastest) << fastest.error();
+  ASSERT_TRUE(as_given) << as_given.error();
+  const double t_fast = travel(fastest->attitudes), t_given = travel(as_given->attitudes);
+  std::printf("paper-18 on the default axes: %.1f s of moves as given, %.1f s ordered\n", t_given,
+              t_fast);
+  EXPECT_LT(t_fast, 0.9 * t_given);
+  EXPECT_NEAR(t_fast, order_attitudes(paper_18_attitudes(), motion).travel_s, 1e-9);
+  EXPECT_EQ(key(fastest->attitudes), key(paper_18_attitudes()));
+  EXPECT_NEAR(t_given, travel(paper_18_attitudes()), 1e-9);  // untouched
+  // An explicit list: as given by default, ordered on request.
+  nlohmann::json list = nlohmann::json::array();
+  for (const auto& a : paper_18_attitudes())
+    list.push_back({{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}});
+  auto explicit_kept = daemon::parse_job_spec({{"schedule", list}}, {}, c);
+  auto explicit_fast = daemon::parse_job_spec({{"schedule", list}, {"order", "fastest"}}, {}, c);
+  ASSERT_TRUE(explicit_kept && explicit_fast);
+  EXPECT_NEAR(travel(explicit_kept->attitudes), t_given, 1e-9);
+  EXPECT_NEAR(travel(explicit_fast->attitudes), t_fast, 1e-9);
+  // The normalised spec holds the visiting order and says so.
+  const auto stored = fastest->to_json();
+  EXPECT_EQ(stored["order"], "as_given");
+  auto again = daemon::parse_job_spec(stored, {}, c);
+  ASSERT_TRUE(again) << again.error();
+  EXPECT_NEAR(travel(again->attitudes), t_fast, 1e-9);
+  auto bad = daemon::parse_job_spec({{"schedule", "paper-18"}, {"order", "shortest"}}, named, c);
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().find("spec.order"), std::string::npos) << bad.error();
+}
+
+// spec.stop_when: an adaptive session; without a schedule it starts from a small plan; its
+// errors name the key.
+TEST(JobSpec, StopWhenStartsFromASmallPlanAndNamesItsErrors) {
+  const auto c = config_with(nullptr);
+  auto s = daemon::parse_job_spec({{"stop_when", {{"offset_sd_nT", 2}, {"max_poses", 40}}}}, {}, c);
+  ASSERT_TRUE(s) << s.error();
+  ASSERT_TRUE(s->stop_when);
+  EXPECT_EQ(s->stop_when->offset_sd_nT, 2);
+  EXPECT_EQ(s->stop_when->max_poses, 40);
+  EXPECT_EQ(static_cast<int>(s->attitudes.size()), daemon::adaptive_start_poses(Method::ellipsoid));
+  auto again = daemon::parse_job_spec(s->to_json(), {}, c);
+  ASSERT_TRUE(again) << again.error();
+  ASSERT_TRUE(again->stop_when);
+  EXPECT_EQ(again->stop_when->max_poses, 40);
+  EXPECT_EQ(again->attitudes.size(), s->attitudes.size());
+  struct Case {
+    nlohmann::json spec;
+    std::string expect;
+  };
+  for (const auto& [spec, expect] : std::vector<Case>{
+           {{{"stop_when", {{"max_poses", 40}}}}, "spec.stop_when.offset_sd_nT: required"},
+           {{{"stop_when", {{"offset_sd_nT", 0}}}}, "spec.stop_when.offset_sd_nT"},
+           {{{"stop_when", {{"offset_sd_nT", 1}, {"max_poses", 5000}}}},
+            "spec.stop_when.max_poses"},
+           {{{"stop_when", {{"offset_sd_nT", 1}, {"max_poses", 10}}}},
+            "spec.stop_when.max_poses: 10, fewer than the 15 poses of the start"},
+           {{{"stop_when", {{"offset_sd_nT", 1}}}, {"method", "paper"}},
+            "spec.stop_when: adaptive sessions choose poses for the ellipsoid or vector model"},
+           {{{"stop_when", {{"offset_sd_nT", 1}, {"after", 3}}}}, "spec.stop_when.after"},
+           {{{"stop_when", 3}}, "spec.stop_when: must be an object"}}) {
+    auto r = daemon::parse_job_spec(spec, {}, c);
+    ASSERT_FALSE(r) << spec.dump();
+    EXPECT_NE(r.error().find(expect), std::string::npos) << spec.dump() << ": " << r.error();
   }
 }

@@ -1,0 +1,52 @@
+#include "daemon/plan_request.hpp"
+
+#include "calib/schedule_forecast.hpp"
+#include "config/json_reader.hpp"
+#include "daemon/job_spec.hpp"
+#include "daemon/session_time.hpp"
+#include "protocol/api.hpp"
+#include "protocol/plan_json.hpp"
+
+namespace magrig::daemon {
+
+namespace {
+constexpr int kMaxPlanPoses = 100;  // as a job spec's {"plan": …}
+constexpr int kMaxRestarts = 50;
+}  // namespace
+
+Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
+                                               const config::DaemonConfig& config) {
+  config::Reader r(body, "PLAN");
+  r.known("class");
+  r.known("id");
+  PlanRequest req;
+  r.integer("count", req.count, 1, kMaxPlanPoses);
+  std::string criterion = "d", model = "ellipsoid";
+  r.choice("criterion", criterion, {"d", "a", "offset"});
+  r.choice("model", model, {"ellipsoid", "vector"});
+  r.integer("restarts", req.restarts, 1, kMaxRestarts);
+  double seed = 1;
+  r.number("seed", seed, 0, 9007199254740992.0);
+  SessionTiming timing{0.5, config.magnetometer.discard_per_pose,
+                       config.magnetometer.samples_per_pose, sample_rate_hz(config)};
+  r.number("settle_s", timing.settle_s, 0, 600);
+  r.integer("samples_per_pose", timing.readings, 1, 10000);
+  r.integer("discard_per_pose", timing.discard, 0, 10000);
+  if (auto e = r.finish()) return PlanRefusal{protocol::errc::bad_request, *e};
+  req.criterion = *parse_plan_criterion(criterion);
+  req.model = *parse_method(model);
+  req.seed = static_cast<std::uint64_t>(seed);
+  req.reach = rig_reach(config);
+  req.inclination_deg = config.site_inclination_deg;
+  req.declination_deg = config.site_declination_deg;
+  auto c = plan_and_compare(req, rig_motion(config), timing);
+  if (!c)
+    return PlanRefusal{c.error().code == Errc::degenerate ? protocol::errc::unplannable
+                                                          : protocol::errc::bad_request,
+                       "PLAN: " + c.error().message};
+  auto j = protocol::to_json(*c);
+  j["request"] = protocol::to_json(req, timing);
+  return j;
+}
+
+}  // namespace magrig::daemon

@@ -1,0 +1,55 @@
+#include "daemon/session_time.hpp"
+
+#include "protocol/plan_json.hpp"
+
+namespace magrig::daemon {
+
+RigReach rig_reach(const config::DaemonConfig& config) {
+  const auto& axes = config.turntable.axes;
+  return {{axes[0].min_deg, axes[0].max_deg},
+          {axes[1].min_deg, axes[1].max_deg},
+          {axes[2].min_deg, axes[2].max_deg}};
+}
+
+RigMotion rig_motion(const config::DaemonConfig& config) {
+  RigMotion motion;
+  for (size_t k = 0; k < 3; ++k)
+    // The driver moves each axis within its limits, never the short way round a wrap.
+    motion[k] = {config.turntable.axes[k].rate_deg_per_s,
+                 config.turntable.axes[k].acceleration_deg_per_s2, false};
+  return motion;
+}
+
+double sample_rate_hz(const config::DaemonConfig& config) {
+  return config.magnetometer.driver == "hmr2300" ? config.magnetometer.hmr2300.rate_sps
+                                                 : config.magnetometer.ascii_line.sample_rate_hz;
+}
+
+SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config) {
+  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose, sample_rate_hz(config)};
+}
+
+SessionTime predict_session_time(const JobSpec& spec, const config::DaemonConfig& config,
+                                 const Attitude& start) {
+  std::vector<Attitude> all = spec.attitudes;
+  all.insert(all.end(), spec.validation.begin(), spec.validation.end());
+  std::vector<int> order(all.size());
+  for (size_t i = 0; i < all.size(); ++i) order[i] = static_cast<int>(i);
+  return magrig::predict_session_time(all, order, rig_motion(config), session_timing(spec, config),
+                                      start);
+}
+
+nlohmann::json predict_job_time(const JobSpec& spec, const config::DaemonConfig& config,
+                                const Attitude& start) {
+  nlohmann::json out = nlohmann::json::object();
+  Attitude from = start;
+  for (SessionKind kind : spec.sessions) {
+    out[std::string(to_string(kind))] = protocol::to_json(predict_session_time(spec, config, from));
+    from = !spec.validation.empty()  ? spec.validation.back()
+           : !spec.attitudes.empty() ? spec.attitudes.back()
+                                     : from;
+  }
+  return out;
+}
+
+}  // namespace magrig::daemon
