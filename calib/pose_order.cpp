@@ -198,6 +198,7 @@ SessionTime predict_session_time(const std::vector<Attitude>& attitudes,
                                  const SessionTiming& timing, const Attitude& start) {
   SessionTime s;
   s.moves_s = travel_s(attitudes, order, motion, start);
+  s.in_position_s = timing.in_position_s * double(order.size());
   s.settle_s = timing.settle_s * double(order.size());
   s.readings_s =
       double(order.size()) * double(timing.discard + timing.readings) / timing.sample_rate_hz;

@@ -45,17 +45,21 @@ PoseOrder order_attitudes(const std::vector<Attitude>& attitudes, const RigMotio
 double travel_s(const std::vector<Attitude>& attitudes, const std::vector<int>& order,
                 const RigMotion& motion, const Attitude& start = {0, 0, 0});
 
-// Predicted session time: moves, then at each pose the settle time and the readings discarded
-// and kept at the instrument's rate. Operator steps are not the rig's and are excluded.
+// Predicted session time: moves, then at each pose the controller's in-position time, the
+// settle time and the readings discarded and kept at the instrument's rate. Operator steps are
+// not the rig's and are excluded.
 struct SessionTiming {
   double settle_s = 0.5;
   int discard = 0;
   int readings = 10;
   double sample_rate_hz = 10;
+  // What a controller takes after arriving before it reports in position (its own settling
+  // window; the simulator's 0.25 s): part of each move as the table executes it.
+  double in_position_s = 0;
 };
 struct SessionTime {
-  double moves_s = 0, settle_s = 0, readings_s = 0;
-  double total_s() const { return moves_s + settle_s + readings_s; }
+  double moves_s = 0, in_position_s = 0, settle_s = 0, readings_s = 0;
+  double total_s() const { return moves_s + in_position_s + settle_s + readings_s; }
 };
 SessionTime predict_session_time(const std::vector<Attitude>& attitudes,
                                  const std::vector<int>& order, const RigMotion& motion,

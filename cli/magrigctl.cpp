@@ -63,6 +63,10 @@ int main(int argc, char** argv) {
                        "configuration's)");
   plan_cmd->add_option("--sample-rate-hz", plan.sample_rate_hz, "the instrument's")
       ->capture_default_str();
+  plan_cmd
+      ->add_option("--in-position-s", plan.in_position_s,
+                   "the controller's time from arriving to reporting in position, per move")
+      ->capture_default_str();
   plan_cmd->add_option("--restarts", plan.restarts, "random starts of the exchange")
       ->capture_default_str();
   plan_cmd->add_flag("--json", plan.json, "one JSON object");
@@ -165,8 +169,9 @@ int main(int argc, char** argv) {
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
   if (*plan_cmd) {
     if (!plan.daemon) return magrig::cli::run_plan(plan, std::cout, std::cerr);
-    for (const char* rig : {"--yaw", "--pitch", "--roll", "--inclination-deg", "--declination-deg",
-                            "--rate-deg-s", "--accel-deg-s2", "--sample-rate-hz"})
+    for (const char* rig :
+         {"--yaw", "--pitch", "--roll", "--inclination-deg", "--declination-deg", "--rate-deg-s",
+          "--accel-deg-s2", "--sample-rate-hz", "--in-position-s"})
       if (plan_cmd->count(rig) > 0) {
         std::cerr << "magrigctl plan: " << rig
                   << " describes the rig; with --daemon, magrigd's configuration does\n";

@@ -68,8 +68,9 @@ void print_plan(const nlohmann::json& j, std::ostream& out) {
         << fmt("%9.1f", att[i]["roll_deg"].get<double>()) << "\n";
   const auto& t = q["timing"];
   out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
-      << "(moves + settle " << fmt("%g", t["settle_s"].get<double>()) << " s + "
-      << t["discard"].get<int>() << " discarded and " << t["readings"].get<int>() << " readings at "
+      << "(moves + in position " << fmt("%g", t["in_position_s"].get<double>()) << " s + settle "
+      << fmt("%g", t["settle_s"].get<double>()) << " s + " << t["discard"].get<int>()
+      << " discarded and " << t["readings"].get<int>() << " readings at "
       << fmt("%g", t["sample_rate_hz"].get<double>())
       << " Hz per pose; operator steps excluded):\n";
   out << "  schedule                      sd x     sd y     sd z   time_s  (moves as given)\n";
@@ -118,10 +119,10 @@ int run_plan(const PlanArgs& args, std::ostream& out, std::ostream& err) {
     *reach[k] = *r;
   }
   const SessionTiming timing{args.settle_s.value_or(0.5), args.discard.value_or(0),
-                             args.samples.value_or(10), args.sample_rate_hz};
+                             args.samples.value_or(10), args.sample_rate_hz, args.in_position_s};
   if (!(args.rate_deg_per_s > 0) || !(args.acceleration_deg_per_s2 > 0) ||
-      !(timing.settle_s >= 0) || timing.readings < 1 || timing.discard < 0 ||
-      !(timing.sample_rate_hz > 0)) {
+      !(timing.settle_s >= 0) || !(timing.in_position_s >= 0) || timing.readings < 1 ||
+      timing.discard < 0 || !(timing.sample_rate_hz > 0)) {
     err << "magrigctl plan: rates, acceleration and sample rate must be > 0, settle ≥ 0, "
            "samples ≥ 1, discard ≥ 0\n";
     return kExitInput;

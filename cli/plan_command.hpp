@@ -21,6 +21,7 @@ struct PlanArgs {
   std::optional<int> samples;
   std::optional<int> discard;
   double sample_rate_hz = 10;
+  double in_position_s = 0;  // the controller's, after each move
   int restarts = 8;
   bool json = false;
   bool daemon = false;  // ask magrigd (PLAN) for the rig in its configuration

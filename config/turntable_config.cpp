@@ -32,6 +32,7 @@ Result<drivers::ModbusTurntableConfig, std::string> parse_turntable(const nlohma
   r.number("in_position_window_deg", c.in_position_window_deg, 1e-6, 10);
   r.number("move_time_margin", c.move_time_margin, 1, 100);
   r.millis("settle_allowance_ms", c.settle_allowance, 0, 600000);
+  r.millis("in_position_time_ms", c.in_position_time, 0, 600000);
   int expected_version = 0;
   r.integer("expected_map_version", expected_version, 0, 65535);
   if (r.has("expected_map_version")) c.expected_map_version = expected_version;

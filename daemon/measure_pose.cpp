@@ -55,9 +55,7 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     last_attitude_ = st->attitude();
   }
   set_progress([&](Progress& p) { p.reason = "settling"; });
-  // The settle counts from the motion's end: the time the controller took to call it in
-  // position is part of it, not added to it.
-  if (!wait_interruptible(std::max(0.0, spec.settle_s - st->still_s))) return aborted();
+  if (!wait_interruptible(spec.settle_s)) return aborted();
   set_progress([&](Progress& p) { p.reason = "sampling"; });
   const double t_start = now_s();
   // A reading burst spoilt by silence, garbage, spikes or a dropped link is measured again

@@ -28,7 +28,8 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   double seed = 1;
   r.number("seed", seed, 0, 9007199254740992.0);
   SessionTiming timing{0.5, config.magnetometer.discard_per_pose,
-                       config.magnetometer.samples_per_pose, sample_rate_hz(config)};
+                       config.magnetometer.samples_per_pose, sample_rate_hz(config),
+                       std::chrono::duration<double>(config.turntable.in_position_time).count()};
   r.number("settle_s", timing.settle_s, 0, 600);
   r.integer("samples_per_pose", timing.readings, 1, 10000);
   r.integer("discard_per_pose", timing.discard, 0, 10000);

@@ -26,7 +26,8 @@ double sample_rate_hz(const config::DaemonConfig& config) {
 }
 
 SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config) {
-  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose, sample_rate_hz(config)};
+  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose, sample_rate_hz(config),
+          std::chrono::duration<double>(config.turntable.in_position_time).count()};
 }
 
 SessionTime predict_session_time(const JobSpec& spec, const config::DaemonConfig& config,

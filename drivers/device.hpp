@@ -108,10 +108,6 @@ struct TurntableState {
   std::array<AxisState, 3> axes;  // yaw (outer), pitch (middle), roll (inner)
   bool emergency_stop = false, any_fault = false, all_in_position = false, heartbeat_lost = false,
        remote = false;
-  // move_to's result: how long every axis had reported not moving when the move was found
-  // done (in position at the goal). A settle time counts from the motion's end, not from the
-  // controller's in-position flag, which some controllers raise only after a window of their own.
-  double still_s = 0;
   Attitude attitude() const {
     return {axes[0].position_deg, axes[1].position_deg, axes[2].position_deg};
   }

@@ -444,7 +444,6 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
     return s.error();
   const auto budget = move_budget_s(from, target);
   const auto start = std::chrono::steady_clock::now();
-  std::optional<std::chrono::steady_clock::time_point> still_since;
   while (true) {
     std::this_thread::sleep_for(config_.poll_period);
     if (poll_hook_) poll_hook_();
@@ -473,24 +472,11 @@ DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
                                     std::to_string(watchdog_value()) +
                                     " ms: it restarted with its power-on settings");
     }
-    const bool still =
-        std::none_of(st->axes.begin(), st->axes.end(), [](const AxisState& a) { return a.moving; });
-    if (!still)
-      still_since.reset();
-    else if (!still_since)
-      still_since = std::chrono::steady_clock::now();
     bool all_there = st->all_in_position;
     for (int n = 0; n < 3; ++n)
       all_there = all_there && std::abs(st->axes[static_cast<size_t>(n)].position_deg - goal[n]) <=
                                    config_.in_position_window_deg;
-    if (all_there) {
-      st->still_s =
-          still_since
-              ? std::chrono::duration<double>(std::chrono::steady_clock::now() - *still_since)
-                    .count()
-              : 0.0;
-      return st;
-    }
+    if (all_there) return st;
     const double elapsed =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     for (int n = 0; n < 3; ++n) {

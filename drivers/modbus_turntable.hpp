@@ -82,6 +82,10 @@ struct ModbusTurntableConfig {
   // counts as stuck.
   double move_time_margin = 1.5;
   std::chrono::milliseconds settle_allowance{3000};
+  // turntable.in_position_time_ms: the controller's own settling between arriving and
+  // reporting in position (its datasheet's in-position time). It does not drive the table; it
+  // is the part of each move that session-time forecasts add to the trapezoid.
+  std::chrono::milliseconds in_position_time{0};
   // turntable.expected_map_version: when set, a controller reporting another map_version is
   // refused at connect (bad_config), before anything is written.
   std::optional<int> expected_map_version;

@@ -33,6 +33,7 @@ nlohmann::json to_json(const ScheduleForecast& f) {
 
 nlohmann::json to_json(const SessionTime& t) {
   return {{"moves", t.moves_s},
+          {"in_position", t.in_position_s},
           {"settle", t.settle_s},
           {"readings", t.readings_s},
           {"total", t.total_s()}};
@@ -50,7 +51,8 @@ nlohmann::json to_json(const PlanRequest& r, const SessionTiming& t) {
         {"roll_deg", range(r.reach.roll)}}},
       {"site", {{"inclination_deg", r.inclination_deg}, {"declination_deg", r.declination_deg}}},
       {"timing",
-       {{"settle_s", t.settle_s},
+       {{"in_position_s", t.in_position_s},
+        {"settle_s", t.settle_s},
         {"discard", t.discard},
         {"readings", t.readings},
         {"sample_rate_hz", t.sample_rate_hz}}}};

@@ -25,6 +25,9 @@ json slow_rig_config(const SimProcess& sim, const std::string& dir) {
        {"acceleration_deg_per_s2", 120}},
       {{"min_deg", -60}, {"max_deg", 60}, {"rate_deg_per_s", 40}, {"acceleration_deg_per_s2", 80}},
       {{"min_deg", -60}, {"max_deg", 60}, {"rate_deg_per_s", 40}, {"acceleration_deg_per_s2", 80}}};
+  // The simulated controller reports in position once its ring has faded 0.25 s
+  // (docs/simulator.md): the datasheet figure a rig's configuration states.
+  c["turntable"]["in_position_time_ms"] = 250;
   c["magnetometer"]["rate_sps"] = 50;
   c["magnetometer"]["samples_per_pose"] = 20;
   c["magnetometer"]["discard_per_pose"] = 3;
