@@ -135,11 +135,11 @@ TEST(Planning, MeasuredSessionTimeIsTheModelsWithinFivePercent) {
   const double predicted = t.at("predicted").at("total").get<double>();
   const double measured = t.at("measured").get<double>();
   std::printf(
-      "session of 12 planned poses: predicted %.2f s (moves %.2f, settle %.2f, readings "
-      "%.2f), measured %.2f s, ratio %.4f; forecast at submit %.2f s\n",
-      predicted, t["predicted"]["moves"].get<double>(), t["predicted"]["settle"].get<double>(),
-      t["predicted"]["readings"].get<double>(), measured, measured / predicted,
-      forecast.at("total").get<double>());
+      "session of 12 planned poses: predicted %.2f s (moves %.2f, in position %.2f, settle "
+      "%.2f, readings %.2f), measured %.2f s, ratio %.4f; forecast at submit %.2f s\n",
+      predicted, t["predicted"]["moves"].get<double>(), t["predicted"]["in_position"].get<double>(),
+      t["predicted"]["settle"].get<double>(), t["predicted"]["readings"].get<double>(), measured,
+      measured / predicted, forecast.at("total").get<double>());
   EXPECT_EQ(t.at("poses"), 12);
   EXPECT_LE(measured, 1.05 * predicted);
   EXPECT_GE(measured, 0.95 * predicted);
