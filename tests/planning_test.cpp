@@ -6,6 +6,8 @@
 
 #include <cmath>
 #include <fstream>
+#include <functional>
+#include <iterator>
 
 #include "api_test_helpers.hpp"
 
@@ -185,4 +187,47 @@ TEST(Planning, AdaptiveSessionStopsAtItsTargetAndTheTruthAgrees) {
                 truth["without_iron"]["offset_nT"][k].get<double>(), 4 * 6.0)
         << k;
   }
+}
+
+// docs/api.md's PLAN transcript, sent again to a daemon of the configuration it states: the
+// same reply (numbers within 10⁻⁶).
+TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
+  std::ifstream in(std::string(MAGRIG_SOURCE_DIR) + "/docs/api.md");
+  const std::string doc((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string request = "> {\"class\":\"PLAN\",\"id\":1,\"count\":9,\"restarts\":2}\n";
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(slow_rig_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  json live = call(*c, json::parse(request.substr(2)));
+  const auto at = doc.find(request);
+  ASSERT_NE(at, std::string::npos)
+      << "document this reply after the request line:\n< " << live.dump();
+  const auto begin = doc.find("< ", at + request.size()) + 2;
+  const json documented = json::parse(doc.substr(begin, doc.find('\n', begin) - begin));
+  // Every number within 10⁻⁶, everything else equal.
+  std::function<void(const json&, const json&, const std::string&)> same =
+      [&](const json& a, const json& b, const std::string& where) {
+        if (a.is_number() && b.is_number()) {
+          EXPECT_NEAR(a.get<double>(), b.get<double>(),
+                      1e-6 * std::max(1.0, std::abs(a.get<double>())))
+              << where;
+          return;
+        }
+        ASSERT_EQ(a.type(), b.type()) << where;
+        if (a.is_object()) {
+          ASSERT_EQ(a.size(), b.size()) << where;
+          for (auto it = a.begin(); it != a.end(); ++it) {
+            ASSERT_TRUE(b.contains(it.key())) << where << "." << it.key();
+            same(it.value(), b[it.key()], where + "." + it.key());
+          }
+        } else if (a.is_array()) {
+          ASSERT_EQ(a.size(), b.size()) << where;
+          for (size_t i = 0; i < a.size(); ++i)
+            same(a[i], b[i], where + "[" + std::to_string(i) + "]");
+        } else {
+          EXPECT_EQ(a, b) << where;
+        }
+      };
+  same(documented, live, "PLAN");
 }

@@ -328,6 +328,17 @@ class Client:
             self.request({"class": "FIT", "samples": list(samples), "method": method},
                          timeout_s=60))
 
+    def plan(self, count: int = 18, criterion: str = "d", model: str = "ellipsoid",
+             **timing: Any) -> Dict[str, Any]:
+        """Optimal attitudes for the daemon's rig (PLAN): {request, plan, compare}, each schedule
+        with its attitudes in visiting order, sd per nT of noise and session time. `timing`:
+        settle_s, samples_per_pose, discard_per_pose, restarts, seed."""
+        msg: Dict[str, Any] = {"class": "PLAN", "count": count, "criterion": criterion,
+                               "model": model}
+        msg.update(timing)
+        r = self.request(msg, timeout_s=60)
+        return {k: r[k] for k in ("request", "plan", "compare")}
+
 
 def connect(socket_path: Optional[str] = "/run/magrigd/magrigd.sock", *, tcp: Optional[str] = None,
             token: Optional[str] = None, token_file: Optional[str] = None,

@@ -171,6 +171,22 @@ class ClientAgainstDaemon(unittest.TestCase):
                 self.assertAlmostEqual(offline.offset_nT[k],
                                        result.sessions["without_iron"].offset_nT[k], delta=0.05)
 
+    def test_plan_is_magrigctls(self):
+        # PLAN through the client is the reply `magrigctl plan --daemon --json` prints.
+        with magrig.connect(self.rig.socket) as c:
+            p = c.plan(count=10, restarts=2)
+        ctl = json.loads(subprocess.run(
+            [os.path.join(BIN, "magrigctl"), "--socket", self.rig.socket, "plan", "--daemon",
+             "--json", "--count", "10", "--restarts", "2"],
+            check=True, capture_output=True, text=True).stdout)
+        self.assertEqual(p["plan"]["attitudes"], ctl["plan"]["attitudes"])
+        self.assertEqual(len(p["plan"]["attitudes"]), 10)
+        self.assertEqual([x["name"] for x in p["compare"]], [x["name"] for x in ctl["compare"]])
+        with magrig.connect(self.rig.socket) as c:
+            with self.assertRaises(magrig.MagrigError) as e:
+                c.plan(count=5)
+            self.assertEqual(e.exception.code, "bad_request")
+
     def test_errors_are_coded(self):
         with magrig.connect(self.rig.socket) as c:
             with self.assertRaises(magrig.MagrigError) as e:
