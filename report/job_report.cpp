@@ -166,6 +166,44 @@ std::string session_section(const std::string& session, const json& cal) {
   return out + "</section>";
 }
 
+// Each session's time, the model's beside the clock's, and how an adaptive session ended.
+std::string timing_section(const json& result) {
+  const json times = result.value("session_time_s", json::object());
+  const json adaptive = result.value("adaptive", json::object());
+  if (times.empty() && adaptive.empty()) return "";
+  std::string out =
+      "<section><h2>Session times</h2><table><tr><th>session</th><th>poses</th><th>predicted "
+      "(moves + in position + settle + readings)</th><th>measured</th><th>measured / "
+      "predicted</th></tr>";
+  for (const char* s : kSessions) {
+    if (!times.contains(s)) continue;
+    const json& t = times[s];
+    const json p = t.value("predicted", json::object());
+    out += "<tr><td>" + std::string(s) + "</td><td>" + std::to_string(t.value("poses", 0)) +
+           "</td><td>" + f(num(p, "total"), 1) + " s (" + f(num(p, "moves"), 1) + " + " +
+           f(num(p, "in_position"), 1) + " + " + f(num(p, "settle"), 1) + " + " +
+           f(num(p, "readings"), 1) + ")</td><td>" +
+           (t.contains("measured") && t["measured"].is_number()
+                ? f(num(t, "measured"), 1) + " s</td><td>" + f(num(t, "measured_over_predicted"), 3)
+                : escape_html(str(t, "why_not_measured")) + "</td><td>") +
+           "</td></tr>";
+  }
+  out += "</table>";
+  for (const char* s : kSessions) {
+    if (!adaptive.contains(s)) continue;
+    const json& a = adaptive[s];
+    std::string sd;
+    if (a.contains("offset_sd_nT") && a["offset_sd_nT"].is_array())
+      for (const auto& v : a["offset_sd_nT"])
+        sd += (sd.empty() ? "" : ", ") + (v.is_number() ? f(v.get<double>(), 2) : "?");
+    out += "<p>Adaptive " + std::string(s) + " session: " + std::to_string(a.value("poses", 0)) +
+           " calibration poses of at most " + std::to_string(a.value("max_poses", 0)) +
+           ", stopped: <code>" + escape_html(str(a, "reason")) + "</code>; offset sd (" + sd +
+           ") nT against the target " + f(num(a, "target_offset_sd_nT"), 2) + " nT.</p>";
+  }
+  return out + "</section>";
+}
+
 std::string comparison_section(const json& c) {
   std::string out =
       "<section><h2>Validation (the paper's Table 5)</h2><table class=\"t5\"><tr><th>yaw</th>"
@@ -492,6 +530,7 @@ std::string render_report(const ReportInput& in) {
     if (sessions.contains(s)) h += session_section(s, sessions[s]);
   }
   if (result.contains("comparison")) h += comparison_section(result["comparison"]);
+  h += timing_section(result);
   h += pose_plots(j, sessions);
   h += coverage_plot(j, sessions);
   h += "<section><h2>Readings in 3-D</h2><p id=\"view3d-status\" data-state=\"loading\" "

@@ -231,3 +231,50 @@ TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
       };
   same(documented, live, "PLAN");
 }
+
+// An adaptive session killed in its adaptive part (SIGKILL: no chance to tidy up) and resumed:
+// the poses measured before stay as they were, the session goes on from the last one with the
+// same rule, and ends at its target with every pose numbered once.
+TEST(Planning, AdaptiveSessionKilledAndResumedGoesOnFromItsLastPose) {
+  TempDir dir;
+  SimProcess sim({"--seed", "9", "--noise-nT", "25", "--drift-nT-per-s", "0",
+                  "--magnetometer-protocol", "ascii-line"});
+  DaemonProcess d(sim_daemon_config(sim, dir.path, true), dir.path);
+  auto c = connect(d);
+  const json spec = {{"stop_when", {{"offset_sd_nT", 5}, {"max_poses", 80}}},
+                     {"sessions", {"without_iron"}},
+                     {"operator_steps", "auto"},
+                     {"settle_s", 0.1}};
+  const json sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
+  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
+  const long id = sub["job"];
+  // Past the start of 15 poses: the next ones are the adaptive rule's.
+  json before = until(*c, id, [](const json& j) {
+    return j["poses"].size() >= 17 || j["state"] == "done" || j["state"] == "failed";
+  });
+  ASSERT_EQ(before["state"], "running") << before.dump().substr(0, 500);
+  d.stop(SIGKILL);
+  d.start();
+  c = connect(d);
+  before = job(*c, id);  // what the store kept
+  EXPECT_EQ(before["state"], "interrupted") << before.dump().substr(0, 500);
+  const size_t kept = before["poses"].size();
+  EXPECT_GE(kept, 17u);
+  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
+  const json j = until(
+      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
+      std::chrono::seconds(300));
+  ASSERT_EQ(j["state"], "done") << j.dump().substr(0, 2000);
+  const json& a = j.at("result").at("adaptive").at("without_iron");
+  EXPECT_EQ(a.at("reason"), "target_met") << a.dump();
+  const size_t poses = a.at("poses").get<size_t>();
+  ASSERT_EQ(j["poses"].size(), poses);
+  EXPECT_GT(poses, kept);
+  for (size_t k = 0; k < poses; ++k) EXPECT_EQ(j["poses"][k]["pose"].get<size_t>(), k + 1);
+  for (size_t k = 0; k < kept; ++k)
+    EXPECT_EQ(j["poses"][k]["field_nT"], before["poses"][k]["field_nT"]) << k;
+  // Measured over two runs: the result says so rather than comparing one run's clock.
+  const json& t = j.at("result").at("session_time_s").at("without_iron");
+  EXPECT_TRUE(t.at("measured").is_null()) << t.dump();
+  EXPECT_TRUE(t.contains("why_not_measured"));
+}

@@ -109,6 +109,8 @@ TEST(Report, OpensOfflineInChromiumWithItsPlotsAndA3dViewAndNoScriptError) {
   EXPECT_NE(html.find("&lt;script&gt;document.title"), std::string::npos);
   EXPECT_NE(html.find("probe 7 &amp; spare cable"), std::string::npos);
   EXPECT_NE(html.find("A. Engineer"), std::string::npos);
+  EXPECT_NE(html.find("<h2>Session times</h2>"), std::string::npos);
+  EXPECT_NE(html.find("measured / predicted"), std::string::npos);
   // Table 5, both sessions' parameters, the four kinds of plot.
   for (const char* text : {"Session without_iron", "Session with_iron", "Table 5",
                            "Residual per calibration pose", "Total field per calibration pose",
