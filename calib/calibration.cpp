@@ -253,12 +253,16 @@ void residual_stats(Calibration& cal) {
 std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
                                      const SolveOutcome& outcome,
                                      const std::vector<double>& norms_nT) {
-  std::vector<Observation> kept;
+  // Counted over the inliers in place: a copy of them would double the memory of 10⁶ readings.
+  std::set<int> pose_ids;
+  int unnamed = 0;
+  cal.num_samples = 0;
   if (!outcome.skipped.empty())
     warn(cal, "outliers_not_tested", "outliers not tested: " + outcome.skipped);
   for (size_t i = 0; i < obs.size(); ++i) {
     if (outcome.inlier[i]) {
-      kept.push_back(obs[i]);
+      (obs[i].pose >= 0 ? (void)pose_ids.insert(obs[i].pose) : (void)++unnamed);
+      cal.num_samples += obs[i].num_samples;
       continue;
     }
     cal.rejected.push_back(static_cast<int>(i));
@@ -269,9 +273,7 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
              fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
              fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) + " observations)");
   }
-  cal.num_poses = count_poses(kept);
-  cal.num_samples = 0;
-  for (const auto& o : kept) cal.num_samples += o.num_samples;
+  cal.num_poses = static_cast<int>(pose_ids.size()) + unnamed;  // as count_poses() counts
   if (cal.num_poses < min_poses(cal.method))
     return make_error(Errc::too_few_poses, "only " + std::to_string(cal.num_poses) +
                                                " poses remain after rejecting " +
@@ -381,6 +383,7 @@ Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
 // where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
 std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
+  solver.functors.reserve(obs.size());
   for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
   constexpr std::size_t kMaxPoses = 200, kSubset = 12;
   constexpr int kSubsets = 300;
@@ -465,6 +468,7 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(method) + 1;
+  solver.functors.reserve(obs.size());  // not doubled as it grows: 10⁶ readings
   for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 1, scale);
   SolveOutcome outcome;
@@ -687,6 +691,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(Method::vector) + 1;
+  solver.functors.reserve(obs.size());
   for (const auto& o : obs)
     solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 3, scale);
@@ -745,6 +750,7 @@ Result<Calibration> fit_method(std::span<const Observation> obs, const FitOption
   if (auto e = check_pose_geometry(obs, opt.method)) return *e;
   if (auto e = check_pose_information(obs, opt)) return *e;
   std::vector<double> norms;
+  norms.reserve(obs.size());
   for (const auto& o : obs) norms.push_back(o.field_nT.norm());
   const double scale = median(norms);
   switch (opt.method) {

@@ -2,9 +2,12 @@
 // The residual models shared by the fits and the Cramér–Rao predictions, so that the bound is
 // computed for exactly the model that is fitted. Internal to calib/.
 #include <ceres/ceres.h>
+#include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/QR>
 
 #include <cmath>
+#include <concepts>
 #include <vector>
 
 #include "calib/types.hpp"
@@ -38,6 +41,36 @@ struct EllipsoidResidual {
     r[0] = T(weight) * (nu - T(1)) / gradient.norm();
     return true;
   }
+  // The same residual with its gradient in closed form (automatic differentiation costs ten
+  // times as much, and 10⁶ readings are differentiated a hundred times in a fit). With
+  // d = h − b, u = W·d, ν = |u|, q = W·u, s = W·q: r = w·(ν² − ν)/|q|; for b_k, dν = −q_k/ν and
+  // d|q| = −(W·s)_k/|q|; for W's entry (i, j), with E its symmetric unit matrix, dν = uᵀE d/ν and
+  // d|q| = (qᵀE u + sᵀE d)/|q|.
+  bool jacobian(const double* p, double* r, double* j) const {
+    const Mat3 w = symmetric_from(p + 3);
+    const Vec3 d = h - Vec3(p[0], p[1], p[2]);
+    const Vec3 u = w * d, q = w * u, s = w * q;
+    const double nu = u.norm(), nq = q.norm();
+    if (!(nu > 0) || !(nq > 0)) return false;
+    const double f = nu * nu - nu;
+    r[0] = weight * f / nq;
+    const double df = 2 * nu - 1;
+    const auto put = [&](int k, double dnu, double dnq) {
+      j[k] = weight * (df * dnu / nq - f * dnq / (nq * nq));
+    };
+    const Vec3 t = w * s;
+    for (int k = 0; k < 3; ++k) put(k, -q[k] / nu, -t[k] / nq);
+    // E's bilinear form: xᵀE y for the entry (a, b).
+    const auto form = [](const Vec3& x, const Vec3& y, int a, int b) {
+      return a == b ? x[a] * y[a] : x[a] * y[b] + x[b] * y[a];
+    };
+    constexpr int kEntry[6][2] = {{0, 0}, {1, 1}, {2, 2}, {0, 1}, {0, 2}, {1, 2}};
+    for (int e = 0; e < 6; ++e) {
+      const int a = kEntry[e][0], b = kEntry[e][1];
+      put(3 + e, form(u, d, a, b) / nu, (form(q, u, a, b) + form(s, d, a, b)) / nq);
+    }
+    return true;
+  }
 };
 
 // The restricted ellipsoids: θ of kParams (4: b and one scale, the sphere; 6: b and a scale per
@@ -58,6 +91,20 @@ struct ShapedEllipsoidResidual {
     T q[kEllipsoidParams];
     expand_ellipsoid<kParams>(p, q);
     return full(q, r);
+  }
+  // The chain rule through expand_ellipsoid: one scale feeds three diagonal entries; the
+  // restricted models have no cross terms.
+  bool jacobian(const double* p, double* r, double* j) const {
+    double q[kEllipsoidParams], g[kEllipsoidParams];
+    expand_ellipsoid<kParams>(p, q);
+    if (!full.jacobian(q, r, g)) return false;
+    for (int k = 0; k < 3; ++k) j[k] = g[k];
+    if constexpr (kParams == 4) {
+      j[3] = g[3] + g[4] + g[5];
+    } else {
+      for (int k = 3; k < kParams; ++k) j[k] = g[k];
+    }
+    return true;
   }
 };
 
@@ -87,6 +134,34 @@ struct VectorResidual {
     for (int k = 0; k < 3; ++k) r[k] = T(weight) * (predicted[k] - T(h[k]));
     return true;
   }
+  // In closed form (row-major 3 × 14): r = w·(A·R·u + b − h), linear in A and b; u's
+  // derivatives by inclination and declination turned by A·R.
+  bool jacobian(const double* p, double* r, double* j) const {
+    Mat3 a;
+    a << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
+    const double ci = std::cos(p[12]), si = std::sin(p[12]), cd = std::cos(p[13]),
+                 sd = std::sin(p[13]);
+    const Vec3 v = sensor_from_lab * Vec3(ci * cd, ci * sd, si);
+    const Vec3 di = a * (sensor_from_lab * Vec3(-si * cd, -si * sd, ci));
+    const Vec3 dd = a * (sensor_from_lab * Vec3(-ci * sd, ci * cd, 0));
+    const Vec3 predicted = a * v + Vec3(p[9], p[10], p[11]);
+    for (int i = 0; i < 3; ++i) {
+      r[i] = weight * (predicted[i] - h[i]);
+      double* row = j + i * kVectorParams;
+      for (int k = 0; k < kVectorParams; ++k) row[k] = 0;
+      for (int c = 0; c < 3; ++c) row[3 * i + c] = weight * v[c];
+      row[9 + i] = weight;
+      row[12] = weight * di[i];
+      row[13] = weight * dd[i];
+    }
+    return true;
+  }
+};
+
+// Whether a residual functor gives its Jacobian in closed form (else Jets differentiate it).
+template <typename Functor>
+concept ClosedForm = requires(const Functor& f, const double* p, double* r, double* j) {
+  { f.jacobian(p, r, j) } -> std::same_as<bool>;
 };
 
 // Residual and Jacobian of one functor at θ, by automatic differentiation with Ceres' Jets
@@ -94,6 +169,10 @@ struct VectorResidual {
 template <typename Functor, int kResiduals, int kParams>
 bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResiduals, 1>& residual,
               Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>& jacobian) {
+  if constexpr (ClosedForm<Functor>) {
+    if (!f.jacobian(theta, residual.data(), jacobian.data())) return false;
+    return residual.allFinite() && jacobian.allFinite();
+  }
   using Jet = ceres::Jet<double, kParams>;
   Jet p[kParams], r[kResiduals];
   for (int k = 0; k < kParams; ++k) p[k] = Jet(theta[k], k);
@@ -109,27 +188,87 @@ bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResi
 // chunk rather than once per reading (10⁶ readings: 10³ blocks). A Cauchy loss of scale c, when
 // given, is applied per observation as Ceres applies it per block, in its square-root form
 // r·sqrt(ρ(s)/s) with s = |r|², ρ(s) = c²·log(1 + s/c²): the same objective Σ ρ(|r_i|²).
+//
+// A chunk of m > p + 1 residual rows is handed to Ceres compressed to p + 1: with JᵀJ = RᵀR,
+// the residuals ρ solving Rᵀρ = Jᵀr (with J = QR, ρ = Qᵀr) and sqrt(|r|² − |ρ|²), the Jacobian
+// R and a row of zeros. The cost ½|r|², the gradient Jᵀr and the Gauss–Newton matrix JᵀJ are
+// those of the m rows, so every Levenberg–Marquardt step is the same; Ceres then holds a
+// (p + 1) × p Jacobian per chunk instead of m × p (10⁶ readings of the vector model: 5 MB, not
+// 336 MB).
 template <typename Functor, int kResiduals, int kParams>
 class ChunkCost final : public ceres::CostFunction {
  public:
   ChunkCost(const Functor* functors, std::vector<int> index, double cauchy_scale)
       : functors_(functors), index_(std::move(index)), c2_(cauchy_scale * cauchy_scale) {
-    set_num_residuals(static_cast<int>(index_.size()) * kResiduals);
+    rows_ = static_cast<int>(index_.size()) * kResiduals;
+    compressed_ = rows_ > kParams + 1;
+    set_num_residuals(compressed_ ? kParams + 1 : rows_);
     mutable_parameter_block_sizes()->push_back(kParams);
   }
   bool Evaluate(double const* const* parameters, double* residuals,
                 double** jacobians) const override {
-    const double* theta = parameters[0];
+    const bool want_j = jacobians && jacobians[0];
+    if (!compressed_)
+      return evaluate_rows(parameters[0], residuals, want_j ? jacobians[0] : nullptr);
+    thread_local std::vector<double> r, j;
+    r.resize(static_cast<size_t>(rows_));
+    j.resize(want_j ? static_cast<size_t>(rows_) * kParams : 0);
+    if (!evaluate_rows(parameters[0], r.data(), want_j ? j.data() : nullptr)) return false;
+    using Rows = Eigen::Matrix<double, Eigen::Dynamic, kParams, Eigen::RowMajor>;
+    const Eigen::Map<const Eigen::VectorXd> rv(r.data(), rows_);
+    if (!want_j) {
+      // Only the cost is asked for: the same |r| in one residual.
+      residuals[0] = rv.norm();
+      for (int k = 1; k <= kParams; ++k) residuals[k] = 0;
+      return std::isfinite(residuals[0]);
+    }
+    // R from the Cholesky factor of JᵀJ = RᵀR and the residuals from Rᵀρ = Jᵀr: a tenth of a
+    // QR's work. A chunk whose rows do not determine every parameter (all readings seen in
+    // one direction) falls back to the QR, which needs no inverse.
+    const Eigen::Map<const Rows> jm(j.data(), rows_, kParams);
+    Eigen::Map<Eigen::Matrix<double, kParams + 1, kParams, Eigen::RowMajor>> jout(jacobians[0]);
+    jout.setZero();
+    using Square = Eigen::Matrix<double, kParams, kParams>;
+    Square gram = Square::Zero();
+    gram.template selfadjointView<Eigen::Lower>().rankUpdate(jm.transpose());
+    const Eigen::Matrix<double, kParams, 1> g = jm.transpose() * rv;
+    const Eigen::LLT<Square> llt(gram.template selfadjointView<Eigen::Lower>());
+    const Square upper = llt.matrixU();
+    if (llt.info() == Eigen::Success &&
+        upper.diagonal().minCoeff() > 1e-7 * upper.diagonal().maxCoeff()) {
+      const Eigen::Matrix<double, kParams, 1> rho =
+          upper.transpose().template triangularView<Eigen::Lower>().solve(g);
+      for (int k = 0; k < kParams; ++k) residuals[k] = rho[k];
+      residuals[kParams] = std::sqrt(std::max(0.0, rv.squaredNorm() - rho.squaredNorm()));
+      jout.template topRows<kParams>() = upper;
+      return true;
+    }
+    const Eigen::HouseholderQR<Rows> qr(jm);
+    const Eigen::VectorXd qtr = qr.householderQ().transpose() * rv;
+    for (int k = 0; k < kParams; ++k) residuals[k] = qtr[k];
+    residuals[kParams] = qtr.tail(rows_ - kParams).norm();
+    jout.template topRows<kParams>() =
+        qr.matrixQR().template topRows<kParams>().template triangularView<Eigen::Upper>();
+    return true;
+  }
+
+  // The m residual rows (and their Jacobian, row-major, when `j` is given) uncompressed.
+  bool evaluate_rows(const double* theta, double* residuals, double* jac) const {
     for (size_t n = 0; n < index_.size(); ++n) {
       const Functor& f = functors_[index_[n]];
       double* r_out = residuals + n * kResiduals;
-      if (jacobians && jacobians[0]) {
+      if (jac) {
+        double* j_out = jac + n * kResiduals * kParams;  // row-major
+        if constexpr (ClosedForm<Functor>) {
+          if (!f.jacobian(theta, r_out, j_out)) return false;
+          robust_jacobian(r_out, j_out);
+          continue;
+        }
         using Jet = ceres::Jet<double, kParams>;
         Jet p[kParams], r[kResiduals];
         for (int k = 0; k < kParams; ++k) p[k] = Jet(theta[k], k);
         if (!f(p, r)) return false;
         robust(r);
-        double* j_out = jacobians[0] + n * kResiduals * kParams;  // row-major
         for (int i = 0; i < kResiduals; ++i) {
           r_out[i] = r[i].a;
           for (int k = 0; k < kParams; ++k) j_out[i * kParams + k] = r[i].v[k];
@@ -156,9 +295,36 @@ class ChunkCost final : public ceres::CostFunction {
     for (int i = 0; i < kResiduals; ++i) r[i] *= factor;
   }
 
+  // robust() on a residual with its closed-form Jacobian: r' = φ(s)·r with s = |r|², so
+  // dr' = φ·dr + r·φ'(s)·2rᵀdr (φ as in robust(); its series below s = 10⁻⁸c²).
+  void robust_jacobian(double* r, double* j) const {
+    if (c2_ <= 0) return;
+    double s = 0;
+    for (int i = 0; i < kResiduals; ++i) s += r[i] * r[i];
+    double phi, dphi;
+    if (s < 1e-8 * c2_) {
+      phi = 1 - s / (4 * c2_);
+      dphi = -1 / (4 * c2_);
+    } else {
+      const double l = std::log1p(s / c2_);
+      phi = std::sqrt(c2_ * l / s);
+      // dφ/ds = d(φ²)/ds / 2φ, φ² = c²·log(1 + s/c²)/s.
+      dphi = (c2_ / (s + c2_) / s - c2_ * l / (s * s)) / (2 * phi);
+    }
+    double rj[kParams] = {};
+    for (int i = 0; i < kResiduals; ++i)
+      for (int k = 0; k < kParams; ++k) rj[k] += r[i] * j[i * kParams + k];
+    for (int i = 0; i < kResiduals; ++i)
+      for (int k = 0; k < kParams; ++k)
+        j[i * kParams + k] = phi * j[i * kParams + k] + r[i] * dphi * 2 * rj[k];
+    for (int i = 0; i < kResiduals; ++i) r[i] *= phi;
+  }
+
   const Functor* functors_;
   std::vector<int> index_;
   double c2_;
+  int rows_ = 0;
+  bool compressed_ = false;
 };
 
 }  // namespace magrig::model

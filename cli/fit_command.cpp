@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <iostream>
 #include <set>
@@ -103,6 +104,13 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
   SampleCsvParser parser(args.file);
   PoseGrouper grouper;
   std::vector<Observation> obs;
+  {
+    // Room for a row of every 16 bytes of the file, reserved and not touched: a vector that
+    // doubled as it grew would hold two copies of 10⁶ readings at the moment it moved them.
+    std::error_code ec;
+    const auto bytes = std::filesystem::file_size(args.file, ec);
+    if (!ec) obs.reserve(static_cast<size_t>(std::min<std::uintmax_t>(bytes / 16, 1u << 26)));
+  }
   std::set<std::string> sessions_seen, phases_seen;
   bool filters_checked = false, grouped = false;
   std::string line, key;
