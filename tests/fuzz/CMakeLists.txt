@@ -35,6 +35,8 @@ magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
 # Job specs plan attitudes ({"plan": …}): the planner, its order and the Cramér–Rao bound come
 # with it (their models are Ceres' Jets, headers only).
 magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
+              ${PROJECT_SOURCE_DIR}/daemon/session_time.cpp
+              ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp
               ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp
               ${PROJECT_SOURCE_DIR}/calib/pose_planner.cpp
               ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp
