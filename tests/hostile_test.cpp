@@ -241,25 +241,23 @@ TEST(Hostile, TokenFilesThatOthersCanChangeOrThatAreBlankAreRefused) {
   EXPECT_NE(out.find("the first line is blank"), std::string::npos) << out;
 }
 
-// FIT runs off the io thread: while a heavy FIT is computed (8 000 samples with growing
-// outliers, one refit per rejected one; the request limit raised to 1 MiB for it, since fits of
-// what 64 KiB holds now end within a few STATUS round trips), STATUS is answered at once. Two fits
-// wait or run at most: of three clients' FITs one is `busy`. One client's requests are answered in
-// order, one at a time: its second FIT, pipelined behind its first, comes after it and is not
-// refused.
+// FIT runs off the io thread: while the worst FIT a 64 KiB request can hold is computed (over a
+// thousand samples with growing outliers, one refit per rejected one), STATUS is answered at
+// once. Two fits wait or run at most: of three clients' FITs one is `busy`. One client's
+// requests are answered in order, one at a time: its second FIT, pipelined behind its first,
+// comes after it and is not refused. (Not a larger request: a bigger limit lets one request's
+// JSON take the io thread for its parse — 270 ms for 440 kB under the sanitizers.)
 TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
   TempDir dir;
   json config = offline_config(dir.path);
-  config["api"]["max_request_bytes"] = 1 << 20;
   DaemonProcess d(config, dir.path);
   json samples = json::array();
   std::mt19937_64 rng(11);
   std::normal_distribution<double> g(0, 1);
-  for (int i = 0; i < 8000; ++i) {  // whole nT, so that the request stays small
+  for (int i = 0; i < 1093; ++i) {  // whole nT, so that it fits the 64 KiB request limit
     double u[3] = {g(rng), g(rng), g(rng)};
     const double norm = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
-    // Outliers that grow, every 15th sample, up to 160 000 nT and again from the start.
-    const double r = 48000 + (i % 15 == 0 ? 150.0 * (i % 1093) : 0.0);
+    const double r = 48000 + (i % 15 == 0 ? 150.0 * i : 0.0);  // outliers that grow
     samples.push_back(json{{"bx_nT", std::lround(r * u[0] / norm)},
                            {"by_nT", std::lround(r * u[1] / norm)},
                            {"bz_nT", std::lround(r * u[2] / norm)}});
@@ -320,7 +318,9 @@ TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
   const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
   std::printf("STATUS while three FITs ran: %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
               ms.size(), ms[ms.size() / 2], p99, ms.back());
-  EXPECT_GT(ms.size(), 5u) << "the fits ended too soon to show anything";
+  // Since the fits' Jacobians are in closed form these fits take tens of milliseconds, a few
+  // STATUS round trips (a larger request would not help: see above).
+  EXPECT_GE(ms.size(), 3u) << "the fits ended too soon to show anything";
   EXPECT_LT(p99, 50.0);
 }
 
