@@ -18,10 +18,7 @@ Runner::AdaptiveStep Runner::adaptive_step(long id, const std::string& session,
   std::vector<Observation> obs;
   for (const auto& p : store_.poses(id))
     if (p.session == session && p.phase == "calibration") obs.push_back(observation_of(p));
-  PlanRequest planning;
-  planning.reach = rig_reach(config_);
-  planning.inclination_deg = config_.site_inclination_deg;
-  planning.declination_deg = config_.site_declination_deg;
+  PlanRequest planning = rig_plan_request(config_);
   planning.model = spec.method;
   liveness_.busy_for(std::chrono::seconds(60));  // a fit of the session's poses is bounded
   const auto d =

@@ -59,7 +59,7 @@ Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
     if (it.key() != "plan") return where + "." + it.key() + ": unknown key beside \"plan\"";
   const auto& p = v["plan"];
   if (!p.is_object()) return at + ": must be an object such as {\"count\": 18}";
-  PlanRequest req;
+  PlanRequest req = rig_plan_request(config);
   for (auto it = p.begin(); it != p.end(); ++it) {
     const std::string key = it.key();
     const auto& x = it.value();
@@ -89,9 +89,6 @@ Result<std::vector<Attitude>, std::string> planned(const nlohmann::json& v,
     }
   }
   if (!p.contains("count")) return at + ".count: required";
-  req.reach = rig_reach(config);
-  req.inclination_deg = config.site_inclination_deg;
-  req.declination_deg = config.site_declination_deg;
   auto plan = plan_attitudes(req);
   if (!plan) return at + ": " + plan.error().message;
   auto out = plan->attitudes;

@@ -19,7 +19,7 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   config::Reader r(body, "PLAN");
   r.known("class");
   r.known("id");
-  PlanRequest req;
+  PlanRequest req = rig_plan_request(config);
   r.integer("count", req.count, 1, kMaxPlanPoses);
   std::string criterion = "d", model = "ellipsoid";
   r.choice("criterion", criterion, {"d", "a", "offset"});
@@ -37,9 +37,6 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   req.criterion = *parse_plan_criterion(criterion);
   req.model = *parse_method(model);
   req.seed = static_cast<std::uint64_t>(seed);
-  req.reach = rig_reach(config);
-  req.inclination_deg = config.site_inclination_deg;
-  req.declination_deg = config.site_declination_deg;
   auto c = plan_and_compare(req, rig_motion(config), timing);
   if (!c)
     return PlanRefusal{c.error().code == Errc::degenerate ? protocol::errc::unplannable

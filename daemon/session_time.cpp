@@ -4,11 +4,15 @@
 
 namespace magrig::daemon {
 
-RigReach rig_reach(const config::DaemonConfig& config) {
+PlanRequest rig_plan_request(const config::DaemonConfig& config) {
   const auto& axes = config.turntable.axes;
-  return {{axes[0].min_deg, axes[0].max_deg},
-          {axes[1].min_deg, axes[1].max_deg},
-          {axes[2].min_deg, axes[2].max_deg}};
+  PlanRequest req;
+  req.reach = {{axes[0].min_deg, axes[0].max_deg},
+               {axes[1].min_deg, axes[1].max_deg},
+               {axes[2].min_deg, axes[2].max_deg}};
+  req.inclination_deg = config.site_inclination_deg;
+  req.declination_deg = config.site_declination_deg;
+  return req;
 }
 
 RigMotion rig_motion(const config::DaemonConfig& config) {

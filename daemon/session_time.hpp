@@ -12,7 +12,9 @@
 
 namespace magrig::daemon {
 
-RigReach rig_reach(const config::DaemonConfig& config);
+// A plan request for this rig at this site: the configured axes' reach and the site's field
+// direction; count, model and criterion as PlanRequest's defaults.
+PlanRequest rig_plan_request(const config::DaemonConfig& config);
 RigMotion rig_motion(const config::DaemonConfig& config);
 // Readings per second of the configured instrument (HMR2300 rate_sps; an ASCII-line
 // instrument's magnetometer.sample_rate_hz).

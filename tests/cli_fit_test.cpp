@@ -310,11 +310,10 @@ TEST_F(CliFit, PlanBeatsPaper18AndAddsUpItsSessionTime) {
     const nlohmann::json& t = s->at("session_time_s");
     EXPECT_NEAR(t.at("settle").get<double>(), 18 * 2.0, 1e-9);
     EXPECT_NEAR(t.at("readings").get<double>(), 18 * 25 / 25.0, 1e-9);
-    EXPECT_NEAR(
-        t.at("total").get<double>(),
-        t.at("moves").get<double>() + t.at("in_position").get<double>() +
-            t.at("settle").get<double>() + t.at("readings").get<double>(),
-        1e-9);
+    EXPECT_NEAR(t.at("total").get<double>(),
+                t.at("moves").get<double>() + t.at("in_position").get<double>() +
+                    t.at("settle").get<double>() + t.at("readings").get<double>(),
+                1e-9);
     EXPECT_LE(s->at("travel_s").get<double>(), s->at("travel_as_given_s").get<double>());
     EXPECT_LE(s->at("travel_lower_bound_s").get<double>(), s->at("travel_s").get<double>());
     EXPECT_TRUE(s->at("order_exact").get<bool>());
