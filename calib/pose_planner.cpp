@@ -138,7 +138,7 @@ Result<Plan> plan_with(const PlanRequest& req, const Model<kResiduals, kParams>&
     for (int d : design) used[static_cast<size_t>(d)] = true;
     Info info = Info::Identity() * kRidge;
     for (int d : design)
-      info += rows[static_cast<size_t>(d)].transpose() * rows[static_cast<size_t>(d)];
+      info += rows[static_cast<size_t>(d)].transpose().lazyProduct(rows[static_cast<size_t>(d)]);
     double value = criterion_of<kParams>(info, req.criterion, m.offset_at);
     // M⁻¹J_cᵀ and J_cM⁻¹J_cᵀ of every candidate, recomputed only when M changes.
     using Proj = Eigen::Matrix<double, kParams, kResiduals>;
@@ -149,8 +149,11 @@ Result<Plan> plan_with(const PlanRequest& req, const Model<kResiduals, kParams>&
     const auto project = [&] {
       inv = info.ldlt().solve(Info::Identity());
       for (int c = 0; c < num; ++c) {
-        proj[static_cast<size_t>(c)] = inv * rows[static_cast<size_t>(c)].transpose();
-        self[static_cast<size_t>(c)] = rows[static_cast<size_t>(c)] * proj[static_cast<size_t>(c)];
+        // lazyProduct: at these fixed sizes Eigen's blocked GEMM costs several times the
+        // arithmetic (the planner spent 75% of its time there).
+        proj[static_cast<size_t>(c)] = inv.lazyProduct(rows[static_cast<size_t>(c)].transpose());
+        self[static_cast<size_t>(c)] =
+            rows[static_cast<size_t>(c)].lazyProduct(proj[static_cast<size_t>(c)]);
       }
     };
     project();
@@ -169,8 +172,8 @@ Result<Plan> plan_with(const PlanRequest& req, const Model<kResiduals, kParams>&
           // M' = M + V E Vᵀ, V = [J_cᵀ J_iᵀ], E = diag(I, −I).
           Gram s;
           s.template topLeftCorner<kResiduals, kResiduals>() = self[static_cast<size_t>(c)];
-          s.template topRightCorner<kResiduals, kResiduals>() = jc * pi;
-          s.template bottomLeftCorner<kResiduals, kResiduals>() = ji * pc;
+          s.template topRightCorner<kResiduals, kResiduals>() = jc.lazyProduct(pi);
+          s.template bottomLeftCorner<kResiduals, kResiduals>() = ji.lazyProduct(pc);
           s.template bottomRightCorner<kResiduals, kResiduals>() = self[di];
           Gram e = Gram::Identity();
           e.template bottomRightCorner<kResiduals, kResiduals>() *= -1;
@@ -205,7 +208,7 @@ Result<Plan> plan_with(const PlanRequest& req, const Model<kResiduals, kParams>&
         }
         if (best_c < 0) continue;
         const Rows& jc = rows[static_cast<size_t>(best_c)];
-        info += jc.transpose() * jc - ji.transpose() * ji;
+        info += jc.transpose().lazyProduct(jc) - ji.transpose().lazyProduct(ji);
         used[static_cast<size_t>(design[static_cast<size_t>(i)])] = false;
         used[static_cast<size_t>(best_c)] = true;
         design[static_cast<size_t>(i)] = best_c;
@@ -240,8 +243,8 @@ Result<Plan> plan_with(const PlanRequest& req, const Model<kResiduals, kParams>&
                                                   : req.reach.roll);
             const Rows old_rows = m.rows(att[static_cast<size_t>(i)]);
             const Rows new_rows = m.rows(a);
-            const Info trial =
-                info + new_rows.transpose() * new_rows - old_rows.transpose() * old_rows;
+            const Info trial = info + new_rows.transpose().lazyProduct(new_rows) -
+                               old_rows.transpose().lazyProduct(old_rows);
             const double v = criterion_of<kParams>(trial, req.criterion, m.offset_at);
             if (v < value - 1e-12 * std::abs(value)) {
               info = trial;

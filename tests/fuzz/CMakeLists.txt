@@ -33,14 +33,20 @@ magrig_fuzzer(hmr2300)
 magrig_fuzzer(ascii_line)
 magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
 # Job specs plan attitudes ({"plan": …}): the planner, its order and the Cramér–Rao bound come
-# with it (their models are Ceres' Jets, headers only).
+# with it (their models are Ceres' Jets, headers only). That numeric code is built plain (-O2, no
+# sanitizers, no coverage): what is fuzzed is the parser, the planner is run under ASan+UBSan by
+# the tests, and instrumented it took 11 s for the default adaptive start plan and 110 s for a
+# 100-pose vector plan (the harness' timeout is 10 s) instead of 0.7 s and 3.6 s.
+add_library(magrig_fuzz_planner OBJECT
+  ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp ${PROJECT_SOURCE_DIR}/calib/pose_planner.cpp
+  ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp ${PROJECT_SOURCE_DIR}/calib/cramer_rao.cpp)
+target_include_directories(magrig_fuzz_planner PUBLIC ${PROJECT_SOURCE_DIR})
+target_link_libraries(magrig_fuzz_planner PUBLIC Eigen3::Eigen Ceres::ceres)
+target_compile_options(magrig_fuzz_planner PRIVATE -O2)
 magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
               ${PROJECT_SOURCE_DIR}/daemon/session_time.cpp
               ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp
-              ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp
-              ${PROJECT_SOURCE_DIR}/calib/pose_planner.cpp
-              ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp
-              ${PROJECT_SOURCE_DIR}/calib/cramer_rao.cpp
               ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
               ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
               ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
+target_link_libraries(fuzz_job_spec PRIVATE magrig_fuzz_planner)
