@@ -646,20 +646,32 @@ Eigen::VectorXd vector_start(std::span<const Observation> obs, double scale) {
   // The normal equations of the 30 linear unknowns, accumulated pose by pose (memory does not
   // grow with the readings; in normalised units they are well conditioned for any set that
   // passed the information gate).
-  Eigen::Matrix<double, 30, 30> normal = Eigen::Matrix<double, 30, 30>::Zero();
-  Eigen::Matrix<double, 30, 1> rhs = Eigen::Matrix<double, 30, 1>::Zero();
-  Eigen::Matrix<double, 3, 30> m;
+  // A reading's three rows: row k is vec(R)ᵀ in columns 9k…9k+8 and 1 in column 27 + k. So the
+  // normal matrix is three copies of Σ vec(R)·vec(R)ᵀ, with Σ vec(R) and the count beside them,
+  // and only those sums are accumulated (the 30 × 30 product per reading was 29 % of a fit).
+  Eigen::Matrix<double, 9, 9> rr = Eigen::Matrix<double, 9, 9>::Zero();
+  Eigen::Matrix<double, 9, 1> r_sum = Eigen::Matrix<double, 9, 1>::Zero();
+  Eigen::Matrix<double, 9, 3> ry = Eigen::Matrix<double, 9, 3>::Zero();
+  Vec3 y_sum = Vec3::Zero();
   for (const auto& o : obs) {
     const Mat3 r = sensor_from_lab(*o.attitude);
     const Eigen::Map<const Eigen::Matrix<double, 9, 1>> vec_r(
         r.data());  // column-major: r(j,k) at j+3k
-    m.setZero();
-    for (int k = 0; k < 3; ++k) {
-      m.block<1, 9>(k, 9 * k) = vec_r.transpose();
-      m(k, 27 + k) = 1;
-    }
-    normal += m.transpose() * m;
-    rhs += m.transpose() * (o.field_nT / scale);
+    const Vec3 y = o.field_nT / scale;
+    rr.noalias() += vec_r.lazyProduct(vec_r.transpose());
+    r_sum += vec_r;
+    ry.noalias() += vec_r.lazyProduct(y.transpose());
+    y_sum += y;
+  }
+  Eigen::Matrix<double, 30, 30> normal = Eigen::Matrix<double, 30, 30>::Zero();
+  Eigen::Matrix<double, 30, 1> rhs;
+  for (int k = 0; k < 3; ++k) {
+    normal.block<9, 9>(9 * k, 9 * k) = rr;
+    normal.block<9, 1>(9 * k, 27 + k) = r_sum;
+    normal.block<1, 9>(27 + k, 9 * k) = r_sum.transpose();
+    normal(27 + k, 27 + k) = double(obs.size());
+    rhs.segment<9>(9 * k) = ry.col(k);
+    rhs[27 + k] = y_sum[k];
   }
   const Eigen::Matrix<double, 30, 1> x = normal.completeOrthogonalDecomposition().solve(rhs);
   // K(row, j + 3k) = A(row, j)·u_k; column k of z holds vec(A·u_k).

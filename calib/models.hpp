@@ -47,29 +47,53 @@ struct EllipsoidResidual {
   // d|q| = −(W·s)_k/|q|; for W's entry (i, j), with E its symmetric unit matrix, dν = uᵀE d/ν and
   // d|q| = (qᵀE u + sᵀE d)/|q|.
   bool jacobian(const double* p, double* r, double* j) const {
-    const Mat3 w = symmetric_from(p + 3);
-    const Vec3 d = h - Vec3(p[0], p[1], p[2]);
-    const Vec3 u = w * d, q = w * u, s = w * q;
-    const double nu = u.norm(), nq = q.norm();
-    if (!(nu > 0) || !(nq > 0)) return false;
-    const double f = nu * nu - nu;
-    r[0] = weight * f / nq;
-    const double df = 2 * nu - 1;
-    const auto put = [&](int k, double dnu, double dnq) {
-      j[k] = weight * (df * dnu / nq - f * dnq / (nq * nq));
-    };
-    const Vec3 t = w * s;
-    for (int k = 0; k < 3; ++k) put(k, -q[k] / nu, -t[k] / nq);
-    // E's bilinear form: xᵀE y for the entry (a, b).
-    const auto form = [](const Vec3& x, const Vec3& y, int a, int b) {
-      return a == b ? x[a] * y[a] : x[a] * y[b] + x[b] * y[a];
-    };
-    constexpr int kEntry[6][2] = {{0, 0}, {1, 1}, {2, 2}, {0, 1}, {0, 2}, {1, 2}};
-    for (int e = 0; e < 6; ++e) {
-      const int a = kEntry[e][0], b = kEntry[e][1];
-      put(3 + e, form(u, d, a, b) / nu, (form(q, u, a, b) + form(s, d, a, b)) / nq);
+    // In scalars: through Eigen's 3 × 3 products this took four times the instructions.
+    Chain c;
+    if (!chain(p, c)) return false;
+    r[0] = c.residual;
+    // ∂r = w·(f′·∂ν/|q| − f·∂|q|/|q|²) = −a·q_k + g·t_k for b_k, a·uᵀEd − g·(qᵀEu + sᵀEd) for W.
+    const double a = weight * (2 * c.nu - 1) / (c.nu * c.nq);
+    const double g = weight * (c.nu * c.nu - c.nu) / (c.nq * c.nq * c.nq);
+    for (int k = 0; k < 3; ++k) j[k] = g * c.t[k] - a * c.q[k];
+    for (int k = 0; k < 3; ++k)
+      j[3 + k] = a * c.u[k] * c.d[k] - g * (c.q[k] * c.u[k] + c.s[k] * c.d[k]);
+    constexpr int kOff[3][2] = {{0, 1}, {0, 2}, {1, 2}};
+    for (int e = 0; e < 3; ++e) {
+      const int x = kOff[e][0], y = kOff[e][1];
+      j[6 + e] = a * (c.u[x] * c.d[y] + c.u[y] * c.d[x]) -
+                 g * (c.q[x] * c.u[y] + c.q[y] * c.u[x] + c.s[x] * c.d[y] + c.s[y] * c.d[x]);
     }
     return true;
+  }
+  // The residual alone in the same scalars (Ceres asks for it at every trial step).
+  // Non-finite where the Jet form is (a reading at the centre), so that callers see the same.
+  bool operator()(const double* p, double* r) const {
+    Chain c;
+    chain(p, c);
+    r[0] = c.residual;
+    return true;
+  }
+
+ private:
+  struct Chain {
+    double d[3], u[3], q[3], s[3], t[3], nu, nq, residual;
+  };
+  bool chain(const double* p, Chain& c) const {
+    // W from (w00, w11, w22, w01, w02, w12), as symmetric_from.
+    const auto times_w = [p](const double* x, double* y) {
+      y[0] = p[3] * x[0] + p[6] * x[1] + p[7] * x[2];
+      y[1] = p[6] * x[0] + p[4] * x[1] + p[8] * x[2];
+      y[2] = p[7] * x[0] + p[8] * x[1] + p[5] * x[2];
+    };
+    for (int k = 0; k < 3; ++k) c.d[k] = h[k] - p[k];
+    times_w(c.d, c.u);
+    times_w(c.u, c.q);
+    times_w(c.q, c.s);
+    times_w(c.s, c.t);
+    c.nu = std::sqrt(c.u[0] * c.u[0] + c.u[1] * c.u[1] + c.u[2] * c.u[2]);
+    c.nq = std::sqrt(c.q[0] * c.q[0] + c.q[1] * c.q[1] + c.q[2] * c.q[2]);
+    c.residual = weight * (c.nu * c.nu - c.nu) / c.nq;
+    return c.nu > 0 && c.nq > 0;
   }
 };
 
@@ -134,17 +158,34 @@ struct VectorResidual {
     for (int k = 0; k < 3; ++k) r[k] = T(weight) * (predicted[k] - T(h[k]));
     return true;
   }
-  // In closed form (row-major 3 × 14): r = w·(A·R·u + b − h), linear in A and b; u's
-  // derivatives by inclination and declination turned by A·R.
-  bool jacobian(const double* p, double* r, double* j) const {
+  // What depends on θ alone — A, b, and the field's direction with its derivatives by
+  // inclination and declination (four trigonometric calls) — for a pass over many readings.
+  struct AtTheta {
     Mat3 a;
-    a << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
+    Vec3 b, u, du_incl, du_decl;
+  };
+  static AtTheta at_theta(const double* p) {
+    AtTheta t;
+    t.a << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
+    t.b = Vec3(p[9], p[10], p[11]);
     const double ci = std::cos(p[12]), si = std::sin(p[12]), cd = std::cos(p[13]),
                  sd = std::sin(p[13]);
-    const Vec3 v = sensor_from_lab * Vec3(ci * cd, ci * sd, si);
-    const Vec3 di = a * (sensor_from_lab * Vec3(-si * cd, -si * sd, ci));
-    const Vec3 dd = a * (sensor_from_lab * Vec3(-ci * sd, ci * cd, 0));
-    const Vec3 predicted = a * v + Vec3(p[9], p[10], p[11]);
+    t.u = Vec3(ci * cd, ci * sd, si);
+    t.du_incl = Vec3(-si * cd, -si * sd, ci);
+    t.du_decl = Vec3(-ci * sd, ci * cd, 0);
+    return t;
+  }
+  void residual_at(const AtTheta& t, double* r) const {
+    const Vec3 predicted = t.a * (sensor_from_lab * t.u) + t.b;
+    for (int i = 0; i < 3; ++i) r[i] = weight * (predicted[i] - h[i]);
+  }
+  // In closed form (row-major 3 × 14): r = w·(A·R·u + b − h), linear in A and b; u's
+  // derivatives by inclination and declination turned by A·R.
+  void jacobian_at(const AtTheta& t, double* r, double* j) const {
+    const Vec3 v = sensor_from_lab * t.u;
+    const Vec3 di = t.a * (sensor_from_lab * t.du_incl);
+    const Vec3 dd = t.a * (sensor_from_lab * t.du_decl);
+    const Vec3 predicted = t.a * v + t.b;
     for (int i = 0; i < 3; ++i) {
       r[i] = weight * (predicted[i] - h[i]);
       double* row = j + i * kVectorParams;
@@ -154,6 +195,9 @@ struct VectorResidual {
       row[12] = weight * di[i];
       row[13] = weight * dd[i];
     }
+  }
+  bool jacobian(const double* p, double* r, double* j) const {
+    jacobian_at(at_theta(p), r, j);
     return true;
   }
 };
@@ -164,15 +208,64 @@ concept ClosedForm = requires(const Functor& f, const double* p, double* r, doub
   { f.jacobian(p, r, j) } -> std::same_as<bool>;
 };
 
+// A functor whose residual needs work that depends on θ alone does it once per pass.
+template <typename Functor>
+concept PerTheta = requires(const Functor& f, const double* p, double* r, double* j) {
+  { Functor::at_theta(p) } -> std::same_as<typename Functor::AtTheta>;
+  f.residual_at(Functor::at_theta(p), r);
+  f.jacobian_at(Functor::at_theta(p), r, j);
+};
+
+template <typename Functor>
+struct AtThetaOf {
+  using type = char;
+};
+template <PerTheta Functor>
+struct AtThetaOf<Functor> {
+  using type = typename Functor::AtTheta;
+};
+
+// Evaluations of many readings' functors at one θ.
+template <typename Functor>
+class Pass {
+ public:
+  explicit Pass(const double* theta) : theta_(theta) {
+    if constexpr (PerTheta<Functor>) at_ = Functor::at_theta(theta);
+  }
+  const double* theta() const { return theta_; }
+  bool residual(const Functor& f, double* r) const {
+    if constexpr (PerTheta<Functor>) {
+      f.residual_at(at_, r);
+      return true;
+    } else {
+      return f(theta_, r);
+    }
+  }
+  bool jacobian(const Functor& f, double* r, double* j) const {
+    if constexpr (PerTheta<Functor>) {
+      f.jacobian_at(at_, r, j);
+      return true;
+    } else {
+      return f.jacobian(theta_, r, j);
+    }
+  }
+
+ private:
+  const double* theta_;
+  typename AtThetaOf<Functor>::type at_{};
+};
+
 // Residual and Jacobian of one functor at θ, by automatic differentiation with Ceres' Jets
 // (nothing allocated: the outlier tests and the covariance call this once per observation).
 template <typename Functor, int kResiduals, int kParams>
-bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResiduals, 1>& residual,
+bool evaluate(const Pass<Functor>& pass, const Functor& f,
+              Eigen::Matrix<double, kResiduals, 1>& residual,
               Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>& jacobian) {
   if constexpr (ClosedForm<Functor>) {
-    if (!f.jacobian(theta, residual.data(), jacobian.data())) return false;
+    if (!pass.jacobian(f, residual.data(), jacobian.data())) return false;
     return residual.allFinite() && jacobian.allFinite();
   }
+  const double* theta = pass.theta();
   using Jet = ceres::Jet<double, kParams>;
   Jet p[kParams], r[kResiduals];
   for (int k = 0; k < kParams; ++k) p[k] = Jet(theta[k], k);
@@ -182,6 +275,12 @@ bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResi
     jacobian.row(i) = r[i].v.transpose();
   }
   return residual.allFinite() && jacobian.allFinite();
+}
+
+template <typename Functor, int kResiduals, int kParams>
+bool evaluate(const Functor& f, const double* theta, Eigen::Matrix<double, kResiduals, 1>& residual,
+              Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>& jacobian) {
+  return evaluate<Functor, kResiduals, kParams>(Pass<Functor>(theta), f, residual, jacobian);
 }
 
 // Many observations in one Ceres residual block, so that Ceres' cost per block is paid once per
@@ -254,13 +353,14 @@ class ChunkCost final : public ceres::CostFunction {
 
   // The m residual rows (and their Jacobian, row-major, when `j` is given) uncompressed.
   bool evaluate_rows(const double* theta, double* residuals, double* jac) const {
+    const Pass<Functor> pass(theta);
     for (size_t n = 0; n < index_.size(); ++n) {
       const Functor& f = functors_[index_[n]];
       double* r_out = residuals + n * kResiduals;
       if (jac) {
         double* j_out = jac + n * kResiduals * kParams;  // row-major
         if constexpr (ClosedForm<Functor>) {
-          if (!f.jacobian(theta, r_out, j_out)) return false;
+          if (!pass.jacobian(f, r_out, j_out)) return false;
           robust_jacobian(r_out, j_out);
           continue;
         }
@@ -274,7 +374,7 @@ class ChunkCost final : public ceres::CostFunction {
           for (int k = 0; k < kParams; ++k) j_out[i * kParams + k] = r[i].v[k];
         }
       } else {
-        if (!f(theta, r_out)) return false;
+        if (!pass.residual(f, r_out)) return false;
         robust(r_out);
       }
     }

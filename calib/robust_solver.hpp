@@ -26,8 +26,9 @@ struct SolveOutcome {
   double threshold = 0;           // the same units, for the named poses' messages
   std::string skipped;            // why no observation could be tested ("" when tested)
   int iterations = 0;
-  bool converged = false;
+  bool converged = false;  // of the last solve
   std::string message;
+  bool fitted = false;  // θ is the last solve's plain fit of `inlier`: nothing left to solve
 };
 
 // Two-stage robust least squares: a Cauchy loss first so that an outlier pose cannot drag the fit,
@@ -49,9 +50,10 @@ struct RobustSolver {
   std::vector<double> residual_norms(const double* theta) const {
     std::vector<double> out;
     out.reserve(functors.size());
+    const model::Pass<Functor> pass(theta);
     for (const auto& f : functors) {
       double r[kResiduals];
-      f(theta, r);
+      pass.residual(f, r);
       out.push_back(Eigen::Map<Eigen::Matrix<double, kResiduals, 1>>(r).norm());
     }
     return out;
@@ -59,9 +61,11 @@ struct RobustSolver {
   // Components of all residuals, for a per-axis robust sd.
   std::vector<double> residual_components(const double* theta) const {
     std::vector<double> out;
+    out.reserve(functors.size() * kResiduals);
+    const model::Pass<Functor> pass(theta);
     for (const auto& f : functors) {
       double r[kResiduals];
-      f(theta, r);
+      pass.residual(f, r);
       out.insert(out.end(), r, r + kResiduals);
     }
     return out;
@@ -124,11 +128,12 @@ struct RobustSolver {
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
     Eigen::Matrix<double, kResiduals, 1> r;
     Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor> j;
+    const model::Pass<Functor> pass(theta);
     for (size_t i = 0; i < functors.size(); ++i) {
       if (!use[i]) continue;
-      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j))
+      if (!model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j))
         return std::nullopt;
-      info += j.transpose() * j;
+      info += j.transpose().lazyProduct(j);  // not Eigen's GEMM: per reading, fixed size
     }
     return info;
   }
@@ -150,14 +155,15 @@ struct RobustSolver {
     // Two passes, the second re-evaluating, so that memory does not grow with the readings.
     Block r;
     Jac j;
+    const model::Pass<Functor> pass(theta);
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
     double ss = 0;
     int used = 0;
     for (size_t i = 0; i < functors.size(); ++i) {
-      if (!model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j))
+      if (!model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j))
         return std::nullopt;
       if (!use[i]) continue;
-      info += j.transpose() * j;
+      info += j.transpose().lazyProduct(j);  // not Eigen's GEMM: per reading, fixed size
       ss += r.squaredNorm();
       ++used;
     }
@@ -165,12 +171,16 @@ struct RobustSolver {
     if (dof - kResiduals < kMinTestDof) return std::nullopt;
     Eigen::LDLT<Eigen::Matrix<double, kParams, kParams>> ldlt(info);
     if (ldlt.info() != Eigen::Success) return std::nullopt;
+    // M⁻¹ once, then each reading's leverage J·M⁻¹·Jᵀ as a product (a solve per reading cost a
+    // fifth of a fit of 10⁶).
+    const Eigen::Matrix<double, kParams, kParams> inv =
+        ldlt.solve(Eigen::Matrix<double, kParams, kParams>::Identity());
     Tests out;
     out.f.reserve(functors.size());
     out.dof.reserve(functors.size());
     for (size_t i = 0; i < functors.size(); ++i) {
-      model::evaluate<Functor, kResiduals, kParams>(functors[i], theta, r, j);
-      const Small h = j * ldlt.solve(j.transpose());
+      model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j);
+      const Small h = j.lazyProduct(inv.lazyProduct(j.transpose()).eval());
       if (use[i]) {
         const double d2 = r.dot((Small::Identity() - h).ldlt().solve(r));
         const int d = dof - kResiduals;
@@ -194,6 +204,12 @@ struct RobustSolver {
     return std::sqrt(boost::math::quantile(boost::math::complement(dist, per_test)));
   }
 
+  static void note(SolveOutcome& out, const ceres::Solver::Summary& s) {
+    out.iterations += static_cast<int>(s.iterations.size());
+    out.converged = converged(s);
+    out.message = s.message;
+  }
+
   // Sum of squared residuals of the plain fit on `use` (θ updated to it).
   double plain_ss(double* theta, const std::vector<bool>& use, SolveOutcome& out) const {
     const auto s = run(theta, use, 0);
@@ -210,35 +226,43 @@ struct RobustSolver {
   // (each round is one plain fit). Never below min_inliers: the least extreme are kept.
   std::vector<bool> settle(std::vector<bool> set, double* theta, SolveOutcome& out) const {
     const size_t n = functors.size();
+    out.fitted = false;
     for (int round = 0; round < 6; ++round) {
-      const auto s = run(theta, set, 0);
-      out.iterations += static_cast<int>(s.iterations.size());
+      note(out, run(theta, set, 0));
       const auto tests = outlier_tests(theta, set);
       if (!tests) {
         out.skipped = "the fit on the remaining observations cannot test them";
         return std::vector<bool>(n, true);
       }
       std::vector<bool> next(n);
-      std::vector<std::pair<double, size_t>> by_excess;
       // The quantile takes microseconds and the tests have two degrees of freedom between them.
       std::map<int, double> limits;
+      const auto limit_for = [&](int dof) {
+        auto [it, added] = limits.try_emplace(dof, 0.0);
+        if (added) it->second = threshold_for(dof);
+        return it->second;
+      };
       for (size_t i = 0; i < n; ++i) {
-        auto [it, added] = limits.try_emplace(tests->dof[i], 0.0);
-        if (added) it->second = threshold_for(tests->dof[i]);
-        const double limit = it->second;
-        next[i] = tests->f[i] <= limit;
+        next[i] = tests->f[i] <= limit_for(tests->dof[i]);
         out.statistic[i] = tests->f[i];
-        by_excess.push_back({tests->f[i] / limit, i});
       }
       int kept = static_cast<int>(std::count(next.begin(), next.end(), true));
-      std::sort(by_excess.begin(), by_excess.end());
-      for (const auto& [excess, i] : by_excess)
-        if (!next[i] && kept < min_inliers) {
-          next[i] = true;
-          ++kept;
-        }
+      if (kept < min_inliers) {
+        std::vector<std::pair<double, size_t>> by_excess;
+        for (size_t i = 0; i < n; ++i)
+          if (!next[i]) by_excess.push_back({tests->f[i] / limit_for(tests->dof[i]), i});
+        std::sort(by_excess.begin(), by_excess.end());
+        for (const auto& [excess, i] : by_excess)
+          if (kept < min_inliers) {
+            next[i] = true;
+            ++kept;
+          }
+      }
       out.threshold = threshold_for(std::max(1, kept * kResiduals - kParams));
-      if (next == set) break;
+      if (next == set) {
+        out.fitted = out.converged;  // θ is the plain fit of the set that stood
+        return set;
+      }
       set = next;
     }
     return set;
@@ -408,9 +432,16 @@ struct RobustSolver {
       // Candidates from the robust fit and its robust scale: a group of equal outliers cannot
       // mask each other there, as they can in a plain fit that they have bent.
       const std::vector<double> norms = residual_norms(theta);
+      // Beyond the observations an exhaustive search covers, candidates are those beyond the
+      // tests' own threshold where that is higher: a candidate within it passes its prediction
+      // test and comes straight back, and that round (a plain fit and two passes of tests)
+      // was a fifth of a fit of 10⁶ readings, where 460 clean ones lie beyond 3.5 sd.
+      const double candidate_sd = n > kMaxSubsetObservations
+                                      ? std::max(kCandidateSd, threshold_for(dof_all))
+                                      : kCandidateSd;
       std::vector<bool> candidates(n);
       for (size_t i = 0; i < n; ++i)
-        candidates[i] = norms[i] <= kCandidateSd * sigma * std::sqrt(double(kResiduals));
+        candidates[i] = norms[i] <= candidate_sd * sigma * std::sqrt(double(kResiduals));
       if (std::count(candidates.begin(), candidates.end(), true) < min_inliers)
         candidates.assign(n, true);
       out.inlier = settle(candidates, theta, out);
@@ -426,6 +457,7 @@ struct RobustSolver {
         ss_all = plain_ss(with_all.data(), std::vector<bool>(n, true), out);
       if (k > 0) {
         const double ss_set = plain_ss(theta, out.inlier, out);
+        out.fitted = false;
         const int dof_set = (static_cast<int>(n) - k) * kResiduals - kParams;
         const double f = ((ss_all - ss_set) / (k * kResiduals)) / (ss_set / dof_set);
         double log_choices = std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
@@ -436,12 +468,14 @@ struct RobustSolver {
           out.inlier = settle(std::vector<bool>(n, true), theta, out);
         }
       }
-      if (n <= kMaxSubsetObservations) best_subset(theta, with_all, ss_all, out);
+      if (n <= kMaxSubsetObservations) {
+        best_subset(theta, with_all, ss_all, out);
+        out.fitted = false;
+      }
     }
-    const auto s2 = run(theta, out.inlier, 0);
-    out.iterations += static_cast<int>(s2.iterations.size());
-    out.converged = converged(s2);
-    out.message = s2.message;
+    // The plain fit of the inliers, unless the last solve was just that (10⁶ readings: a pass
+    // of two evaluations saved).
+    if (!out.fitted) note(out, run(theta, out.inlier, 0));
     return out;
   }
 };

@@ -83,6 +83,13 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
     for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"}) attitude_columns_ += has(c);
     if (has_vector_ && attitude_columns_ != 0 && attitude_columns_ != 3)
       return fail("attitude needs all of yaw_deg, pitch_deg, roll_deg");
+    static constexpr const char* kNames[kKnown] = {
+        "bx_nT",     "by_nT",    "bz_nT", "yaw_deg",     "pitch_deg", "roll_deg", "phi_deg",
+        "theta_deg", "total_nT", "pose",  "num_samples", "spread_nT", "session",  "iron"};
+    for (int k = 0; k < kKnown; ++k) {
+      const auto it = column_.find(kNames[k]);
+      at_[k] = it == column_.end() ? -1 : it->second;
+    }
     header_.assign(cells_.begin(), cells_.end());
     cells_.clear();
     return std::optional<Row>();
@@ -92,11 +99,9 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
                 std::to_string(cells_.size()));
   Row row;
   row.line = line_no_;
-  auto text_of = [&](const char* name) {
-    return cells_[static_cast<size_t>(column_.find(name)->second)];
-  };
-  auto number = [&](const char* name) -> Result<double> {
-    const std::string_view cell = text_of(name);
+  auto text_of = [&](Known k) { return cells_[static_cast<size_t>(at_[k])]; };
+  auto number = [&](Known k, const char* name) -> Result<double> {
+    const std::string_view cell = text_of(k);
     auto v = to_number(cell);
     if (!v)
       return fail(std::string("column ") + name + ": cannot read '" + std::string(cell) +
@@ -107,52 +112,58 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
   Observation& o = row.observation;
   if (has_vector_) {
     for (int k = 0; k < 3; ++k) {
-      auto v = number(k == 0 ? "bx_nT" : k == 1 ? "by_nT" : "bz_nT");
+      auto v = number(k == 0   ? bx
+                      : k == 1 ? by
+                               : bz,
+                      k == 0   ? "bx_nT"
+                      : k == 1 ? "by_nT"
+                               : "bz_nT");
       if (!v) return v.error();
       o.field_nT[k] = *v;
     }
     if (has_attitudes()) {
-      auto y = number("yaw_deg"), p = number("pitch_deg"), r = number("roll_deg");
+      auto y = number(yaw, "yaw_deg"), p = number(pitch, "pitch_deg"), r = number(roll, "roll_deg");
       if (!y) return y.error();
       if (!p) return p.error();
       if (!r) return r.error();
       o.attitude = Attitude{*y, *p, *r};
     }
   } else {
-    auto phi = number("phi_deg"), theta = number("theta_deg"), total = number("total_nT");
-    if (!phi) return phi.error();
-    if (!theta) return theta.error();
-    if (!total) return total.error();
-    if (*total <= 0) return fail("column total_nT: must be positive");
-    o.field_nT = paper_eq1_vector(*phi, *theta, *total);
+    auto ph = number(phi, "phi_deg"), th = number(theta, "theta_deg"),
+         tot = number(total, "total_nT");
+    if (!ph) return ph.error();
+    if (!th) return th.error();
+    if (!tot) return tot.error();
+    if (*tot <= 0) return fail("column total_nT: must be positive");
+    o.field_nT = paper_eq1_vector(*ph, *th, *tot);
   }
-  if (column_.count("pose")) {
-    auto v = number("pose");
+  if (at_[pose] >= 0) {
+    auto v = number(pose, "pose");
     if (!v) return v.error();
     if (!(*v >= 0 && *v <= 1e6) || *v != std::floor(*v))
       return fail("column pose: must be a whole number 0–1000000");
     o.pose = static_cast<int>(*v);
   }
-  if (column_.count("num_samples")) {
-    auto v = number("num_samples");
+  if (at_[samples] >= 0) {
+    auto v = number(samples, "num_samples");
     if (!v) return v.error();
     if (!(*v >= 1 && *v <= 1e9) || *v != std::floor(*v))
       return fail("column num_samples: must be a whole number 1–1000000000");
     o.num_samples = static_cast<int>(*v);
   }
-  if (column_.count("spread_nT")) {
-    auto v = number("spread_nT");
+  if (at_[spread] >= 0) {
+    auto v = number(spread, "spread_nT");
     if (!v) return v.error();
     if (*v < 0) return fail("column spread_nT: must be ≥ 0");
     o.spread_nT = *v;
   }
-  if (column_.count("session")) {
-    const std::string_view s = text_of("session");
+  if (at_[session] >= 0) {
+    const std::string_view s = text_of(session);
     row.session = parse_session(s);
     if (!row.session)
       return fail("column session: '" + std::string(s) + "' is neither without_iron nor with_iron");
-  } else if (column_.count("iron")) {
-    const std::string_view s = text_of("iron");
+  } else if (at_[iron] >= 0) {
+    const std::string_view s = text_of(iron);
     if (s == "0")
       row.session = SessionKind::without_iron;
     else if (s == "1")

@@ -57,6 +57,26 @@ class SampleCsvParser {
   std::string source_;
   std::vector<std::string> header_;
   std::map<std::string, int, std::less<>> column_;
+  // The columns a row is read from, by their place in the header (−1: absent), found once at
+  // the header rather than by name in every row.
+  enum Known {
+    bx,
+    by,
+    bz,
+    yaw,
+    pitch,
+    roll,
+    phi,
+    theta,
+    total,
+    pose,
+    samples,
+    spread,
+    session,
+    iron,
+    kKnown
+  };
+  int at_[kKnown] = {};
   bool has_vector_ = false;
   int attitude_columns_ = 0;
   int line_no_ = 0;

@@ -177,10 +177,19 @@ TEST(Faults, MagnetometerGarbageSpikesAndADroppedLinkAreRiddenOut) {
       &max_status_ms);
   ASSERT_EQ(j["state"], "done") << j.dump();
   EXPECT_EQ(j["poses"].size(), 14u + 4u);
+  // Where the five spikes land depends on when the command reaches the simulator: some in the
+  // discarded readings and the rest rejected within the pose, or so many in the kept readings
+  // that the pose is sampled again (seen in CI under the sanitizers). Either way they were
+  // found and kept out of the pose's mean.
   int rejected = 0;
   for (const auto& p : j["poses"]) rejected += p["rejected"].get<int>();
-  EXPECT_GE(rejected, 1) << "the spikes were not rejected within their pose" << j["poses"].dump()
-                         << d.log();
+  const bool resampled = d.log().find("readings were spikes") != std::string::npos;
+  EXPECT_TRUE(rejected >= 1 || resampled)
+      << "the spikes were neither rejected within their pose nor re-sampled" << j["poses"].dump()
+      << d.log();
+  // A 5 000 nT spike left among a pose's 8 kept readings would make their spread ≥ 1 700 nT.
+  for (const auto& p : j["poses"])
+    EXPECT_LT(p["spread_nT"].get<double>(), 1000.0) << "a spike reached a pose: " << p.dump();
   EXPECT_NE(d.log().find("magnetometer reconnected"), std::string::npos) << d.log();
   EXPECT_TRUE(j["result"]["sessions"].contains("without_iron")) << j["result"].dump();
 }
