@@ -3,6 +3,7 @@
 #include <charconv>
 #include <cmath>
 #include <cstdio>
+#include <iterator>
 #include <sstream>
 
 #include "calib/attitude.hpp"
@@ -38,6 +39,11 @@ std::optional<double> to_number(std::string_view s) {
 }
 
 }  // namespace
+
+// The header names of SampleCsvParser::Known, in its order.
+constexpr const char* kKnownNames[] = {
+    "bx_nT",     "by_nT",    "bz_nT", "yaw_deg",     "pitch_deg", "roll_deg", "phi_deg",
+    "theta_deg", "total_nT", "pose",  "num_samples", "spread_nT", "session",  "iron"};
 
 std::optional<std::string_view> SampleCsvParser::cell(std::string_view column) const {
   const auto it = column_.find(column);
@@ -83,11 +89,9 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
     for (const char* c : {"yaw_deg", "pitch_deg", "roll_deg"}) attitude_columns_ += has(c);
     if (has_vector_ && attitude_columns_ != 0 && attitude_columns_ != 3)
       return fail("attitude needs all of yaw_deg, pitch_deg, roll_deg");
-    static constexpr const char* kNames[kKnown] = {
-        "bx_nT",     "by_nT",    "bz_nT", "yaw_deg",     "pitch_deg", "roll_deg", "phi_deg",
-        "theta_deg", "total_nT", "pose",  "num_samples", "spread_nT", "session",  "iron"};
+    static_assert(std::size(kKnownNames) == kKnown);
     for (int k = 0; k < kKnown; ++k) {
-      const auto it = column_.find(kNames[k]);
+      const auto it = column_.find(kKnownNames[k]);
       at_[k] = it == column_.end() ? -1 : it->second;
     }
     header_.assign(cells_.begin(), cells_.end());
@@ -100,8 +104,9 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
   Row row;
   row.line = line_no_;
   auto text_of = [&](Known k) { return cells_[static_cast<size_t>(at_[k])]; };
-  auto number = [&](Known k, const char* name) -> Result<double> {
+  auto number = [&](Known k) -> Result<double> {
     const std::string_view cell = text_of(k);
+    const char* name = kKnownNames[k];
     auto v = to_number(cell);
     if (!v)
       return fail(std::string("column ") + name + ": cannot read '" + std::string(cell) +
@@ -112,25 +117,19 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
   Observation& o = row.observation;
   if (has_vector_) {
     for (int k = 0; k < 3; ++k) {
-      auto v = number(k == 0   ? bx
-                      : k == 1 ? by
-                               : bz,
-                      k == 0   ? "bx_nT"
-                      : k == 1 ? "by_nT"
-                               : "bz_nT");
+      auto v = number(Known(bx + k));
       if (!v) return v.error();
       o.field_nT[k] = *v;
     }
     if (has_attitudes()) {
-      auto y = number(yaw, "yaw_deg"), p = number(pitch, "pitch_deg"), r = number(roll, "roll_deg");
+      auto y = number(yaw), p = number(pitch), r = number(roll);
       if (!y) return y.error();
       if (!p) return p.error();
       if (!r) return r.error();
       o.attitude = Attitude{*y, *p, *r};
     }
   } else {
-    auto ph = number(phi, "phi_deg"), th = number(theta, "theta_deg"),
-         tot = number(total, "total_nT");
+    auto ph = number(phi), th = number(theta), tot = number(total);
     if (!ph) return ph.error();
     if (!th) return th.error();
     if (!tot) return tot.error();
@@ -138,21 +137,21 @@ Result<std::optional<SampleCsvParser::Row>> SampleCsvParser::line(std::string_vi
     o.field_nT = paper_eq1_vector(*ph, *th, *tot);
   }
   if (at_[pose] >= 0) {
-    auto v = number(pose, "pose");
+    auto v = number(pose);
     if (!v) return v.error();
     if (!(*v >= 0 && *v <= 1e6) || *v != std::floor(*v))
       return fail("column pose: must be a whole number 0–1000000");
     o.pose = static_cast<int>(*v);
   }
   if (at_[samples] >= 0) {
-    auto v = number(samples, "num_samples");
+    auto v = number(samples);
     if (!v) return v.error();
     if (!(*v >= 1 && *v <= 1e9) || *v != std::floor(*v))
       return fail("column num_samples: must be a whole number 1–1000000000");
     o.num_samples = static_cast<int>(*v);
   }
   if (at_[spread] >= 0) {
-    auto v = number(spread, "spread_nT");
+    auto v = number(spread);
     if (!v) return v.error();
     if (*v < 0) return fail("column spread_nT: must be ≥ 0");
     o.spread_nT = *v;

@@ -58,7 +58,7 @@ class SampleCsvParser {
   std::vector<std::string> header_;
   std::map<std::string, int, std::less<>> column_;
   // The columns a row is read from, by their place in the header (−1: absent), found once at
-  // the header rather than by name in every row.
+  // the header rather than by name in every row (their names: kKnownNames in the .cpp).
   enum Known {
     bx,
     by,
