@@ -17,6 +17,7 @@
 #include "calib/attitude.hpp"
 #include "calib/direct_fit.hpp"
 #include "calib/fit_support.hpp"
+#include "calib/large_buffer.hpp"
 #include "calib/models.hpp"
 #include "calib/propagation.hpp"
 #include "calib/robust_solver.hpp"
@@ -252,7 +253,7 @@ void residual_stats(Calibration& cal) {
 // Records rejected observations and recounts poses and readings over the inliers.
 std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
                                      const SolveOutcome& outcome,
-                                     const std::vector<double>& norms_nT) {
+                                     const std::vector<double>& weighted_norms, double scale) {
   // Counted over the inliers in place: a copy of them would double the memory of 10⁶ readings.
   std::set<int> pose_ids;
   int unnamed = 0;
@@ -269,7 +270,7 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
     warn(cal, "outliers_rejected",
          "observation " + std::to_string(i + 1) +
              (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
-             " rejected as an outlier: residual " + fmt(norms_nT[i]) + " nT, " +
+             " rejected as an outlier: residual " + fmt(weighted_norms[i] * scale) + " nT, " +
              fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
              fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) + " observations)");
   }
@@ -300,13 +301,14 @@ std::optional<Eigen::MatrixXd> refinement_uncertainty(
   // The residuals' robust scale per component: the median of |r| over that of |N(0,1)| (0.6745)
   // for one residual per pose, of the norm of three over that of a χ₃ (1.5382) for three.
   std::vector<double> kept;
+  reserve_large(kept, static_cast<size_t>(n_in));
   for (size_t i = 0; i < obs.size(); ++i)
     if (inlier[i]) kept.push_back(std::abs(weighted_norms[i]));
   const double typical = residuals_per_obs == 3 ? 1.5382 : 0.6745;
   const double dof_factor =
       std::sqrt(double(n_in) * residuals_per_obs / std::max(1, residuals_per_obs * n_in - p));
   estimate_noise(cal, obs, ss, residuals_per_obs * n_in - p, scale, opt,
-                 scale * median(kept) / typical * dof_factor);
+                 scale * median(std::move(kept)) / typical * dof_factor);
   if (cal.noise_nT <= 0) return std::nullopt;
   auto cov = covariance_from(information);
   if (!cov) {
@@ -383,7 +385,7 @@ Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
 // where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
 std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
-  solver.functors.reserve(obs.size());
+  reserve_large(solver.functors, obs.size());
   for (const auto& o : obs) solver.functors.push_back({o.field_nT / scale, weight_of(o)});
   constexpr std::size_t kMaxPoses = 200, kSubset = 12;
   constexpr int kSubsets = 300;
@@ -468,7 +470,7 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(method) + 1;
-  solver.functors.reserve(obs.size());  // not doubled as it grows: 10⁶ readings
+  reserve_large(solver.functors, obs.size());  // not doubled as it grows: 10⁶ readings
   for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 1, scale);
   SolveOutcome outcome;
@@ -502,17 +504,14 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   cal.summary.initial_rms_nT = initial_rms;
   std::vector<double> norms = solver.residual_norms(theta.data());
   cal.summary.final_rms_nT = rms_nT(norms, 1, scale, outcome.inlier);
-  for (auto& r : norms) r *= scale;
-  if (auto e = apply_rejection(cal, obs, outcome, norms)) return *e;
+  if (auto e = apply_rejection(cal, obs, outcome, norms, scale)) return *e;
   set_geometry(cal, *g, scale, opt);
   total_field_residuals(cal, obs);
   residual_stats(cal);
 
-  std::vector<double> weighted(norms);
-  for (auto& r : weighted) r /= scale;
   std::optional<Eigen::MatrixXd> info;
   if (auto i = solver.information(theta.data(), outcome.inlier)) info = *i;
-  refinement_uncertainty(cal, obs, info, theta, weighted, outcome.inlier, 1, fn, scale, opt);
+  refinement_uncertainty(cal, obs, info, theta, norms, outcome.inlier, 1, fn, scale, opt);
   warn_poorly_determined(cal, opt);
   return cal;
 }
@@ -703,7 +702,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(Method::vector) + 1;
-  solver.functors.reserve(obs.size());
+  reserve_large(solver.functors, obs.size());
   for (const auto& o : obs)
     solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 3, scale);
@@ -724,13 +723,11 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   cal.summary.initial_rms_nT = initial_rms;
   std::vector<double> norms = solver.residual_norms(theta.data());
   cal.summary.final_rms_nT = rms_nT(norms, 3, scale, outcome.inlier);
-  std::vector<double> norms_nT;
-  for (size_t i = 0; i < obs.size(); ++i) norms_nT.push_back(norms[i] * scale / weight_of(obs[i]));
-  std::vector<double> weighted_nT;
-  for (double r : norms) weighted_nT.push_back(r * scale);
-  if (auto e = apply_rejection(cal, obs, outcome, weighted_nT)) return *e;
+  if (auto e = apply_rejection(cal, obs, outcome, norms, scale)) return *e;
   set_geometry(cal, *g, scale, opt);
-  cal.residuals_nT = norms_nT;
+  reserve_large(cal.residuals_nT, obs.size());
+  for (size_t i = 0; i < obs.size(); ++i)
+    cal.residuals_nT.push_back(norms[i] * scale / weight_of(obs[i]));
   residual_stats(cal);
 
   VectorSolution v;
@@ -761,10 +758,12 @@ Result<Calibration> fit_method(std::span<const Observation> obs, const FitOption
   if (auto why = opt.validate()) return make_error(Errc::bad_input, *why);
   if (auto e = check_pose_geometry(obs, opt.method)) return *e;
   if (auto e = check_pose_information(obs, opt)) return *e;
-  std::vector<double> norms;
-  norms.reserve(obs.size());
-  for (const auto& o : obs) norms.push_back(o.field_nT.norm());
-  const double scale = median(norms);
+  const double scale = [&] {
+    std::vector<double> norms;  // not kept through the fit: 8 MB at 10⁶ readings
+    reserve_large(norms, obs.size());
+    for (const auto& o : obs) norms.push_back(o.field_nT.norm());
+    return median(std::move(norms));
+  }();
   switch (opt.method) {
     case Method::paper:
       return fit_paper(obs, scale, opt);

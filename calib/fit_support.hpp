@@ -7,6 +7,7 @@
 #include <span>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "calib/calibration.hpp"
@@ -31,12 +32,12 @@ inline double median(std::vector<double> v) {
   return 0.5 * (*mid + *std::max_element(v.begin(), mid));
 }
 
-// Robust sd of residuals about zero (MAD scaled for a normal distribution).
-inline double robust_sd(const std::vector<double>& r) {
-  std::vector<double> a;
-  a.reserve(r.size());
-  for (double x : r) a.push_back(std::abs(x));
-  return 1.4826 * median(a);
+// Robust sd of residuals about zero (MAD scaled for a normal distribution). By value and in
+// place: a fit of 10⁶ vector readings passes 3·10⁶ components, and two more copies of them were
+// the peak of its memory.
+inline double robust_sd(std::vector<double> r) {
+  for (double& x : r) x = std::abs(x);
+  return 1.4826 * median(std::move(r));
 }
 
 inline std::string fmt(double x, int precision = 1) {

@@ -4,8 +4,10 @@
 #include <ceres/ceres.h>
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 #include <Eigen/QR>
 
+#include <algorithm>
 #include <cmath>
 #include <concepts>
 #include <vector>
@@ -145,15 +147,35 @@ Eigen::Matrix<T, 3, 1> unit_field(const T& inclination, const T& declination) {
 }
 
 struct VectorResidual {
-  Vec3 h;
-  Mat3 sensor_from_lab;
-  double weight;
+  VectorResidual() = default;
+  VectorResidual(const Vec3& reading, const Mat3& sensor_from_lab, double weight_)
+      : h(reading), weight(weight_) {
+    const Eigen::Quaterniond rotation(sensor_from_lab);
+    q[0] = rotation.w();
+    q[1] = rotation.x();
+    q[2] = rotation.y();
+    q[3] = rotation.z();
+  }
+  // The turntable's rotation, sensor from lab, kept as a unit quaternion (w, x, y, z): four
+  // numbers rather than nine, since a fit holds one per reading and reads them all on every
+  // pass (10⁶ readings: 64 rather than 104 MB). Rebuilt exactly to rounding (10⁻¹⁶).
+  double q[4] = {1, 0, 0, 0};
+  Vec3 h = Vec3::Zero();
+  double weight = 1;
+  Mat3 sensor_from_lab() const {
+    const double w = q[0], x = q[1], y = q[2], z = q[3];
+    Mat3 m;
+    m << 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),  //
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),   //
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y);
+    return m;
+  }
   template <typename T>
   bool operator()(const T* p, T* r) const {
     Eigen::Matrix<T, 3, 3> a;
     a << p[0], p[1], p[2], p[3], p[4], p[5], p[6], p[7], p[8];
     const Eigen::Matrix<T, 3, 1> predicted =
-        a * (sensor_from_lab.cast<T>() * unit_field(p[12], p[13])) +
+        a * (sensor_from_lab().cast<T>() * unit_field(p[12], p[13])) +
         Eigen::Matrix<T, 3, 1>(p[9], p[10], p[11]);
     for (int k = 0; k < 3; ++k) r[k] = T(weight) * (predicted[k] - T(h[k]));
     return true;
@@ -175,19 +197,33 @@ struct VectorResidual {
     t.du_decl = Vec3(-ci * sd, ci * cd, 0);
     return t;
   }
-  void residual_at(const AtTheta& t, double* r) const {
-    const Vec3 predicted = t.a * (sensor_from_lab * t.u) + t.b;
-    for (int i = 0; i < 3; ++i) r[i] = weight * (predicted[i] - h[i]);
+  // y = m·x in scalars: Eigen's 3 × 3 products were out-of-line calls here, a sixth of a fit.
+  static void mul(const Mat3& m, const double* x, double* y) {
+    for (int i = 0; i < 3; ++i) y[i] = m(i, 0) * x[0] + m(i, 1) * x[1] + m(i, 2) * x[2];
   }
+  void residual_at(const AtTheta& t, double* r) const {
+    double v[3], p[3];
+    mul(sensor_from_lab(), t.u.data(), v);
+    mul(t.a, v, p);
+    for (int i = 0; i < 3; ++i) r[i] = weight * (p[i] + t.b[i] - h[i]);
+  }
+  // The columns of θ that row i of the Jacobian can be non-zero in: A's row i, b_i and the two
+  // angles (the other 8 of 14 are zero, and per-reading products skip them).
+  static constexpr int kRowColumns[3][6] = {
+      {0, 1, 2, 9, 12, 13}, {3, 4, 5, 10, 12, 13}, {6, 7, 8, 11, 12, 13}};
   // In closed form (row-major 3 × 14): r = w·(A·R·u + b − h), linear in A and b; u's
   // derivatives by inclination and declination turned by A·R.
   void jacobian_at(const AtTheta& t, double* r, double* j) const {
-    const Vec3 v = sensor_from_lab * t.u;
-    const Vec3 di = t.a * (sensor_from_lab * t.du_incl);
-    const Vec3 dd = t.a * (sensor_from_lab * t.du_decl);
-    const Vec3 predicted = t.a * v + t.b;
+    const Mat3 rotation = sensor_from_lab();
+    double v[3], ri[3], rd[3], di[3], dd[3], p[3];
+    mul(rotation, t.u.data(), v);
+    mul(rotation, t.du_incl.data(), ri);
+    mul(rotation, t.du_decl.data(), rd);
+    mul(t.a, ri, di);
+    mul(t.a, rd, dd);
+    mul(t.a, v, p);
     for (int i = 0; i < 3; ++i) {
-      r[i] = weight * (predicted[i] - h[i]);
+      r[i] = weight * (p[i] + t.b[i] - h[i]);
       double* row = j + i * kVectorParams;
       for (int k = 0; k < kVectorParams; ++k) row[k] = 0;
       for (int c = 0; c < 3; ++c) row[3 * i + c] = weight * v[c];
@@ -199,6 +235,72 @@ struct VectorResidual {
   bool jacobian(const double* p, double* r, double* j) const {
     jacobian_at(at_theta(p), r, j);
     return true;
+  }
+
+  // A chunk's JᵀJ, Jᵀr and |r|² summed from the Jacobian's structure rather than from its rows:
+  // of a reading's 3 × 14 entries most are zero or repeat (row i is w·[vᵀ in A's row i, 1 in
+  // b_i, (A·R·∂u)_i]), so JᵀJ is three copies of Σ w²·v·vᵀ and a few sums beside them — a tenth
+  // of the rows' product, which was a third of a fit of 10⁶ readings. Each reading's part is
+  // scaled by `s` (φ² under a Cauchy loss, else 1); a loss' rank-one terms are the caller's.
+  struct NormalSums {
+    Mat3 vv = Mat3::Zero();    // Σ s·v·vᵀ
+    Vec3 v = Vec3::Zero();     // Σ s·v
+    Mat3 v_di = Mat3::Zero();  // Σ s·v·diᵀ
+    Mat3 v_dd = Mat3::Zero();  // Σ s·v·ddᵀ
+    Vec3 di = Vec3::Zero(), dd = Vec3::Zero();
+    double one = 0, di_di = 0, di_dd = 0, dd_dd = 0;
+    // Into the full 14 × 14 JᵀJ (added).
+    void add_to(Eigen::Matrix<double, kVectorParams, kVectorParams>& jtj) const {
+      Eigen::Matrix<double, kVectorParams, kVectorParams> m =
+          Eigen::Matrix<double, kVectorParams, kVectorParams>::Zero();
+      for (int i = 0; i < 3; ++i) {
+        m.block<3, 3>(3 * i, 3 * i) = vv;
+        m.block<3, 1>(3 * i, 9 + i) = v;
+        m.block<3, 1>(3 * i, 12) = v_di.col(i);
+        m.block<3, 1>(3 * i, 13) = v_dd.col(i);
+        m(9 + i, 9 + i) = one;
+        m(9 + i, 12) = di[i];
+        m(9 + i, 13) = dd[i];
+      }
+      m(12, 12) = di_di;
+      m(12, 13) = di_dd;
+      m(13, 13) = dd_dd;
+      jtj += m.selfadjointView<Eigen::Upper>();
+    }
+  };
+  // One reading: its residual r (3) and Jᵀr (14) returned, s·JᵀJ added to the sums, where
+  // s = scale_of(r) (a loss' φ² depends on the residual, which is computed once here).
+  template <typename ScaleOf>
+  void add_normal(const AtTheta& t, ScaleOf&& scale_of, NormalSums& n, double* r,
+                  double* jtr) const {
+    const Mat3 rotation = sensor_from_lab();
+    Vec3 v, di, dd, res;
+    double ri[3], rd[3], p[3];
+    mul(rotation, t.u.data(), v.data());
+    mul(rotation, t.du_incl.data(), ri);
+    mul(rotation, t.du_decl.data(), rd);
+    mul(t.a, ri, di.data());
+    mul(t.a, rd, dd.data());
+    mul(t.a, v.data(), p);
+    for (int i = 0; i < 3; ++i) res[i] = weight * (p[i] + t.b[i] - h[i]);
+    for (int i = 0; i < 3; ++i) {
+      r[i] = res[i];
+      for (int c = 0; c < 3; ++c) jtr[3 * i + c] = weight * v[c] * res[i];
+      jtr[9 + i] = weight * res[i];
+    }
+    jtr[12] = weight * di.dot(res);
+    jtr[13] = weight * dd.dot(res);
+    const double w2 = scale_of(static_cast<const double*>(r)) * weight * weight;
+    n.vv.noalias() += (w2 * v).lazyProduct(v.transpose());
+    n.v += w2 * v;
+    n.v_di.noalias() += (w2 * v).lazyProduct(di.transpose());
+    n.v_dd.noalias() += (w2 * v).lazyProduct(dd.transpose());
+    n.di += w2 * di;
+    n.dd += w2 * dd;
+    n.one += w2;
+    n.di_di += w2 * di.squaredNorm();
+    n.di_dd += w2 * di.dot(dd);
+    n.dd_dd += w2 * dd.squaredNorm();
   }
 };
 
@@ -223,6 +325,22 @@ struct AtThetaOf {
 template <PerTheta Functor>
 struct AtThetaOf<Functor> {
   using type = typename Functor::AtTheta;
+};
+
+// A functor that sums its readings' normal equations from its Jacobian's structure.
+template <typename Functor>
+concept StructuredNormal = PerTheta<Functor> &&
+    requires(const Functor& f, const typename Functor::AtTheta& t, typename Functor::NormalSums& n,
+             double* r, double* g) {
+  f.add_normal(
+      t, [](const double*) { return 1.0; }, n, r, g);
+  n.add_to(std::declval<Eigen::Matrix<double, 14, 14>&>());
+};
+
+// A functor whose Jacobian rows are zero outside the columns it names (kRowColumns[row]).
+template <typename Functor>
+concept SparseRows = requires {
+  Functor::kRowColumns[0][0];
 };
 
 // Evaluations of many readings' functors at one θ.
@@ -309,39 +427,49 @@ class ChunkCost final : public ceres::CostFunction {
     const bool want_j = jacobians && jacobians[0];
     if (!compressed_)
       return evaluate_rows(parameters[0], residuals, want_j ? jacobians[0] : nullptr);
+    // Ceres asks for a candidate step's cost and, when it takes the step, for the Jacobian at
+    // the same θ: both come from one evaluation, kept until θ changes (a pass for the cost
+    // alone cost two thirds of one with the Jacobian; a rejected step now costs the whole).
+    const double* theta = parameters[0];
+    if (!cached_ || !std::equal(theta, theta + kParams, cache_theta_)) {
+      cached_ = compressed_evaluate(theta, cache_residuals_, cache_jacobian_);
+      if (!cached_) return false;
+      std::copy(theta, theta + kParams, cache_theta_);
+    }
+    // num_residuals() is kParams + 1 here (set in the constructor).
+    std::copy_n(cache_residuals_, num_residuals(), residuals);
+    if (want_j) std::copy_n(cache_jacobian_, num_residuals() * kParams, jacobians[0]);
+    return true;
+  }
+
+  // The chunk's p + 1 compressed residuals and their (p + 1) × p Jacobian, row-major.
+  bool compressed_evaluate(const double* theta, double* residuals, double* jacobian) const {
+    if constexpr (StructuredNormal<Functor> && kParams == 14) {
+      Square gram = Square::Zero();
+      Eigen::Matrix<double, kParams, 1> g;
+      double rr = 0;
+      if (structured_normal(theta, gram, g, rr) && compress(gram, g, rr, residuals, jacobian))
+        return true;
+      // Not finite, or a chunk that cannot determine every parameter: the rows and a QR.
+    }
     thread_local std::vector<double> r, j;
     r.resize(static_cast<size_t>(rows_));
-    j.resize(want_j ? static_cast<size_t>(rows_) * kParams : 0);
-    if (!evaluate_rows(parameters[0], r.data(), want_j ? j.data() : nullptr)) return false;
+    j.resize(static_cast<size_t>(rows_) * kParams);
+    if (!evaluate_rows(theta, r.data(), j.data())) return false;
     using Rows = Eigen::Matrix<double, Eigen::Dynamic, kParams, Eigen::RowMajor>;
     const Eigen::Map<const Eigen::VectorXd> rv(r.data(), rows_);
-    if (!want_j) {
-      // Only the cost is asked for: the same |r| in one residual.
-      residuals[0] = rv.norm();
-      for (int k = 1; k <= kParams; ++k) residuals[k] = 0;
-      return std::isfinite(residuals[0]);
-    }
     // R from the Cholesky factor of JᵀJ = RᵀR and the residuals from Rᵀρ = Jᵀr: a tenth of a
     // QR's work. A chunk whose rows do not determine every parameter (all readings seen in
     // one direction) falls back to the QR, which needs no inverse.
     const Eigen::Map<const Rows> jm(j.data(), rows_, kParams);
-    Eigen::Map<Eigen::Matrix<double, kParams + 1, kParams, Eigen::RowMajor>> jout(jacobians[0]);
-    jout.setZero();
-    using Square = Eigen::Matrix<double, kParams, kParams>;
     Square gram = Square::Zero();
     gram.template selfadjointView<Eigen::Lower>().rankUpdate(jm.transpose());
+    gram = gram.template selfadjointView<Eigen::Lower>();
     const Eigen::Matrix<double, kParams, 1> g = jm.transpose() * rv;
-    const Eigen::LLT<Square> llt(gram.template selfadjointView<Eigen::Lower>());
-    const Square upper = llt.matrixU();
-    if (llt.info() == Eigen::Success &&
-        upper.diagonal().minCoeff() > 1e-7 * upper.diagonal().maxCoeff()) {
-      const Eigen::Matrix<double, kParams, 1> rho =
-          upper.transpose().template triangularView<Eigen::Lower>().solve(g);
-      for (int k = 0; k < kParams; ++k) residuals[k] = rho[k];
-      residuals[kParams] = std::sqrt(std::max(0.0, rv.squaredNorm() - rho.squaredNorm()));
-      jout.template topRows<kParams>() = upper;
-      return true;
-    }
+    if (compress(gram, g, rv.squaredNorm(), residuals, jacobian)) return true;
+    if (!jm.allFinite() || !rv.allFinite()) return false;
+    Eigen::Map<Eigen::Matrix<double, kParams + 1, kParams, Eigen::RowMajor>> jout(jacobian);
+    jout.setZero();
     const Eigen::HouseholderQR<Rows> qr(jm);
     const Eigen::VectorXd qtr = qr.householderQ().transpose() * rv;
     for (int k = 0; k < kParams; ++k) residuals[k] = qtr[k];
@@ -349,6 +477,89 @@ class ChunkCost final : public ceres::CostFunction {
     jout.template topRows<kParams>() =
         qr.matrixQR().template topRows<kParams>().template triangularView<Eigen::Upper>();
     return true;
+  }
+
+  using Square = Eigen::Matrix<double, kParams, kParams>;
+
+  // R from the Cholesky factor of JᵀJ = RᵀR and the residuals from Rᵀρ = Jᵀr, with the rest
+  // of |r|² in one more residual; false when the chunk's JᵀJ is not safely positive definite.
+  static bool compress(const Square& gram, const Eigen::Matrix<double, kParams, 1>& g, double rr,
+                       double* residuals, double* jacobian) {
+    if (!gram.allFinite() || !g.allFinite() || !std::isfinite(rr)) return false;
+    const Eigen::LLT<Square> llt(gram);
+    if (llt.info() != Eigen::Success) return false;
+    const Square upper = llt.matrixU();
+    if (!(upper.diagonal().minCoeff() > 1e-7 * upper.diagonal().maxCoeff())) return false;
+    Eigen::Map<Eigen::Matrix<double, kParams + 1, kParams, Eigen::RowMajor>> jout(jacobian);
+    jout.setZero();
+    const Eigen::Matrix<double, kParams, 1> rho =
+        upper.transpose().template triangularView<Eigen::Lower>().solve(g);
+    for (int k = 0; k < kParams; ++k) residuals[k] = rho[k];
+    residuals[kParams] = std::sqrt(std::max(0.0, rr - rho.squaredNorm()));
+    jout.template topRows<kParams>() = upper;
+    return true;
+  }
+
+  // The chunk's JᵀJ, Jᵀr and |r|² (after the loss) from the functor's structured sums. Under a
+  // Cauchy loss, r' = φr and J' = φJ + 2φ′·r·gᵀ with g = Jᵀr, so J'ᵀJ' = φ²JᵀJ + κ·g·gᵀ with
+  // κ = 4φφ′ + 4φ′²|r|², and J'ᵀr' = (φ² + 2φφ′|r|²)·g.
+  bool structured_normal(const double* theta, Square& gram, Eigen::Matrix<double, kParams, 1>& g,
+                         double& rr) const requires StructuredNormal<Functor> {
+    const auto at = Functor::at_theta(theta);
+    typename Functor::NormalSums sums;
+    g.setZero();
+    // Under the loss, the readings' κ·g·gᵀ as two products at the end (κ ≥ 0 and κ < 0, each
+    // column scaled by sqrt|κ|) rather than a rank-one update per reading (a sixth of a fit).
+    using Columns = Eigen::Matrix<double, kParams, Eigen::Dynamic>;
+    thread_local Columns up, down;
+    Eigen::Index ups = 0, downs = 0;
+    if (c2_ > 0) {
+      up.resize(kParams, static_cast<Eigen::Index>(index_.size()));
+      down.resize(kParams, static_cast<Eigen::Index>(index_.size()));
+    }
+    for (const int i : index_) {
+      double r[kResiduals], gi[kParams];
+      double phi = 1, dphi = 0, s = 0;
+      functors_[i].add_normal(
+          at,
+          [&](const double* res) {
+            for (int k = 0; k < kResiduals; ++k) s += res[k] * res[k];
+            if (c2_ > 0) cauchy(s, phi, dphi);
+            return phi * phi;
+          },
+          sums, r, gi);
+      const Eigen::Map<const Eigen::Matrix<double, kParams, 1>> gv(gi);
+      if (c2_ > 0) {
+        const double kappa = 4 * phi * dphi + 4 * dphi * dphi * s;
+        if (kappa >= 0)
+          up.col(ups++) = std::sqrt(kappa) * gv;
+        else
+          down.col(downs++) = std::sqrt(-kappa) * gv;
+        g += (phi * phi + 2 * phi * dphi * s) * gv;
+      } else {
+        g += gv;
+      }
+      rr += phi * phi * s;
+    }
+    if (ups) gram.template selfadjointView<Eigen::Lower>().rankUpdate(up.leftCols(ups), 1.0);
+    if (downs) gram.template selfadjointView<Eigen::Lower>().rankUpdate(down.leftCols(downs), -1.0);
+    gram = gram.template selfadjointView<Eigen::Lower>();
+    sums.add_to(gram);
+    return true;
+  }
+
+  // The Cauchy loss' factor φ(s) = sqrt(ρ(s)/s) and its derivative, by the series below
+  // s = 10⁻⁸c² where the quotient loses its digits.
+  void cauchy(double s, double& phi, double& dphi) const {
+    if (s < 1e-8 * c2_) {
+      phi = 1 - s / (4 * c2_);
+      dphi = -1 / (4 * c2_);
+    } else {
+      const double l = std::log1p(s / c2_);
+      phi = std::sqrt(c2_ * l / s);
+      // dφ/ds = d(φ²)/ds / 2φ, φ² = c²·log(1 + s/c²)/s.
+      dphi = (c2_ / (s + c2_) / s - c2_ * l / (s * s)) / (2 * phi);
+    }
   }
 
   // The m residual rows (and their Jacobian, row-major, when `j` is given) uncompressed.
@@ -402,15 +613,7 @@ class ChunkCost final : public ceres::CostFunction {
     double s = 0;
     for (int i = 0; i < kResiduals; ++i) s += r[i] * r[i];
     double phi, dphi;
-    if (s < 1e-8 * c2_) {
-      phi = 1 - s / (4 * c2_);
-      dphi = -1 / (4 * c2_);
-    } else {
-      const double l = std::log1p(s / c2_);
-      phi = std::sqrt(c2_ * l / s);
-      // dφ/ds = d(φ²)/ds / 2φ, φ² = c²·log(1 + s/c²)/s.
-      dphi = (c2_ / (s + c2_) / s - c2_ * l / (s * s)) / (2 * phi);
-    }
+    cauchy(s, phi, dphi);
     double rj[kParams] = {};
     for (int i = 0; i < kResiduals; ++i)
       for (int k = 0; k < kParams; ++k) rj[k] += r[i] * j[i * kParams + k];
@@ -425,6 +628,11 @@ class ChunkCost final : public ceres::CostFunction {
   double c2_;
   int rows_ = 0;
   bool compressed_ = false;
+  // The last compressed evaluation and its θ (Ceres evaluates one block at a time here).
+  mutable bool cached_ = false;
+  mutable double cache_theta_[kParams] = {};
+  mutable double cache_residuals_[kParams + 1] = {};
+  mutable double cache_jacobian_[(kParams + 1) * kParams] = {};
 };
 
 }  // namespace magrig::model

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "calib/fit_support.hpp"
+#include "calib/large_buffer.hpp"
 #include "calib/models.hpp"
 
 namespace magrig::detail {
@@ -44,12 +45,13 @@ struct RobustSolver {
   static constexpr int kMinTestDof = 2;
   // Robust-fit residuals beyond this many robust sd are only candidates: each is then tested.
   static constexpr double kCandidateSd = 3.5;
-  // Observations per Ceres residual block.
-  static constexpr size_t kChunk = 256;
+  // Observations per Ceres residual block (each handed over as kParams + 1 rows: at 10⁶
+  // readings and 256 a block, Ceres' dense Jacobian and its QR held 13 MB; 1 024, 3).
+  static constexpr size_t kChunk = 1024;
 
   std::vector<double> residual_norms(const double* theta) const {
     std::vector<double> out;
-    out.reserve(functors.size());
+    reserve_large(out, functors.size());
     const model::Pass<Functor> pass(theta);
     for (const auto& f : functors) {
       double r[kResiduals];
@@ -61,7 +63,7 @@ struct RobustSolver {
   // Components of all residuals, for a per-axis robust sd.
   std::vector<double> residual_components(const double* theta) const {
     std::vector<double> out;
-    out.reserve(functors.size() * kResiduals);
+    reserve_large(out, functors.size() * kResiduals);
     const model::Pass<Functor> pass(theta);
     for (const auto& f : functors) {
       double r[kResiduals];
@@ -123,6 +125,40 @@ struct RobustSolver {
 
   // The information JᵀJ of the observations in `use` at θ (the inverse of the covariance per
   // unit variance), accumulated in the parameters' size.
+  using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
+  using Square = Eigen::Matrix<double, kParams, kParams>;
+  using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
+
+  // One reading's JᵀJ added to `info`, and its leverage J·M⁻¹·Jᵀ: over the non-zero columns
+  // only where the functor names them (the vector model: 6 of 14 a row, a third of the work).
+  static void add_gram(Square& info, const Jac& j) {
+    if constexpr (model::SparseRows<Functor>) {
+      for (int a = 0; a < kResiduals; ++a)
+        for (const int p : Functor::kRowColumns[a])
+          for (const int q : Functor::kRowColumns[a]) info(p, q) += j(a, p) * j(a, q);
+    } else {
+      info += j.transpose().lazyProduct(j);  // not Eigen's GEMM: per reading, fixed size
+    }
+  }
+  static Small leverage(const Jac& j, const Square& inv) {
+    if constexpr (model::SparseRows<Functor>) {
+      Small h;
+      for (int a = 0; a < kResiduals; ++a)
+        for (int b = 0; b <= a; ++b) {
+          double sum = 0;
+          for (const int p : Functor::kRowColumns[a]) {
+            double row = 0;
+            for (const int q : Functor::kRowColumns[b]) row += inv(p, q) * j(b, q);
+            sum += j(a, p) * row;
+          }
+          h(a, b) = h(b, a) = sum;
+        }
+      return h;
+    } else {
+      return j.lazyProduct(inv.lazyProduct(j.transpose()).eval());
+    }
+  }
+
   std::optional<Eigen::Matrix<double, kParams, kParams>> information(
       const double* theta, const std::vector<bool>& use) const {
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
@@ -133,7 +169,7 @@ struct RobustSolver {
       if (!use[i]) continue;
       if (!model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j))
         return std::nullopt;
-      info += j.transpose().lazyProduct(j);  // not Eigen's GEMM: per reading, fixed size
+      add_gram(info, j);
     }
     return info;
   }
@@ -150,8 +186,6 @@ struct RobustSolver {
   };
   std::optional<Tests> outlier_tests(const double* theta, const std::vector<bool>& use) const {
     using Block = Eigen::Matrix<double, kResiduals, 1>;
-    using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
-    using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
     // Two passes, the second re-evaluating, so that memory does not grow with the readings.
     Block r;
     Jac j;
@@ -163,7 +197,7 @@ struct RobustSolver {
       if (!model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j))
         return std::nullopt;
       if (!use[i]) continue;
-      info += j.transpose().lazyProduct(j);  // not Eigen's GEMM: per reading, fixed size
+      add_gram(info, j);
       ss += r.squaredNorm();
       ++used;
     }
@@ -176,11 +210,11 @@ struct RobustSolver {
     const Eigen::Matrix<double, kParams, kParams> inv =
         ldlt.solve(Eigen::Matrix<double, kParams, kParams>::Identity());
     Tests out;
-    out.f.reserve(functors.size());
-    out.dof.reserve(functors.size());
+    reserve_large(out.f, functors.size());
+    reserve_large(out.dof, functors.size());
     for (size_t i = 0; i < functors.size(); ++i) {
       model::evaluate<Functor, kResiduals, kParams>(pass, functors[i], r, j);
-      const Small h = j.lazyProduct(inv.lazyProduct(j.transpose()).eval());
+      const Small h = leverage(j, inv);
       if (use[i]) {
         const double d2 = r.dot((Small::Identity() - h).ldlt().solve(r));
         const int d = dof - kResiduals;
@@ -431,7 +465,6 @@ struct RobustSolver {
       const Eigen::VectorXd robust_theta = theta_vec;
       // Candidates from the robust fit and its robust scale: a group of equal outliers cannot
       // mask each other there, as they can in a plain fit that they have bent.
-      const std::vector<double> norms = residual_norms(theta);
       // Beyond the observations an exhaustive search covers, candidates are those beyond the
       // tests' own threshold where that is higher: a candidate within it passes its prediction
       // test and comes straight back, and that round (a plain fit and two passes of tests)
@@ -440,8 +473,11 @@ struct RobustSolver {
                                       ? std::max(kCandidateSd, threshold_for(dof_all))
                                       : kCandidateSd;
       std::vector<bool> candidates(n);
-      for (size_t i = 0; i < n; ++i)
-        candidates[i] = norms[i] <= candidate_sd * sigma * std::sqrt(double(kResiduals));
+      {
+        const std::vector<double> norms = residual_norms(theta);  // not kept through the rounds
+        for (size_t i = 0; i < n; ++i)
+          candidates[i] = norms[i] <= candidate_sd * sigma * std::sqrt(double(kResiduals));
+      }
       if (std::count(candidates.begin(), candidates.end(), true) < min_inliers)
         candidates.assign(n, true);
       out.inlier = settle(candidates, theta, out);

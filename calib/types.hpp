@@ -36,11 +36,12 @@ inline std::optional<SessionKind> parse_session(std::string_view s) {
 }
 
 // One field measurement at one pose: a single reading or the mean of several.
+// (The two ints last: 80 bytes rather than 88, at 10⁶ readings 8 MB.)
 struct Observation {
   Vec3 field_nT = Vec3::Zero();
   std::optional<Attitude> attitude;  // encoder attitude, when known
-  int num_samples = 1;               // readings averaged into field_nT
   std::optional<double> spread_nT;   // per-axis sd of those readings, when measured
+  int num_samples = 1;               // readings averaged into field_nT
   int pose = -1;                     // pose index in its schedule, -1 if unknown
 };
 

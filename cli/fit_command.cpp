@@ -9,6 +9,7 @@
 #include <set>
 
 #include "calib/calibration.hpp"
+#include "calib/large_buffer.hpp"
 #include "calib/pose_grouping.hpp"
 #include "calib/sample_csv.hpp"
 #include "protocol/fit_json.hpp"
@@ -109,7 +110,8 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     // doubled as it grew would hold two copies of 10⁶ readings at the moment it moved them.
     std::error_code ec;
     const auto bytes = std::filesystem::file_size(args.file, ec);
-    if (!ec) obs.reserve(static_cast<size_t>(std::min<std::uintmax_t>(bytes / 16, 1u << 26)));
+    if (!ec)
+      reserve_large(obs, static_cast<size_t>(std::min<std::uintmax_t>(bytes / 16, 1u << 26)));
   }
   std::set<std::string> sessions_seen, phases_seen;
   bool filters_checked = false, grouped = false;
