@@ -3,7 +3,10 @@
 // over the sphere, and through the Cauchy loss as the robust pass applies it per observation.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <random>
+#include <utility>
+#include <vector>
 
 #include "calib/attitude.hpp"
 #include "calib/models.hpp"
@@ -120,5 +123,44 @@ TEST(ModelJacobians, CompressedChunksGiveCeresTheSameCostGradientAndGaussNewtonM
   for (double cauchy : {0.0, 0.1}) {
     expect_compression_exact<ShapedEllipsoidResidual<9>, 1, 9>(ellipsoid, e, cauchy);
     expect_compression_exact<VectorResidual, 3, 14>(vector, v, cauchy);
+  }
+}
+
+// A chunk keeps its last evaluation (Ceres asks for a candidate's cost, then for the Jacobian at
+// the same θ): whatever it was asked before, every answer equals a fresh chunk's at that θ.
+TEST(ModelJacobians, ChunkKeepsItsLastEvaluationOnlyForTheSameTheta) {
+  std::mt19937_64 rng(9);
+  std::uniform_real_distribution<double> u(-1, 1), yaw(0, 360), tilt(-60, 60);
+  std::vector<VectorResidual> vector;
+  for (int i = 0; i < 64; ++i)
+    vector.push_back(
+        {Vec3(u(rng), u(rng), u(rng)), sensor_from_lab({yaw(rng), tilt(rng), 0}), 1.0});
+  std::vector<int> index(vector.size());
+  for (size_t i = 0; i < index.size(); ++i) index[i] = static_cast<int>(i);
+  std::vector<double> a = {1, 0, 0, 0, 1, 0, 0, 0, 1, 0.1, 0, 0, 0.9, 0.2};
+  std::vector<double> b = a;
+  b[13] += 1e-9;  // one parameter's last digits: still another θ
+  constexpr int kOut = 15;
+  using Out = std::array<double, kOut * 15>;
+  const auto fresh = [&](const std::vector<double>& theta, bool jacobian) {
+    ChunkCost<VectorResidual, 3, 14> chunk(vector.data(), index, 0.3);
+    Out out{};
+    double* jp[] = {out.data() + kOut};
+    const double* p[] = {theta.data()};
+    EXPECT_TRUE(chunk.Evaluate(p, out.data(), jacobian ? jp : nullptr));
+    return out;
+  };
+  ChunkCost<VectorResidual, 3, 14> chunk(vector.data(), index, 0.3);
+  for (const auto& [theta, jacobian] : std::vector<std::pair<std::vector<double>*, bool>>{
+           {&a, true}, {&b, false}, {&b, true}, {&a, false}, {&b, true}, {&a, true}}) {
+    Out out{};
+    double* jp[] = {out.data() + kOut};
+    const double* p[] = {theta->data()};
+    ASSERT_TRUE(chunk.Evaluate(p, out.data(), jacobian ? jp : nullptr));
+    const Out expected = fresh(*theta, jacobian);
+    for (int k = 0; k < kOut; ++k) EXPECT_EQ(out[k], expected[k]) << "residual " << k;
+    if (jacobian) {
+      for (int k = kOut; k < kOut * 15; ++k) EXPECT_EQ(out[k], expected[k]) << "jacobian " << k;
+    }
   }
 }

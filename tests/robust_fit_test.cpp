@@ -383,8 +383,16 @@ BestSubset best_subset(const Eigen::MatrixXd& j, const Eigen::VectorXd& r, int p
   std::vector<int> set(static_cast<size_t>(k));
   std::iota(set.begin(), set.end(), 0);
   const long rows = k * per_pose;
-  Eigen::MatrixXd hs(rows, rows);
-  Eigen::VectorXd rs(rows);
+  // Storage of fixed largest size (up to 6 poses of 3 residuals): no allocation per set, of
+  // which 30 poses have 593 775 of 6.
+  constexpr int kMaxRows = 18;
+  if (rows > kMaxRows) {
+    ADD_FAILURE() << "best_subset holds at most " << kMaxRows << " rows";
+    return {};
+  }
+  using Block = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxRows, kMaxRows>;
+  Block hs(rows, rows);
+  Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxRows, 1> rs(rows);
   while (true) {
     for (long a = 0; a < rows; ++a) {
       const long ia = set[static_cast<size_t>(a / per_pose)] * per_pose + a % per_pose;
@@ -392,7 +400,7 @@ BestSubset best_subset(const Eigen::MatrixXd& j, const Eigen::VectorXd& r, int p
       for (long b = 0; b < rows; ++b)
         hs(a, b) = h(ia, set[static_cast<size_t>(b / per_pose)] * per_pose + b % per_pose);
     }
-    const Eigen::MatrixXd i_minus_h = Eigen::MatrixXd::Identity(rows, rows) - hs;
+    const Block i_minus_h = Block::Identity(rows, rows) - hs;
     const double drop = rs.dot(i_minus_h.ldlt().solve(rs));
     const double f = (drop / double(rows)) / (std::max(ss - drop, 1e-300) / dof_rest);
     if (f > best.f) best = {f, set};
@@ -510,6 +518,11 @@ TEST(DisplacedPosesLimit, WhereTheTargetIsMissedNoRuleAtOnePercentMeetsIt) {
   for (Direction d : {Direction::radial, Direction::random})
     cells.push_back({Method::ellipsoid, 30, 2, 10, d});
   cells.push_back({Method::vector, 18, 3, 10, Direction::random});
+  // 30 poses with 6 at 10 σ: the rule searches C(30, 6) = 593 775 sets a fit, some minutes for
+  // its 548 fits; measured on request (MAGRIG_LIMIT_WIDE=1; docs/method.md has the figures).
+  if (std::getenv("MAGRIG_LIMIT_WIDE"))
+    for (Direction d : {Direction::radial, Direction::random})
+      cells.push_back({Method::ellipsoid, 30, 6, 10, d});
   std::map<std::pair<int, int>, double> thresholds;
   std::uint64_t seed = 950;
   for (const Cell& cell : cells) {
