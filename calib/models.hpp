@@ -241,7 +241,7 @@ struct VectorResidual {
   // of a reading's 3 × 14 entries most are zero or repeat (row i is w·[vᵀ in A's row i, 1 in
   // b_i, (A·R·∂u)_i]), so JᵀJ is three copies of Σ w²·v·vᵀ and a few sums beside them — a tenth
   // of the rows' product, which was a third of a fit of 10⁶ readings. Each reading's part is
-  // scaled by `s` (φ² under a Cauchy loss, else 1); a loss' rank-one terms are the caller's.
+  // scaled (φ² under a Cauchy loss, else 1); a loss' rank-one terms are the caller's.
   struct NormalSums {
     Mat3 vv = Mat3::Zero();    // Σ s·v·vᵀ
     Vec3 v = Vec3::Zero();     // Σ s·v

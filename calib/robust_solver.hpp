@@ -123,8 +123,6 @@ struct RobustSolver {
            std::isfinite(s.final_cost) && s.final_cost <= s.initial_cost;
   }
 
-  // The information JᵀJ of the observations in `use` at θ (the inverse of the covariance per
-  // unit variance), accumulated in the parameters' size.
   using Jac = Eigen::Matrix<double, kResiduals, kParams, Eigen::RowMajor>;
   using Square = Eigen::Matrix<double, kParams, kParams>;
   using Small = Eigen::Matrix<double, kResiduals, kResiduals>;
@@ -159,6 +157,8 @@ struct RobustSolver {
     }
   }
 
+  // The information JᵀJ of the observations in `use` at θ (the inverse of the covariance per
+  // unit variance), accumulated in the parameters' size.
   std::optional<Eigen::Matrix<double, kParams, kParams>> information(
       const double* theta, const std::vector<bool>& use) const {
     Eigen::Matrix<double, kParams, kParams> info = Eigen::Matrix<double, kParams, kParams>::Zero();
