@@ -213,17 +213,28 @@ struct VectorResidual {
       {0, 1, 2, 9, 12, 13}, {3, 4, 5, 10, 12, 13}, {6, 7, 8, 11, 12, 13}};
   // In closed form (row-major 3 × 14): r = w·(A·R·u + b − h), linear in A and b; u's
   // derivatives by inclination and declination turned by A·R.
-  void jacobian_at(const AtTheta& t, double* r, double* j) const {
+  // What the Jacobian's rows and the structured sums below are made of: v = R·u, A·R·∂u by
+  // inclination (di) and declination (dd), and the residual.
+  struct Parts {
+    Vec3 v, di, dd, res;
+  };
+  Parts parts_at(const AtTheta& t) const {
     const Mat3 rotation = sensor_from_lab();
-    double v[3], ri[3], rd[3], di[3], dd[3], p[3];
-    mul(rotation, t.u.data(), v);
+    Parts out;
+    double ri[3], rd[3], p[3];
+    mul(rotation, t.u.data(), out.v.data());
     mul(rotation, t.du_incl.data(), ri);
     mul(rotation, t.du_decl.data(), rd);
-    mul(t.a, ri, di);
-    mul(t.a, rd, dd);
-    mul(t.a, v, p);
+    mul(t.a, ri, out.di.data());
+    mul(t.a, rd, out.dd.data());
+    mul(t.a, out.v.data(), p);
+    for (int i = 0; i < 3; ++i) out.res[i] = weight * (p[i] + t.b[i] - h[i]);
+    return out;
+  }
+  void jacobian_at(const AtTheta& t, double* r, double* j) const {
+    const auto [v, di, dd, res] = parts_at(t);
     for (int i = 0; i < 3; ++i) {
-      r[i] = weight * (p[i] + t.b[i] - h[i]);
+      r[i] = res[i];
       double* row = j + i * kVectorParams;
       for (int k = 0; k < kVectorParams; ++k) row[k] = 0;
       for (int c = 0; c < 3; ++c) row[3 * i + c] = weight * v[c];
@@ -273,16 +284,7 @@ struct VectorResidual {
   template <typename ScaleOf>
   void add_normal(const AtTheta& t, ScaleOf&& scale_of, NormalSums& n, double* r,
                   double* jtr) const {
-    const Mat3 rotation = sensor_from_lab();
-    Vec3 v, di, dd, res;
-    double ri[3], rd[3], p[3];
-    mul(rotation, t.u.data(), v.data());
-    mul(rotation, t.du_incl.data(), ri);
-    mul(rotation, t.du_decl.data(), rd);
-    mul(t.a, ri, di.data());
-    mul(t.a, rd, dd.data());
-    mul(t.a, v.data(), p);
-    for (int i = 0; i < 3; ++i) res[i] = weight * (p[i] + t.b[i] - h[i]);
+    const auto [v, di, dd, res] = parts_at(t);
     for (int i = 0; i < 3; ++i) {
       r[i] = res[i];
       for (int c = 0; c < 3; ++c) jtr[3 * i + c] = weight * v[c] * res[i];
