@@ -57,6 +57,38 @@ void BM_Refine18(benchmark::State& state) {
 }
 BENCHMARK(BM_Refine18)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
 
+// 30 and 40 poses, clean or with a fifth displaced by 10 σ radially: the best-subset search's
+// null replicates (docs/method.md, robustness step 5) stop within a few on a clean set and run
+// all 199 when a group of poses stands out.
+void BM_Refine(benchmark::State& state) {
+  std::mt19937_64 rng(3);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  const int poses = static_cast<int>(state.range(2));
+  std::vector<Observation> obs;
+  for (const auto& a : spread_attitudes(poses, {60, 60}, m, 7))
+    obs.push_back(sim::measure_pose(sensor, m, a, 1.0, 4, rng));
+  if (state.range(1) == 1)
+    for (int i = 0; i < poses / 5; ++i) {
+      auto& o = obs[static_cast<size_t>(5 * i + 2)];
+      const Vec3 radial = (o.field_nT - sensor.offset_nT).normalized();
+      o.field_nT += (i % 2 ? -10.0 : 10.0) * 0.5 * radial;  // 10 σ of a mean of 4 at 1 nT
+    }
+  FitOptions opt;
+  opt.method = state.range(0) == 0 ? Method::ellipsoid : Method::vector;
+  opt.reference_field_nT = m.norm();
+  for (auto _ : state) {
+    auto cal = fit(obs, opt);
+    if (!cal) state.SkipWithError(cal.error().message.c_str());
+    benchmark::DoNotOptimize(cal);
+    state.counters["rejected"] = cal ? double(cal->rejected.size()) : -1;
+  }
+}
+BENCHMARK(BM_Refine)
+    ->ArgsProduct({{0, 1}, {0, 1}, {30, 40}})
+    ->ArgNames({"vector", "displaced", "poses"})
+    ->Unit(benchmark::kMillisecond);
+
 void BM_Plan18(benchmark::State& state) {
   PlanRequest req;
   req.model = state.range(0) == 0 ? Method::ellipsoid : Method::vector;

@@ -9,8 +9,10 @@
 #include <algorithm>
 #include <boost/math/distributions/fisher_f.hpp>
 #include <cmath>
+#include <limits>
 #include <map>
 #include <optional>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -310,19 +312,61 @@ struct RobustSolver {
 
   // The drop in the plain fit's sum of squares when the set S is deleted, by the exact formula
   // of a linear model at the fit on all (residuals r, hat matrix h): r_Sᵀ(I − H_SS)⁻¹r_S.
+  // Fixed sizes up to 9 rows (three observations of the vector's three residuals: the sizes
+  // searched exhaustively, thousands of sets a search and a null replicate each), beyond them
+  // storage of the largest size searched (⌊100/5⌋ observations of 3 residuals): never an
+  // allocation per set.
+  static constexpr int kMaxSetRows = int(kMaxSubsetObservations / 5) * kResiduals;
+  template <int kRows, int kMaxRows = kRows>
+  static double drop_of(const Eigen::MatrixXd& h, const Eigen::VectorXd& r,
+                        const std::vector<int>& set) {
+    const long rows = long(set.size()) * kResiduals;
+    long at[kMaxRows];
+    for (long a = 0; a < rows; ++a)
+      at[a] = long(set[static_cast<size_t>(a / kResiduals)]) * kResiduals + a % kResiduals;
+    Eigen::Matrix<double, kRows, kRows, 0, kMaxRows, kMaxRows> block(rows, rows);
+    Eigen::Matrix<double, kRows, 1, 0, kMaxRows, 1> rs(rows);
+    for (long a = 0; a < rows; ++a) {
+      rs[a] = r[at[a]];
+      for (long b = 0; b < rows; ++b) block(a, b) = (a == b) - h(at[a], at[b]);
+    }
+    // Cholesky, not pivoting LDLT (two thirds of a replicate's time at 9 rows): I − H_SS is
+    // positive definite unless deleting S leaves the fit undetermined, and then LDLT decides.
+    const Eigen::LLT<decltype(block)> llt(block);
+    if (llt.info() == Eigen::Success) return rs.dot(llt.solve(rs));
+    return rs.dot(block.ldlt().solve(rs));
+  }
   static double deletion_drop(const Eigen::MatrixXd& h, const Eigen::VectorXd& r,
                               const std::vector<int>& set) {
-    const long rows = long(set.size()) * kResiduals;
-    const auto row = [&](long a) {
-      return long(set[static_cast<size_t>(a / kResiduals)]) * kResiduals + a % kResiduals;
-    };
-    Eigen::MatrixXd block(rows, rows);
-    Eigen::VectorXd rs(rows);
-    for (long a = 0; a < rows; ++a) {
-      rs[a] = r[row(a)];
-      for (long b = 0; b < rows; ++b) block(a, b) = (a == b) - h(row(a), row(b));
+    switch (set.size() * kResiduals) {
+      case 1: {
+        const long i = set[0];
+        return r[i] * r[i] / (1 - h(i, i));
+      }
+      case 2:
+        return drop_of<2>(h, r, set);
+      case 3:
+        return drop_of<3>(h, r, set);
+      case 4:
+        return drop_of<4>(h, r, set);
+      case 6:
+        return drop_of<6>(h, r, set);
+      case 9:
+        return drop_of<9>(h, r, set);
+      default:
+        return drop_of<Eigen::Dynamic, kMaxSetRows>(h, r, set);
     }
-    return rs.dot(block.ldlt().solve(rs));
+  }
+
+  // The linearised F of deleting `set` jointly: its drop per residual over the rest's residual
+  // variance (ss the sum of squares of all n). The statistic of the data and of the null
+  // replicates alike.
+  static double deletion_f(const Eigen::MatrixXd& h, const Eigen::VectorXd& r, double ss, int n,
+                           const std::vector<int>& set) {
+    const int k = static_cast<int>(set.size());
+    const double dof = double((n - k) * kResiduals - kParams);
+    const double drop = deletion_drop(h, r, set);
+    return (drop / (k * kResiduals)) / (std::max(ss - drop, 1e-300) / dof);
   }
 
   // The set of k observations whose deletion drops the sum of squares most: over every set of k
@@ -376,12 +420,69 @@ struct RobustSolver {
     return best;
   }
 
+  // The joint test's statistic for the best set of k: the log of one over its Bonferroni
+  // p-value, C(n, k)·P(F(k·m, d) > F) — larger the more the set stands out, on one scale for
+  // every k (the Monte Carlo test below takes the largest over the sizes tested).
+  static double joint_score(double f, int n, int k) {
+    const double log_choices =
+        std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+    const boost::math::fisher_f dist(k * kResiduals, (n - k) * kResiduals - kParams);
+    if (!(f > 0)) return -log_choices;
+    return -log_choices - std::log(boost::math::cdf(boost::math::complement(dist, f)));
+  }
+
+  // Null replicates of the best-subset search for the Monte Carlo joint test below: for e of
+  // independent unit normals, the residuals (I − H)e a clean set of this design would leave
+  // (the F ratio does not depend on σ), searched exactly as the data are; each replicate's
+  // largest joint_score over the sizes k tested. Seeded, so that a fit is repeatable.
+  struct NullReplicates {
+    NullReplicates(const Eigen::MatrixXd& h_in, int n_in, std::vector<int> sizes_in)
+        : h(h_in), n(n_in), sizes(std::move(sizes_in)) {}
+    const Eigen::MatrixXd& h;
+    int n;
+    std::vector<int> sizes;  // the k tested, ascending
+    std::mt19937_64 rng{20261217};
+    std::normal_distribution<double> normal;
+    std::vector<double> largest;
+    double at(size_t b) {
+      while (largest.size() <= b) {
+        Eigen::VectorXd e(h.rows());
+        for (auto& x : e) x = normal(rng);
+        const Eigen::VectorXd r = e - h * e;
+        const double ss = r.squaredNorm();
+        double most = -std::numeric_limits<double>::infinity();
+        std::vector<int> set;
+        for (int k = 1; k <= sizes.back(); ++k) {
+          set = best_deletion(h, r, n, k, set);  // each size grows from the last (forward)
+          if (std::find(sizes.begin(), sizes.end(), k) != sizes.end())
+            most = std::max(most, joint_score(deletion_f(h, r, ss, n, set), n, k));
+        }
+        largest.push_back(most);
+      }
+      return largest[b];
+    }
+  };
+  // Observations up to which the joint test is made against null replicates (a replicate
+  // costs one search: 1 ms at 18 observations of the vector; docs/method.md).
+  static constexpr int kMaxReplicatedObservations = 40;
+  // A score at most this is not replicated (no rejection): beyond all 199 replicates it would
+  // need each one's largest score below it, and at least 5 % of them are above
+  // (NullReplicates.LargestScoreIsAboveThePrescreenOften), so 0.95¹⁹⁹ < 4·10⁻⁵. Most clean
+  // sets score below it and pay for no replicate (at 2, 18 of 400 replicates of a 40-pose
+  // ellipsoid were above).
+  static constexpr double kLeastReplicatedScore = 1.5;
+
   // Where it is affordable, the likelihood-ratio test for k outlying observations (step 5 of
   // docs/method.md): the best set of k to delete, for each k above what the tests found, from
-  // the most; taken when deleting it jointly passes the F test at α/(C(n, k)·k_max) and each of
-  // its members, against the fit on the rest, fails its own prediction test at α/k. Three equal
-  // outliers inflate the noise of every fit that keeps one of them, and a one-at-a-time rule
-  // can then stop at two; the joint search cannot be masked that way.
+  // the most; taken when deleting it jointly passes the F test and each of its members, against
+  // the fit on the rest, fails its own prediction test at α/k. The joint test: up to
+  // kMaxReplicatedObservations, its score beyond the largest score over all sizes of every one
+  // of 1/α − 1 null replicates of the search (a Monte Carlo test at α for all sizes together);
+  // beyond, or when the score is beyond even the Bonferroni bound α/(C(n, k)·k_max) (no need to
+  // replicate), that bound. The bound counts the C(n, k) overlapping sets as if independent:
+  // at 30 observations six outliers at 10 σ passed the search's own 99th percentile and not
+  // it. Three equal outliers inflate the noise of every fit that keeps one of them, and a
+  // one-at-a-time rule can then stop at two; the joint search cannot be masked that way.
   void best_subset(double* theta, const Eigen::VectorXd& with_all, double ss_all,
                    SolveOutcome& out) const {
     const int n = static_cast<int>(functors.size());
@@ -404,11 +505,23 @@ struct RobustSolver {
     const Eigen::MatrixXd h = j * info.solve(j.transpose());
     std::vector<std::vector<int>> sets(1);
     for (int k = 1; k <= k_max; ++k) sets.push_back(best_deletion(h, r, n, k, sets.back()));
-    for (int k = k_max; k > found; --k) {
+    // From two: one observation is step 3's test already. And at one the Bonferroni bound is
+    // nearly exact, P(score > s) ≈ e^-s, so with k = 1 among the sizes their largest score's
+    // 1 − α percentile was about log(1/α) whatever the larger sets did: a set of six at 10 σ
+    // among 30 (score 5.1) was reached by the 105th of 199 replicates, and is taken without.
+    std::vector<int> sizes;
+    for (int k = std::max(found + 1, 2); k <= k_max; ++k)
+      if ((n - k) * kResiduals - kParams - kResiduals >= kMinTestDof) sizes.push_back(k);
+    if (sizes.empty()) return;
+    NullReplicates null(h, n, sizes);
+    // 1/α − 1 replicates: a clean set's largest score beyond all of them in α of fits.
+    const size_t replicates = static_cast<size_t>(std::ceil(1 / family_alpha - 1e-9)) - 1;
+    const double ss_lin = r.squaredNorm();
+    for (auto size = sizes.rbegin(); size != sizes.rend(); ++size) {
+      const int k = *size;
       const double log_choices =
           std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
       const int dof = (n - k) * kResiduals - kParams;
-      if (dof - kResiduals < kMinTestDof) continue;
       const std::vector<int>& set = sets[static_cast<size_t>(k)];
       std::vector<bool> use(functors.size(), true);
       for (int i : set) use[static_cast<size_t>(i)] = false;
@@ -419,7 +532,15 @@ struct RobustSolver {
       const boost::math::fisher_f dist(k * kResiduals, dof);
       // Bonferroni over the C(n, k) sets and the k_max sizes tried.
       const double level = std::max(family_alpha * std::exp(-log_choices) / k_max, 1e-300);
-      if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) continue;
+      bool joint = f > boost::math::quantile(boost::math::complement(dist, level));
+      if (!joint && n <= kMaxReplicatedObservations) {
+        // Stops at the first replicate that reaches the data's score: a clean set's is reached
+        // within a few, so only a set that stands out pays for all of them.
+        const double score = joint_score(deletion_f(h, r, ss_lin, n, set), n, k);
+        joint = score > kLeastReplicatedScore;
+        for (size_t b = 0; joint && b < replicates; ++b) joint = null.at(b) < score;
+      }
+      if (!joint) continue;
       // Each member at α/k: the k are tested, not the n (that the set as a whole stands out
       // was the joint test's to say). Not more lenient: the set was chosen for its large
       // residuals, so the rest fit too well and a good pose in it looks worse than it is

@@ -158,23 +158,28 @@ TEST(FitSummary, NoiseFarBelowTheSpreadWithinPosesIsNamed) {
   }
 }
 
-// On clean data the check stays quiet (a pose's readings independent, 1 nT): at most the chance
-// rate, well under 1 % of 400 fits of 18 poses.
+// On clean data the check stays quiet (a pose's readings independent, 1 nT) where no pose was
+// rejected: at most the chance rate, well under 1 % of 400 fits of 18 poses. Where good poses
+// were rejected (the false rejections the outlier rule allows, 1 %) the noise is deflated and
+// saying so is right; those fits are bounded by that 1 % (9 of 400, the binomial's 99th
+// percentile).
 TEST(FitSummary, NoiseDeflatedIsRareOnCleanData) {
   const Vec3 m = seed_site().vector_lab_nT();
   std::mt19937_64 rng(32);
-  int named = 0;
+  int named = 0, named_after_rejection = 0;
   for (int t = 0; t < 400; ++t) {
     const auto s = sim::random_sensor(rng);
     auto cal = fit(observe(s, m, spread_attitudes(18, AttitudeLimits{60, 60}, m, 7), 1.0, rng, 4),
                    FitOptions{});
     ASSERT_TRUE(cal) << cal.error().message;
     if (has_code(*cal, "noise_deflated")) {
-      ++named;
+      ++(cal->rejected.empty() ? named : named_after_rejection);
       std::printf("  named with %zu poses rejected, noise %.2f nT\n", cal->rejected.size(),
                   cal->noise_nT);
     }
   }
-  std::printf("noise_deflated in %d of 400 clean fits\n", named);
+  std::printf("noise_deflated in %d of 400 clean fits with no pose rejected, %d with\n", named,
+              named_after_rejection);
   EXPECT_LE(named, 4);
+  EXPECT_LE(named_after_rejection, 9);
 }

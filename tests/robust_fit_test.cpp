@@ -17,6 +17,7 @@
 #include "calib/calibration.hpp"
 #include "calib/cramer_rao.hpp"
 #include "calib/pose_planning.hpp"
+#include "calib/robust_solver.hpp"
 #include "sim/physics.hpp"
 
 using namespace magrig;
@@ -427,11 +428,11 @@ BestSubset largest_f(const Case& c, const Trial& t, const Vec3& m) {
 }
 
 // The rule's threshold: the 99th percentile of the largest F over clean sets of this case's
-// method and poses (seeded by the case, so the same for every displacement).
-double clean_threshold(const Case& c, int clean_trials) {
+// method, poses and attitudes (seeded by the case, so the same for every displacement).
+double clean_threshold(const Case& c, int clean_trials, std::uint64_t design) {
   std::mt19937_64 rng(7000 + c.poses * 10 + c.displaced + (c.method == Method::vector ? 1 : 0));
   const Vec3 m = sim::SiteField{}.vector_lab_nT();
-  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, 900);
+  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, design);
   Case clean = c;
   clean.displaced = 0;
   std::vector<double> f;
@@ -449,11 +450,11 @@ struct LimitOutcome {
 // On the same displaced sets: that rule's validation RMS and the calibration's, each over the
 // oracle's on the true inliers.
 LimitOutcome compare_with_best_subset(const Case& c, double threshold, int trials,
-                                      std::uint64_t seed) {
+                                      std::uint64_t seed, std::uint64_t design) {
   std::mt19937_64 rng(seed);
   const Vec3 m = sim::SiteField{}.vector_lab_nT();
-  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, 900);
-  const auto validation = spread_attitudes(36, {60, 60}, m, 901);
+  const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, design);
+  const auto validation = spread_attitudes(36, {60, 60}, m, design + 1);
   const bool vector = c.method == Method::vector;
   double ss_rule = 0, ss_ours = 0, ss_oracle = 0;
   LimitOutcome out;
@@ -501,14 +502,17 @@ LimitOutcome compare_with_best_subset(const Case& c, double threshold, int trial
 // clean sets to the 1 % false rejections allowed, on the same displaced sets as the
 // calibration. Where the calibration misses 1.25×, that rule must miss it too (the data cannot
 // tell the displaced poses apart), and the calibration must stay within 1.7× of it (the gap
-// left, at 30 σ in random directions: the rule knows how many to delete and its threshold is
-// the clean sets' own percentile, where the calibration has only the Bonferroni bound).
+// left, at 30 σ in random directions: the rule knows how many to delete and has 1 % for that
+// size, where the calibration spends its 0.5 % over every size).
 TEST(DisplacedPosesLimit, WhereTheTargetIsMissedNoRuleAtOnePercentMeetsIt) {
   struct Cell {
     Method method;
     int poses, displaced;
     double amount;
     Direction d;
+    std::uint64_t design = 900;  // the attitudes' seed (validation: the next)
+    std::uint64_t sets = 0;      // the displaced sets' seed, 0: the next of this test's
+    int trials = 24;
   };
   std::vector<Cell> cells;
   for (int displaced : {2, 3})
@@ -518,24 +522,30 @@ TEST(DisplacedPosesLimit, WhereTheTargetIsMissedNoRuleAtOnePercentMeetsIt) {
   for (Direction d : {Direction::radial, Direction::random})
     cells.push_back({Method::ellipsoid, 30, 2, 10, d});
   cells.push_back({Method::vector, 18, 3, 10, Direction::random});
-  // 30 poses with 6 at 10 σ: the rule searches C(30, 6) = 593 775 sets a fit, some minutes for
-  // its 548 fits; measured on request (MAGRIG_LIMIT_WIDE=1; docs/method.md has the figures).
-  if (std::getenv("MAGRIG_LIMIT_WIDE"))
+  // 30 poses with 6 at 10 σ: the rule searches C(30, 6) = 593 775 sets a fit, 4 minutes for
+  // these three cells' 1 048 fits; measured on request (MAGRIG_LIMIT_WIDE=1; docs/method.md
+  // has the figures: the suite's own 12 radial sets still fail, as they should).
+  // And the 12 sets of the radial cell that DisplacedPoses fits (its attitudes and seeds).
+  if (std::getenv("MAGRIG_LIMIT_WIDE")) {
     for (Direction d : {Direction::radial, Direction::random})
       cells.push_back({Method::ellipsoid, 30, 6, 10, d});
+    cells.push_back({Method::ellipsoid, 30, 6, 10, Direction::radial, 125, 125, 12});
+  }
   std::map<std::pair<int, int>, double> thresholds;
   std::uint64_t seed = 950;
   for (const Cell& cell : cells) {
     const Case c{cell.method, cell.poses, cell.displaced, cell.amount, cell.d};
     auto [it, added] = thresholds.try_emplace(
-        {cell.poses * 10 + cell.displaced, cell.method == Method::vector}, 0.0);
-    if (added) it->second = clean_threshold(c, 500);
-    const auto r = compare_with_best_subset(c, it->second, 24, ++seed);
+        {cell.poses * 10 + cell.displaced, cell.design * 2 + (cell.method == Method::vector)}, 0.0);
+    if (added) it->second = clean_threshold(c, 500, cell.design);
+    const std::uint64_t sets = cell.sets ? cell.sets : ++seed;
+    const auto r = compare_with_best_subset(c, it->second, cell.trials, sets, cell.design);
     std::printf(
-        "%-9s %2d poses, %d displaced %4.0f σ %-6s: best-subset rule at 1 %% (F > %.1f) "
-        "finds them in %2d of 24, RMS %.2f× oracle; the calibration %.2f×\n",
+        "%-9s %2d poses, %d displaced %4.0f σ %-6s (attitudes %llu): best-subset rule at 1 %% "
+        "(F > %.1f) finds them in %2d of %d, RMS %.2f× oracle; the calibration %.2f×\n",
         std::string(to_string(c.method)).c_str(), c.poses, c.displaced, c.displacement_sigma,
-        name(c.direction), it->second, r.caught, r.ideal, r.ours);
+        name(c.direction), static_cast<unsigned long long>(cell.design), it->second, r.caught,
+        cell.trials, r.ideal, r.ours);
     const auto what = [&] {
       return std::string(to_string(c.method)) + ", " + std::to_string(c.poses) + " poses, " +
              std::to_string(c.displaced) + " displaced by " + std::to_string(c.displacement_sigma) +
@@ -544,4 +554,42 @@ TEST(DisplacedPosesLimit, WhereTheTargetIsMissedNoRuleAtOnePercentMeetsIt) {
     EXPECT_TRUE(r.ours < 1.25 || r.ideal > 1.25) << what();
     EXPECT_LT(r.ours, 1.7 * std::max(1.0, r.ideal)) << what();
   }
+}
+
+// The best-subset search's null replicates (calib/robust_solver.hpp): a set's joint score at
+// most kLeastReplicatedScore is taken as no rejection without replicating, which can change a
+// decision only if all 199 replicates' largest scores were below it. Here, for designs of both
+// models' sizes (random Jacobians, 18–40 observations, the sizes of k that best_subset tests),
+// at least 5 % of replicates' largest scores are above it, so that chance is below 0.95¹⁹⁹.
+template <typename Solver, int kResiduals, int kParams>
+void expect_replicates_often_above_prescreen(int min_inliers) {
+  std::mt19937_64 rng(41);
+  std::normal_distribution<double> g(0, 1);
+  for (int n : {18, 24, 30, 40}) {
+    Eigen::MatrixXd j(n * kResiduals, kParams);
+    for (long a = 0; a < j.rows(); ++a)
+      for (long b = 0; b < j.cols(); ++b) j(a, b) = g(rng);
+    const Eigen::MatrixXd h = j * (j.transpose() * j).ldlt().solve(j.transpose());
+    std::vector<int> sizes;
+    for (int k = 2; k <= std::min(n / 5, n - min_inliers); ++k)
+      if ((n - k) * kResiduals - kParams - kResiduals >= Solver::kMinTestDof) sizes.push_back(k);
+    if (sizes.empty()) continue;
+    typename Solver::NullReplicates null(h, n, sizes);
+    const int replicates = 400;
+    int above = 0;
+    for (int b = 0; b < replicates; ++b)
+      above += null.at(static_cast<size_t>(b)) > Solver::kLeastReplicatedScore;
+    std::printf(
+        "%d residual(s) a pose, %d parameters, %2d poses: %3d of %d replicates' largest "
+        "score above %.1f\n",
+        kResiduals, kParams, n, above, replicates, Solver::kLeastReplicatedScore);
+    EXPECT_GE(above, 0.05 * replicates) << n << " poses, " << kParams << " parameters";
+  }
+}
+
+TEST(NullReplicates, LargestScoreIsAboveThePrescreenOften) {
+  using Ellipsoid = detail::RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams>;
+  using Vector = detail::RobustSolver<model::VectorResidual, 3, model::kVectorParams>;
+  expect_replicates_often_above_prescreen<Ellipsoid, 1, model::kEllipsoidParams>(10);
+  expect_replicates_often_above_prescreen<Vector, 3, model::kVectorParams>(7);
 }
