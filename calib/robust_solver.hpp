@@ -465,6 +465,9 @@ struct RobustSolver {
   // Observations up to which the joint test is made against null replicates (a replicate
   // costs one search: 1 ms at 18 observations of the vector; docs/method.md).
   static constexpr int kMaxReplicatedObservations = 40;
+  // Nor for an α below 1/2 000 (FitOptions::outlier_alpha): 1/α − 1 replicates would be more
+  // than a fit is worth; the Bonferroni bound then decides alone.
+  static constexpr size_t kMaxReplicates = 1999;
   // A score at most this is not replicated (no rejection): beyond all 199 replicates it would
   // need each one's largest score below it, and at least 5 % of them are above
   // (NullReplicates.LargestScoreIsAboveThePrescreenOften), so 0.95¹⁹⁹ < 4·10⁻⁵. Most clean
@@ -533,7 +536,7 @@ struct RobustSolver {
       // Bonferroni over the C(n, k) sets and the k_max sizes tried.
       const double level = std::max(family_alpha * std::exp(-log_choices) / k_max, 1e-300);
       bool joint = f > boost::math::quantile(boost::math::complement(dist, level));
-      if (!joint && n <= kMaxReplicatedObservations) {
+      if (!joint && n <= kMaxReplicatedObservations && replicates <= kMaxReplicates) {
         // Stops at the first replicate that reaches the data's score: a clean set's is reached
         // within a few, so only a set that stands out pays for all of them.
         const double score = joint_score(deletion_f(h, r, ss_lin, n, set), n, k);
