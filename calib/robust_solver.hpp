@@ -358,6 +358,11 @@ struct RobustSolver {
     }
   }
 
+  // log C(n, k): how many sets of k there are to choose among n, for the Bonferroni counts.
+  static double log_choose(int n, int k) {
+    return std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+  }
+
   // The linearised F of deleting `set` jointly: its drop per residual over the rest's residual
   // variance (ss the sum of squares of all n). The statistic of the data and of the null
   // replicates alike.
@@ -374,8 +379,7 @@ struct RobustSolver {
   // that adds most (forward selection).
   static std::vector<int> best_deletion(const Eigen::MatrixXd& h, const Eigen::VectorXd& r, int n,
                                         int k, const std::vector<int>& previous) {
-    const double log_choices =
-        std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+    const double log_choices = log_choose(n, k);
     std::vector<int> best;
     double best_drop = -1;
     const auto outside = [](const std::vector<int>& set, int i) {
@@ -424,8 +428,7 @@ struct RobustSolver {
   // p-value, C(n, k)·P(F(k·m, d) > F) — larger the more the set stands out, on one scale for
   // every k (the Monte Carlo test below takes the largest over the sizes tested).
   static double joint_score(double f, int n, int k) {
-    const double log_choices =
-        std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+    const double log_choices = log_choose(n, k);
     const boost::math::fisher_f dist(k * kResiduals, (n - k) * kResiduals - kParams);
     if (!(f > 0)) return -log_choices;
     return -log_choices - std::log(boost::math::cdf(boost::math::complement(dist, f)));
@@ -462,6 +465,20 @@ struct RobustSolver {
       return largest[b];
     }
   };
+  // The most observations step 5 deletes together: a fifth, never leaving fewer than min_inliers.
+  static int joint_k_max(int n, int min_inliers) { return std::min(n / 5, n - min_inliers); }
+  // The sizes k step 5 tests, ascending, above the `found` the one-at-a-time tests took, each
+  // leaving the fit the degrees of freedom to test a member. From two: one observation is step
+  // 3's test already. And at one the Bonferroni bound is nearly exact, P(score > s) ≈ e^-s, so
+  // with k = 1 among the sizes their largest score's 1 − α percentile was about log(1/α)
+  // whatever the larger sets did: a set of six at 10 σ among 30 (score 5.1) was reached by the
+  // 105th of 199 replicates, and is taken without.
+  static std::vector<int> joint_sizes(int n, int min_inliers, int found) {
+    std::vector<int> sizes;
+    for (int k = std::max(found + 1, 2); k <= joint_k_max(n, min_inliers); ++k)
+      if ((n - k) * kResiduals - kParams - kResiduals >= kMinTestDof) sizes.push_back(k);
+    return sizes;
+  }
   // Observations up to which the joint test is made against null replicates (a replicate
   // costs one search: 1 ms at 18 observations of the vector; docs/method.md).
   static constexpr int kMaxReplicatedObservations = 40;
@@ -490,7 +507,7 @@ struct RobustSolver {
                    SolveOutcome& out) const {
     const int n = static_cast<int>(functors.size());
     const int found = static_cast<int>(std::count(out.inlier.begin(), out.inlier.end(), false));
-    const int k_max = std::min(n / 5, n - min_inliers);
+    const int k_max = joint_k_max(n, min_inliers);
     if (functors.size() > kMaxSubsetObservations || k_max <= found) return;
     Eigen::MatrixXd j(n * kResiduals, kParams);
     Eigen::VectorXd r(n * kResiduals);
@@ -508,13 +525,7 @@ struct RobustSolver {
     const Eigen::MatrixXd h = j * info.solve(j.transpose());
     std::vector<std::vector<int>> sets(1);
     for (int k = 1; k <= k_max; ++k) sets.push_back(best_deletion(h, r, n, k, sets.back()));
-    // From two: one observation is step 3's test already. And at one the Bonferroni bound is
-    // nearly exact, P(score > s) ≈ e^-s, so with k = 1 among the sizes their largest score's
-    // 1 − α percentile was about log(1/α) whatever the larger sets did: a set of six at 10 σ
-    // among 30 (score 5.1) was reached by the 105th of 199 replicates, and is taken without.
-    std::vector<int> sizes;
-    for (int k = std::max(found + 1, 2); k <= k_max; ++k)
-      if ((n - k) * kResiduals - kParams - kResiduals >= kMinTestDof) sizes.push_back(k);
+    const std::vector<int> sizes = joint_sizes(n, min_inliers, found);
     if (sizes.empty()) return;
     NullReplicates null(h, n, sizes);
     // 1/α − 1 replicates: a clean set's largest score beyond all of them in α of fits.
@@ -522,8 +533,7 @@ struct RobustSolver {
     const double ss_lin = r.squaredNorm();
     for (auto size = sizes.rbegin(); size != sizes.rend(); ++size) {
       const int k = *size;
-      const double log_choices =
-          std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+      const double log_choices = log_choose(n, k);
       const int dof = (n - k) * kResiduals - kParams;
       const std::vector<int>& set = sets[static_cast<size_t>(k)];
       std::vector<bool> use(functors.size(), true);
@@ -620,7 +630,7 @@ struct RobustSolver {
         out.fitted = false;
         const int dof_set = (static_cast<int>(n) - k) * kResiduals - kParams;
         const double f = ((ss_all - ss_set) / (k * kResiduals)) / (ss_set / dof_set);
-        double log_choices = std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
+        const double log_choices = log_choose(static_cast<int>(n), k);
         const double level = std::max(family_alpha * std::exp(-log_choices), 1e-300);
         const boost::math::fisher_f dist(k * kResiduals, dof_set);
         if (!(f > boost::math::quantile(boost::math::complement(dist, level)))) {

@@ -570,9 +570,7 @@ void expect_replicates_often_above_prescreen(int min_inliers) {
     for (long a = 0; a < j.rows(); ++a)
       for (long b = 0; b < j.cols(); ++b) j(a, b) = g(rng);
     const Eigen::MatrixXd h = j * (j.transpose() * j).ldlt().solve(j.transpose());
-    std::vector<int> sizes;
-    for (int k = 2; k <= std::min(n / 5, n - min_inliers); ++k)
-      if ((n - k) * kResiduals - kParams - kResiduals >= Solver::kMinTestDof) sizes.push_back(k);
+    const std::vector<int> sizes = Solver::joint_sizes(n, min_inliers, 0);
     if (sizes.empty()) continue;
     typename Solver::NullReplicates null(h, n, sizes);
     const int replicates = 400;
