@@ -27,7 +27,7 @@ add_dependencies(interop_tests magrig-sim)
 magrig_test(daemon_tests
   SOURCES daemon_test.cpp daemon_robustness_test.cpp access_test.cpp torture_test.cpp faults_test.cpp
           pose_statistics_test.cpp store_faults_test.cpp store_test.cpp job_spec_test.cpp keepalive_test.cpp hostile_test.cpp
-          planning_test.cpp
+          planning_test.cpp worker_test.cpp
   LIBS magrig_daemon magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 

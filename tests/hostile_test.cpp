@@ -241,12 +241,15 @@ TEST(Hostile, TokenFilesThatOthersCanChangeOrThatAreBlankAreRefused) {
   EXPECT_NE(out.find("the first line is blank"), std::string::npos) << out;
 }
 
-// FIT runs off the io thread: while the worst FIT a 64 KiB request can hold is computed (over a
-// thousand samples with growing outliers, one refit per rejected one), STATUS is answered at
-// once. Two fits wait or run at most: of three clients' FITs one is `busy`. One client's
-// requests are answered in order, one at a time: its second FIT, pipelined behind its first,
-// comes after it and is not refused. (Not a larger request: a bigger limit lets one request's
-// JSON take the io thread for its parse — 270 ms for 440 kB under the sanitizers.)
+// FIT runs off the io thread: while the heaviest FIT we know of is computed, STATUS is answered
+// at once. The heaviest is not the largest request but a small one whose step 5 runs all 199 null
+// replicates of its search: 40 poses, three displaced by 7 σ radially (the search's score is high
+// but not beyond the Bonferroni bound, so no shortcut) — about 0.3 s in the plain build, while its
+// 1.5 KB parse takes microseconds, so the other clients' FITs arrive while it runs whatever the
+// build. (A thousand-sample FIT is parsed for longer than it is fitted: with fits that fast,
+// whether a third FIT found the worker full was a race.) Two fits wait or run at most: of three
+// clients' FITs one is `busy`. One client's requests are answered in order, one at a time: its
+// second FIT, pipelined behind its first, comes after it and is not refused.
 TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
   TempDir dir;
   json config = offline_config(dir.path);
@@ -254,13 +257,13 @@ TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
   json samples = json::array();
   std::mt19937_64 rng(11);
   std::normal_distribution<double> g(0, 1);
-  for (int i = 0; i < 1093; ++i) {  // whole nT, so that it fits the 64 KiB request limit
+  for (int i = 0; i < 40; ++i) {
     double u[3] = {g(rng), g(rng), g(rng)};
     const double norm = std::sqrt(u[0] * u[0] + u[1] * u[1] + u[2] * u[2]);
-    const double r = 48000 + (i % 15 == 0 ? 150.0 * i : 0.0);  // outliers that grow
-    samples.push_back(json{{"bx_nT", std::lround(r * u[0] / norm)},
-                           {"by_nT", std::lround(r * u[1] / norm)},
-                           {"bz_nT", std::lround(r * u[2] / norm)}});
+    const double r = 48000 + (i < 3 ? 70.0 : 0.0);
+    samples.push_back(json{{"bx_nT", r * u[0] / norm + 10 * g(rng)},
+                           {"by_nT", r * u[1] / norm + 10 * g(rng)},
+                           {"bz_nT", r * u[2] / norm + 10 * g(rng)}});
   }
   std::vector<int> fitters;
   std::vector<std::string> rest(3);
@@ -316,11 +319,12 @@ TEST(Hostile, AHeavyFitDoesNotStallTheDaemon) {
 
   std::sort(ms.begin(), ms.end());
   const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
-  std::printf("STATUS while three FITs ran: %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f ms\n",
-              ms.size(), ms[ms.size() / 2], p99, ms.back());
-  // Since the fits' Jacobians are in closed form these fits take tens of milliseconds, a few
-  // STATUS round trips (a larger request would not help: see above).
-  EXPECT_GE(ms.size(), 3u) << "the fits ended too soon to show anything";
+  std::printf(
+      "STATUS while three FITs ran (each %.3f s): %zu replies, p50 %.2f ms, p99 %.2f ms, max %.2f "
+      "ms\n",
+      replies[1].contains("summary") ? replies[1]["summary"].value("time_s", 0.0) : 0.0, ms.size(),
+      ms[ms.size() / 2], p99, ms.back());
+  EXPECT_GE(ms.size(), 10u) << "the fits ended too soon to show anything";
   EXPECT_LT(p99, 50.0);
 }
 

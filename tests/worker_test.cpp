@@ -1,0 +1,57 @@
+// The fit worker's capacity, without timing: a task held on a future stands for a fit that takes
+// as long as it likes, so which posts are refused is decided, not raced (the daemon-level test,
+// Hostile.AHeavyFitDoesNotStallTheDaemon, shows the same through the socket).
+#include "daemon/worker.hpp"
+
+#include <gtest/gtest.h>
+
+#include <future>
+#include <mutex>
+#include <vector>
+
+namespace magrig::daemon {
+namespace {
+
+TEST(Worker, RefusesWhenCapacityTasksWaitOrRunAndRunsThemInOrder) {
+  Worker w(2);
+  std::promise<void> release;
+  std::shared_future<void> released = release.get_future().share();
+  std::mutex m;
+  std::vector<int> ran;
+  std::promise<void> second_done;
+  ASSERT_TRUE(w.try_post([&] {
+    released.wait();
+    std::lock_guard lock(m);
+    ran.push_back(1);
+  }));
+  ASSERT_TRUE(w.try_post(
+      [&] {
+        std::lock_guard lock(m);
+        ran.push_back(2);
+      },
+      [&] { second_done.set_value(); }));
+  EXPECT_EQ(w.load(), 2u);
+  EXPECT_FALSE(w.try_post([&] {
+    std::lock_guard lock(m);
+    ran.push_back(3);
+  }));
+  release.set_value();
+  second_done.get_future().wait();
+  std::lock_guard lock(m);
+  EXPECT_EQ(ran, (std::vector<int>{1, 2}));
+}
+
+// `then` runs once its task no longer counts: a client that asks again from its reply is not
+// refused for its own finished task, even at capacity one.
+TEST(Worker, ThenRunsAfterTheTaskNoLongerCounts) {
+  Worker w(1);
+  std::promise<bool> again;
+  std::promise<void> second_ran;
+  ASSERT_TRUE(
+      w.try_post([] {}, [&] { again.set_value(w.try_post([&] { second_ran.set_value(); })); }));
+  EXPECT_TRUE(again.get_future().get());
+  second_ran.get_future().wait();
+}
+
+}  // namespace
+}  // namespace magrig::daemon
