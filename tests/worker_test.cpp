@@ -6,7 +6,6 @@
 #include <gtest/gtest.h>
 
 #include <future>
-#include <mutex>
 #include <vector>
 
 namespace magrig::daemon {
@@ -15,29 +14,18 @@ namespace {
 TEST(Worker, RefusesWhenCapacityTasksWaitOrRunAndRunsThemInOrder) {
   Worker w(2);
   std::promise<void> release;
-  std::shared_future<void> released = release.get_future().share();
-  std::mutex m;
-  std::vector<int> ran;
+  std::future<void> released = release.get_future();
+  std::vector<int> ran;  // only the worker writes it; read after second_done, no lock needed
   std::promise<void> second_done;
   ASSERT_TRUE(w.try_post([&] {
     released.wait();
-    std::lock_guard lock(m);
     ran.push_back(1);
   }));
-  ASSERT_TRUE(w.try_post(
-      [&] {
-        std::lock_guard lock(m);
-        ran.push_back(2);
-      },
-      [&] { second_done.set_value(); }));
+  ASSERT_TRUE(w.try_post([&] { ran.push_back(2); }, [&] { second_done.set_value(); }));
   EXPECT_EQ(w.load(), 2u);
-  EXPECT_FALSE(w.try_post([&] {
-    std::lock_guard lock(m);
-    ran.push_back(3);
-  }));
+  EXPECT_FALSE(w.try_post([&] { ran.push_back(3); }));
   release.set_value();
   second_done.get_future().wait();
-  std::lock_guard lock(m);
   EXPECT_EQ(ran, (std::vector<int>{1, 2}));
 }
 
