@@ -9,16 +9,15 @@
 #include <algorithm>
 #include <boost/math/distributions/fisher_f.hpp>
 #include <cmath>
-#include <limits>
 #include <map>
 #include <optional>
-#include <random>
 #include <string>
 #include <vector>
 
 #include "calib/fit_support.hpp"
 #include "calib/large_buffer.hpp"
 #include "calib/models.hpp"
+#include "calib/subset_search.hpp"
 
 namespace magrig::detail {
 
@@ -304,167 +303,12 @@ struct RobustSolver {
     return set;
   }
 
-  // Sets of k observations searched exhaustively while C(n, k) is at most this (18 poses: k ≤ 4;
-  // 30: k ≤ 3; beyond, forward selection and exchanges), and only for at most this many
-  // observations.
-  static constexpr double kSubsetBudget = 20000;
-  static constexpr size_t kMaxSubsetObservations = 100;
+  // Step 5's search and its null replicates (calib/subset_search.hpp).
+  using Search = SubsetSearch<kResiduals, kParams>;
+  using NullReplicates = typename Search::NullReplicates;
+  static constexpr size_t kMaxSubsetObservations = Search::kMaxSubsetObservations;
+  static double log_choose(int n, int k) { return Search::log_choose(n, k); }
 
-  // The drop in the plain fit's sum of squares when the set S is deleted, by the exact formula
-  // of a linear model at the fit on all (residuals r, hat matrix h): r_Sᵀ(I − H_SS)⁻¹r_S.
-  // Fixed sizes up to 9 rows (three observations of the vector's three residuals: the sizes
-  // searched exhaustively, thousands of sets a search and a null replicate each), beyond them
-  // storage of the largest size searched (⌊100/5⌋ observations of 3 residuals): never an
-  // allocation per set.
-  static constexpr int kMaxSetRows = int(kMaxSubsetObservations / 5) * kResiduals;
-  template <int kRows, int kMaxRows = kRows>
-  static double drop_of(const Eigen::MatrixXd& h, const Eigen::VectorXd& r,
-                        const std::vector<int>& set) {
-    const long rows = long(set.size()) * kResiduals;
-    long at[kMaxRows];
-    for (long a = 0; a < rows; ++a)
-      at[a] = long(set[static_cast<size_t>(a / kResiduals)]) * kResiduals + a % kResiduals;
-    Eigen::Matrix<double, kRows, kRows, 0, kMaxRows, kMaxRows> block(rows, rows);
-    Eigen::Matrix<double, kRows, 1, 0, kMaxRows, 1> rs(rows);
-    for (long a = 0; a < rows; ++a) {
-      rs[a] = r[at[a]];
-      for (long b = 0; b < rows; ++b) block(a, b) = (a == b) - h(at[a], at[b]);
-    }
-    // Cholesky, not pivoting LDLT (two thirds of a replicate's time at 9 rows): I − H_SS is
-    // positive definite unless deleting S leaves the fit undetermined, and then LDLT decides.
-    const Eigen::LLT<decltype(block)> llt(block);
-    if (llt.info() == Eigen::Success) return rs.dot(llt.solve(rs));
-    return rs.dot(block.ldlt().solve(rs));
-  }
-  static double deletion_drop(const Eigen::MatrixXd& h, const Eigen::VectorXd& r,
-                              const std::vector<int>& set) {
-    switch (set.size() * kResiduals) {
-      case 1: {
-        const long i = set[0];
-        return r[i] * r[i] / (1 - h(i, i));
-      }
-      case 2:
-        return drop_of<2>(h, r, set);
-      case 3:
-        return drop_of<3>(h, r, set);
-      case 4:
-        return drop_of<4>(h, r, set);
-      case 6:
-        return drop_of<6>(h, r, set);
-      case 9:
-        return drop_of<9>(h, r, set);
-      default:
-        return drop_of<Eigen::Dynamic, kMaxSetRows>(h, r, set);
-    }
-  }
-
-  // log C(n, k): how many sets of k there are to choose among n, for the Bonferroni counts.
-  static double log_choose(int n, int k) {
-    return std::lgamma(n + 1.0) - std::lgamma(k + 1.0) - std::lgamma(n - k + 1.0);
-  }
-
-  // The linearised F of deleting `set` jointly: its drop per residual over the rest's residual
-  // variance (ss the sum of squares of all n). The statistic of the data and of the null
-  // replicates alike.
-  static double deletion_f(const Eigen::MatrixXd& h, const Eigen::VectorXd& r, double ss, int n,
-                           const std::vector<int>& set) {
-    const int k = static_cast<int>(set.size());
-    const double dof = double((n - k) * kResiduals - kParams);
-    const double drop = deletion_drop(h, r, set);
-    return (drop / (k * kResiduals)) / (std::max(ss - drop, 1e-300) / dof);
-  }
-
-  // The set of k observations whose deletion drops the sum of squares most: over every set of k
-  // while there are at most kSubsetBudget of them, else `previous` grown by the one observation
-  // that adds most (forward selection).
-  static std::vector<int> best_deletion(const Eigen::MatrixXd& h, const Eigen::VectorXd& r, int n,
-                                        int k, const std::vector<int>& previous) {
-    const double log_choices = log_choose(n, k);
-    std::vector<int> best;
-    double best_drop = -1;
-    const auto outside = [](const std::vector<int>& set, int i) {
-      return std::find(set.begin(), set.end(), i) == set.end();
-    };
-    if (log_choices > std::log(kSubsetBudget)) {
-      for (int i = 0; i < n; ++i) {
-        if (!outside(previous, i)) continue;
-        std::vector<int> set = previous;
-        set.push_back(i);
-        const double drop = deletion_drop(h, r, set);
-        if (drop > best_drop) best_drop = drop, best = std::move(set);
-      }
-      // Then exchanges, one member for one non-member, while the drop grows (a member chosen
-      // early may not belong to the best set of k).
-      for (bool improved = true; improved;) {
-        improved = false;
-        for (size_t m = 0; m < best.size(); ++m)
-          for (int i = 0; i < n; ++i) {
-            if (!outside(best, i)) continue;
-            std::vector<int> set = best;
-            set[m] = i;
-            const double drop = deletion_drop(h, r, set);
-            if (drop > best_drop * (1 + 1e-12))
-              best_drop = drop, best = std::move(set), improved = true;
-          }
-      }
-      return best;
-    }
-    std::vector<int> set(static_cast<size_t>(k));
-    for (int i = 0; i < k; ++i) set[static_cast<size_t>(i)] = i;
-    while (true) {
-      const double drop = deletion_drop(h, r, set);
-      if (drop > best_drop) best_drop = drop, best = set;
-      int at = k - 1;  // the next k-subset in lexicographic order
-      while (at >= 0 && set[static_cast<size_t>(at)] == n - k + at) --at;
-      if (at < 0) break;
-      ++set[static_cast<size_t>(at)];
-      for (int b = at + 1; b < k; ++b)
-        set[static_cast<size_t>(b)] = set[static_cast<size_t>(b - 1)] + 1;
-    }
-    return best;
-  }
-
-  // The joint test's statistic for the best set of k: the log of one over its Bonferroni
-  // p-value, C(n, k)·P(F(k·m, d) > F) — larger the more the set stands out, on one scale for
-  // every k (the Monte Carlo test below takes the largest over the sizes tested).
-  static double joint_score(double f, int n, int k) {
-    const double log_choices = log_choose(n, k);
-    const boost::math::fisher_f dist(k * kResiduals, (n - k) * kResiduals - kParams);
-    if (!(f > 0)) return -log_choices;
-    return -log_choices - std::log(boost::math::cdf(boost::math::complement(dist, f)));
-  }
-
-  // Null replicates of the best-subset search for the Monte Carlo joint test below: for e of
-  // independent unit normals, the residuals (I − H)e a clean set of this design would leave
-  // (the F ratio does not depend on σ), searched exactly as the data are; each replicate's
-  // largest joint_score over the sizes k tested. Seeded, so that a fit is repeatable.
-  struct NullReplicates {
-    NullReplicates(const Eigen::MatrixXd& h_in, int n_in, std::vector<int> sizes_in)
-        : h(h_in), n(n_in), sizes(std::move(sizes_in)) {}
-    const Eigen::MatrixXd& h;
-    int n;
-    std::vector<int> sizes;  // the k tested, ascending
-    std::mt19937_64 rng{20261217};
-    std::normal_distribution<double> normal;
-    std::vector<double> largest;
-    double at(size_t b) {
-      while (largest.size() <= b) {
-        Eigen::VectorXd e(h.rows());
-        for (auto& x : e) x = normal(rng);
-        const Eigen::VectorXd r = e - h * e;
-        const double ss = r.squaredNorm();
-        double most = -std::numeric_limits<double>::infinity();
-        std::vector<int> set;
-        for (int k = 1; k <= sizes.back(); ++k) {
-          set = best_deletion(h, r, n, k, set);  // each size grows from the last (forward)
-          if (std::find(sizes.begin(), sizes.end(), k) != sizes.end())
-            most = std::max(most, joint_score(deletion_f(h, r, ss, n, set), n, k));
-        }
-        largest.push_back(most);
-      }
-      return largest[b];
-    }
-  };
   // The most observations step 5 deletes together: a fifth, never leaving fewer than min_inliers.
   static int joint_k_max(int n, int min_inliers) { return std::min(n / 5, n - min_inliers); }
   // The sizes k step 5 tests, ascending, above the `found` the one-at-a-time tests took, each
@@ -523,19 +367,26 @@ struct RobustSolver {
     const Eigen::LDLT<Eigen::MatrixXd> info(j.transpose() * j);
     if (info.info() != Eigen::Success) return;
     const Eigen::MatrixXd h = j * info.solve(j.transpose());
-    std::vector<std::vector<int>> sets(1);
-    for (int k = 1; k <= k_max; ++k) sets.push_back(best_deletion(h, r, n, k, sets.back()));
     const std::vector<int> sizes = joint_sizes(n, min_inliers, found);
     if (sizes.empty()) return;
-    NullReplicates null(h, n, sizes);
+    // Two families of sets: first those forward selection grows (each size from the last, by
+    // the member that adds most, then exchanges), then, where none of those is taken, the best the
+    // search reaches (with concentration from random starts, which escapes masking: 30 poses,
+    // six at 10 σ radially). Not the best alone: it can hold clean poses at the rim whose
+    // deletion lets the fit bend towards outliers kept (60 poses, 12 at 10 σ in random
+    // directions: a set of 11 with three clean ones scored above the nine true ones the
+    // forward family took, 4.2× the oracle where they gave 1.01×). Either set of k drops the
+    // sum of squares no more than the best, which the replicates search for, so the test
+    // stays at α.
+    std::vector<std::vector<int>> forward;
+    const auto sets = Search::best_deletions(j, h, r, n, k_max, &forward);
+    NullReplicates null(j, h, n, sizes);
     // 1/α − 1 replicates: a clean set's largest score beyond all of them in α of fits.
     const size_t replicates = static_cast<size_t>(std::ceil(1 / family_alpha - 1e-9)) - 1;
     const double ss_lin = r.squaredNorm();
-    for (auto size = sizes.rbegin(); size != sizes.rend(); ++size) {
-      const int k = *size;
+    const auto take = [&](int k, const std::vector<int>& set) {
       const double log_choices = log_choose(n, k);
       const int dof = (n - k) * kResiduals - kParams;
-      const std::vector<int>& set = sets[static_cast<size_t>(k)];
       std::vector<bool> use(functors.size(), true);
       for (int i : set) use[static_cast<size_t>(i)] = false;
       Eigen::VectorXd candidate = with_all;
@@ -549,28 +400,34 @@ struct RobustSolver {
       if (!joint && n <= kMaxReplicatedObservations && replicates <= kMaxReplicates) {
         // Stops at the first replicate that reaches the data's score: a clean set's is reached
         // within a few, so only a set that stands out pays for all of them.
-        const double score = joint_score(deletion_f(h, r, ss_lin, n, set), n, k);
+        const double score = Search::joint_score(Search::deletion_f(h, r, ss_lin, n, set), n, k);
         joint = score > kLeastReplicatedScore;
         for (size_t b = 0; joint && b < replicates; ++b) joint = null.at(b) < score;
       }
-      if (!joint) continue;
+      if (!joint) return false;
       // Each member at α/k: the k are tested, not the n (that the set as a whole stands out
       // was the joint test's to say). Not more lenient: the set was chosen for its large
       // residuals, so the rest fit too well and a good pose in it looks worse than it is
       // (at 5 % per member, 60 poses with 2 displaced lost 9 good ones).
       const double limit = threshold_for(dof, k);
       const auto tests = outlier_tests(candidate.data(), use);
-      if (!tests) continue;
+      if (!tests) return false;
       if (!std::all_of(set.begin(), set.end(),
                        [&](int i) { return tests->f[static_cast<size_t>(i)] > limit; }))
-        continue;
+        return false;
       out.iterations += scratch.iterations;
       out.inlier = use;
       for (int i = 0; i < n; ++i)
         out.statistic[static_cast<size_t>(i)] = tests->f[static_cast<size_t>(i)];
       out.threshold = limit;
       Eigen::Map<Eigen::VectorXd>(theta, kParams) = candidate;
-      return;
+      return true;
+    };
+    for (auto k = sizes.rbegin(); k != sizes.rend(); ++k)
+      if (take(*k, forward[static_cast<size_t>(*k)])) return;
+    for (auto k = sizes.rbegin(); k != sizes.rend(); ++k) {
+      const auto& set = sets[static_cast<size_t>(*k)];
+      if (set != forward[static_cast<size_t>(*k)] && take(*k, set)) return;
     }
   }
 

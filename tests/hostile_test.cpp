@@ -245,7 +245,7 @@ TEST(Hostile, TokenFilesThatOthersCanChangeOrThatAreBlankAreRefused) {
 // at once. The heaviest is not the largest request but a small one whose step 5 runs all 199 null
 // replicates of its search: 40 poses, three displaced by 7 σ radially (step 3 takes the three; the
 // larger sets step 5 tries contain them, so each beats every replicate before its members' test
-// refuses it; docs/method.md) — about 0.3 s in the plain build, while its
+// refuses it; docs/method.md) — about 0.7 s in the plain build, while its
 // 1.5 KB parse takes microseconds, so the other clients' FITs arrive while it runs whatever the
 // build. (A thousand-sample FIT is parsed for longer than it is fitted: with fits that fast,
 // whether a third FIT found the worker full was a race.) Two fits wait or run at most: of three

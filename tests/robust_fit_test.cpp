@@ -270,12 +270,14 @@ TEST_P(DisplacedPoses, WithinAQuarterOfTheOracleOnTheTrueInliers) {
               r.worst_trial, r.rejected_true, displaced, r.rejected_false, r.failures);
           EXPECT_EQ(r.failures, 0) << poses << " poses, " << displaced << " displaced";
           // Where the 1.25× is met today (docs/method.md has the whole table): `vector`
-          // everywhere; `ellipsoid` from 30 σ radially, from 30 σ in any direction from 30
-          // poses, everything at 60 poses and at 1 000 σ. Below, DisplacedPosesLimit shows that
-          // no rule at 1 % false rejections meets it either (the total field sees only the
-          // radial part of a displacement: in a random direction, any size from 0 up).
+          // everywhere; `ellipsoid` from 30 σ radially and radially from 30 poses, from 30 σ in
+          // any direction from 30 poses, everything at 60 poses and at 1 000 σ. Below,
+          // DisplacedPosesLimit shows that no rule at 1 % false rejections meets it either (the
+          // total field sees only the radial part of a displacement: in a random direction, any
+          // size from 0 up).
           const bool claimed = method == Method::vector || poses >= 60 || amount >= 1000 ||
-                               (amount >= 30 && (d == Direction::radial || poses >= 30));
+                               (amount >= 30 && (d == Direction::radial || poses >= 30)) ||
+                               (d == Direction::radial && poses >= 30);
           if (claimed) {
             EXPECT_LT(r.ratio, 1.25) << to_string(method) << ", " << poses << " poses, "
                                      << displaced << " displaced by " << amount << " σ " << name(d);
@@ -394,7 +396,7 @@ BestSubset best_subset(const Eigen::MatrixXd& j, const Eigen::VectorXd& r, int p
   using Block = Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, kMaxRows, kMaxRows>;
   Block hs(rows, rows);
   Eigen::Matrix<double, Eigen::Dynamic, 1, 0, kMaxRows, 1> rs(rows);
-  while (true) {
+  do {
     for (long a = 0; a < rows; ++a) {
       const long ia = set[static_cast<size_t>(a / per_pose)] * per_pose + a % per_pose;
       rs[a] = r[ia];
@@ -405,14 +407,7 @@ BestSubset best_subset(const Eigen::MatrixXd& j, const Eigen::VectorXd& r, int p
     const double drop = rs.dot(i_minus_h.ldlt().solve(rs));
     const double f = (drop / double(rows)) / (std::max(ss - drop, 1e-300) / dof_rest);
     if (f > best.f) best = {f, set};
-    // The next k-subset in lexicographic order.
-    int at = k - 1;
-    while (at >= 0 && set[static_cast<size_t>(at)] == n - k + at) --at;
-    if (at < 0) break;
-    ++set[static_cast<size_t>(at)];
-    for (int b = at + 1; b < k; ++b)
-      set[static_cast<size_t>(b)] = set[static_cast<size_t>(b - 1)] + 1;
-  }
+  } while (magrig::detail::next_subset(set, n));
   return best;
 }
 
@@ -572,7 +567,7 @@ void expect_replicates_often_above_prescreen(int min_inliers) {
     const Eigen::MatrixXd h = j * (j.transpose() * j).ldlt().solve(j.transpose());
     const std::vector<int> sizes = Solver::joint_sizes(n, min_inliers, 0);
     if (sizes.empty()) continue;
-    typename Solver::NullReplicates null(h, n, sizes);
+    typename Solver::NullReplicates null(j, h, n, sizes);
     const int replicates = 400;
     int above = 0;
     for (int b = 0; b < replicates; ++b)
