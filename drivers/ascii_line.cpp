@@ -65,10 +65,12 @@ AsciiLineMagnetometer::~AsciiLineMagnetometer() {
 
 Status AsciiLineMagnetometer::open() {
   if (auto why = config_.validate()) return device_error(DeviceErrc::bad_config, *why);
+  stop_reader();
   return link_.open(config_.reply_timeout);
 }
 
 void AsciiLineMagnetometer::close() {
+  stop_reader();
   if (link_.is_open() && !config_.stop_command.empty())
     (void)link_.write(config_.stop_command, std::chrono::milliseconds(200));
   link_.close();
@@ -77,6 +79,7 @@ void AsciiLineMagnetometer::close() {
 Status AsciiLineMagnetometer::configure() {
   if (!link_.is_open())
     return device_error(DeviceErrc::not_connected, "magnetometer: open() first");
+  stop_reader();
   if (!config_.stop_command.empty())
     if (auto s = link_.write(config_.stop_command, config_.reply_timeout); !s) return s;
   // Drop whatever was on the line before us.
@@ -85,11 +88,15 @@ Status AsciiLineMagnetometer::configure() {
     if (!b || b->empty()) break;
   }
   buffer_.clear();
+  if (config_.poll_command.empty()) {
+    if (!config_.start_command.empty())
+      if (auto s = link_.write(config_.start_command, config_.reply_timeout); !s) return s;
+    start_reader();
+  }
   return ok();
 }
 
-DeviceResult<std::string> AsciiLineMagnetometer::next_line(
-    std::chrono::steady_clock::time_point deadline) {
+DeviceResult<std::string> AsciiLineMagnetometer::next_line(SteadyTime deadline) {
   while (true) {
     const auto nl = buffer_.find_first_of("\r\n");
     if (nl != std::string::npos) {
@@ -115,36 +122,35 @@ DeviceResult<std::vector<FieldSample>> AsciiLineMagnetometer::read(
     int n, int discard, std::chrono::milliseconds timeout) {
   if (n < 1 || discard < 0)
     return device_error(DeviceErrc::bad_config, "magnetometer read: n must be ≥ 1 and discard ≥ 0");
-  const bool polled = !config_.poll_command.empty();
-  // Only readings from after this call: what queued up before it (a streaming instrument keeps
-  // sending while the table moves and settles; a late reply to an earlier poll) is dropped,
-  // with the partial line it may end in.
-  auto dropped = link_.discard_pending();
-  if (!dropped) return dropped.error();
-  const bool partial = *dropped > 0 || !buffer_.empty();
+  return config_.poll_command.empty() ? read_streamed(n, discard, timeout)
+                                      : read_polled(n, discard, timeout);
+}
+
+namespace {
+DeviceError too_few(const LinkConfig& link, size_t got, int n, std::chrono::milliseconds timeout,
+                    long rejected) {
+  return device_error(DeviceErrc::timeout,
+                      "magnetometer on " + link.describe() + ": " + std::to_string(got) + " of " +
+                          std::to_string(n) + " readings in " + std::to_string(timeout.count()) +
+                          " ms (" + std::to_string(rejected) + " malformed lines)");
+}
+}  // namespace
+
+// A request per reading: what queued up before this call (a late reply to an earlier poll) is
+// dropped, with the partial line it may end in; each reply is stamped when it is parsed.
+DeviceResult<std::vector<FieldSample>> AsciiLineMagnetometer::read_polled(
+    int n, int discard, std::chrono::milliseconds timeout) {
+  if (auto dropped = link_.discard_pending(); !dropped) return dropped.error();
   buffer_.clear();
-  if (!polled && !config_.start_command.empty())
-    if (auto s = link_.write(config_.start_command, config_.reply_timeout); !s) return s.error();
   const auto deadline = std::chrono::steady_clock::now() + timeout;
   std::vector<FieldSample> out;
   int skipped = 0;
-  if (partial && !polled) {  // the rest of a line that began before the call
-    auto rest = next_line(deadline);
-    if (!rest && rest.error().code != DeviceErrc::timeout) return rest.error();
-  }
   while (static_cast<int>(out.size()) < n) {
-    if (polled)
-      if (auto s = link_.write(config_.poll_command, config_.reply_timeout); !s) return s.error();
+    if (auto s = link_.write(config_.poll_command, config_.reply_timeout); !s) return s.error();
     auto line = next_line(deadline);
     if (!line) {
       if (line.error().code != DeviceErrc::timeout) return line.error();
-      if (!polled && !config_.stop_command.empty())
-        (void)link_.write(config_.stop_command, config_.reply_timeout);
-      return device_error(DeviceErrc::timeout, "magnetometer on " + link_.config().describe() +
-                                                   ": " + std::to_string(out.size()) + " of " +
-                                                   std::to_string(n) + " readings in " +
-                                                   std::to_string(timeout.count()) + " ms (" +
-                                                   std::to_string(rejected_) + " malformed lines)");
+      return too_few(link_.config(), out.size(), n, timeout, rejected_);
     }
     auto v = parse_ascii_line(*line, config_);
     if (!v) {
@@ -157,9 +163,92 @@ DeviceResult<std::vector<FieldSample>> AsciiLineMagnetometer::read(
     }
     out.push_back({std::chrono::system_clock::now(), *v});
   }
-  if (!polled && !config_.stop_command.empty())
-    (void)link_.write(config_.stop_command, config_.reply_timeout);
   return out;
+}
+
+// Waits for n + discard lines that began after the call; older ones (sent while the table moved
+// or settled, however late they were delivered to us) are dropped from the ring.
+DeviceResult<std::vector<FieldSample>> AsciiLineMagnetometer::read_streamed(
+    int n, int discard, std::chrono::milliseconds timeout) {
+  const auto since = std::chrono::steady_clock::now();
+  const auto deadline = since + timeout;
+  const auto wanted = static_cast<size_t>(n) + static_cast<size_t>(discard);
+  std::unique_lock lock(mutex_);
+  if (!reader_.joinable() && !reader_error_)
+    return device_error(DeviceErrc::not_connected, "magnetometer: configure() first");
+  auto fresh = [&] {
+    while (!ring_.empty() && ring_.front().began < since) ring_.pop_front();
+    return ring_.size();
+  };
+  while (fresh() < wanted && !reader_error_)
+    if (arrived_cv_.wait_until(lock, deadline) == std::cv_status::timeout && fresh() < wanted)
+      return too_few(link_.config(),
+                     ring_.size() > static_cast<size_t>(discard)
+                         ? ring_.size() - static_cast<size_t>(discard)
+                         : 0,
+                     n, timeout, rejected_);
+  if (fresh() < wanted) return *reader_error_;
+  std::vector<FieldSample> out;
+  for (size_t i = static_cast<size_t>(discard); i < wanted; ++i)
+    out.push_back({ring_[i].time, ring_[i].field_nT});
+  ring_.erase(ring_.begin(), ring_.begin() + static_cast<std::ptrdiff_t>(wanted));
+  return out;
+}
+
+void AsciiLineMagnetometer::start_reader() {
+  {
+    std::lock_guard lock(mutex_);
+    ring_.clear();
+    reader_error_.reset();
+  }
+  stop_reader_ = false;
+  reader_ = std::thread([this] { reader_loop(); });
+}
+
+void AsciiLineMagnetometer::stop_reader() {
+  stop_reader_ = true;
+  if (reader_.joinable()) reader_.join();
+}
+
+// Every line is parsed and stamped as it arrives. The first one after start may have begun
+// before anything was read, so it never counts as fresh (began = the epoch).
+void AsciiLineMagnetometer::reader_loop() {
+  constexpr size_t kRing = 4096;  // a burst of many times any pose's readings
+  std::string pending;
+  SteadyTime last_end{};
+  while (!stop_reader_) {
+    auto bytes = link_.read_some(std::chrono::milliseconds(100));
+    const auto arrival = std::chrono::steady_clock::now();
+    const auto stamp = std::chrono::system_clock::now();
+    if (!bytes) {
+      std::lock_guard lock(mutex_);
+      reader_error_ = bytes.error();
+      arrived_cv_.notify_all();
+      return;
+    }
+    pending += *bytes;
+    std::vector<Arrived> lines;
+    size_t nl;
+    while ((nl = pending.find_first_of("\r\n")) != std::string::npos) {
+      const std::string line = pending.substr(0, nl);
+      pending.erase(0, nl + 1);
+      if (line.empty()) continue;  // the \n of a \r\n pair
+      if (auto v = parse_ascii_line(line, config_))
+        lines.push_back({last_end, stamp, *v});
+      else
+        ++rejected_;
+      last_end = arrival;
+    }
+    if (pending.size() > kMaxLine) {
+      ++rejected_;
+      pending.clear();  // the line it ends in is partial: began stays before it, so not fresh
+    }
+    if (lines.empty()) continue;
+    std::lock_guard lock(mutex_);
+    for (auto& l : lines) ring_.push_back(l);
+    while (ring_.size() > kRing) ring_.pop_front();
+    arrived_cv_.notify_all();
+  }
 }
 
 }  // namespace magrig::drivers

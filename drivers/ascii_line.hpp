@@ -1,10 +1,18 @@
 #pragma once
 // A generic line-oriented magnetometer (FVM-400 style): either polled with a command per reading
 // or streaming after a start command; each line holds the three components among its fields.
+// A streaming instrument is read all the time by a reader thread of the driver's own, each line
+// stamped when it arrives and kept in a bounded ring: nothing it sends while the table moves
+// waits in a kernel or adapter buffer to be read later and taken for a fresh reading.
 #include <array>
+#include <atomic>
 #include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <mutex>
 #include <optional>
 #include <string>
+#include <thread>
 
 #include "drivers/byte_link.hpp"
 #include "drivers/device.hpp"
@@ -35,17 +43,38 @@ class AsciiLineMagnetometer final : public Magnetometer {
   Status open() override;
   Status configure() override;
   double resolution_nT() const override { return config_.resolution_nT; }
+  // Streaming: only readings whose whole line arrived after this call began.
   DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                               std::chrono::milliseconds timeout) override;
   void close() override;
   long lines_rejected() const { return rejected_; }
 
  private:
-  DeviceResult<std::string> next_line(std::chrono::steady_clock::time_point deadline);
+  using SteadyTime = std::chrono::steady_clock::time_point;
+  struct Arrived {
+    SteadyTime began;  // when the line before it ended: no byte of this one came earlier
+    std::chrono::system_clock::time_point time;  // when its end arrived
+    Vec3 field_nT;
+  };
+  DeviceResult<std::string> next_line(SteadyTime deadline);
+  DeviceResult<std::vector<FieldSample>> read_polled(int n, int discard,
+                                                     std::chrono::milliseconds timeout);
+  DeviceResult<std::vector<FieldSample>> read_streamed(int n, int discard,
+                                                       std::chrono::milliseconds timeout);
+  void start_reader();
+  void stop_reader();
+  void reader_loop();
   AsciiLineConfig config_;
-  ByteLink link_;
+  ByteLink link_;  // the reader thread's alone while it runs
   std::string buffer_;
-  long rejected_ = 0;
+  std::atomic<long> rejected_ = 0;
+  // Streaming: the reader thread and the ring it fills.
+  std::thread reader_;
+  std::atomic<bool> stop_reader_ = false;
+  std::mutex mutex_;
+  std::condition_variable arrived_cv_;
+  std::deque<Arrived> ring_;                 // guarded by mutex_
+  std::optional<DeviceError> reader_error_;  // guarded by mutex_: why the reader stopped
 };
 
 }  // namespace magrig::drivers

@@ -211,6 +211,11 @@ int main(int argc, char** argv) {
   srv->add_option("--stream-rate-hz", serve.stream_rate_hz, "lines per second when streaming")
       ->check(CLI::Range(1.0, 1000.0))
       ->capture_default_str();
+  srv->add_option("--line-buffer-s", serve.line_buffer_s,
+                  "the pty's line buffers this many seconds of unread output and releases it "
+                  "late, as a USB adapter behind a throttled tty does (0: off)")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
   srv->add_option("--mark-unsettled-nT", serve.mark_unsettled_nT,
                   "add this on x to readings taken while moving or before --mark-settle-s")
       ->capture_default_str();

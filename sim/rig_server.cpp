@@ -5,6 +5,7 @@
 #include <modbus.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <sys/ioctl.h>
 #include <sys/prctl.h>
 #include <sys/socket.h>
 #include <termios.h>
@@ -16,6 +17,7 @@
 #include <csignal>
 #include <cstdio>
 #include <cstring>
+#include <deque>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -82,6 +84,9 @@ struct MagPort {
   int fd = -1;
   bool is_pty = false;
   std::unique_ptr<InstrumentEmulator> instrument;
+  // ServeOptions::line_buffer_s: the adapter's FIFO, each chunk with the time it was sent.
+  std::deque<std::pair<double, std::string>> held;
+  std::size_t held_bytes = 0;
 };
 
 struct Faults {
@@ -121,6 +126,7 @@ class RigServer {
   MagPort open_port(int fd, bool is_pty);
   Vec3 reading();
   void mag_write(MagPort& p, std::string bytes);
+  void release_held(MagPort& p);
   void power_on_registers();
   void restart_controller(double down_s);
   std::string handle_ctl(const std::string& line);
@@ -154,6 +160,8 @@ class RigServer {
   long controller_restarts_ = 0;
   std::optional<Vec3> frozen_;            // the last reading, for `mag frozen`
   std::array<SimAxis, 3> power_on_axes_;  // the model's rates and limits as built
+  int pty_slave_ = -1;  // our own end of the host's tty: how much waits unread there
+  long line_overrun_bytes_ = 0;
 };
 
 // Power-on register values: the model's own limits and rates, or the options' power-on rate and
@@ -332,9 +340,39 @@ void RigServer::mag_write(MagPort& p, std::string bytes) {
     faults_.mag_garbage = 0;
     bytes = junk + bytes;
   }
+  if (p.is_pty && opt_.line_buffer_s > 0) {  // through the adapter's FIFO
+    const double t = now_s();
+    if (!p.held.empty() && t - p.held.front().first > opt_.line_buffer_s) {
+      line_overrun_bytes_ += static_cast<long>(bytes.size());  // full: an overrun
+      return;
+    }
+    p.held_bytes += bytes.size();
+    p.held.emplace_back(t, std::move(bytes));
+    release_held(p);
+    return;
+  }
   // Like a real serial line, output that nobody reads is lost rather than blocking the rig.
   if (::write(p.fd, bytes.data(), bytes.size()) < 0 && errno != EAGAIN) {
     // The peer went away; the port is reaped on its next read.
+  }
+}
+
+// The adapter hands the host more only while the tty is not throttled (little waits unread).
+void RigServer::release_held(MagPort& p) {
+  constexpr int kThrottleBytes = 256;
+  int queued = 0;
+  if (::ioctl(pty_slave_, FIONREAD, &queued) != 0) return;
+  std::size_t room =
+      queued < kThrottleBytes ? static_cast<std::size_t>(kThrottleBytes - queued) : 0;
+  while (room > 0 && !p.held.empty()) {
+    std::string& front = p.held.front().second;
+    const ssize_t n = ::write(p.fd, front.data(), std::min(room, front.size()));
+    if (n <= 0) return;
+    const auto sent = static_cast<std::size_t>(n);
+    room -= sent;
+    p.held_bytes -= sent;
+    front.erase(0, sent);
+    if (front.empty()) p.held.pop_front();
   }
 }
 
@@ -478,7 +516,9 @@ std::string RigServer::handle_ctl(const std::string& line) {
         {"enabled", table_.axis(0).enabled},
         {"faults", table_.any_fault()},
         {"heartbeat_timeout_ms", map_->tab_registers[kHeartbeatTimeout]},
-        {"controller_restarts", controller_restarts_}};
+        {"controller_restarts", controller_restarts_},
+        {"line_held_bytes", mag_.empty() || !mag_[0].is_pty ? 0 : mag_[0].held_bytes},
+        {"line_overrun_bytes", line_overrun_bytes_}};
     return "OK " + j.dump();
   }
   return "ERR unknown command '" + line +
@@ -554,7 +594,7 @@ int RigServer::run() {
     pty_path = ::ptsname(master);
     // Keep the slave open and raw, so the line discipline never cooks the binary records and the
     // master does not read EIO before a client opens it.
-    const int slave = ::open(pty_path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
+    const int slave = pty_slave_ = ::open(pty_path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
     termios tio{};
     ::tcgetattr(slave, &tio);
     ::cfmakeraw(&tio);
@@ -638,7 +678,10 @@ int RigServer::run() {
     }
     const double t = now_s();
     for (auto& p : mag_)
-      if (p.fd >= 0) mag_write(p, p.instrument->due(t, [this] { return reading(); }));
+      if (p.fd >= 0) {
+        mag_write(p, p.instrument->due(t, [this] { return reading(); }));
+        if (!p.held.empty()) release_held(p);
+      }
     std::erase(mb_clients_, -1);
     std::erase_if(mag_, [](const MagPort& p) { return p.fd < 0; });
     std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });

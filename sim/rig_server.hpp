@@ -31,6 +31,12 @@ struct ServeOptions {
   // until ESC; ascii-line: free-running at stream_rate_hz, S0 ignored), also while the table moves.
   bool magnetometer_stream = false;
   double stream_rate_hz = 50;
+  // The pty's line as a USB-serial adapter and a throttled tty make it (0: off): what the host
+  // has not read waits in the adapter's FIFO, which holds line_buffer_s seconds of the
+  // instrument's output (later bytes are lost, an overrun), and is handed to the host only while
+  // fewer than 256 bytes wait unread at the tty. A host that drains what it sees once still
+  // receives seconds of old lines afterwards, as from a real adapter after a long move.
+  double line_buffer_s = 0;
   // Readings taken while any axis moves, or less than mark_settle_s after it came to rest, get
   // mark_unsettled_nT added on x: a test can then tell whether any reached a pose.
   double mark_unsettled_nT = 0;

@@ -4,6 +4,7 @@
 
 #include <filesystem>
 #include <fstream>
+#include <thread>
 
 #include "calib/attitude.hpp"
 #include "drivers/ascii_line.hpp"
@@ -89,4 +90,53 @@ TEST(AsciiLineSimFaults, GarbageLinesAreCountedAndSkipped) {
   EXPECT_EQ(r->size(), 5u);
   EXPECT_GE(mag.lines_rejected(), 1);
   for (const auto& s : *r) EXPECT_LT(std::abs(s.field_nT.norm() - 46520), 0.2 * 46520);
+}
+
+// A streaming fluxgate on a serial line that holds seconds of output (a USB adapter behind a
+// throttled tty, the simulator's --line-buffer-s): while the host is busy moving the table for
+// seconds, the instrument goes on sending. Then the iron block goes on, and a read begins. Every
+// reading it returns must show the iron: a line sent before the read, however late the line
+// delivers it, is never taken for a fresh one.
+TEST(AsciiLineStreaming, LinesSentBeforeAReadNeverCountHoweverLateTheyArrive) {
+  const std::string truth_file =
+      ::testing::TempDir() + "magrig-ascii-late-" + std::to_string(::getpid()) + ".json";
+  SimProcess sim({"--seed", "5", "--magnetometer-protocol", "ascii-line", "--magnetometer-stream",
+                  "--stream-rate-hz", "20", "--line-buffer-s", "15", "--truth", truth_file,
+                  "--drift-nT-per-s", "0"});
+  std::ifstream in(truth_file);
+  const auto t = nlohmann::json::parse(in);
+  std::filesystem::remove(truth_file);
+  auto expected = [&](const char* session) {
+    Mat3 a;
+    Vec3 b, m;
+    for (int r = 0; r < 3; ++r) {
+      for (int k = 0; k < 3; ++k) a(r, k) = t[session]["sensor_matrix"][r][k];
+      b[r] = t[session]["offset_nT"][r];
+      m[r] = t["field_vector_nT"][r];
+    }
+    return Vec3(a * (sensor_from_lab(Attitude{}) * m) + b);  // the table rests at 0, 0, 0
+  };
+  const Vec3 without = expected("without_iron"), with = expected("with_iron");
+  ASSERT_GT((with - without).norm(), 300) << "the iron must show, or the test cannot fail";
+  AsciiLineConfig c;
+  c.link.transport = LinkConfig::Transport::serial;
+  c.link.device = sim.magnetometer_pty();
+  AsciiLineMagnetometer mag(c);
+  ASSERT_TRUE(mag.open());
+  ASSERT_TRUE(mag.configure());
+  for (int pose = 0; pose < 2; ++pose) {
+    // The host is busy elsewhere (a long move) for 6 s, longer than the 256 bytes the tty shows.
+    std::this_thread::sleep_for(std::chrono::seconds(6));
+    ASSERT_EQ(sim.ctl(pose == 0 ? "iron on" : "iron off"),
+              "OK iron " + std::string(pose == 0 ? "on" : "off"));
+    auto r = mag.read(20, 1, std::chrono::seconds(5));
+    ASSERT_TRUE(r) << r.error().message;
+    const Vec3& now = pose == 0 ? with : without;
+    for (const auto& s : *r)
+      EXPECT_LT((s.field_nT - now).cwiseAbs().maxCoeff(), 20)
+          << "pose " << pose << ": a reading from before the read began";
+  }
+  const auto st = nlohmann::json::parse(sim.ctl("state").substr(3));
+  EXPECT_EQ(st["line_overrun_bytes"], 0) << "read all the time: the adapter never fills";
+  EXPECT_EQ(mag.lines_rejected(), 0);
 }
