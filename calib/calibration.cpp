@@ -2,6 +2,9 @@
 
 #include <ceres/ceres.h>
 
+#include <boost/math/distributions/chi_squared.hpp>
+#include <boost/math/distributions/fisher_f.hpp>
+
 #include <Eigen/Dense>
 #include <algorithm>
 #include <chrono>
@@ -197,7 +200,7 @@ void warn_poorly_determined(Calibration& cal, const FitOptions& opt) {
   std::string set = "poses spread over the whole sphere";
   if (opt.reachable) {
     const auto reach =
-        reachable_sd_per_noise(*opt.reachable, opt.site_inclination_deg, cal.num_poses);
+        reachable_sd_per_noise(*opt.reachable, opt.site_inclination_deg, cal.num_poses, cal.method);
     ideal_offset = pose_sigma * reach.offset;
     ideal_field = pose_sigma * reach.field;
     set = "poses spread over the attitudes this rig reaches (pitch ±" +
@@ -528,6 +531,43 @@ double weighted_ss(const Calibration& cal, std::span<const Observation> obs) {
   return ss;
 }
 
+// Where `auto` could not test a larger model, the residuals are the only witness: far above
+// what the readings' spread within poses and the instrument's rounding allow (a χ² test at
+// 0.1 %, and over 3×), the model chosen does not fit, and the result is not usable.
+void warn_misfit(Calibration& cal, std::span<const Observation> obs, int params,
+                 const FitOptions& opt) {
+  const std::set<int> rejected(cal.rejected.begin(), cal.rejected.end());
+  const int inliers = static_cast<int>(obs.size() - rejected.size());
+  const int dof = inliers - params;
+  if (dof < 1 || cal.residuals_nT.size() != obs.size()) return;
+  const double rounding = opt.resolution_nT ? *opt.resolution_nT / std::sqrt(12.0) : 0;
+  double expected = 0, ss = 0;
+  for (size_t i = 0; i < obs.size(); ++i) {
+    if (rejected.count(static_cast<int>(i))) continue;
+    const auto& o = obs[i];
+    if (!o.spread_nT && rounding == 0) return;  // nothing to hold the residuals against
+    const double spread = o.spread_nT.value_or(0) / std::sqrt(double(std::max(1, o.num_samples)));
+    expected += (spread * spread + rounding * rounding) / inliers;
+    ss += cal.residuals_nT[i] * cal.residuals_nT[i];
+  }
+  const double s2 = ss / dof;
+  const double limit =
+      boost::math::quantile(boost::math::complement(boost::math::chi_squared(dof), 1e-3)) / dof;
+  if (!(expected > 0) || s2 <= limit * expected || s2 <= 9 * expected) return;
+  const std::string name(to_string(cal.method));
+  warn(cal, "model_misfit",
+       "auto: " + name + "'s residuals, " + fmt(std::sqrt(s2), 2) + " nT per pose (RMS over " +
+           std::to_string(dof) + " degrees of freedom), are " + fmt(std::sqrt(s2 / expected)) +
+           "× what the readings' spread within poses and the instrument's resolution allow (" +
+           fmt(std::sqrt(expected), 2) + " nT): " + name +
+           " does not fit this sensor, and these poses cannot test a larger model; measure more "
+           "poses or fit `ellipsoid`");
+  cal.summary.usable = false;
+  cal.summary.reasons.push_back("model_misfit: " + name + " residual " + fmt(std::sqrt(s2), 2) +
+                                " nT per pose against " + fmt(std::sqrt(expected), 2) +
+                                " nT expected");
+}
+
 // `auto`: outliers decided once, by the largest model the poses can determine; then sphere,
 // diagonal and symmetric fitted to the same inliers and each larger one kept only when an F test
 // says its extra parameters reduce the residuals beyond chance (at model_alpha).
@@ -568,6 +608,7 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
   int chosen_params = 0;
   double chosen_ss = 0;
   std::string why;
+  int untested = -1;  // the first larger model too few poses leave untested
   for (int c = 0; c <= largest; ++c) {
     auto fit_c = c == largest ? outer
                  : c == 1     ? fit_shaped<6>(inliers, scale, opt, false)
@@ -586,7 +627,13 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
     }
     const int n = static_cast<int>(inliers.size());
     const int extra = candidates[c].params - chosen_params, dof = n - candidates[c].params;
-    if (dof < 1) break;
+    if (dof < 1) {
+      untested = c;
+      why += std::string(to_string(candidates[c].method)) + " over " +
+             std::string(to_string(chosen->method)) + ": not testable with " + std::to_string(n) +
+             " poses (at least " + std::to_string(candidates[c].params + 1) + "); ";
+      break;
+    }
     const double f = std::max(0.0, (chosen_ss - ss) / extra) / std::max(ss / dof, 1e-300);
     const double p_value =
         boost::math::cdf(boost::math::complement(boost::math::fisher_f(extra, dof), f));
@@ -632,6 +679,16 @@ Result<Calibration> fit_auto(std::span<const Observation> obs, double scale,
              (largest < 1 ? std::string(" or unequal scale factors") : std::string()) +
              " is then mis-corrected, which only residuals above the noise show (" +
              fmt(chosen->residual_rms_nT, 2) + " nT RMS here)");
+  else if (untested >= 0)
+    warn(*chosen, "model_limited",
+         "auto: " + std::to_string(chosen->num_poses) + " poses cannot test the " +
+             std::string(to_string(candidates[untested].method)) + " model (" +
+             std::to_string(candidates[untested].params) + " parameters) against " +
+             std::string(to_string(chosen->method)) + ", which needs at least " +
+             std::to_string(candidates[untested].params + 1) + "; " +
+             std::string(to_string(chosen->method)) + " was fitted (" +
+             fmt(chosen->residual_rms_nT, 2) + " nT RMS residual)");
+  if (largest < 2 || untested >= 0) warn_misfit(*chosen, obs, chosen_params, opt);
   chosen->model_choice = std::string(to_string(chosen->method)) + ": " + excluded + why;
   while (!chosen->model_choice.empty() &&
          (chosen->model_choice.back() == ' ' || chosen->model_choice.back() == ';'))

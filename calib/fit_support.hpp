@@ -56,7 +56,9 @@ struct ReachableSd {
   Vec3 offset = Vec3::Zero();
   double field = 0;  // the det1 magnitude's
 };
-ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg, int count);
+// Against `method`'s own information where it differs (vector: its offsets with the attitudes).
+ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg, int count,
+                                   Method method = Method::ellipsoid);
 
 // A pose's mean of n readings weighs √n against one reading.
 inline double weight_of(const Observation& o) {

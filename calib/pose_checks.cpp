@@ -98,12 +98,32 @@ Eigen::MatrixXd shaped_information(std::span<const Observation> obs) {
   return info;
 }
 
+// The same for the vector model's 14 parameters (models.hpp: A_unit, b, inclination,
+// declination), at an ideal sensor (A = I, b = 0) in a field of the site's inclination at the
+// turntable's yaw zero: each pose's encoder attitude turns it, as the fit will.
+Eigen::MatrixXd vector_information(std::span<const Observation> obs, double inclination_deg) {
+  constexpr int p = model::kVectorParams;
+  Eigen::Matrix<double, p, p> info = Eigen::Matrix<double, p, p>::Zero();
+  double theta[p] = {1, 0, 0, 0, 1, 0, 0, 0, 1, 0, 0, 0, inclination_deg / kRadToDeg, 0};
+  const Vec3 u = model::unit_field(theta[12], theta[13]);
+  for (const auto& o : obs) {
+    if (!o.attitude) continue;
+    const Mat3 r = sensor_from_lab(*o.attitude);
+    const model::VectorResidual f(r * u, r, weight_of(o));
+    double res[3];
+    Eigen::Matrix<double, 3, p, Eigen::RowMajor> j;
+    f.jacobian(theta, res, j.data());
+    info += j.transpose() * j;
+  }
+  return info;
+}
+
 }  // namespace
 
 namespace detail {
 
-ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg,
-                                   int count) {
+ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg, int count,
+                                   Method method) {
   const double inc = inclination_deg / kRadToDeg;
   const Vec3 u_lab(std::cos(inc), 0, std::sin(inc));
   std::vector<Observation> grid;
@@ -115,19 +135,29 @@ ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclinat
                          limits.max_abs_roll_deg * (2.0 * r / (kTilt - 1) - 1)};
         Observation o;
         o.field_nT = sensor_from_lab(a) * u_lab;
+        o.attitude = a;
         grid.push_back(o);
       }
-  const Eigen::MatrixXd info =
-      shaped_information<model::kEllipsoidParams>(grid) * (double(count) / double(grid.size()));
-  const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
-  const Eigen::VectorXd lambda = eig.eigenvalues().cwiseMax(1e-300);
-  const Eigen::MatrixXd cov =
-      eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() * eig.eigenvectors().transpose();
+  auto covariance = [&](const Eigen::MatrixXd& information) {
+    const Eigen::MatrixXd info = information * (double(count) / double(grid.size()));
+    const Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig(info);
+    const Eigen::VectorXd lambda = eig.eigenvalues().cwiseMax(1e-300);
+    return Eigen::MatrixXd(eig.eigenvectors() * lambda.cwiseInverse().asDiagonal() *
+                           eig.eigenvectors().transpose());
+  };
+  const Eigen::MatrixXd cov = covariance(shaped_information<model::kEllipsoidParams>(grid));
   // At W = I the det1 magnitude moves by −(δw_xx + δw_yy + δw_zz)/3.
   Eigen::VectorXd g = Eigen::VectorXd::Zero(model::kEllipsoidParams);
   g.segment<3>(3).setConstant(-1.0 / 3);
-  return {cov.diagonal().head<3>().cwiseMax(0).cwiseSqrt(),
-          std::sqrt(std::max(0.0, g.dot(cov * g)))};
+  ReachableSd out{cov.diagonal().head<3>().cwiseMax(0).cwiseSqrt(),
+                  std::sqrt(std::max(0.0, g.dot(cov * g)))};
+  if (method == Method::vector)  // its offsets against its own information
+    out.offset = covariance(vector_information(grid, inclination_deg))
+                     .diagonal()
+                     .segment<3>(9)
+                     .cwiseMax(0)
+                     .cwiseSqrt();
+  return out;
 }
 
 }  // namespace detail
@@ -143,6 +173,9 @@ std::optional<Error> check_pose_information(std::span<const Observation> obs,
                                   "W zz",     "W xy",     "W xz",     "W yz"};
   static const char* kNames6[] = {"offset x", "offset y", "offset z", "W xx", "W yy", "W zz"};
   static const char* kNames4[] = {"offset x", "offset y", "offset z", "the scale"};
+  static const char* kNames14[] = {"A xx",     "A xy",     "A xz",        "A yx",       "A yy",
+                                   "A yz",     "A zx",     "A zy",        "A zz",       "offset x",
+                                   "offset y", "offset z", "inclination", "declination"};
   Eigen::MatrixXd info;
   const char* const* names = kNames9;
   switch (opt.method) {
@@ -157,8 +190,11 @@ std::optional<Error> check_pose_information(std::span<const Observation> obs,
       break;
     case Method::paper:
     case Method::ellipsoid:
-    case Method::vector:
       info = shaped_information<model::kEllipsoidParams>(obs);
+      break;
+    case Method::vector:  // its own parameters, with the encoder attitudes
+      info = vector_information(obs, opt.site_inclination_deg);
+      names = kNames14;
       break;
   }
   const int p = static_cast<int>(info.rows());

@@ -257,7 +257,8 @@ TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
   std::vector<Attitude> sweep;
   for (int i = 0; i < 18; ++i) sweep.push_back({20.0 * i, i % 2 ? 5.0 : -5.0, 0});
   const Case c = make_case(4, sweep);
-  for (Method m : {Method::paper, Method::diagonal, Method::ellipsoid, Method::vector}) {
+  // (Not `vector`: the encoder attitudes determine its parameters there; the next test.)
+  for (Method m : {Method::paper, Method::diagonal, Method::ellipsoid}) {
     FitOptions opt;
     opt.method = m;
     auto r = fit(c.obs, opt);
@@ -287,6 +288,92 @@ TEST(Degenerate, NearlyPlanarSetIsRefusedByEveryMethodNamingWhatIsMissing) {
   // The seed's own 18 attitudes are poor for the vertical offset but can determine it.
   const Case seed = make_case(5, paper_18_attitudes());
   EXPECT_TRUE(fit(seed.obs, {})) << "the seed's attitudes refused";
+}
+
+// The gate of each model is its own information: the same ±5° yaw sweep that cannot determine an
+// ellipsoid determines the vector model, whose Cramér–Rao sd of the offset there is several nT
+// per nT of noise. Over 40 sensors the vector fit's offset errors stay within 2× that bound, and
+// its own sd within 2× of it too.
+TEST(VectorGate, ASweepWithPitchOfFiveDegreesIsFittedWithinTwiceItsCramerRaoBound) {
+  std::vector<Attitude> sweep;
+  for (int i = 0; i < 18; ++i) sweep.push_back({20.0 * i, i % 2 ? 5.0 : -5.0, 0});
+  Vec3 sq = Vec3::Zero(), bound = Vec3::Zero();
+  const int trials = 40;
+  for (int t = 0; t < trials; ++t) {
+    const Case c = make_case(600 + t, sweep);
+    FitOptions opt = opts(Method::vector);
+    opt.site_inclination_deg = seed_site().inclination_deg;
+    auto cal = fit(c.obs, opt);
+    ASSERT_TRUE(cal) << "trial " << t << ": " << cal.error().message;
+    const auto p = crb(c, Method::vector);
+    ASSERT_TRUE(cal->sd.available);
+    for (int k = 0; k < 3; ++k) {
+      const double e = cal->offset_nT[k] - c.sensor.offset_nT[k];
+      sq[k] += e * e / trials;
+      bound[k] += p.offset_nT[k] / trials;
+      EXPECT_LT(cal->sd.offset_nT[k], 2 * p.offset_nT[k]) << "trial " << t << " axis " << k;
+      EXPECT_GT(cal->sd.offset_nT[k], 0.5 * p.offset_nT[k]) << "trial " << t << " axis " << k;
+    }
+  }
+  for (int k = 0; k < 3; ++k) {
+    std::printf("axis %d: offset error RMS %.2f nT, Cramér–Rao sd %.2f nT (1 nT noise)\n", k,
+                std::sqrt(sq[k]), bound[k]);
+    EXPECT_LT(std::sqrt(sq[k]), 2 * bound[k]) << k;
+  }
+  EXPECT_GT(bound.maxCoeff(), 2.0) << "the sweep must be a hard case, or the test says little";
+}
+
+// `auto` on 9 well-spread poses of a sensor with 4 % scale errors and cross-axis terms: nothing
+// larger than a sphere can be tested against it (the F test of the diagonal model has 3 degrees
+// of freedom, the ellipsoid none), and the sphere leaves residuals hundreds of times the
+// readings' spread. Over 20 sensors the fit is never a silent `usable` sphere: either a larger
+// model was kept, or the result says the model is limited and, with the residual named, not
+// usable.
+TEST(Auto, NinePosesOfAFourPercentScaleSensorNeverGiveASilentSphere) {
+  const Vec3 m = seed_site().vector_lab_nT();
+  const auto attitudes = spread_attitudes(9, AttitudeLimits{60, 60}, m, 3);
+  int flagged = 0;
+  for (int t = 0; t < 20; ++t) {
+    std::mt19937_64 rng(900 + t);
+    sim::SensorModel sensor;
+    std::uniform_real_distribution<double> u(-1, 1);
+    sensor.sensor_matrix << 1.04, 0.01 * u(rng), 0.01 * u(rng), 0.01 * u(rng), 0.96, 0.01 * u(rng),
+        0.01 * u(rng), 0.01 * u(rng), 1.0 + 0.02 * u(rng);
+    sensor.offset_nT = Vec3(300 * u(rng), 300 * u(rng), 300 * u(rng));
+    const auto obs = observe(sensor, m, attitudes, 1.0, rng, 8);
+    FitOptions opt;
+    opt.method = Method::automatic;
+    opt.resolution_nT = 1.0;
+    auto cal = fit(obs, opt);
+    if (!cal) continue;  // refusing is an answer
+    const bool sphere_or_diagonal = cal->method != Method::ellipsoid;
+    if (!sphere_or_diagonal) continue;
+    bool limited = false, misfit = false;
+    for (const auto& w : cal->warnings) {
+      limited = limited || w.code == "model_limited";
+      misfit = misfit ||
+               (w.code == "model_misfit" && w.message.find("nT per pose") != std::string::npos);
+    }
+    EXPECT_TRUE(limited) << "trial " << t << ": " << ::testing::PrintToString(cal->warnings);
+    EXPECT_TRUE(misfit) << "trial " << t << ": residual " << cal->residual_rms_nT << " nT";
+    EXPECT_FALSE(cal->summary.usable) << "trial " << t;
+    flagged += misfit;
+  }
+  std::printf("%d of 20 fits a sphere or diagonal model flagged model_misfit\n", flagged);
+  // And where the smaller model does fit (a sensor whose only error is an offset), `auto` on
+  // the same 9 poses stays usable and says nothing of a misfit.
+  std::mt19937_64 rng(77);
+  sim::SensorModel ideal;
+  ideal.offset_nT = Vec3(120, -80, 40);
+  auto cal = fit(observe(ideal, m, attitudes, 1.0, rng, 8), [] {
+    FitOptions o;
+    o.method = Method::automatic;
+    o.resolution_nT = 1.0;
+    return o;
+  }());
+  ASSERT_TRUE(cal) << cal.error().message;
+  EXPECT_TRUE(cal->summary.usable) << cal->summary.brief();
+  for (const auto& w : cal->warnings) EXPECT_NE(w.code, "model_misfit") << w.message;
 }
 
 TEST(Degenerate, NotFiniteAndMissingAttitudes) {

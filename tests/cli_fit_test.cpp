@@ -142,8 +142,10 @@ TEST_F(CliFit, UnfittableDataExitsThree) {
   EXPECT_EQ(r.status, 3) << r.err;
   EXPECT_TRUE(r.out.empty());
   EXPECT_NE(r.err.find("level"), std::string::npos) << r.err;
-  // A yaw sweep with pitch ±5°: past the planarity check, refused by the information gate by
-  // every method, with the direction to add (before: `paper` exited 0, RMS error 428 874 nT).
+  // A yaw sweep with pitch ±5°: past the planarity check, refused by the information gate of
+  // every method that has only the field directions, with the direction to add (before: `paper`
+  // exited 0, RMS error 428 874 nT). `vector` has the attitudes, which determine it: it fits,
+  // saying how poorly.
   std::string sweep = "yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT\n";
   for (int i = 0; i < 18; ++i) {
     const double yaw = i * 20 * M_PI / 180, pitch = (i % 2 ? 5 : -5) * M_PI / 180;
@@ -154,11 +156,14 @@ TEST_F(CliFit, UnfittableDataExitsThree) {
              std::to_string(h * std::cos(yaw) * std::sin(pitch) + v * std::cos(pitch)) + "\n";
   }
   const auto planar = file("planar.csv", sweep);
-  for (const char* method : {"paper", "ellipsoid", "vector"}) {
+  for (const char* method : {"paper", "ellipsoid"}) {
     const ProcessRun p = run(ctl() + " fit --method " + method + " " + planar.string());
     EXPECT_EQ(p.status, 3) << method << ": " << p.out.substr(0, 300) << p.err;
     EXPECT_NE(p.err.find("cannot determine"), std::string::npos) << method << ": " << p.err;
   }
+  const ProcessRun vec = run(ctl() + " fit --method vector " + planar.string());
+  EXPECT_EQ(vec.status, 0) << vec.err;
+  EXPECT_NE(vec.out.find("poorly_determined"), std::string::npos) << vec.out;
   const auto few = file("few.csv", "bx_nT,by_nT,bz_nT\n1,2,3\n4,5,6\n");
   EXPECT_EQ(run(ctl() + " fit " + few.string()).status, 3);
   const auto scalar = file("scalar.csv", "phi_deg,theta_deg,total_nT\n0,0,46470\n");
