@@ -250,15 +250,17 @@ std::string Daemon::status_line() const {
 }
 
 nlohmann::json Daemon::pose_json(const PoseRecord& p) {
-  return {{"session", p.session},
-          {"phase", p.phase},
-          {"pose", p.pose + 1},
-          {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
-          {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
-          {"total_nT", p.mean_nT.norm()},
-          {"spread_nT", p.spread_nT},
-          {"samples", p.num_samples},
-          {"rejected", p.num_rejected}};
+  nlohmann::json j{{"session", p.session},
+                   {"phase", p.phase},
+                   {"pose", p.pose + 1},
+                   {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
+                   {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
+                   {"total_nT", p.mean_nT.norm()},
+                   {"spread_nT", p.spread_nT},
+                   {"samples", p.num_samples},
+                   {"rejected", p.num_rejected}};
+  if (!p.flags.empty()) j["flags"] = {p.flags};
+  return j;
 }
 
 nlohmann::json Daemon::job_json(long id, bool with_poses) {
@@ -511,7 +513,8 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
               {{"job", *id},
                {"spec", spec->to_json()},
                {"predicted_time_s",
-                predict_job_time(*spec, config_, runner_->last_attitude().value_or(Attitude{}))}});
+                predict_job_time(*spec, config_, runner_->last_attitude().value_or(Attitude{}),
+                                 runner_->delivered_rate_hz())}});
         },
         busy_message(r.cls));
   }
@@ -572,7 +575,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     return defer(
         *fit_worker_, r, client,
         [this, r]() -> nlohmann::json {
-          auto p = plan_reply(r.body, config_);
+          auto p = plan_reply(r.body, config_, runner_->delivered_rate_hz());
           return p ? reply(r, "PLAN", *p) : error(r.id, p.error().code, p.error().message);
         },
         "PLAN: " + std::to_string(kFitQueue) +

@@ -25,8 +25,9 @@ nlohmann::json Runner::session_time_json(const std::string& session,
   const Attitude start = clock != clocks_.end() ? clock->second.start : Attitude{};
   std::vector<int> order(visited.size());
   for (size_t i = 0; i < order.size(); ++i) order[i] = static_cast<int>(i);
-  const SessionTime predicted = magrig::predict_session_time(visited, order, rig_motion(config_),
-                                                             session_timing(spec, config_), start);
+  const SessionTime predicted =
+      magrig::predict_session_time(visited, order, rig_motion(config_),
+                                   session_timing(spec, config_, delivered_rate_hz()), start);
   j["predicted"] = protocol::to_json(predicted);
   j["poses"] = visited.size();
   if (clock != clocks_.end() && clock->second.whole && clock->second.end_s > 0) {
@@ -76,9 +77,23 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
       "state");
   liveness_.busy_for(std::chrono::seconds(60));  // a fit of the job's poses is bounded
   std::map<std::string, std::vector<Observation>> calibration, validation;
+  std::map<std::string, std::string> unsteady;  // "calibration:session" → "3, 7" (1-based)
   const auto poses = store_.poses(id);
-  for (const auto& p : poses)
+  for (const auto& p : poses) {
     (p.phase == "calibration" ? calibration : validation)[p.session].push_back(observation_of(p));
+    if (p.flags.empty()) continue;
+    std::string& list = unsteady[p.phase + ":" + p.session];
+    list += (list.empty() ? "" : ", ") + std::to_string(p.pose + 1);
+  }
+  auto unsteady_warning = [&](const std::string& phase, const std::string& session) {
+    const auto it = unsteady.find(phase + ":" + session);
+    if (it == unsteady.end()) return std::optional<FitWarning>{};
+    return std::optional<FitWarning>{FitWarning{
+        "non_stationary_poses", session + " " + phase + " poses " + it->second +
+                                    ": their readings did not look like one attitude in any "
+                                    "sampling (a trend, a step or a spread far above the rest); "
+                                    "stored flagged and used as measured"}};
+  };
   nlohmann::json result;
   std::map<std::string, Calibration> fits;
   std::string failure;
@@ -97,6 +112,7 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
                   cal.error().message);
       continue;
     }
+    if (auto w = unsteady_warning("calibration", session)) cal->warnings.push_back(*w);
     fits[session] = *cal;
     result["sessions"][session] = protocol::to_json(*cal);
   }
@@ -110,7 +126,14 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
       !validation["without_iron"].empty()) {
     auto table = compare_sessions(fits.at("without_iron"), fits.at("with_iron"),
                                   validation["without_iron"], validation["with_iron"]);
-    if (table) result["comparison"] = protocol::to_json(*table);
+    if (table) {
+      result["comparison"] = protocol::to_json(*table);
+      auto warnings = nlohmann::json::array();
+      for (const char* session : {"without_iron", "with_iron"})
+        if (auto w = unsteady_warning("validation", session))
+          warnings.push_back({{"code", w->code}, {"message", w->message}});
+      if (!warnings.empty()) result["comparison"]["warnings"] = warnings;
+    }
   }
   if (auto s = store_.set_result(id, result.dump()); !s) return JobFailure{s.error()};
   if (!failure.empty()) return JobFailure{failure};

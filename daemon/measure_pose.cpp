@@ -4,6 +4,7 @@
 #include <spdlog/spdlog.h>
 
 #include <algorithm>
+#include <cstdio>
 
 #include "calib/pose_statistics.hpp"
 #include "daemon/journal_log.hpp"
@@ -21,6 +22,29 @@ std::string describe(const drivers::DeviceError& e) {
 }
 
 }  // namespace
+
+// Why a burst does not look like one attitude, or "": a trend or a step across it, or a spread
+// far above the instrument's quantum and the session's stationary poses (loaded from the store
+// the first time, so a resumed job holds its bursts against the same poses).
+std::string Runner::stationarity_problem(long id, const std::string& session,
+                                         const std::vector<Vec3>& readings, double spread_nT) {
+  auto [spreads, added] = clean_spreads_.try_emplace(session);
+  if (added)
+    for (const auto& p : store_.poses(id))
+      if (p.session == session && p.flags.empty()) spreads->second.push_back(p.spread_nT);
+  const double quantum = magnetometer_.resolution_nT();
+  if (const auto still = burst_stationarity(readings, quantum); !still.stationary)
+    return "the readings do not look like one attitude: " + still.describe();
+  if (spread_far_above(spread_nT, spreads->second, quantum)) {
+    char buf[200];
+    std::snprintf(buf, sizeof buf,
+                  "the readings do not look like one attitude: a spread of %.1f nT, over ten "
+                  "times the session's other poses and the instrument's %.2f nT quantum",
+                  spread_nT, quantum);
+    return buf;
+  }
+  return "";
+}
 
 std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
                                                        const std::string& phase, int k,
@@ -86,8 +110,16 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
       spdlog::info("{}: magnetometer reconnected", where);
     }
     // The driver drops whatever arrived before this call: only readings after the settle.
+    const auto read_began = std::chrono::steady_clock::now();
     auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, mc.read_timeout);
     liveness_.beat();
+    if (r) {
+      const double took_s =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - read_began).count();
+      const double hz = (spec.samples_per_pose + spec.discard_per_pose) / std::max(took_s, 1e-3);
+      const double before = delivered_hz_.load();
+      delivered_hz_.store(before > 0 ? 0.8 * before + 0.2 * hz : hz);
+    }
     if (!r) {
       last_error = describe(r.error());
       using drivers::DeviceErrc;
@@ -104,6 +136,13 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
                    std::to_string(fields.size()) + " readings were spikes";
       continue;
     }
+    // A burst that is not one attitude is sampled again with the same back-off; if every
+    // sampling is so, the last is stored flagged, and the fit and Table 5 say so.
+    const std::string unsteady = stationarity_problem(id, session, fields, stats.spread_nT);
+    if (!unsteady.empty() && attempt + 1 < mc.pose_attempts) {
+      last_error = unsteady;
+      continue;
+    }
     PoseRecord rec;
     rec.job = id;
     rec.session = session;
@@ -117,20 +156,32 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     rec.num_rejected = static_cast<int>(fields.size()) - stats.kept;
     rec.t_start = t_start;
     rec.t_end = now_s();
+    if (!unsteady.empty()) {
+      rec.flags = "non_stationary";
+      spdlog::warn("{}: stored flagged non_stationary after {} samplings: {}", where,
+                   mc.pose_attempts, unsteady);
+    } else {
+      clean_spreads_[session].push_back(stats.spread_nT);
+    }
     std::vector<SampleRecord> samples;
     for (size_t i = 0; i < r->size(); ++i)
       samples.push_back({std::chrono::duration<double>((*r)[i].time.time_since_epoch()).count(),
                          fields[i], stats.rejected[i]});
     if (auto s = store_.add_pose(rec, samples); !s) return JobFailure{where + ": " + s.error()};
-    emit({{"event", "pose"},
-          {"job", id},
-          {"session", session},
-          {"phase", phase},
-          {"pose", k + 1},
-          {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
-          {"total_nT", rec.mean_nT.norm()},
-          {"samples", rec.num_samples},
-          {"rejected", rec.num_rejected}});
+    nlohmann::json event{{"event", "pose"},
+                         {"job", id},
+                         {"session", session},
+                         {"phase", phase},
+                         {"pose", k + 1},
+                         {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
+                         {"total_nT", rec.mean_nT.norm()},
+                         {"samples", rec.num_samples},
+                         {"rejected", rec.num_rejected}};
+    if (!unsteady.empty()) {
+      event["flags"] = {rec.flags};
+      event["why"] = unsteady;
+    }
+    emit(std::move(event));
     return std::nullopt;
   }
   if (link_broken) {  // the next job reconnects first

@@ -15,7 +15,8 @@ constexpr int kMaxRestarts = 50;
 }  // namespace
 
 Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
-                                               const config::DaemonConfig& config) {
+                                               const config::DaemonConfig& config,
+                                               double delivered_hz) {
   config::Reader r(body, "PLAN");
   r.known("class");
   r.known("id");
@@ -28,7 +29,7 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   double seed = 1;
   r.number("seed", seed, 0, 9007199254740992.0);
   SessionTiming timing{0.5, config.magnetometer.discard_per_pose,
-                       config.magnetometer.samples_per_pose, sample_rate_hz(config),
+                       config.magnetometer.samples_per_pose, sample_rate_hz(config, delivered_hz),
                        std::chrono::duration<double>(config.turntable.in_position_time).count()};
   r.number("settle_s", timing.settle_s, 0, 600);
   r.integer("samples_per_pose", timing.readings, 1, 10000);

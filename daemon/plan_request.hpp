@@ -18,7 +18,9 @@ struct PlanRefusal {
 // body: {count, criterion, model, restarts, seed, settle_s, samples_per_pose,
 // discard_per_pose}, each optional (18, d, ellipsoid, 8, 1, 0.5 s, the configuration's). The
 // reply's body: {request, plan, compare} as `magrigctl plan --json` prints it.
+// delivered_hz: the instrument's rate as measured (0: the configuration's).
 Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
-                                               const config::DaemonConfig& config);
+                                               const config::DaemonConfig& config,
+                                               double delivered_hz = 0);
 
 }  // namespace magrig::daemon

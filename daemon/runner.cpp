@@ -399,6 +399,7 @@ void Runner::run_job(long id) {
   const auto stored = store_.poses(id);  // read once, not once per session
   clocks_.clear();
   adaptive_outcomes_.clear();
+  clean_spreads_.clear();
   for (SessionKind k : spec->sessions) {
     // An adaptive session's length is known when it stops: its bound counts until then.
     total +=

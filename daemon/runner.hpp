@@ -72,6 +72,10 @@ class Runner {
   const Liveness& liveness() const { return liveness_; }
   // Where the table was last seen (a job's predicted time starts there).
   std::optional<Attitude> last_attitude() const;
+  // Readings per second the instrument delivered in this daemon's bursts (readings, discarded
+  // ones too, over the time each read took; a running mean), 0 before the first: the time
+  // model's rate once known.
+  double delivered_rate_hz() const { return delivered_hz_.load(); }
 
  private:
   struct Progress {
@@ -165,6 +169,11 @@ class Runner {
   // Of the job being run, by session (runner thread only).
   std::map<std::string, SessionClock> clocks_;
   std::map<std::string, nlohmann::json> adaptive_outcomes_;
+  // The spreads of the session's stationary poses, that a burst's spread is held against.
+  std::map<std::string, std::vector<double>> clean_spreads_;
+  std::atomic<double> delivered_hz_{0};
+  std::string stationarity_problem(long id, const std::string& session,
+                                   const std::vector<Vec3>& readings, double spread_nT);
   std::map<long, std::pair<std::string, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };

@@ -24,32 +24,36 @@ RigMotion rig_motion(const config::DaemonConfig& config) {
   return motion;
 }
 
-double sample_rate_hz(const config::DaemonConfig& config) {
+double sample_rate_hz(const config::DaemonConfig& config, double delivered_hz) {
+  if (delivered_hz > 0) return delivered_hz;
   return config.magnetometer.driver == "hmr2300" ? config.magnetometer.hmr2300.rate_sps
                                                  : config.magnetometer.ascii_line.sample_rate_hz;
 }
 
-SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config) {
-  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose, sample_rate_hz(config),
+SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config,
+                             double delivered_hz) {
+  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose,
+          sample_rate_hz(config, delivered_hz),
           std::chrono::duration<double>(config.turntable.in_position_time).count()};
 }
 
 SessionTime predict_session_time(const JobSpec& spec, const config::DaemonConfig& config,
-                                 const Attitude& start) {
+                                 const Attitude& start, double delivered_hz) {
   std::vector<Attitude> all = spec.attitudes;
   all.insert(all.end(), spec.validation.begin(), spec.validation.end());
   std::vector<int> order(all.size());
   for (size_t i = 0; i < all.size(); ++i) order[i] = static_cast<int>(i);
-  return magrig::predict_session_time(all, order, rig_motion(config), session_timing(spec, config),
-                                      start);
+  return magrig::predict_session_time(all, order, rig_motion(config),
+                                      session_timing(spec, config, delivered_hz), start);
 }
 
 nlohmann::json predict_job_time(const JobSpec& spec, const config::DaemonConfig& config,
-                                const Attitude& start) {
+                                const Attitude& start, double delivered_hz) {
   nlohmann::json out = nlohmann::json::object();
   Attitude from = start;
   for (SessionKind kind : spec.sessions) {
-    out[std::string(to_string(kind))] = protocol::to_json(predict_session_time(spec, config, from));
+    out[std::string(to_string(kind))] =
+        protocol::to_json(predict_session_time(spec, config, from, delivered_hz));
     from = !spec.validation.empty()  ? spec.validation.back()
            : !spec.attitudes.empty() ? spec.attitudes.back()
                                      : from;

@@ -64,7 +64,7 @@ CREATE TABLE IF NOT EXISTS jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT 
 CREATE TABLE IF NOT EXISTS poses(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
   target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, pitch REAL, roll REAL,
   bx REAL, by REAL, bz REAL, spread REAL, n INTEGER, rejected INTEGER, t_start REAL, t_end REAL,
-  PRIMARY KEY(job, session, phase, pose));
+  flags TEXT NOT NULL DEFAULT '', PRIMARY KEY(job, session, phase, pose));
 CREATE TABLE IF NOT EXISTS samples(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
   t REAL, bx REAL, by REAL, bz REAL, rejected INTEGER);
 CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose);
@@ -169,19 +169,26 @@ Store::Integrity Store::check_integrity() {
   return out;
 }
 
-// A store written by an older magrigd gets what this one keeps beside each job.
+// A store written by an older magrigd gets what this one keeps beside each job and pose: each
+// column it lacks, added in a transaction of its own.
 StoreStatus Store::migrate() {
-  {
-    Stmt probe(db_, "SELECT schedule_name FROM jobs LIMIT 0");
-    if (probe.step() == SQLITE_DONE) return std::monostate{};
+  const std::pair<const char*, const char*> steps[] = {
+      {"SELECT schedule_name FROM jobs LIMIT 0",
+       "ALTER TABLE jobs ADD COLUMN schedule_name TEXT NOT NULL DEFAULT '';"
+       "UPDATE jobs SET schedule_name = coalesce(json_extract(spec, '$.schedule_name'), '');"},
+      {"SELECT flags FROM poses LIMIT 0",
+       "ALTER TABLE poses ADD COLUMN flags TEXT NOT NULL DEFAULT '';"}};
+  for (const auto& [probe_sql, change] : steps) {
+    {
+      Stmt probe(db_, probe_sql);
+      if (probe.step() == SQLITE_DONE) continue;
+    }
+    if (auto r = exec(std::string("BEGIN IMMEDIATE;") + change + "COMMIT;"); !r) {
+      (void)exec("ROLLBACK;");
+      return r;
+    }
   }
-  auto r = exec(
-      "BEGIN IMMEDIATE;"
-      "ALTER TABLE jobs ADD COLUMN schedule_name TEXT NOT NULL DEFAULT '';"
-      "UPDATE jobs SET schedule_name = coalesce(json_extract(spec, '$.schedule_name'), '');"
-      "COMMIT;");
-  if (!r) (void)exec("ROLLBACK;");
-  return r;
+  return std::monostate{};
 }
 
 Store::~Store() {
@@ -241,7 +248,7 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
            std::to_string(p.job) + ": " + why;
   };
   {
-    Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?)");
+    Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?, ?)");
     s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose);
     s.bind(5, p.target.yaw_deg).bind(6, p.target.pitch_deg).bind(7, p.target.roll_deg);
     s.bind(8, p.actual.yaw_deg).bind(9, p.actual.pitch_deg).bind(10, p.actual.roll_deg);
@@ -250,7 +257,8 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
         .bind(15, p.num_samples)
         .bind(16, p.num_rejected)
         .bind(17, p.t_start)
-        .bind(18, p.t_end);
+        .bind(18, p.t_end)
+        .bind(19, p.flags);
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   {
@@ -292,7 +300,8 @@ std::vector<PoseRecord> Store::poses(long job) {
   Stmt s(db_,
          "SELECT session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, "
          "bx, by, bz, spread, n, "
-         "rejected, t_start, t_end FROM poses WHERE job = ? ORDER BY session DESC, phase, pose");
+         "rejected, t_start, t_end, flags FROM poses WHERE job = ? "
+         "ORDER BY session DESC, phase, pose");
   s.bind(1, job);
   std::vector<PoseRecord> out;
   while (s.step() == SQLITE_ROW) {
@@ -309,6 +318,7 @@ std::vector<PoseRecord> Store::poses(long job) {
     p.num_rejected = static_cast<int>(s.l(14));
     p.t_start = s.d(15);
     p.t_end = s.d(16);
+    p.flags = s.t(17);
     out.push_back(p);
   }
   return out;

@@ -46,6 +46,9 @@ struct PoseRecord {
   double spread_nT = 0;
   int num_samples = 0, num_rejected = 0;
   double t_start = 0, t_end = 0;
+  // "non_stationary": the readings did not look like one attitude in any of the pose's
+  // samplings (a trend, a step, a spread far above the rest); stored so, and said by the fit.
+  std::string flags;
 };
 
 struct SampleRecord {

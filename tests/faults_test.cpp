@@ -179,11 +179,13 @@ TEST(Faults, MagnetometerGarbageSpikesAndADroppedLinkAreRiddenOut) {
   EXPECT_EQ(j["poses"].size(), 14u + 4u);
   // Where the five spikes land depends on when the command reaches the simulator: some in the
   // discarded readings and the rest rejected within the pose, or so many in the kept readings
-  // that the pose is sampled again (seen in CI under the sanitizers). Either way they were
-  // found and kept out of the pose's mean.
+  // that the pose is sampled again (seen in CI under the sanitizers), or two on one axis side
+  // by side, a step that the stationarity test has sampled again. Either way they were found
+  // and kept out of the pose's mean.
   int rejected = 0;
   for (const auto& p : j["poses"]) rejected += p["rejected"].get<int>();
-  const bool resampled = d.log().find("readings were spikes") != std::string::npos;
+  const bool resampled = d.log().find("readings were spikes") != std::string::npos ||
+                         d.log().find("do not look like one attitude") != std::string::npos;
   EXPECT_TRUE(rejected >= 1 || resampled)
       << "the spikes were neither rejected within their pose nor re-sampled" << j["poses"].dump()
       << d.log();

@@ -478,7 +478,8 @@ void large_job_store(const std::string& path, int poses) {
   sqlite3_stmt* st = nullptr;
   ASSERT_EQ(
       sqlite3_prepare_v2(
-          db, "INSERT INTO poses VALUES(1,?,'calibration',?, 0,0,0, ?,?,?, ?,?,?, 1.5,20,0, 0,1)",
+          db,
+          "INSERT INTO poses VALUES(1,?,'calibration',?, 0,0,0, ?,?,?, ?,?,?, 1.5,20,0, 0,1, '')",
           -1, &st, nullptr),
       SQLITE_OK);
   for (const char* session : {"without_iron", "with_iron"})

@@ -526,3 +526,58 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
 
 INSTANTIATE_TEST_SUITE_P(Protocols, StreamingInstrument, ::testing::Values(true, false),
                          [](const auto& info) { return info.param ? "ascii_line" : "hmr2300"; });
+
+// The rig that found it: a fluxgate free-running at 20 Hz on a serial line that holds 15 s of
+// output and releases it late (a USB adapter behind a throttled tty, --line-buffer-s), and
+// moves of 1 to 15 s (yaw at 24°/s). Each stored reading must have arrived after its pose's
+// settle ended, and none may carry the simulator's mark of a reading taken while moving or
+// settling.
+TEST(StreamingInstrumentOnALateLine, EveryReadingArrivedAfterItsPoseSettledAfterMovesOf1To15s) {
+  TempDir dir;
+  SimProcess sim({"--magnetometer-protocol", "ascii-line", "--magnetometer-stream",
+                  "--stream-rate-hz", "20", "--line-buffer-s", "15", "--mark-unsettled-nT", "20000",
+                  "--mark-settle-s", "0.4", "--drift-nT-per-s", "0"});
+  json config = config_with_heartbeat(sim, dir.path, /*ascii=*/true);
+  config["magnetometer"] = {
+      {"driver", "ascii-line"}, {"transport", "serial"}, {"device", sim.magnetometer_pty()},
+      {"baud", 9600},           {"samples_per_pose", 8}, {"discard_per_pose", 1}};
+  config["turntable"]["axes"][0]["rate_deg_per_s"] = 24;
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json spec = quick_spec();
+  spec["operator_steps"] = "auto";
+  spec["settle_s"] = 0.4;
+  spec["samples_per_pose"] = 8;
+  // Yaw moves of 1, 2, 14 and 15 s (24°/s), then six of about 1 s; pitch and roll at their own
+  // rates.
+  spec["schedule"] = json::array();
+  for (const auto& [yaw, pitch] : std::vector<std::pair<double, double>>{{24, 10},
+                                                                         {-24, -20},
+                                                                         {312, 30},
+                                                                         {-48, -40},
+                                                                         {-24, 45},
+                                                                         {0, 0},
+                                                                         {20, 50},
+                                                                         {44, -50},
+                                                                         {68, 25},
+                                                                         {92, -30}})
+    spec["schedule"].push_back({{"yaw_deg", yaw}, {"pitch_deg", pitch}, {"roll_deg", pitch / 2}});
+  const long id = submit(*c, spec);
+  const json j = until(
+      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
+      std::chrono::seconds(180));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  const json st = sim_state(sim);
+  EXPECT_GT(st["readings_marked"].get<long>(), 500) << "it must stream while moving";
+  auto store = daemon::Store::open(dir.path + "/magrigd.db");
+  ASSERT_TRUE(store) << store.error();
+  size_t checked = 0;
+  for (const auto& p : (*store)->poses(id))
+    for (const auto& s : (*store)->samples(id, p.session, p.phase, p.pose)) {
+      ++checked;
+      EXPECT_GE(s.t, p.t_start) << "pose " << p.pose << ": arrived before its settle ended";
+      EXPECT_LT(std::abs(s.field_nT.x() - p.mean_nT.x()), 1000)
+          << "pose " << p.pose << ": a reading from while the table moved or settled";
+    }
+  EXPECT_EQ(checked, 10u * 8u);
+}

@@ -63,6 +63,51 @@ TEST(Store, AStoreOfTheFirstSchemaGetsItsScheduleNamesAndKeepsEverything) {
   EXPECT_EQ(after[2].state, "queued");
 }
 
+TEST(Store, AStoreWithoutPoseFlagsGetsTheColumnAndKeepsEveryPoseAndReading) {
+  TempDir dir;
+  const std::string path = dir.path + "/before-flags.db";
+  {
+    // The schema as the last magrigd before pose flags created it, with one pose and its readings.
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+    exec(db,
+         "CREATE TABLE jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT "
+         "NOT NULL, reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT "
+         "NULL, result TEXT NOT NULL DEFAULT '', schedule_name TEXT NOT NULL DEFAULT '');"
+         "CREATE TABLE poses(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, "
+         "pose INTEGER NOT NULL, target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, "
+         "pitch REAL, roll REAL, bx REAL, by REAL, bz REAL, spread REAL, n INTEGER, rejected "
+         "INTEGER, t_start REAL, t_end REAL, PRIMARY KEY(job, session, phase, pose));"
+         "CREATE TABLE samples(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, "
+         "pose INTEGER NOT NULL, t REAL, bx REAL, by REAL, bz REAL, rejected INTEGER);"
+         "INSERT INTO jobs(spec, state, created, updated, schedule_name) VALUES('{}', 'done', 1, "
+         "2, 'x');"
+         "INSERT INTO poses VALUES(1, 'without_iron', 'calibration', 0, 10, 20, 30, 10.001, "
+         "19.999, 30, 21000, -3400, 41000, 1.25, 2, 0, 100, 101);"
+         "INSERT INTO samples VALUES(1, 'without_iron', 'calibration', 0, 100.5, 21001, -3401, "
+         "41001, 0), (1, 'without_iron', 'calibration', 0, 100.6, 20999, -3399, 40999, 0);");
+    sqlite3_close(db);
+  }
+  auto opened = daemon::Store::open(path);
+  ASSERT_TRUE(opened) << opened.error();
+  auto& store = *opened;
+  const auto poses = store->poses(1);
+  ASSERT_EQ(poses.size(), 1u);
+  EXPECT_EQ(poses[0].flags, "");
+  EXPECT_EQ(poses[0].mean_nT, Vec3(21000, -3400, 41000));
+  EXPECT_EQ(poses[0].spread_nT, 1.25);
+  EXPECT_EQ(poses[0].t_end, 101);
+  const auto samples = store->samples(1, "without_iron", "calibration", 0);
+  ASSERT_EQ(samples.size(), 2u);
+  EXPECT_EQ(samples[1].field_nT, Vec3(20999, -3399, 40999));
+  // A flagged pose stored now reads back flagged.
+  daemon::PoseRecord flagged = poses[0];
+  flagged.pose = 1;
+  flagged.flags = "non_stationary";
+  ASSERT_TRUE(store->add_pose(flagged, samples));
+  EXPECT_EQ(store->poses(1).at(1).flags, "non_stationary");
+}
+
 TEST(Store, TheJobListDoesNotReadSpecs) {
   // A name kept beside the job is what JOBS shows, whatever the spec says: the list never
   // parses the (possibly huge) specs.
