@@ -112,14 +112,9 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     // The driver drops whatever arrived before this call: only readings after the settle.
     const auto read_began = std::chrono::steady_clock::now();
     auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, mc.read_timeout);
+    const double took_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - read_began).count();
     liveness_.beat();
-    if (r) {
-      const double took_s =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - read_began).count();
-      const double hz = (spec.samples_per_pose + spec.discard_per_pose) / std::max(took_s, 1e-3);
-      const double before = delivered_hz_.load();
-      delivered_hz_.store(before > 0 ? 0.8 * before + 0.2 * hz : hz);
-    }
     if (!r) {
       last_error = describe(r.error());
       using drivers::DeviceErrc;
@@ -127,6 +122,11 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
                     r.error().code == DeviceErrc::not_connected ||
                     r.error().code == DeviceErrc::io_error;
       continue;
+    }
+    {  // the rate it delivered, for the time model
+      const double hz = (spec.samples_per_pose + spec.discard_per_pose) / std::max(took_s, 1e-3);
+      const double before = delivered_hz_.load();
+      delivered_hz_.store(before > 0 ? 0.8 * before + 0.2 * hz : hz);
     }
     std::vector<Vec3> fields;
     for (const auto& s : *r) fields.push_back(s.field_nT);

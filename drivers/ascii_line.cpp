@@ -96,15 +96,22 @@ Status AsciiLineMagnetometer::configure() {
   return ok();
 }
 
+namespace {
+// The next whole line taken from the front of `buffer`, or nullopt while none has ended there.
+// Lines may end in CR, LF or CR LF: an empty one (the LF of a pair) is skipped.
+std::optional<std::string> take_line(std::string& buffer) {
+  for (size_t nl; (nl = buffer.find_first_of("\r\n")) != std::string::npos;) {
+    std::string line = buffer.substr(0, nl);
+    buffer.erase(0, nl + 1);
+    if (!line.empty()) return line;
+  }
+  return std::nullopt;
+}
+}  // namespace
+
 DeviceResult<std::string> AsciiLineMagnetometer::next_line(SteadyTime deadline) {
   while (true) {
-    const auto nl = buffer_.find_first_of("\r\n");
-    if (nl != std::string::npos) {
-      std::string line = buffer_.substr(0, nl);
-      buffer_.erase(0, nl + 1);
-      if (line.empty()) continue;  // the \n of a \r\n pair
-      return line;
-    }
+    if (auto line = take_line(buffer_)) return *line;
     if (buffer_.size() > kMaxLine) {
       ++rejected_;
       buffer_.clear();
@@ -228,12 +235,8 @@ void AsciiLineMagnetometer::reader_loop() {
     }
     pending += *bytes;
     std::vector<Arrived> lines;
-    size_t nl;
-    while ((nl = pending.find_first_of("\r\n")) != std::string::npos) {
-      const std::string line = pending.substr(0, nl);
-      pending.erase(0, nl + 1);
-      if (line.empty()) continue;  // the \n of a \r\n pair
-      if (auto v = parse_ascii_line(line, config_))
+    while (const auto line = take_line(pending)) {
+      if (auto v = parse_ascii_line(*line, config_))
         lines.push_back({last_end, stamp, *v});
       else
         ++rejected_;
