@@ -89,6 +89,34 @@ BENCHMARK(BM_Refine)
     ->ArgNames({"vector", "displaced", "poses"})
     ->Unit(benchmark::kMillisecond);
 
+// The slowest small fits known: 40 poses with three displaced radially by a few σ (7 σ for
+// ellipsoid, 10 σ for vector), so step 5's search draws all its null replicates and only the
+// members' own tests refuse the sets it tries (docs/method.md).
+void BM_RefineSlowest(benchmark::State& state) {
+  std::mt19937_64 rng(11);
+  const auto sensor = sim::random_sensor(rng);
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  const bool vector = state.range(0) == 1;
+  const double displaced_sd = vector ? 10 : 7;
+  std::vector<Observation> obs;
+  for (const auto& a : spread_attitudes(40, {60, 60}, m, 7))
+    obs.push_back(sim::measure_pose(sensor, m, a, 1.0, 4, rng));
+  for (int i = 0; i < 3; ++i) {
+    auto& o = obs[static_cast<size_t>(13 * i + 1)];
+    o.field_nT += displaced_sd * 0.5 * (o.field_nT - sensor.offset_nT).normalized();
+  }
+  FitOptions opt;
+  opt.method = vector ? Method::vector : Method::ellipsoid;
+  opt.reference_field_nT = m.norm();
+  for (auto _ : state) {
+    auto cal = fit(obs, opt);
+    if (!cal) state.SkipWithError(cal.error().message.c_str());
+    benchmark::DoNotOptimize(cal);
+    state.counters["rejected"] = cal ? double(cal->rejected.size()) : -1;
+  }
+}
+BENCHMARK(BM_RefineSlowest)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
+
 void BM_Plan18(benchmark::State& state) {
   PlanRequest req;
   req.model = state.range(0) == 0 ? Method::ellipsoid : Method::vector;

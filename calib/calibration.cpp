@@ -401,12 +401,16 @@ std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> o
   std::optional<Eigen::VectorXd> best;
   double best_score = std::numeric_limits<double>::infinity();
   std::vector<double> squares(n);
+  std::vector<Eigen::Matrix<double, 10, 1>> terms;  // each pose's, computed once for all subsets
+  terms.reserve(n);
+  for (const auto& o : obs) terms.push_back(quadric_terms(o.field_nT / scale));
   for (int t = 0; t < kSubsets; ++t) {
     for (std::size_t k = 0; k < kSubset; ++k)
       std::swap(index[k], index[k + rng() % (n - k)]);  // a partial shuffle
-    ScatterAccumulator acc(scale);
-    for (std::size_t k = 0; k < kSubset; ++k) acc.add(obs[index[k]].field_nT);
-    auto q = li_griffiths_fit(acc.scatter());
+    Eigen::Matrix<double, 10, 10> scatter = Eigen::Matrix<double, 10, 10>::Zero();
+    for (std::size_t k = 0; k < kSubset; ++k)
+      scatter.noalias() += terms[index[k]] * terms[index[k]].transpose();
+    auto q = li_griffiths_fit(scatter);
     if (!q) continue;
     auto g = ellipsoid_from_quadric(*q);
     if (!g) continue;

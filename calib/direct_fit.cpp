@@ -4,6 +4,7 @@
 #include <Eigen/Eigenvalues>
 #include <cmath>
 #include <limits>
+#include <optional>
 #include <string>
 
 namespace magrig {
@@ -34,12 +35,16 @@ Result<EllipsoidGeometry> ellipsoid_from_quadric(const QuadricCoefficients& v) {
 
 ScatterAccumulator::ScatterAccumulator(double scale_nT) : scale_nT_(scale_nT) {}
 
-void ScatterAccumulator::add(const Vec3& h_nT) {
-  if (scale_nT_ <= 0) scale_nT_ = h_nT.norm() > 0 ? h_nT.norm() : 1.0;
-  const Vec3 p = h_nT / scale_nT_;
-  auto d = block_.col(in_block_);
+Eigen::Matrix<double, 10, 1> quadric_terms(const Vec3& p) {
+  Eigen::Matrix<double, 10, 1> d;
   d << p.x() * p.x(), p.y() * p.y(), p.z() * p.z(), 2 * p.y() * p.z(), 2 * p.x() * p.z(),
       2 * p.x() * p.y(), 2 * p.x(), 2 * p.y(), 2 * p.z(), 1.0;
+  return d;
+}
+
+void ScatterAccumulator::add(const Vec3& h_nT) {
+  if (scale_nT_ <= 0) scale_nT_ = h_nT.norm() > 0 ? h_nT.norm() : 1.0;
+  block_.col(in_block_) = quadric_terms(h_nT / scale_nT_);
   ++count_;
   if (++in_block_ == kBlock) flush();
 }
@@ -60,22 +65,69 @@ const Eigen::Matrix<double, 10, 10>& ScatterAccumulator::scatter() {
   return scatter_;
 }
 
-Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>& s) {
+namespace {
+using Mat6 = Eigen::Matrix<double, 6, 6>;
+using Vec6 = Eigen::Matrix<double, 6, 1>;
+
+// Below this ratio of the smallest to the largest Cholesky pivot of M (about 1e-14 in its
+// eigenvalues, 0.005 nT of noise on a 50 000 nT field) the general solver is used instead.
+constexpr double kMinPivotRatio = 1e-7;
+
+// The constraint matrix of 4J − I² (Li & Griffiths, k = 4).
+Mat6 constraint_matrix() {
   constexpr double k = 4;
-  Eigen::Matrix<double, 6, 6> c = Eigen::Matrix<double, 6, 6>::Zero();
+  Mat6 c = Mat6::Zero();
   c.topLeftCorner<3, 3>().setConstant(k / 2 - 1);
   c.topLeftCorner<3, 3>().diagonal().setConstant(-1);
   c.bottomRightCorner<3, 3>().diagonal().setConstant(-k);
+  return c;
+}
 
-  const auto s11 = s.topLeftCorner<6, 6>();
-  const auto s12 = s.topRightCorner<6, 4>();
-  const auto s22 = s.bottomRightCorner<4, 4>();
-  Eigen::LDLT<Eigen::Matrix4d> s22_ldlt(s22);
-  if (s22_ldlt.info() != Eigen::Success || s22_ldlt.rcond() < 1e-14)
-    return make_error(Errc::degenerate, "direct fit: linear terms are singular (points coplanar?)");
-  const Eigen::Matrix<double, 4, 6> s22_inv_s21 = s22_ldlt.solve(s12.transpose());
-  const Eigen::Matrix<double, 6, 6> m = c.inverse() * (s11 - s12 * s22_inv_s21);
-  Eigen::EigenSolver<Eigen::Matrix<double, 6, 6>> eig(m);
+// The eigenvector of a symmetric matrix's one positive eigenvalue by power iteration, where that
+// eigenvalue dominates (the usual case: it is 1/λ and λ, the algebraic residual, is tiny).
+// Empty unless it converged to a positive eigenvalue within a few steps.
+std::optional<Vec6> dominant_positive_eigenvector(const Mat6& a) {
+  Eigen::Index j = 0;
+  a.diagonal().maxCoeff(&j);
+  Vec6 w = a.col(j);  // A e_j: the dominant eigenvector weighs in A_jj most where it is largest
+  for (int step = 0; step < 8; ++step) {
+    const double norm = w.norm();
+    if (!(norm > 0) || !std::isfinite(norm)) return std::nullopt;
+    w /= norm;
+    const Vec6 aw = a * w;
+    const double mu = w.dot(aw);
+    if (mu > 0 && (aw - mu * w).norm() <= 1e-13 * mu) return w;
+    w = aw;
+  }
+  return std::nullopt;
+}
+
+// M v = λ C v with M symmetric positive definite, as the symmetric problem it is: with M = L Lᵀ
+// and w = Lᵀ v, (L⁻¹ C L⁻ᵀ) w = μ w, μ = 1/λ. vᵀCv = μ |w|², so the constraint holds exactly when
+// μ > 0, and since L⁻¹ C L⁻ᵀ is congruent to C, which has one positive eigenvalue (Sylvester's law
+// of inertia), exactly one μ is positive: any converged eigenpair with μ > 0 is the solution. The
+// least-median start solves 300 of these per fit, so the cheap power iteration comes first.
+// Empty where M is too near singular (points on an exact ellipsoid: λ = 0) for L⁻¹ to be trusted.
+std::optional<Vec6> symmetric_solution(const Mat6& m, const Mat6& c) {
+  Eigen::LLT<Mat6> llt(m);
+  if (llt.info() != Eigen::Success) return std::nullopt;
+  const Vec6 pivots = llt.matrixLLT().diagonal();
+  if (!(pivots.minCoeff() > kMinPivotRatio * pivots.maxCoeff())) return std::nullopt;
+  const Mat6 l_inv_c = llt.matrixL().solve(c);
+  Mat6 a = llt.matrixL().solve(l_inv_c.transpose());  // L⁻¹ C L⁻ᵀ, C being symmetric
+  a = (a + a.transpose()).eval() / 2;
+  std::optional<Vec6> w = dominant_positive_eigenvector(a);
+  if (!w) {
+    Eigen::SelfAdjointEigenSolver<Mat6> eig(a);
+    if (eig.info() != Eigen::Success || !(eig.eigenvalues()[5] > 0)) return std::nullopt;
+    w = eig.eigenvectors().col(5);
+  }
+  return Vec6(llt.matrixU().solve(*w));
+}
+
+// The general eigenproblem of C⁻¹M, for an M that is singular or nearly so.
+Result<Vec6> general_solution(const Mat6& m, const Mat6& c) {
+  Eigen::EigenSolver<Mat6> eig(c.inverse() * m);
   if (eig.info() != Eigen::Success)
     return make_error(Errc::not_converged, "direct fit: eigen-solver failed");
   // Li & Griffiths: the solution is the eigenvector that satisfies the constraint (vᵀCv > 0, an
@@ -86,7 +138,7 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
   for (int i = 0; i < 6; ++i) {
     const auto lambda = eig.eigenvalues()[i];
     if (std::abs(lambda.imag()) > 1e-9 * (1 + std::abs(lambda.real()))) continue;
-    const Eigen::Matrix<double, 6, 1> v1 = eig.eigenvectors().col(i).real();
+    const Vec6 v1 = eig.eigenvectors().col(i).real();
     if (!(v1.dot(c * v1) > 0)) continue;
     if (lambda.real() < best_value) {
       best_value = lambda.real();
@@ -96,8 +148,31 @@ Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>
   if (best < 0)
     return make_error(Errc::not_ellipsoid,
                       "direct fit: no eigenvector satisfies the ellipsoid constraint");
+  return Vec6(eig.eigenvectors().col(best).real());
+}
+}  // namespace
+
+Result<QuadricCoefficients> li_griffiths_fit(const Eigen::Matrix<double, 10, 10>& s) {
+  const Mat6 c = constraint_matrix();
+  const auto s11 = s.topLeftCorner<6, 6>();
+  const auto s12 = s.topRightCorner<6, 4>();
+  const auto s22 = s.bottomRightCorner<4, 4>();
+  Eigen::LDLT<Eigen::Matrix4d> s22_ldlt(s22);
+  // The ratio of LDLT's pivots, not rcond(): its estimate was a twentieth of a 12-pose fit.
+  const Eigen::Vector4d pivots = s22_ldlt.vectorD().cwiseAbs();
+  if (s22_ldlt.info() != Eigen::Success || !(pivots.minCoeff() > 1e-14 * pivots.maxCoeff()))
+    return make_error(Errc::degenerate, "direct fit: linear terms are singular (points coplanar?)");
+  const Eigen::Matrix<double, 4, 6> s22_inv_s21 = s22_ldlt.solve(s12.transpose());
+  Mat6 m = s11 - s12 * s22_inv_s21;  // the quadratic terms' scatter, the linear ones eliminated
+  m = (m + m.transpose()).eval() / 2;
+  std::optional<Vec6> head = symmetric_solution(m, c);
+  if (!head) {
+    auto general = general_solution(m, c);
+    if (!general) return general.error();
+    head = *general;
+  }
   QuadricCoefficients v;
-  v.head<6>() = eig.eigenvectors().col(best).real();
+  v.head<6>() = *head;
   v.tail<4>() = -s22_inv_s21 * v.head<6>();
   return v;
 }

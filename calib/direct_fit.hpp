@@ -25,6 +25,9 @@ struct EllipsoidGeometry {
 // Converts a quadric to centre and shape; an error when the quadric is not a real ellipsoid.
 Result<EllipsoidGeometry> ellipsoid_from_quadric(const QuadricCoefficients& v);
 
+// d = [x², y², z², 2yz, 2xz, 2xy, 2x, 2y, 2z, 1] of one normalised point: the quadric's terms.
+Eigen::Matrix<double, 10, 1> quadric_terms(const Vec3& p);
+
 // One-pass accumulator of the 10×10 scatter matrix Σ d dᵀ with d = [x², y², z², 2yz, 2xz, 2xy, 2x,
 // 2y, 2z, 1] of normalised points. Samples are buffered in blocks and added with a symmetric rank
 // update, so memory stays constant whatever the number of samples.
