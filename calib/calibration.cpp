@@ -253,6 +253,50 @@ void residual_stats(Calibration& cal) {
   cal.residual_max_nT = mx;
 }
 
+// Observations whose test came within kCloseCall of its limit, either side: a decision that
+// noise could have turned (an outlier barely rejected may be a good pose at the rim, one barely
+// kept may be displaced), so the user can look at them or measure them again. Named with their
+// statistics, the closest first; at most kMaxNamed of them.
+void warn_close_calls(Calibration& cal, std::span<const Observation> obs,
+                      const SolveOutcome& outcome) {
+  constexpr double kCloseCall = 1.1;
+  constexpr size_t kMaxNamed = 5;
+  if (!outcome.skipped.empty() || outcome.statistic.size() != obs.size() ||
+      !(outcome.threshold > 0) || !(outcome.kept_threshold > 0))
+    return;
+  struct Call {
+    double closeness;  // |log(statistic / limit)|
+    size_t i;
+    double limit;
+  };
+  std::vector<Call> calls;
+  for (size_t i = 0; i < obs.size(); ++i) {
+    const double limit = outcome.inlier[i] ? outcome.kept_threshold : outcome.threshold;
+    const double ratio = outcome.statistic[i] / limit;
+    if (ratio > 1 / kCloseCall && ratio < kCloseCall)
+      calls.push_back({std::abs(std::log(ratio)), i, limit});
+  }
+  if (calls.empty()) return;
+  std::sort(calls.begin(), calls.end(),
+            [](const Call& a, const Call& b) { return a.closeness < b.closeness; });
+  std::string named;
+  for (size_t c = 0; c < std::min(calls.size(), kMaxNamed); ++c) {
+    const auto& [closeness, i, limit] = calls[c];
+    const double sd = outcome.statistic[i];
+    named += (c ? "; " : "") + std::string("observation ") + std::to_string(i + 1) +
+             (obs[i].pose >= 0 ? " (pose " + std::to_string(obs[i].pose) + ")" : "") +
+             (outcome.inlier[i] ? " kept at " : " rejected at ") + fmt(sd, 2) + " sd (F " +
+             fmt(sd * sd) + ") against a limit of " + fmt(limit, 2) + " sd";
+  }
+  if (calls.size() > kMaxNamed)
+    named += "; and " + std::to_string(calls.size() - kMaxNamed) + " more";
+  warn(cal, "outlier_close_calls",
+       std::to_string(calls.size()) + " outlier decision" + (calls.size() > 1 ? "s" : "") +
+           " within " + fmt(100 * (kCloseCall - 1), 0) +
+           " % of the limit, which noise could have turned: " + named +
+           "; look at them, or measure them again");
+}
+
 // Records rejected observations and recounts poses and readings over the inliers.
 std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observation> obs,
                                      const SolveOutcome& outcome,
@@ -277,6 +321,7 @@ std::optional<Error> apply_rejection(Calibration& cal, std::span<const Observati
              fmt(outcome.statistic[i]) + " sd against the others' fit (limit " +
              fmt(outcome.threshold) + " sd for " + std::to_string(obs.size()) + " observations)");
   }
+  warn_close_calls(cal, obs, outcome);
   cal.num_poses = static_cast<int>(pose_ids.size()) + unnamed;  // as count_poses() counts
   if (cal.num_poses < min_poses(cal.method))
     return make_error(Errc::too_few_poses, "only " + std::to_string(cal.num_poses) +
@@ -383,9 +428,10 @@ Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
 }
 
 // Least median of squares over random subsets of the direct fit (Rousseeuw): the ellipsoid of
-// 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its breakdown
-// point is about half the poses. Only where the poses are few per parameter (up to kMaxPoses),
-// where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
+// 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its 300 subsets
+// find one free of outliers while those are fewer than about a quarter of the poses (not the
+// exact estimator's half; docs/method.md). Only where the poses are few per parameter (up to
+// kMaxPoses), where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
 std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
   reserve_large(solver.functors, obs.size());

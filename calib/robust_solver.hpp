@@ -26,6 +26,7 @@ struct SolveOutcome {
   std::vector<bool> inlier;
   std::vector<double> statistic;  // per observation, in sd: sqrt(F) of its outlier test
   double threshold = 0;           // the same units, for the named poses' messages
+  double kept_threshold = 0;      // the limit of a kept one's deletion test (α/n)
   std::string skipped;            // why no observation could be tested ("" when tested)
   int iterations = 0;
   bool converged = false;  // of the last solve
@@ -294,6 +295,7 @@ struct RobustSolver {
           }
       }
       out.threshold = threshold_for(std::max(1, kept * kResiduals - kParams));
+      out.kept_threshold = threshold_for(std::max(1, kept * kResiduals - kParams - kResiduals));
       if (next == set) {
         out.fitted = out.converged;  // θ is the plain fit of the set that stood
         return set;
@@ -420,6 +422,7 @@ struct RobustSolver {
       for (int i = 0; i < n; ++i)
         out.statistic[static_cast<size_t>(i)] = tests->f[static_cast<size_t>(i)];
       out.threshold = limit;
+      out.kept_threshold = threshold_for(std::max(1, dof - kResiduals));
       Eigen::Map<Eigen::VectorXd>(theta, kParams) = candidate;
       return true;
     };

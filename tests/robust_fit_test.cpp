@@ -6,6 +6,7 @@
 // in at most 1 % of fits, and its sd must still match the Cramér–Rao bound.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
@@ -301,7 +302,7 @@ TEST(CleanPoses, FalseRejectionsAtMostOnePercent) {
       const sim::SiteField site;
       const Vec3 m = site.vector_lab_nT();
       const auto attitudes = spread_attitudes(poses, {60, 60}, m, 3);
-      int lost = 0;
+      int lost = 0, close_calls = 0;
       const int trials =
           std::getenv("MAGRIG_TRIALS") ? std::atoi(std::getenv("MAGRIG_TRIALS")) : 400;
       for (int t = 0; t < trials; ++t) {
@@ -316,15 +317,66 @@ TEST(CleanPoses, FalseRejectionsAtMostOnePercent) {
         auto cal = fit(obs, opt);
         ASSERT_TRUE(cal) << cal.error().message;
         lost += !cal->rejected.empty();
+        close_calls += std::any_of(cal->warnings.begin(), cal->warnings.end(),
+                                   [](const auto& w) { return w.code == "outlier_close_calls"; });
       }
-      std::printf("%-9s clean, %2d poses: a pose rejected in %d of %d fits\n",
-                  std::string(to_string(method)).c_str(), poses, lost, trials);
+      std::printf("%-9s clean, %2d poses: a pose rejected in %d of %d fits, a close call in %d\n",
+                  std::string(to_string(method)).c_str(), poses, lost, trials, close_calls);
       // At p = 0.01 the binomial's 99th percentile: 9 of 400; for other counts its normal
       // approximation, np + 2.33·sqrt(np(1 − p)) + 1.
       const double np = 0.01 * trials;
       const int limit = trials == 400 ? 9 : static_cast<int>(np + 2.33 * std::sqrt(np * 0.99) + 1);
       EXPECT_LE(lost, limit) << to_string(method) << ", " << poses << " poses";
     }
+}
+
+// A decision that noise could have turned is named: one pose of 18 pushed out radially in steps
+// of a tenth of its σ, the warning names it, with its statistic, on both sides of the step where
+// it is first rejected, and neither when it is where it belongs nor far beyond.
+TEST(CloseCalls, APoseNearItsLimitIsNamedOnEitherSideOfTheDecision) {
+  std::mt19937_64 rng(41);
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  const auto sensor = sim::random_sensor(rng);
+  std::vector<Observation> clean;
+  int i = 0;
+  for (const auto& a : spread_attitudes(18, {60, 60}, m, 3))
+    clean.push_back(sim::measure_pose(sensor, m, a, kSigma, kReadings, rng, i++));
+  constexpr int kPose = 5;
+  const Vec3 radial = (clean[kPose].field_nT - sensor.offset_nT).normalized();
+  const auto at = [&](double displaced_sd) {
+    auto obs = clean;
+    obs[kPose].field_nT += displaced_sd * kPoseSigma * radial;
+    FitOptions opt;
+    opt.reference_field_nT = m.norm();
+    auto cal = fit(obs, opt);
+    EXPECT_TRUE(cal) << cal.error().message;
+    struct {
+      bool rejected = false, named = false;
+      std::string message;
+    } seen;
+    if (!cal) return seen;
+    seen.rejected = std::count(cal->rejected.begin(), cal->rejected.end(), kPose) > 0;
+    for (const auto& w : cal->warnings)
+      if (w.code == "outlier_close_calls") {
+        seen.message = w.message;
+        seen.named = w.message.find("(pose " + std::to_string(kPose) + ")") != std::string::npos;
+      }
+    return seen;
+  };
+  double first_rejected = -1;
+  for (int step = 0; step <= 200 && first_rejected < 0; ++step)
+    if (at(0.1 * step).rejected) first_rejected = 0.1 * step;
+  ASSERT_GT(first_rejected, 2.0) << "never rejected, or at once";
+  const auto before = at(first_rejected - 0.1), after = at(first_rejected);
+  EXPECT_FALSE(before.rejected);
+  EXPECT_TRUE(before.named) << "kept at " << first_rejected - 0.1 << " σ: " << before.message;
+  EXPECT_TRUE(after.named) << "rejected at " << first_rejected << " σ: " << after.message;
+  EXPECT_NE(after.message.find("rejected at"), std::string::npos) << after.message;
+  EXPECT_FALSE(at(0).named) << at(0).message;
+  EXPECT_FALSE(at(2 * first_rejected).named) << at(2 * first_rejected).message;
+  std::printf("pose %d first rejected at %.1f σ; just before: %s\n", kPose, first_rejected,
+              before.message.c_str());
 }
 
 // The reported sd still matches the Cramér–Rao bound (not collapsed by false rejections).
