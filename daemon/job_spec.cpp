@@ -298,6 +298,16 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     if (!v) return v.error();
     s.validation = *v;
   }
+  // Counted again once generated, planned and named schedules are expanded: the count above
+  // bounds parsing, this one the job ({"count": 1000} with 9 001 listed was 10 001).
+  const std::size_t poses =
+      std::max<std::size_t>(s.attitudes.size(), s.stop_when ? s.stop_when->max_poses : 0);
+  if (poses + s.validation.size() > static_cast<std::size_t>(config.limits.max_attitudes_per_job))
+    return "spec: " + std::to_string(poses + s.validation.size()) + " attitudes (" +
+           std::to_string(poses) + " in the schedule, " + std::to_string(s.validation.size()) +
+           " in the validation) once expanded; at most " +
+           std::to_string(config.limits.max_attitudes_per_job) +
+           " per job (limits.max_attitudes_per_job)";
   if (j.contains("sessions")) {
     const auto& ss = j["sessions"];
     if (!ss.is_array() || ss.empty() || ss.size() > 2)

@@ -151,17 +151,22 @@ RequestResult Runner::abort(long job, const std::string& why) {
   if (!rec) return RequestError{"not_found", "no job " + std::to_string(job)};
   {
     std::lock_guard lock(mutex_);
-    if (progress_.job == job && progress_.state != "idle") {
+    const bool claimed = claimed_ == job && !claimed_cancelled_;
+    if ((progress_.job == job && progress_.state != "idle") || (claimed && claimed_started_)) {
       abort_reason_ = why;
       abort_ = true;
       cv_.notify_all();
       return std::nullopt;
     }
-    const auto it = std::find(queue_.begin(), queue_.end(), job);
-    if (it == queue_.end())
-      return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
-                                               "; only queued or running jobs can be aborted"};
-    queue_.erase(it);
+    if (claimed) {
+      claimed_cancelled_ = true;  // off the queue, not started: run_job will not start it
+    } else {
+      const auto it = std::find(queue_.begin(), queue_.end(), job);
+      if (it == queue_.end())
+        return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+                                                 "; only queued or running jobs can be aborted"};
+      queue_.erase(it);
+    }
   }
   if (auto s = store_.set_state(job, "aborted", why); !s)
     return RequestError{"store_error", s.error()};
@@ -300,6 +305,9 @@ void Runner::thread_main() {
       } else if (!queue_.empty()) {
         job = queue_.front();
         queue_.pop_front();
+        claimed_ = job;
+        claimed_started_ = claimed_cancelled_ = false;
+        abort_ = false;  // an abort from here on is this job's
       }
     }
     liveness_.beat();
@@ -312,11 +320,13 @@ void Runner::thread_main() {
       }
       if (job) {
         run_job(job);
+        release_claim();
         continue;
       }
     } catch (const std::exception& e) {
       spdlog::error("runner: {}", e.what());
       if (job) end_job(job, "failed", std::string("internal error: ") + e.what());
+      release_claim();
       continue;
     }
     // Idle: watch the table (attitude, latched faults); reconnect what is down, not too often.
@@ -339,6 +349,11 @@ void Runner::thread_main() {
       next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
     }
   }
+}
+
+void Runner::release_claim() {
+  std::lock_guard lock(mutex_);
+  claimed_ = 0;
 }
 
 bool Runner::wait_interruptible(double seconds) {
@@ -373,6 +388,7 @@ void Runner::end_job(long id, const std::string& state, const std::string& reaso
   {
     std::lock_guard lock(mutex_);
     progress_ = Progress{};
+    if (claimed_ == id) claimed_ = 0;  // ended: a later ABORT finds it in its final state
   }
   nlohmann::json e{{"event", "state"}, {"job", id}, {"state", state}};
   if (!reason.empty()) e["reason"] = reason;
@@ -389,8 +405,8 @@ void Runner::run_job(long id) {
     // Under the lock, and not once stopping: a stop() that came just before must not be undone
     // (the job would then wait for an operator while stop() waits for the thread).
     std::lock_guard lock(mutex_);
-    if (stopping_) return;
-    abort_ = false;
+    if (stopping_ || claimed_cancelled_) return;  // aborted while off the queue: abort() stored it
+    claimed_started_ = true;
   }
   Schedules none;
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);

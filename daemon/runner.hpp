@@ -140,6 +140,7 @@ class Runner {
   void set_device_error(bool table, const std::string& error);
 
   void set_progress(const std::function<void(Progress&)>& change, const char* event = "progress");
+  void release_claim();  // the runner thread is done with the job it took off the queue
   bool wait_interruptible(double seconds);  // false when aborted
   void emit(nlohmann::json event);
 
@@ -154,6 +155,11 @@ class Runner {
   mutable std::mutex mutex_;
   std::condition_variable cv_;
   std::deque<long> queue_;
+  // The job taken off the queue and not yet ended: between the two, ABORT must still take
+  // (before run_job starts it, by ending it here; after, through abort_).
+  long claimed_ = 0;
+  bool claimed_started_ = false;
+  bool claimed_cancelled_ = false;
   Progress progress_;
   bool confirmed_ = false;
   std::atomic<bool> abort_{false};

@@ -333,6 +333,26 @@ TEST(Daemon, AbortHaltsTheJob) {
   EXPECT_EQ(j.value("reason", ""), "aborted by request");
 }
 
+// ABORT straight after SUBMIT lands while the runner takes the job off the queue and before it
+// records it running (issue 24: "job 1 is queued; only queued or running jobs can be aborted",
+// and the job then ran). Every one of 20 must take, and every job end aborted.
+TEST(Daemon, AbortRightAfterSubmitAlwaysTakes) {
+  Rig rig;
+  auto& [dir, sim, d, c] = rig;
+  for (int pair = 0; pair < 20; ++pair) {
+    const json submitted = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}});
+    ASSERT_EQ(submitted["class"], "SUBMITTED") << submitted.dump();
+    const long id = submitted["job"];
+    const json aborted = call(*c, {{"class", "ABORT"}, {"job", id}});
+    EXPECT_EQ(aborted["class"], "OK") << "pair " << pair << ": " << aborted.dump();
+    const json j = until(*c, id, [](const json& j) {
+      return j["state"] == "aborted" || j["state"] == "done" || j["state"] == "failed";
+    });
+    EXPECT_EQ(j["state"], "aborted") << "pair " << pair << ": " << j.dump();
+    EXPECT_EQ(j["poses"].size(), 0u) << "pair " << pair;
+  }
+}
+
 TEST(Daemon, EstopDuringAMoveStopsTheTableAndAbortsTheJob) {
   Rig rig;
   auto& [dir, sim, d, c] = rig;

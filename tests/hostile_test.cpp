@@ -441,6 +441,15 @@ TEST(Hostile, LimitsOnJobsAndPagedPoses) {
   json r = call(*c, {{"class", "SUBMIT"}, {"spec", {{"schedule", many}}}});
   EXPECT_EQ(r["code"], "invalid_spec") << r.dump();
   EXPECT_NE(r.value("message", "").find("limits.max_attitudes_per_job"), std::string::npos);
+  // A generated schedule is counted once expanded: 40 generated and 11 listed are 51.
+  json listed = json::array();
+  for (int i = 0; i < 11; ++i) listed.push_back({{"yaw_deg", i}});
+  r = call(
+      *c, {{"class", "SUBMIT"}, {"spec", {{"schedule", {{"count", 40}}}, {"validation", listed}}}});
+  EXPECT_EQ(r["code"], "invalid_spec") << r.dump();
+  EXPECT_NE(r.value("message", "").find("51 attitudes (40 in the schedule, 11 in the validation)"),
+            std::string::npos)
+      << r.dump();
   // No rig: the first job waits to connect and fail; two queued fill the queue.
   std::vector<long> ids;
   for (int k = 0; k < 4; ++k) {
