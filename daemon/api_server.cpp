@@ -277,6 +277,18 @@ Result<std::monostate, std::string> ApiServer::listen_unix(const std::string& pa
   if (::lstat(path.c_str(), &st) == 0) {
     // Only a socket (a stale one of a previous run) is replaced; never a file that is not ours.
     if (!S_ISSOCK(st.st_mode)) return path + ": exists and is not a socket; refusing to replace it";
+    // A socket someone still listens on is theirs (another magrigd with its own store but this
+    // api.unix_socket took it, and stranded the first): only a refused connection says stale.
+    local::socket probe(io_);
+    boost::system::error_code probe_ec;
+    probe.open(local(), probe_ec);
+    if (!probe_ec) probe.non_blocking(true, probe_ec);
+    if (!probe_ec) probe.connect(local::endpoint(path), probe_ec);
+    if (probe_ec != asio::error::connection_refused)
+      return path + ": in use (" +
+             (probe_ec ? probe_ec.message() : std::string("a connection was accepted")) +
+             "): another process listens on it, perhaps a magrigd with this api.unix_socket; "
+             "refusing to replace it";
     ::unlink(path.c_str());
   }
   boost::system::error_code ec;

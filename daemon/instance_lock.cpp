@@ -6,10 +6,24 @@
 
 #include <cerrno>
 #include <cstring>
+#include <filesystem>
+#include <system_error>
 
 namespace magrig::daemon {
 
-Result<InstanceLock, std::string> InstanceLock::acquire(const std::string& store_path) {
+namespace {
+// The store as the file system knows it: through every symlink, `..` and doubled slash, so that
+// no spelling of the path names another lock (a symlinked directory let a second magrigd in).
+// As written where it cannot be resolved (a missing parent: the store's open then fails).
+std::string resolved(const std::string& store_path) {
+  std::error_code ec;
+  const auto p = std::filesystem::weakly_canonical(store_path, ec);
+  return ec || p.empty() ? store_path : p.string();
+}
+}  // namespace
+
+Result<InstanceLock, std::string> InstanceLock::acquire(const std::string& written_path) {
+  const std::string store_path = resolved(written_path);
   std::string path = store_path + ".lock";
   bool writable = true;
   int fd = ::open(path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC | O_NOFOLLOW, 0644);

@@ -10,7 +10,8 @@ namespace magrig::daemon {
 
 class InstanceLock {
  public:
-  // Takes the lock for the store at store_path (the lock file is store_path + ".lock"; where
+  // Takes the lock for the store at store_path (the lock file is the store's resolved path, every
+  // symlink followed, + ".lock"; where
   // that cannot be created, as on a read-only store, the store file itself is locked). The
   // error names the lock and, when another magrigd holds it, that one's pid.
   static Result<InstanceLock, std::string> acquire(const std::string& store_path);

@@ -70,7 +70,51 @@ CREATE TABLE IF NOT EXISTS samples(job INTEGER NOT NULL, session TEXT NOT NULL, 
 CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose);
 )";
 
+// Written into the database header when magrig creates a store ("MGRG"), so that another
+// program's SQLite file is recognised before anything is written to it.
+constexpr long kApplicationId = 0x4D475247;
+
 }  // namespace
+
+// Whether the open database is magrig's, read only: ours by its application_id; new when it
+// holds nothing at all; an earlier magrig's (made before the id was set) when it holds only
+// magrig's tables and a jobs table with magrig's columns. Anything else is refused, naming what
+// it holds.
+Store::Identity Store::identify() {
+  Identity out;
+  {
+    Stmt id(db_, "PRAGMA application_id;");
+    if (id.step() != SQLITE_ROW) return {Identity::unreadable, id.error()};
+    if (id.l(0) == kApplicationId) return {Identity::ours, ""};
+    if (id.l(0) != 0) {
+      char hex[16];
+      std::snprintf(hex, sizeof hex, "0x%08lX", static_cast<unsigned long>(id.l(0)));
+      return {Identity::foreign, std::string("application_id ") + hex + ", not magrig's"};
+    }
+  }
+  std::vector<std::string> tables;
+  {
+    Stmt list(db_, "SELECT name FROM sqlite_master WHERE type = 'table' ORDER BY name;");
+    int rc;
+    while ((rc = list.step()) == SQLITE_ROW) tables.push_back(list.t(0));
+    if (rc != SQLITE_DONE) return {Identity::unreadable, list.error()};
+  }
+  if (tables.empty()) return {Identity::empty, ""};
+  // Only magrig's tables, and its jobs table with its key columns (the first stores had no
+  // others).
+  bool ours = std::all_of(tables.begin(), tables.end(), [](const std::string& t) {
+    return t == "jobs" || t == "poses" || t == "samples" || t == "sqlite_sequence";
+  });
+  if (ours) {
+    Stmt st(db_, "SELECT id, spec, state, reason, created, updated, result FROM jobs LIMIT 0");
+    ours = st.step() == SQLITE_DONE;
+  }
+  if (ours) return {Identity::earlier, ""};
+  std::string names;
+  for (size_t i = 0; i < tables.size() && i < 8; ++i) names += (i ? ", " : "") + tables[i];
+  if (tables.size() > 8) names += ", …";
+  return {Identity::foreign, "tables " + names + ", not magrig's"};
+}
 
 Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path) {
   // An existing store that is empty or damaged is refused, never opened as an empty history.
@@ -91,11 +135,23 @@ Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path)
     std::optional<std::string> failed;
     const auto integrity = s->check_integrity();
     if (!integrity.damaged.empty()) return "store " + path + ": damaged: " + integrity.damaged;
-    for (const char* sql : {"PRAGMA journal_mode=WAL;", "PRAGMA synchronous=FULL;", kSchema})
-      if (auto r = s->exec(sql); !r) {
-        failed = r.error();
-        break;
-      }
+    // Recognised before anything is written: another program's database stays byte for byte.
+    const Identity identity = integrity.error.empty() ? s->identify() : Identity{};
+    if (identity.kind == Identity::foreign)
+      return "store " + path + ": an SQLite database that is not a magrig store (" +
+             identity.detail + "); refusing to change it (name another store.path)";
+    if (identity.kind == Identity::unreadable) failed = identity.detail;
+    const std::string schema = std::string("BEGIN IMMEDIATE;") + kSchema +
+                               "PRAGMA application_id = " + std::to_string(kApplicationId) +
+                               ";COMMIT;";
+    if (!failed && integrity.error.empty())
+      for (const std::string& sql : {std::string("PRAGMA journal_mode=WAL;"),
+                                     std::string("PRAGMA synchronous=FULL;"), schema})
+        if (auto r = s->exec(sql); !r) {
+          (void)s->exec("ROLLBACK;");
+          failed = r.error();
+          break;
+        }
     if (!failed && integrity.error.empty()) {
       if (auto r = s->migrate(); !r) return "store " + path + ": cannot upgrade: " + r.error();
       return s;
@@ -139,6 +195,9 @@ Result<std::unique_ptr<Store>, std::string> Store::open_read_only(
   sqlite3_busy_timeout(db, 2000);
   const auto integrity = s->check_integrity();
   if (!integrity.damaged.empty()) return "store " + path + ": damaged: " + integrity.damaged;
+  if (const Identity identity = s->identify(); identity.kind == Identity::foreign)
+    return "store " + path + ": an SQLite database that is not a magrig store (" + identity.detail +
+           "); refusing it (name another store.path)";
   if (auto r = s->exec("SELECT count(*) FROM jobs;"); !r)
     return "store " + path + ": cannot open (" + why_not_writable + "; read-only: " + r.error() +
            ")";

@@ -103,6 +103,11 @@ class Store {
   explicit Store(sqlite3* db) : db_(db) {}
   StoreStatus exec(const std::string& sql);
   StoreStatus migrate();
+  struct Identity {
+    enum Kind { unknown, ours, empty, earlier, foreign, unreadable } kind = unknown;
+    std::string detail;  // what a foreign or unreadable one holds, for the message
+  };
+  Identity identify();
   struct Integrity {
     std::string damaged;  // what quick_check found; empty when nothing
     std::string error;    // could not check for a reason that says nothing of the data

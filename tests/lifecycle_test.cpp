@@ -5,6 +5,7 @@
 // whose readings while moving must never reach a pose, and wrong instrument settings.
 #include <gtest/gtest.h>
 
+#include <filesystem>
 #include <fstream>
 #include <future>
 #include <thread>
@@ -308,7 +309,9 @@ TEST(Lifecycle, SigtermLeavesTheJobInterruptedAndResumeFinishesIt) {
 }
 
 // A second magrigd on the same configuration exits non-zero naming the lock and the holder,
-// and touches nothing: the first keeps its socket and finishes its job.
+// and touches nothing: the first keeps its socket and finishes its job. So does one that spells
+// the store through a symlink, and one with a store of its own but the first one's socket
+// (issue 24: each took over the rig or the socket).
 TEST(Lifecycle, ASecondDaemonOnTheSameStoreExitsAndChangesNothing) {
   TempDir dir;
   SimProcess sim;
@@ -326,6 +329,36 @@ TEST(Lifecycle, ASecondDaemonOnTheSameStoreExitsAndChangesNothing) {
   EXPECT_NE(out.find("magrigd.db.lock"), std::string::npos) << out;
   EXPECT_NE(out.find("pid " + std::to_string(d.pid())), std::string::npos) << out;
   EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
+  // Nor by another spelling of the store (a symlink to it), nor with a store of its own
+  // but the first one's socket: refused before anything is touched, naming why.
+  json first_config;
+  {
+    std::ifstream in(dir.path + "/magrigd.json");
+    first_config = json::parse(in);
+  }
+  std::filesystem::create_symlink(dir.path + "/magrigd.db", dir.path + "/alias.db");
+  const auto second = [&](const std::string& name, const std::string& store,
+                          const std::string& socket) {
+    json config = first_config;
+    config["store"]["path"] = store;
+    config["api"]["unix_socket"] = socket;
+    const std::string file = dir.path + "/" + name + ".json";
+    std::ofstream(file) << config.dump();
+    int code = -1;
+    // Bounded: a second magrigd that got in would serve on until stopped.
+    const std::string text = run_command(
+        "timeout 20 " + std::string(MAGRIG_BIN_DIR) + "/magrigd --config " + file + " 2>&1", &code);
+    return std::pair{code, text};
+  };
+  const auto [symlinked_rc, symlinked] =
+      second("symlinked", dir.path + "/alias.db", dir.path + "/second.sock");
+  EXPECT_NE(symlinked_rc, 0) << symlinked;
+  EXPECT_NE(symlinked.find("pid " + std::to_string(d.pid())), std::string::npos) << symlinked;
+  const auto [shared_rc, shared] =
+      second("shared-socket", dir.path + "/own.db", first_config["api"]["unix_socket"]);
+  EXPECT_NE(shared_rc, 0) << shared;
+  EXPECT_NE(shared.find("in use"), std::string::npos) << shared;
+  EXPECT_NE(shared.find("api.unix_socket"), std::string::npos) << shared;
   // Still the first one's socket, its job untouched.
   auto again = connect(d);
   EXPECT_EQ(status(*again)["daemon"]["pid"], d.pid());

@@ -156,3 +156,95 @@ TEST(Store, TheDocumentedSchemaIsTheStoresSchema) {
   sqlite3_close(db);
   EXPECT_GE(checked, 30);
 }
+
+namespace {
+std::string file_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
+}
+long application_id(const std::string& path) {
+  sqlite3* db = nullptr;
+  EXPECT_EQ(sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  sqlite3_prepare_v2(db, "PRAGMA application_id;", -1, &st, nullptr);
+  const long id =
+      sqlite3_step(st) == SQLITE_ROW ? static_cast<long>(sqlite3_column_int64(st, 0)) : -1;
+  sqlite3_finalize(st);
+  sqlite3_close(db);
+  return id;
+}
+}  // namespace
+
+// Another program's SQLite database named as the store is refused before anything is written
+// (issue 24: it grew from 8 192 to 24 576 bytes, switched to WAL, with magrig's tables added):
+// byte for byte the same afterwards, no WAL beside it, the message naming what it holds. One
+// with a jobs table of its own, one with other tables beside magrig's, one that says by its
+// application_id that it is another program's.
+TEST(Store, AnotherProgramsDatabaseIsRefusedUntouched) {
+  TempDir dir;
+  const std::pair<const char*, const char*> cases[] = {
+      {"jobs.db",
+       "CREATE TABLE jobs(id INTEGER PRIMARY KEY, name TEXT, due REAL);"
+       "INSERT INTO jobs(name, due) VALUES('print', 1), ('scan', 2);"},
+      {"mixed.db",
+       "CREATE TABLE jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT "
+       "NOT NULL, reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT NULL, "
+       "result TEXT NOT NULL DEFAULT '');"
+       "CREATE TABLE invoices(n INTEGER, amount REAL); INSERT INTO invoices VALUES(1, 9.5);"},
+      {"claimed.db",
+       "PRAGMA application_id = 305419896;"  // 0x12345678
+       "CREATE TABLE jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, "
+       "state TEXT NOT NULL, reason TEXT NOT NULL DEFAULT '', created REAL NOT "
+       "NULL, updated REAL NOT NULL, result TEXT NOT NULL DEFAULT '');"}};
+  for (const auto& [name, sql] : cases) {
+    const std::string path = dir.path + "/" + name;
+    {
+      sqlite3* db = nullptr;
+      ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+      exec(db, sql);
+      sqlite3_close(db);
+    }
+    const std::string before = file_bytes(path);
+    ASSERT_GT(before.size(), 0u);
+    auto opened = daemon::Store::open(path);
+    ASSERT_FALSE(opened) << name << " was opened as a store";
+    EXPECT_NE(opened.error().find("not a magrig store"), std::string::npos) << opened.error();
+    EXPECT_NE(opened.error().find(path), std::string::npos) << opened.error();
+    EXPECT_EQ(file_bytes(path), before) << name << " was changed";
+    EXPECT_FALSE(std::ifstream(path + "-wal").good()) << name << ": a WAL was created";
+    if (std::string(name) == "mixed.db") {
+      EXPECT_NE(opened.error().find("invoices"), std::string::npos) << opened.error();
+    }
+    if (std::string(name) == "claimed.db") {
+      EXPECT_NE(opened.error().find("0x12345678"), std::string::npos) << opened.error();
+    }
+  }
+}
+
+// magrig marks what it creates, and a store made before it did is recognised and marked.
+TEST(Store, NewAndEarlierStoresCarryMagrigsApplicationId) {
+  TempDir dir;
+  const std::string fresh = dir.path + "/fresh.db";
+  ASSERT_TRUE(daemon::Store::open(fresh).ok());
+  EXPECT_EQ(application_id(fresh), 0x4D475247);  // "MGRG"
+  const std::string earlier = dir.path + "/earlier.db";
+  {
+    auto s = daemon::Store::open(earlier);
+    ASSERT_TRUE(s) << s.error();
+    ASSERT_TRUE((*s)->create_job("{}", "x"));
+  }
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open(earlier.c_str(), &db), SQLITE_OK);
+    exec(db, "PRAGMA application_id = 0;");  // as stores were before the id
+    sqlite3_close(db);
+  }
+  ASSERT_EQ(application_id(earlier), 0);
+  auto again = daemon::Store::open(earlier);
+  ASSERT_TRUE(again) << again.error();
+  EXPECT_EQ((*again)->jobs().size(), 1u);
+  again->reset();
+  EXPECT_EQ(application_id(earlier), 0x4D475247);
+}
