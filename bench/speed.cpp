@@ -57,6 +57,17 @@ void BM_Refine18(benchmark::State& state) {
 }
 BENCHMARK(BM_Refine18)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
 
+// The timed loop of the robust fits, with the number of poses each rejected.
+void time_fits(benchmark::State& state, const std::vector<Observation>& obs,
+               const FitOptions& opt) {
+  for (auto _ : state) {
+    auto cal = fit(obs, opt);
+    if (!cal) state.SkipWithError(cal.error().message.c_str());
+    benchmark::DoNotOptimize(cal);
+    state.counters["rejected"] = cal ? double(cal->rejected.size()) : -1;
+  }
+}
+
 // 30 and 40 poses, clean or with a fifth displaced by 10 σ radially: the best-subset search's
 // null replicates (docs/method.md, robustness step 5) stop within a few on a clean set and run
 // all 199 when a group of poses stands out.
@@ -77,12 +88,7 @@ void BM_Refine(benchmark::State& state) {
   FitOptions opt;
   opt.method = state.range(0) == 0 ? Method::ellipsoid : Method::vector;
   opt.reference_field_nT = m.norm();
-  for (auto _ : state) {
-    auto cal = fit(obs, opt);
-    if (!cal) state.SkipWithError(cal.error().message.c_str());
-    benchmark::DoNotOptimize(cal);
-    state.counters["rejected"] = cal ? double(cal->rejected.size()) : -1;
-  }
+  time_fits(state, obs, opt);
 }
 BENCHMARK(BM_Refine)
     ->ArgsProduct({{0, 1}, {0, 1}, {30, 40}})
@@ -108,12 +114,7 @@ void BM_RefineSlowest(benchmark::State& state) {
   FitOptions opt;
   opt.method = vector ? Method::vector : Method::ellipsoid;
   opt.reference_field_nT = m.norm();
-  for (auto _ : state) {
-    auto cal = fit(obs, opt);
-    if (!cal) state.SkipWithError(cal.error().message.c_str());
-    benchmark::DoNotOptimize(cal);
-    state.counters["rejected"] = cal ? double(cal->rejected.size()) : -1;
-  }
+  time_fits(state, obs, opt);
 }
 BENCHMARK(BM_RefineSlowest)->Arg(0)->Arg(1)->ArgName("vector")->Unit(benchmark::kMillisecond);
 
