@@ -110,6 +110,10 @@ int run_calibration_file(const CalibrationArgs& args, std::ostream& out, std::os
 int write_job_calibration(long job, const nlohmann::json& result, const CalibrationArgs& args,
                           std::ostream& out, std::ostream& err) {
   const auto sessions = result.value("sessions", nlohmann::json::object());
+  if (!sessions.is_object())  // magrigd's reply, not the user's input: an unusable daemon
+    throw nlohmann::json::type_error::create(
+        302, std::string("the result's sessions are ") + sessions.type_name() + ", not an object",
+        &sessions);
   std::string session = args.session;
   if (session.empty()) {
     if (sessions.size() > 1) {

@@ -35,7 +35,7 @@ std::string fmt(const char* format, double v) {
 }
 
 std::string range_text(const nlohmann::json& r) {
-  return fmt("%g", r[0].get<double>()) + ":" + fmt("%g", r[1].get<double>());
+  return fmt("%g", r.at(0).get<double>()) + ":" + fmt("%g", r.at(1).get<double>());
 }
 
 }  // namespace
@@ -53,38 +53,40 @@ nlohmann::json plan_message(const PlanArgs& args) {
 }
 
 void print_plan(const nlohmann::json& j, std::ostream& out) {
-  const auto& q = j["request"];
-  out << "plan: " << q["count"].get<int>() << " poses for the " << q["model"].get<std::string>()
-      << " model, criterion " << q["criterion"].get<std::string>() << "; reach yaw "
-      << range_text(q["reach"]["yaw_deg"]) << ", pitch " << range_text(q["reach"]["pitch_deg"])
-      << ", roll " << range_text(q["reach"]["roll_deg"]) << " deg; site inclination "
-      << fmt("%.1f", q["site"]["inclination_deg"].get<double>()) << ", declination "
-      << fmt("%.1f", q["site"]["declination_deg"].get<double>()) << " deg\n";
+  const auto& q = j.at("request");
+  out << "plan: " << q.at("count").get<int>() << " poses for the "
+      << q.at("model").get<std::string>() << " model, criterion "
+      << q.at("criterion").get<std::string>() << "; reach yaw "
+      << range_text(q.at("reach").at("yaw_deg")) << ", pitch "
+      << range_text(q.at("reach").at("pitch_deg")) << ", roll "
+      << range_text(q.at("reach").at("roll_deg")) << " deg; site inclination "
+      << fmt("%.1f", q.at("site").at("inclination_deg").get<double>()) << ", declination "
+      << fmt("%.1f", q.at("site").at("declination_deg").get<double>()) << " deg\n";
   out << "   # yaw_deg pitch_deg roll_deg   (in visiting order)\n";
-  const auto& att = j["plan"]["attitudes"];
+  const auto& att = j.at("plan").at("attitudes");
   for (size_t i = 0; i < att.size(); ++i)
-    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", att[i]["yaw_deg"].get<double>())
-        << fmt("%10.1f", att[i]["pitch_deg"].get<double>())
-        << fmt("%9.1f", att[i]["roll_deg"].get<double>()) << "\n";
-  const auto& t = q["timing"];
+    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", att.at(i).at("yaw_deg").get<double>())
+        << fmt("%10.1f", att.at(i).at("pitch_deg").get<double>())
+        << fmt("%9.1f", att.at(i).at("roll_deg").get<double>()) << "\n";
+  const auto& t = q.at("timing");
   out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
-      << "(moves + in position " << fmt("%g", t["in_position_s"].get<double>()) << " s + settle "
-      << fmt("%g", t["settle_s"].get<double>()) << " s + " << t["discard"].get<int>()
-      << " discarded and " << t["readings"].get<int>() << " readings at "
-      << fmt("%g", t["sample_rate_hz"].get<double>())
+      << "(moves + in position " << fmt("%g", t.at("in_position_s").get<double>()) << " s + settle "
+      << fmt("%g", t.at("settle_s").get<double>()) << " s + " << t.at("discard").get<int>()
+      << " discarded and " << t.at("readings").get<int>() << " readings at "
+      << fmt("%g", t.at("sample_rate_hz").get<double>())
       << " Hz per pose; operator steps excluded):\n";
   out << "  schedule                      sd x     sd y     sd z   time_s  (moves as given)\n";
-  std::vector<nlohmann::json> all{j["plan"]};
-  for (const auto& c : j["compare"]) all.push_back(c);
+  std::vector<nlohmann::json> all{j.at("plan")};
+  for (const auto& c : j.at("compare")) all.push_back(c);
   for (const auto& f : all) {
-    std::string name = f["name"];
+    std::string name = f.at("name");
     name.resize(28, ' ');
-    const auto& sd = f["sd_per_nT_noise"]["offset_nT"];
-    out << "  " << name << fmt("%8.3f", sd[0].get<double>()) << fmt("%9.3f", sd[1].get<double>())
-        << fmt("%9.3f", sd[2].get<double>())
-        << fmt("%9.1f", f["session_time_s"]["total"].get<double>()) << "  ("
-        << fmt("%.1f", f["session_time_s"]["moves"].get<double>()) << " s of moves; "
-        << fmt("%.1f", f["travel_as_given_s"].get<double>()) << " as given)\n";
+    const auto& sd = f.at("sd_per_nT_noise").at("offset_nT");
+    out << "  " << name << fmt("%8.3f", sd.at(0).get<double>())
+        << fmt("%9.3f", sd.at(1).get<double>()) << fmt("%9.3f", sd.at(2).get<double>())
+        << fmt("%9.1f", f.at("session_time_s").at("total").get<double>()) << "  ("
+        << fmt("%.1f", f.at("session_time_s").at("moves").get<double>()) << " s of moves; "
+        << fmt("%.1f", f.at("travel_as_given_s").get<double>()) << " as given)\n";
   }
 }
 

@@ -41,4 +41,35 @@ inline std::optional<std::string> json_too_deep(std::string_view text,
   return std::nullopt;
 }
 
+// What parsing the text into nlohmann::json may cost at most, in bytes, from one pass over it:
+// a value (counted at each bracket and comma outside strings) 64 bytes (its 16-byte node and an
+// array's growth by doubling), an object member (each colon) 128 bytes more (a std::map node
+// with its key), a string's content its bytes. A client's bound on what an untrusted server's
+// line can cost once parsed: a line's bytes alone do not bound it (16 MiB of "1," are 8 million
+// values).
+inline std::size_t json_parse_cost_bytes(std::string_view text) {
+  constexpr std::size_t kValueBytes = 64, kMemberBytes = 128;
+  std::size_t cost = kValueBytes;
+  bool in_string = false, escaped = false;
+  for (const char c : text) {
+    if (in_string) {
+      ++cost;
+      if (escaped)
+        escaped = false;
+      else if (c == '\\')
+        escaped = true;
+      else if (c == '"')
+        in_string = false;
+      continue;
+    }
+    if (c == '"')
+      in_string = true;
+    else if (c == ',' || c == '[' || c == '{')
+      cost += kValueBytes;
+    else if (c == ':')
+      cost += kMemberBytes;
+  }
+  return cost;
+}
+
 }  // namespace magrig::protocol

@@ -7,7 +7,7 @@ magrig_test(calib_tests
 
 # The command-line tools, run as processes.
 magrig_test(cli_tests
-  SOURCES cli_fit_test.cpp docs_test.cpp calibration_formats_test.cpp
+  SOURCES cli_fit_test.cpp docs_test.cpp calibration_formats_test.cpp hostile_server_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(cli_tests magrigctl magrig-sim)
 # The C header export is compiled as firmware compiles it, with the compiler that built us.
@@ -54,5 +54,11 @@ add_test(NAME Python.ClientAgainstDaemon
 set_tests_properties(Python.ClientAgainstDaemon PROPERTIES
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/python;MAGRIG_BIN_DIR=${CMAKE_BINARY_DIR}/bin;MAGRIG_SOURCE_DIR=${PROJECT_SOURCE_DIR};PYTHONDONTWRITEBYTECODE=1"
   TIMEOUT 600)
+# The Python client against a fake server sending what magrigd never would (no daemon needed).
+add_test(NAME Python.ClientAgainstHostileServer
+         COMMAND python3 -m unittest -v test_hostile_server
+         WORKING_DIRECTORY ${PROJECT_SOURCE_DIR}/tests/python)
+set_tests_properties(Python.ClientAgainstHostileServer PROPERTIES
+  ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/python;PYTHONDONTWRITEBYTECODE=1" TIMEOUT 300)
 add_test(NAME Python.PipInstall
          COMMAND ${PROJECT_SOURCE_DIR}/tests/python/pip_install.sh ${PROJECT_SOURCE_DIR})

@@ -11,10 +11,10 @@ import json
 import socket
 import time
 from dataclasses import dataclass, field
-from typing import Any, Deque, Dict, Iterator, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Deque, Dict, Iterator, List, Optional, Sequence, Tuple, TypeVar
 
 __all__ = [
-    "connect", "Client", "MagrigError", "Event", "Calibration", "Result", "Job", "Pose",
+    "connect", "Client", "MagrigError", "UnusableDaemonError", "Event", "Calibration", "Result", "Job", "Pose",
     "Reading",
 ]
 __version__ = "0.1.0"
@@ -23,6 +23,16 @@ Vector3 = Tuple[float, float, float]
 Matrix3 = Tuple[Vector3, Vector3, Vector3]
 
 ENDED = ("done", "failed", "aborted", "interrupted")
+
+PROTO_MAJOR = 1
+# What the client accepts from the server, which it does not trust (docs/api.md, Clients):
+MAX_LINE_BYTES = 16 << 20  # one message; magrigd's own per-client limit is 8 MiB by default
+MAX_PARSE_COST_BYTES = 96 << 20  # what one message may cost once parsed, estimated before
+READINGS_PER_PAGE = 5000  # readings(): pages of EXPORT raw well within MAX_PARSE_COST_BYTES
+MAX_QUEUED_EVENTS = 4096  # events kept while a reply is awaited
+MAX_QUEUED_EVENT_BYTES = 8 << 20
+
+T = TypeVar("T")
 
 
 class MagrigError(Exception):
@@ -34,8 +44,83 @@ class MagrigError(Exception):
         self.message = message
 
 
+class UnusableDaemonError(ConnectionError):
+    """magrigd cannot be used: it closed the connection, or what it sent is not docs/api.md's
+    protocol (not JSON, not an object with a class, fields of the wrong type, another proto_major,
+    a line or a backlog of events over the limits). The connection is closed."""
+
+
+def _parse_cost_bytes(line: bytes) -> int:
+    # From C-speed counts (brackets, commas and colons inside strings count too): a value 64
+    # bytes, an object member 224 more (measured: about 215 for a distinct key, its str, the
+    # dict's entry and json's memo of keys, with the dicts' growth; repeated keys cost less),
+    # the line's bytes once.
+    values = line.count(b",") + line.count(b"[") + line.count(b"{") + 1
+    return 64 * values + 224 * line.count(b":") + len(line)
+
+
+def _shape(what: str, build: Callable[[], T]) -> T:
+    """build() from a reply; a field missing or of the wrong type is an unusable daemon."""
+    try:
+        return build()
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as e:
+        raise UnusableDaemonError(
+            f"magrigd's {what} is not docs/api.md's shape ({type(e).__name__}: {e})") from None
+
+
 def _vec(v: Any) -> Vector3:
-    return (float(v[0]), float(v[1]), float(v[2]))
+    if not isinstance(v, list) or len(v) != 3:
+        raise TypeError(f"{_brief(v)} is not a list of 3 numbers")
+    return (_num(v[0]), _num(v[1]), _num(v[2]))
+
+
+def _matrix(v: Any) -> Matrix3:
+    if not isinstance(v, list) or len(v) != 3:
+        raise TypeError(f"{_brief(v)} is not a 3×3 matrix")
+    return (_vec(v[0]), _vec(v[1]), _vec(v[2]))
+
+
+# Conversions that refuse what JSON's other types would silently turn into (float("12"),
+# int(True), bool("no")): a wrong type is a malformed reply.
+def _num(v: Any) -> float:
+    if type(v) not in (int, float):
+        raise TypeError(f"{_brief(v)} is not a number")
+    return float(v)
+
+
+def _int(v: Any) -> int:
+    if type(v) is not int:
+        raise TypeError(f"{_brief(v)} is not an integer")
+    return v
+
+
+def _str(v: Any) -> str:
+    if not isinstance(v, str):
+        raise TypeError(f"{_brief(v)} is not a string")
+    return v
+
+
+def _bool(v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise TypeError(f"{_brief(v)} is not true or false")
+    return v
+
+
+def _list(v: Any) -> List[Any]:
+    if not isinstance(v, list):
+        raise TypeError(f"{_brief(v)} is not an array")
+    return v
+
+
+def _brief(v: Any) -> str:
+    text = repr(v)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _dict(v: Any) -> Dict[str, Any]:
+    if not isinstance(v, dict):
+        raise TypeError(f"{_brief(v)} is not an object")
+    return v
 
 
 @dataclass(frozen=True)
@@ -57,18 +142,18 @@ class Calibration:
 
     @staticmethod
     def from_json(j: Dict[str, Any]) -> "Calibration":
-        sd = j.get("sd", {})
-        warnings = [(w.get("code", ""), w.get("message", "")) if isinstance(w, dict) else ("note", w)
-                    for w in j.get("warnings", [])]
+        sd = _dict(j.get("sd", {}))
+        warnings = [(_str(w.get("code", "")), _str(w.get("message", ""))) if isinstance(w, dict)
+                    else ("note", _str(w)) for w in j.get("warnings", [])]
         return Calibration(
-            method=j["method"], offset_nT=_vec(j["offset_nT"]),
-            matrix=tuple(_vec(r) for r in j["matrix"]),  # type: ignore[arg-type]
-            field_nT=float(j["field_nT"]), field_convention=j.get("field_convention", ""),
-            residual_rms_nT=float(j.get("residual_rms_nT", 0.0)),
-            noise_nT=float(j.get("noise_nT", 0.0)),
+            method=_str(j["method"]), offset_nT=_vec(j["offset_nT"]),
+            matrix=_matrix(j["matrix"]),
+            field_nT=_num(j["field_nT"]), field_convention=_str(j.get("field_convention", "")),
+            residual_rms_nT=_num(j.get("residual_rms_nT", 0.0)),
+            noise_nT=_num(j.get("noise_nT", 0.0)),
             offset_sd_nT=_vec(sd["offset_nT"]) if sd.get("available") else None,
-            warnings=warnings, usable=bool(j.get("summary", {}).get("usable", True)),
-            rejected_poses=list(j.get("rejected", [])), raw=j)
+            warnings=warnings, usable=_bool(_dict(j.get("summary", {})).get("usable", True)),
+            rejected_poses=[_int(i) for i in j.get("rejected", [])], raw=j)
 
     def apply(self, raw_nT: Any) -> Any:
         """corrected = W·(raw − b). A 3-vector gives a tuple; with numpy, an (n, 3) array gives
@@ -161,11 +246,14 @@ class Event:
 def _result(j: Optional[Dict[str, Any]]) -> Optional[Result]:
     if not j:
         return None
+    j = _dict(j)
+    comparison = j.get("comparison")
     return Result(
-        sessions={k: Calibration.from_json(v) for k, v in j.get("sessions", {}).items()},
-        fit_errors={k: (v.get("code", ""), v.get("message", ""))
-                    for k, v in j.get("fit_errors", {}).items()},
-        comparison=j.get("comparison"))
+        sessions={k: Calibration.from_json(_dict(v))
+                  for k, v in _dict(j.get("sessions", {})).items()},
+        fit_errors={k: (_str(_dict(v).get("code", "")), _str(v.get("message", "")))
+                    for k, v in _dict(j.get("fit_errors", {})).items()},
+        comparison=None if comparison is None else _dict(comparison))
 
 
 class Client:
@@ -175,12 +263,24 @@ class Client:
         self._sock = sock
         self._token = token
         self._timeout_s = timeout_s
-        self._buffer = b""
-        self._events: Deque[Dict[str, Any]] = collections.deque()
+        self._buffer = bytearray()
+        self._start = 0  # bytes of _buffer already framed (dropped in bulk, not per line)
+        self._events: Deque[Tuple[Dict[str, Any], int]] = collections.deque()
+        self._event_bytes = 0
+        self._broken: Optional[str] = None
+        self._last_line_bytes = 0
         self._next_id = 1
         hello = self._read(time.monotonic() + timeout_s)
-        if hello is None or hello.get("class") != "HELLO":
-            raise ConnectionError(f"no HELLO from magrigd (got {hello!r})")
+        if hello is None:
+            raise self._fail(f"no HELLO from magrigd within {timeout_s} s")
+        if hello["class"] != "HELLO":
+            raise self._fail(f"no HELLO from magrigd: the first message is {hello['class']!r}")
+        major = hello.get("proto_major")
+        if type(major) is not int:
+            raise self._fail(f"magrigd's HELLO carries no integer proto_major ({major!r})")
+        if major != PROTO_MAJOR:
+            raise self._fail(f"magrigd's HELLO says proto_major {major}; this client speaks "
+                             f"{PROTO_MAJOR} (use the client of its release)")
         self.hello = hello
 
     # -- plumbing -----------------------------------------------------------------------------
@@ -193,42 +293,102 @@ class Client:
     def __exit__(self, *exc: Any) -> None:
         self.close()
 
+    def _fail(self, why: str) -> UnusableDaemonError:
+        """The connection is unusable from now on: closed, and every call raises the reason."""
+        if self._broken is None:
+            self._broken = why
+            self._sock.close()
+        return UnusableDaemonError(self._broken)
+
     def _read(self, deadline: float) -> Optional[Dict[str, Any]]:
-        while b"\n" not in self._buffer:
+        """The next message: a dict with a str "class"; None when the deadline passes."""
+        if self._broken is not None:
+            raise UnusableDaemonError(self._broken)
+        while True:
+            nl = self._buffer.find(b"\n", self._start)
+            if nl >= 0:
+                line = bytes(self._buffer[self._start:nl])
+                self._start = nl + 1
+                self._last_line_bytes = len(line)
+                if not line.strip():
+                    continue
+                return self._decode(line)
+            del self._buffer[:self._start]  # what remains is the start of one line
+            self._start = 0
+            if len(self._buffer) > MAX_LINE_BYTES:
+                raise self._fail(f"magrigd sent a line longer than {MAX_LINE_BYTES >> 20} MiB")
             left = deadline - time.monotonic()
             if left <= 0:
                 return None
             self._sock.settimeout(left)
             try:
-                chunk = self._sock.recv(1 << 16)
+                chunk = self._sock.recv(min(1 << 16, MAX_LINE_BYTES + 1 - len(self._buffer)))
             except socket.timeout:
                 return None
+            except OSError as e:
+                raise self._fail(f"reading from magrigd: {e}") from None
             if not chunk:
-                raise ConnectionError("magrigd closed the connection")
+                raise self._fail("magrigd closed the connection")
             self._buffer += chunk
-        line, self._buffer = self._buffer.split(b"\n", 1)
-        return json.loads(line)
+
+    def _decode(self, line: bytes) -> Dict[str, Any]:
+        cost = _parse_cost_bytes(line)
+        if cost > MAX_PARSE_COST_BYTES:
+            raise self._fail(f"magrigd sent a message that would take about {cost >> 20} MiB "
+                             f"once parsed (the limit is {MAX_PARSE_COST_BYTES >> 20} MiB)")
+        start = line[:60].decode("ascii", "replace")
+        try:
+            m = json.loads(line)
+        except (ValueError, RecursionError) as e:  # UnicodeDecodeError is a ValueError
+            raise self._fail(f"magrigd sent a line that is not JSON ({type(e).__name__}): "
+                             f"{start!r}") from None
+        if not isinstance(m, dict):
+            raise self._fail(f"magrigd sent JSON that is not an object: {start!r}")
+        if not isinstance(m.get("class"), str):
+            raise self._fail(f"magrigd sent an object without a str \"class\": {start!r}")
+        return m
+
+    def _shape(self, what: str, build: Callable[[], T]) -> T:
+        try:
+            return _shape(what, build)
+        except UnusableDaemonError as e:
+            raise self._fail(str(e)) from None
 
     def request(self, message: Dict[str, Any], timeout_s: Optional[float] = None) -> Dict[str, Any]:
-        """Sends a request and returns its reply; raises MagrigError for an ERROR reply."""
+        """Sends a request and returns its reply; raises MagrigError for an ERROR reply,
+        UnusableDaemonError when magrigd cannot be used, TimeoutError when no reply comes."""
+        if self._broken is not None:
+            raise UnusableDaemonError(self._broken)
         message = dict(message, id=self._next_id)
         self._next_id += 1
         if self._token:
             message["token"] = self._token
-        self._sock.sendall(json.dumps(message).encode() + b"\n")
+        try:
+            self._sock.sendall(json.dumps(message).encode() + b"\n")
+        except OSError as e:
+            raise self._fail(f"sending to magrigd: {e}") from None
         deadline = time.monotonic() + (timeout_s or self._timeout_s)
         while True:
             m = self._read(deadline)
             if m is None:
                 raise TimeoutError(f"no reply to {message['class']} within "
                                    f"{timeout_s or self._timeout_s} s")
-            if m.get("class") == "EVENT":
-                self._events.append(m)
+            if m["class"] == "EVENT":
+                size = self._last_line_bytes
+                if (len(self._events) >= MAX_QUEUED_EVENTS
+                        or self._event_bytes + size > MAX_QUEUED_EVENT_BYTES):
+                    raise self._fail(f"magrigd sent more than {len(self._events)} events "
+                                     f"({self._event_bytes >> 10} KiB) without the reply awaited")
+                self._events.append((m, size))
+                self._event_bytes += size
                 continue
             if m.get("id") != message["id"]:
                 continue
-            if m.get("class") == "ERROR":
-                raise MagrigError(m.get("code", "error"), m.get("message", ""))
+            if m["class"] == "ERROR":
+                code, text = m.get("code", "error"), m.get("message", "")
+                if not isinstance(code, str) or not isinstance(text, str):
+                    raise self._fail("magrigd sent an ERROR whose code or message is not a str")
+                raise MagrigError(code, text)
             return m
 
     # -- requests -----------------------------------------------------------------------------
@@ -237,17 +397,22 @@ class Client:
 
     def submit(self, spec: Dict[str, Any]) -> int:
         """Queues a job (docs/api.md, Job spec); returns its number."""
-        return int(self.request({"class": "SUBMIT", "spec": spec})["job"])
+        r = self.request({"class": "SUBMIT", "spec": spec})
+        return self._shape("SUBMIT reply", lambda: _int(r["job"]))
 
     def job(self, job: int) -> Job:
         j = self.request({"class": "JOB", "job": job})
-        poses = [Pose(p["session"], p["phase"], int(p["pose"]), _vec(p["attitude_deg"]),
-                      _vec(p["field_nT"]), float(p["spread_nT"]), int(p["samples"]),
-                      int(p["rejected"])) for p in j.get("poses", [])]
-        return Job(job=int(j["job"]), state=j["state"], reason=j.get("reason", ""),
-                   spec=j["spec"], poses=poses, samples_stored=int(j.get("samples_stored", 0)),
-                   result=_result(j.get("result")), created_s=float(j.get("created", 0)),
-                   updated_s=float(j.get("updated", 0)))
+
+        def build() -> Job:
+            poses = [Pose(_str(p["session"]), _str(p["phase"]), _int(p["pose"]),
+                          _vec(p["attitude_deg"]), _vec(p["field_nT"]), _num(p["spread_nT"]),
+                          _int(p["samples"]), _int(p["rejected"])) for p in j.get("poses", [])]
+            return Job(job=_int(j["job"]), state=_str(j["state"]), reason=_str(j.get("reason", "")),
+                       spec=_dict(j["spec"]), poses=poses,
+                       samples_stored=_int(j.get("samples_stored", 0)),
+                       result=_result(j.get("result")), created_s=_num(j.get("created", 0)),
+                       updated_s=_num(j.get("updated", 0)))
+        return self._shape("JOB reply", build)
 
     def result(self, job: int) -> Result:
         """The job's fits and Table 5; MagrigError("no_result") when it has none yet."""
@@ -279,7 +444,8 @@ class Client:
         self.request(watch)
         while True:
             if self._events:
-                m = self._events.popleft()
+                m, size = self._events.popleft()
+                self._event_bytes -= size
             else:
                 deadline = time.monotonic() + (timeout_s if timeout_s is not None else 1e9)
                 m = self._read(deadline)
@@ -289,7 +455,9 @@ class Client:
                     continue
             if job is not None and m.get("job") not in (None, job):
                 continue
-            yield Event(kind=m.get("event", ""), job=m.get("job"), raw=m)
+            yield self._shape("event", lambda: Event(
+                kind=_str(m.get("event", "")),
+                job=None if m.get("job") is None else _int(m["job"]), raw=m))
 
     def wait(self, job: int, timeout_s: Optional[float] = None) -> str:
         """Blocks until the job ends; returns its final state ("done", "failed", …)."""
@@ -303,30 +471,38 @@ class Client:
 
     def export(self, job: int) -> str:
         """The poses as the CSV that `magrigctl fit` reads."""
-        return self.request({"class": "EXPORT", "job": job})["csv"]
+        r = self.request({"class": "EXPORT", "job": job})
+        return self._shape("EXPORT reply", lambda: _str(r["csv"]))
 
     def readings(self, job: int) -> Iterator[Reading]:
         """Every stored reading of the job, in the order read (EXPORT raw, page by page)."""
         after = 0
         while True:
             r = self.request({"class": "EXPORT", "job": job, "raw": True, "after": after,
-                              "format": "json"})
-            for x in r["readings"]:
-                yield Reading(x["session"], x["phase"], int(x["pose"]), float(x["t_s"]),
-                              _vec(x["attitude_deg"]), _vec(x["field_nT"]), bool(x["rejected"]))
-            if not r.get("more"):
+                              "format": "json", "limit": READINGS_PER_PAGE})
+            page: List[Reading] = self._shape("EXPORT raw reply", lambda: [
+                Reading(_str(x["session"]), _str(x["phase"]), _int(x["pose"]), _num(x["t_s"]),
+                        _vec(x["attitude_deg"]), _vec(x["field_nT"]), _bool(x["rejected"]))
+                for x in r["readings"]])
+            yield from page
+            more, next_after = self._shape("EXPORT raw reply", lambda: (
+                _bool(r.get("more", False)), _int(r.get("next", after))))
+            if not more:
                 return
-            after = int(r["next"])
+            if next_after <= after:
+                raise self._fail(f"magrigd's EXPORT raw page after {after} did not move on")
+            after = next_after
 
     def report(self, job: int) -> str:
         """The job's calibration report: one self-contained HTML file (docs/report.md)."""
-        return self.request({"class": "REPORT", "job": job}, timeout_s=60)["html"]
+        r = self.request({"class": "REPORT", "job": job}, timeout_s=60)
+        return self._shape("REPORT reply", lambda: _str(r["html"]))
 
     def fit(self, samples: Sequence[Dict[str, float]], method: str = "ellipsoid") -> Calibration:
         """Fits readings without storing anything (FIT): [{bx_nT, by_nT, bz_nT, yaw_deg?, …}]."""
-        return Calibration.from_json(
-            self.request({"class": "FIT", "samples": list(samples), "method": method},
-                         timeout_s=60))
+        r = self.request({"class": "FIT", "samples": list(samples), "method": method},
+                         timeout_s=60)
+        return self._shape("FIT reply", lambda: Calibration.from_json(r))
 
     def plan(self, count: int = 18, criterion: str = "d", model: str = "ellipsoid",
              **timing: Any) -> Dict[str, Any]:
@@ -337,7 +513,9 @@ class Client:
                                "model": model}
         msg.update(timing)
         r = self.request(msg, timeout_s=60)
-        return {k: r[k] for k in ("request", "plan", "compare")}
+        return self._shape("PLAN reply", lambda: {
+            "request": _dict(r["request"]), "plan": _dict(r["plan"]),
+            "compare": _list(r["compare"])})
 
 
 def connect(socket_path: Optional[str] = "/run/magrigd/magrigd.sock", *, tcp: Optional[str] = None,

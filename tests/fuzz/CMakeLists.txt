@@ -39,7 +39,8 @@ magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
 # 100-pose vector plan (the harness' timeout is 10 s) instead of 0.7 s and 3.6 s.
 add_library(magrig_fuzz_planner OBJECT
   ${PROJECT_SOURCE_DIR}/calib/pose_planning.cpp ${PROJECT_SOURCE_DIR}/calib/pose_planner.cpp
-  ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp ${PROJECT_SOURCE_DIR}/calib/cramer_rao.cpp)
+  ${PROJECT_SOURCE_DIR}/calib/pose_order.cpp ${PROJECT_SOURCE_DIR}/calib/cramer_rao.cpp
+  ${PROJECT_SOURCE_DIR}/calib/schedule_forecast.cpp)
 target_include_directories(magrig_fuzz_planner PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(magrig_fuzz_planner PUBLIC Eigen3::Eigen Ceres::ceres)
 target_compile_options(magrig_fuzz_planner PRIVATE -O2)
@@ -50,3 +51,13 @@ magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
               ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
               ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
 target_link_libraries(fuzz_job_spec PRIVATE magrig_fuzz_planner)
+# magrigctl's side: its reading of replies and events from an untrusted server, through the
+# commands that print them.
+magrig_fuzzer(client_reply ${PROJECT_SOURCE_DIR}/cli/api_client.cpp
+              ${PROJECT_SOURCE_DIR}/cli/daemon_commands.cpp ${PROJECT_SOURCE_DIR}/cli/reply_text.cpp
+              ${PROJECT_SOURCE_DIR}/cli/calibration_command.cpp
+              ${PROJECT_SOURCE_DIR}/cli/plan_command.cpp
+              ${PROJECT_SOURCE_DIR}/protocol/calibration_formats.cpp
+              ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp
+              ${PROJECT_SOURCE_DIR}/calib/polar.cpp)
+target_link_libraries(fuzz_client_reply PRIVATE magrig_fuzz_planner)
