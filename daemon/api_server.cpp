@@ -24,6 +24,8 @@ class SessionBase : public std::enable_shared_from_this<SessionBase> {
   virtual void send(const nlohmann::json& message) = 0;
   virtual void send_line(std::string line) = 0;
   virtual void deferred_reply(std::string line) = 0;
+  // A long line, parsed on the worker.
+  virtual void parsed(std::shared_ptr<protocol::ParsedRequest> request) = 0;
   virtual void close() = 0;
   virtual bool watching() const = 0;
 };
@@ -148,7 +150,7 @@ class ApiSession final : public SessionBase {
           if (!line.empty() && line.back() == '\r') line.pop_back();
           if (!line.empty()) {
             arm_idle();
-            handle(line);
+            handle(std::move(line));
           }
           if (closed_ || awaiting_) return;  // a deferred reply reads on when it is sent
           continue_reading();
@@ -163,8 +165,45 @@ class ApiSession final : public SessionBase {
     if (!read_closed_) read();
   }
 
-  void handle(const std::string& line) {
-    auto parsed = protocol::parse_request(line);
+  void handle(std::string line) {
+    if (line.size() > kParseOnWorkerBytes) return parse_on_worker(std::move(line));
+    auto request = protocol::parse_request(line);
+    dispatch(request);
+  }
+
+  // A long line is parsed on the server's parse worker: a 16 MiB request (api.max_request_bytes
+  // allows it) took 2 s on the io loop, which the table's watchdog feed waits for. The client's
+  // next request is read once this one has been handled, as for a deferred reply.
+  void parse_on_worker(std::string line) {
+    std::weak_ptr<SessionBase> weak = this->shared_from_this();
+    auto text = std::make_shared<std::string>(std::move(line));
+    const bool posted = server_.parse_worker_->try_post([weak, text, ex = socket_.get_executor()] {
+      auto request = std::make_shared<protocol::ParsedRequest>(protocol::parse_request(*text));
+      std::string().swap(*text);  // the copy of the line goes now, not with the last owner
+      asio::post(ex, [weak, request]() mutable {
+        if (auto s = weak.lock()) s->parsed(std::move(request));
+      });
+    });
+    if (!posted)
+      return send(protocol::error(nullptr, protocol::errc::busy,
+                                  "requests over " + std::to_string(kParseOnWorkerBytes >> 10) +
+                                      " KiB: " + std::to_string(ApiServer::kParseQueue) +
+                                      " of other clients are being read; try again shortly"));
+    awaiting_ = true;
+  }
+
+  void parsed(std::shared_ptr<protocol::ParsedRequest> request) override {
+    if (closed_) return;
+    awaiting_ = false;
+    dispatch(*request);
+    // What the handler left of it is freed on the worker too: 8 million values took a second.
+    server_.parse_worker_->try_post([request = std::move(request)]() mutable { request.reset(); });
+    if (closed_ || awaiting_) return;
+    arm_idle();
+    continue_reading();
+  }
+
+  void dispatch(protocol::ParsedRequest& parsed) {
     if (!parsed.request) return send(parsed.error);
     nlohmann::json reply;
     info_.deferred = false;
@@ -247,6 +286,8 @@ class ApiSession final : public SessionBase {
   std::size_t queued_bytes_ = 0;
   asio::steady_timer stall_{socket_.get_executor()}, idle_{socket_.get_executor()};
   static constexpr std::size_t kPauseBytes = 1 << 20;  // stop reading the client's requests
+  // Lines longer than the default api.max_request_bytes are parsed off the io loop.
+  static constexpr std::size_t kParseOnWorkerBytes = 64 << 10;
   static constexpr std::size_t kMaxLingerBytes = 16 << 20;
   std::array<char, 8192> scratch_{};
   std::size_t discarded_ = 0;

@@ -15,6 +15,7 @@
 
 #include "calib/result.hpp"
 #include "daemon/access.hpp"
+#include "daemon/worker.hpp"
 #include "protocol/api.hpp"
 
 namespace magrig::daemon {
@@ -39,7 +40,8 @@ struct ClientInfo {
 class ApiServer {
  public:
   // The handler gets the request and the client; it returns the reply (or null for none).
-  using Handler = std::function<nlohmann::json(const protocol::Request&, ClientInfo&)>;
+  // The handler may move the request's body away (into work done elsewhere, where it is freed).
+  using Handler = std::function<nlohmann::json(protocol::Request&, ClientInfo&)>;
   // A client is dropped when its unread output reaches max_queued messages or max_queued_bytes;
   // one whose replies pile up (half of either) is not read from until they drain, and is
   // dropped if it reads nothing for stall_limit.
@@ -101,6 +103,10 @@ class ApiServer {
   std::vector<std::unique_ptr<UnixListener>> unix_;
   std::unique_ptr<boost::asio::ip::tcp::acceptor> tcp_acceptor_;
   std::set<std::shared_ptr<SessionBase>> sessions_;
+  // Parses long requests off the io loop (at most kParseQueue waiting or being parsed). Last, so
+  // it is stopped first: a parse that ends posts to sessions that are still there.
+  static constexpr std::size_t kParseQueue = 4;
+  std::unique_ptr<Worker> parse_worker_ = std::make_unique<Worker>(kParseQueue);
 };
 
 }  // namespace magrig::daemon

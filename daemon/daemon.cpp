@@ -126,12 +126,13 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   runner_ = std::make_unique<Runner>(
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   fit_worker_ = std::make_unique<Worker>(kFitQueue);
+  plan_worker_ = std::make_unique<Worker>(kPlanQueue);
   request_worker_ = std::make_unique<Worker>(kRequestQueue);
   server_ = std::make_unique<ApiServer>(
       io_, config_.api.max_request_bytes, config_.api.max_queued_messages,
       config_.api.max_queued_bytes, config_.api.client_stall, config_.api.max_clients,
       config_.api.idle_timeout,
-      [this](const protocol::Request& r, ClientInfo& c) { return handle(r, c); });
+      [this](protocol::Request& r, ClientInfo& c) { return handle(r, c); });
   server_->set_control_check([this](const ClientInfo& c) {
     return !control_refusal(access_, c.listener, c.peer, "SUBMIT", nullptr);
   });
@@ -141,6 +142,7 @@ Daemon::~Daemon() {
   stop();
   // Before the server and the store: a task that ends posts its reply to the io loop.
   fit_worker_.reset();
+  plan_worker_.reset();
   request_worker_.reset();
   if (server_) server_->close();
 }
@@ -440,6 +442,12 @@ std::string Daemon::busy_message(const std::string& cls) {
          " requests of other clients are already waiting or running; try again shortly";
 }
 
+// The request, moved to where deferred work holds it: its body is freed with the work, on the
+// worker, not copied or freed on the io thread.
+std::shared_ptr<const protocol::Request> Daemon::own(protocol::Request& r) {
+  return std::make_shared<const protocol::Request>(std::move(r));
+}
+
 nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
                              std::function<nlohmann::json()> work, const std::string& busy) {
   auto line = std::make_shared<std::string>();
@@ -461,7 +469,7 @@ nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientI
   return nullptr;
 }
 
-nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
+nlohmann::json Daemon::handle(protocol::Request& r, ClientInfo& client) {
   using namespace protocol;
   auto need_job = [&]() -> std::optional<long> { return job_id(r); };
   auto outcome = [&](const RequestResult& e, long job) {
@@ -490,6 +498,7 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
         {"uptime_s", unix_now() - started_},
         {"clients", server_->clients()},
         {"fits", fit_worker_->load()},           // waiting or running, at most kFitQueue
+        {"plans", plan_worker_->load()},         // PLAN and planned SUBMITs, at most kPlanQueue
         {"requests", request_worker_->load()}};  // SUBMIT, JOB, POSES, EXPORT being answered
     s["store"] = {{"path", config_.store_path}, {"read_only", store_->read_only()}};
     return reply(r, "STATUS", s);
@@ -498,10 +507,14 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (!r.body.contains("spec"))
       return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
     // Expanding a schedule of up to limits.max_attitudes_per_job attitudes is work: off the io
-    // thread, with the schedules as they were when it came.
+    // thread, with the schedules as they were when it came; one that plans takes seconds, so
+    // on the plan worker, where it delays no JOB.
+    const bool slow = spec_is_slow(r.body["spec"]);
+    const auto req = own(r);
     return defer(
-        *request_worker_, r, client,
-        [this, r, schedules = schedules_]() -> nlohmann::json {
+        slow ? *plan_worker_ : *request_worker_, *req, client,
+        [this, req, schedules = schedules_]() -> nlohmann::json {
+          const auto& r = *req;
           auto spec = parse_job_spec(r.body["spec"], *schedules, config_);
           if (!spec) return error(r.id, errc::invalid_spec, spec.error());
           auto id = runner_->submit(*spec);
@@ -516,7 +529,9 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
                 predict_job_time(*spec, config_, runner_->last_attitude().value_or(Attitude{}),
                                  runner_->delivered_rate_hz())}});
         },
-        busy_message(r.cls));
+        slow ? "SUBMIT: " + std::to_string(kPlanQueue) +
+                   " plans are already waiting or running; try again when one has ended"
+             : busy_message(req->cls));
   }
   if (r.cls == "JOB" || r.cls == "POSES" || r.cls == "CONFIRM" || r.cls == "ABORT" ||
       r.cls == "RESUME" || r.cls == "EXPORT" || r.cls == "REPORT") {
@@ -529,9 +544,10 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
     if (r.cls == "JOB" && r.body.contains("poses") && !r.body["poses"].is_boolean())
       return error(r.id, errc::bad_request, "poses: true or false");
+    const auto req = own(r);
     return defer(
-        *request_worker_, r, client, [this, r, id = *id] { return job_request(r, id); },
-        busy_message(r.cls));
+        *request_worker_, *req, client, [this, req, id = *id] { return job_request(*req, id); },
+        busy_message(req->cls));
   }
   if (r.cls == "JOBS") {
     auto list = nlohmann::json::array();
@@ -571,64 +587,24 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
     return reply(r, "OK", {{"reset", "requested"}});
   }
   if (r.cls == "PLAN") {
-    // Planning is computation: on the fit worker, as FIT is.
+    // Planning is computation of seconds: on the plan worker.
+    const auto req = own(r);
     return defer(
-        *fit_worker_, r, client,
-        [this, r]() -> nlohmann::json {
+        *plan_worker_, *req, client,
+        [this, req]() -> nlohmann::json {
+          const auto& r = *req;
           auto p = plan_reply(r.body, config_, runner_->delivered_rate_hz());
           return p ? reply(r, "PLAN", *p) : error(r.id, p.error().code, p.error().message);
         },
-        "PLAN: " + std::to_string(kFitQueue) +
-            " fits or plans are already waiting or running; try again when one has ended");
+        "PLAN: " + std::to_string(kPlanQueue) +
+            " plans are already waiting or running; try again when one has ended");
   }
   if (r.cls == "FIT") {
-    if (!r.body.contains("samples") || !r.body["samples"].is_array())
-      return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
-    std::vector<Observation> obs;
-    for (size_t i = 0; i < r.body["samples"].size(); ++i) {
-      const auto& s = r.body["samples"][i];
-      auto num = [&](const char* k) { return s.is_object() && s.contains(k) && s[k].is_number(); };
-      if (!num("bx_nT") || !num("by_nT") || !num("bz_nT"))
-        return error(r.id, errc::bad_request,
-                     "samples[" + std::to_string(i) + "]: needs numbers bx_nT, by_nT, bz_nT");
-      Observation o;
-      o.field_nT =
-          Vec3(s["bx_nT"].get<double>(), s["by_nT"].get<double>(), s["bz_nT"].get<double>());
-      if (num("yaw_deg") && num("pitch_deg") && num("roll_deg"))
-        o.attitude = Attitude{s["yaw_deg"].get<double>(), s["pitch_deg"].get<double>(),
-                              s["roll_deg"].get<double>()};
-      obs.push_back(o);
-    }
-    FitOptions opt;
-    if (r.body.contains("method") && !r.body["method"].is_string())
-      return error(r.id, errc::bad_request,
-                   "method: must be a string: paper, sphere, diagonal, ellipsoid, vector or auto");
-    const auto m = parse_method(r.body.value("method", std::string("ellipsoid")));
-    if (!m)
-      return error(r.id, errc::bad_request,
-                   "method: use paper, sphere, diagonal, ellipsoid, vector or auto");
-    opt.method = *m;
-    if (r.body.contains("reference_field_nT")) {
-      const auto& ref = r.body["reference_field_nT"];
-      if (!ref.is_number() || !std::isfinite(ref.get<double>()) || ref.get<double>() <= 0)
-        return error(r.id, errc::bad_request, "reference_field_nT: must be a positive number");
-      opt.reference_field_nT = ref.get<double>();
-    }
-    // The fit runs on its worker, its reply comes when it is done: the io loop goes on answering
-    // everyone meanwhile.
+    // Checked, converted and fitted on its worker: a FIT of a 16 MiB request holds hundreds of
+    // thousands of samples, and the io loop goes on answering everyone meanwhile.
+    const auto req = own(r);
     return defer(
-        *fit_worker_, r, client,
-        [this, r, obs = std::move(obs), opt]() -> nlohmann::json {
-          try {
-            auto cal = fit(obs, opt);
-            return cal ? reply(r, "FIT", protocol::to_json(*cal))
-                       : error(
-                             r.id, errc::fit_error,
-                             std::string(to_string(cal.error().code)) + ": " + cal.error().message);
-          } catch (const std::exception& e) {
-            return error(r.id, errc::fit_error, std::string("internal error: ") + e.what());
-          }
-        },
+        *fit_worker_, *req, client, [this, req] { return fit_request(*req); },
         "FIT: " + std::to_string(kFitQueue) +
             " fits are already waiting or running; try again when one has ended");
   }
@@ -636,6 +612,50 @@ nlohmann::json Daemon::handle(const protocol::Request& r, ClientInfo& client) {
                "unknown class \"" + r.cls +
                    "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
                    "RESET, FIT, PLAN, EXPORT, POSES, REPORT)");
+}
+
+nlohmann::json Daemon::fit_request(const protocol::Request& r) {
+  using namespace protocol;
+  if (!r.body.contains("samples") || !r.body["samples"].is_array())
+    return error(r.id, errc::bad_request, "FIT needs \"samples\": a list");
+  std::vector<Observation> obs;
+  for (size_t i = 0; i < r.body["samples"].size(); ++i) {
+    const auto& s = r.body["samples"][i];
+    auto num = [&](const char* k) { return s.is_object() && s.contains(k) && s[k].is_number(); };
+    if (!num("bx_nT") || !num("by_nT") || !num("bz_nT"))
+      return error(r.id, errc::bad_request,
+                   "samples[" + std::to_string(i) + "]: needs numbers bx_nT, by_nT, bz_nT");
+    Observation o;
+    o.field_nT = Vec3(s["bx_nT"].get<double>(), s["by_nT"].get<double>(), s["bz_nT"].get<double>());
+    if (num("yaw_deg") && num("pitch_deg") && num("roll_deg"))
+      o.attitude = Attitude{s["yaw_deg"].get<double>(), s["pitch_deg"].get<double>(),
+                            s["roll_deg"].get<double>()};
+    obs.push_back(o);
+  }
+  FitOptions opt;
+  if (r.body.contains("method") && !r.body["method"].is_string())
+    return error(r.id, errc::bad_request,
+                 "method: must be a string: paper, sphere, diagonal, ellipsoid, vector or auto");
+  const auto m = parse_method(r.body.value("method", std::string("ellipsoid")));
+  if (!m)
+    return error(r.id, errc::bad_request,
+                 "method: use paper, sphere, diagonal, ellipsoid, vector or auto");
+  opt.method = *m;
+  if (r.body.contains("reference_field_nT")) {
+    const auto& ref = r.body["reference_field_nT"];
+    if (!ref.is_number() || !std::isfinite(ref.get<double>()) || ref.get<double>() <= 0)
+      return error(r.id, errc::bad_request, "reference_field_nT: must be a positive number");
+    opt.reference_field_nT = ref.get<double>();
+  }
+  try {
+    auto cal = fit(obs, opt);
+    if (!cal)
+      return error(r.id, errc::fit_error,
+                   std::string(to_string(cal.error().code)) + ": " + cal.error().message);
+    return reply(r, "FIT", fit_reply_json(*cal));
+  } catch (const std::exception& e) {
+    return error(r.id, errc::fit_error, std::string("internal error: ") + e.what());
+  }
 }
 
 }  // namespace magrig::daemon

@@ -33,7 +33,8 @@ class Daemon {
   const std::string& listening_on() const { return listening_on_; }
 
  private:
-  nlohmann::json handle(const protocol::Request& r, ClientInfo& client);
+  // May move r away into deferred work (a 16 MiB request is then freed off the io thread).
+  nlohmann::json handle(protocol::Request& r, ClientInfo& client);
   void beat_io();
   std::string stalled() const;  // "" while the io loop and the runner are alive
   nlohmann::json job_json(long id, bool with_poses = true);
@@ -45,6 +46,8 @@ class Daemon {
   nlohmann::json defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
                        std::function<nlohmann::json()> work, const std::string& busy);
   static std::string busy_message(const std::string& cls);
+  nlohmann::json fit_request(const protocol::Request& r);  // FIT, on its worker
+  static std::shared_ptr<const protocol::Request> own(protocol::Request& r);
   static nlohmann::json pose_json(const PoseRecord& p);
 
   boost::asio::io_context& io_;
@@ -58,6 +61,10 @@ class Daemon {
   std::unique_ptr<Runner> runner_;
   std::unique_ptr<Worker> fit_worker_;  // FIT off the io thread, at most kFitQueue at a time
   static constexpr std::size_t kFitQueue = 2;
+  // The other slow requests, seconds each: PLAN and SUBMITs whose schedules are planned
+  // (spec_is_slow). Apart from the quick ones below, so no JOB waits behind them.
+  std::unique_ptr<Worker> plan_worker_;
+  static constexpr std::size_t kPlanQueue = 6;
   // SUBMIT's expansion and the replies built from the store (JOB, POSES, EXPORT): quick one by
   // one, but never on the io thread; each client has at most one at a time.
   std::unique_ptr<Worker> request_worker_;

@@ -13,7 +13,7 @@ namespace magrig::daemon {
 
 namespace {
 // The store as the file system knows it: through every symlink, `..` and doubled slash, so that
-// no spelling of the path names another lock (a symlinked directory let a second magrigd in).
+// no spelling of the path names another lock (a symlink to the store let a second magrigd in).
 // As written where it cannot be resolved (a missing parent: the store's open then fails).
 std::string resolved(const std::string& store_path) {
   std::error_code ec;

@@ -144,6 +144,19 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
 
 }  // namespace
 
+bool spec_is_slow(const nlohmann::json& spec) {
+  if (!spec.is_object()) return false;
+  if (spec.contains("stop_when")) return true;
+  for (const char* key : {"schedule", "validation"}) {
+    const auto it = spec.find(key);
+    if (it == spec.end() || !it->is_object()) continue;
+    if (it->contains("plan")) return true;
+    const auto count = it->find("count");
+    if (count != it->end() && count->is_number() && count->get<double>() > 100) return true;
+  }
+  return false;
+}
+
 int adaptive_start_poses(Method method) {
   // Ellipsoid: 9 parameters and 6 degrees of freedom for the noise; vector: 14 parameters from
   // three residuals a pose, 10 to spare.

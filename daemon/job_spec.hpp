@@ -58,6 +58,12 @@ struct JobSpec {
 int adaptive_start_poses(Method method);
 inline constexpr int kMaxAdaptivePoses = 1000;
 
+// Whether expanding the spec is computation of seconds rather than milliseconds: a planned
+// schedule or validation ({"plan": …}), an adaptive session (its start is planned), or a generated
+// schedule of more than 100 poses (its visiting order). Decided on the raw JSON, before parsing:
+// it picks the worker SUBMIT runs on.
+bool spec_is_slow(const nlohmann::json& spec);
+
 Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& spec, const Schedules& schedules,
                                             const config::DaemonConfig& config);
 

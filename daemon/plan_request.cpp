@@ -12,6 +12,10 @@ namespace magrig::daemon {
 namespace {
 constexpr int kMaxPlanPoses = 100;  // as a job spec's {"plan": …}
 constexpr int kMaxRestarts = 50;
+// PLAN's cost grows with count × restarts (each restart an exchange over every pose): capped so
+// that one read-only client's PLAN is seconds, not the minute that 100 poses × 50 restarts of
+// the vector model took. 800 is the largest count at the default 8 restarts.
+constexpr int kMaxPlanCost = 800;
 }  // namespace
 
 Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
@@ -35,6 +39,12 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   r.integer("samples_per_pose", timing.readings, 1, 10000);
   r.integer("discard_per_pose", timing.discard, 0, 10000);
   if (auto e = r.finish()) return PlanRefusal{protocol::errc::bad_request, *e};
+  if (req.count * req.restarts > kMaxPlanCost)
+    return PlanRefusal{protocol::errc::bad_request,
+                       "PLAN: count × restarts is at most " + std::to_string(kMaxPlanCost) +
+                           " (e.g. 100 poses × 8 restarts, 18 × 44); got " +
+                           std::to_string(req.count) + " × " + std::to_string(req.restarts) +
+                           " = " + std::to_string(req.count * req.restarts)};
   req.criterion = *parse_plan_criterion(criterion);
   req.model = *parse_method(model);
   req.seed = static_cast<std::uint64_t>(seed);

@@ -81,7 +81,6 @@ constexpr long kApplicationId = 0x4D475247;
 // magrig's tables and a jobs table with magrig's columns. Anything else is refused, naming what
 // it holds.
 Store::Identity Store::identify() {
-  Identity out;
   {
     Stmt id(db_, "PRAGMA application_id;");
     if (id.step() != SQLITE_ROW) return {Identity::unreadable, id.error()};

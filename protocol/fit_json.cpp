@@ -1,5 +1,8 @@
 #include "protocol/fit_json.hpp"
 
+#include <algorithm>
+#include <cmath>
+
 namespace magrig::protocol {
 namespace {
 
@@ -87,6 +90,31 @@ nlohmann::json to_json(const SessionComparison& s) {
   j["max_abs_error_after_nT"] = s.max_abs_error_after_nT;
   j["rms_error_after_nT"] = s.rms_error_after_nT;
   if (s.field_deviation_nT) j["field_deviation_nT"] = *s.field_deviation_nT;
+  return j;
+}
+
+nlohmann::json fit_reply_json(const Calibration& c, std::size_t max_residuals) {
+  nlohmann::json j = to_json(c);
+  const std::size_t n = c.residuals_nT.size();
+  if (n <= max_residuals) return j;
+  j.erase("residuals_nT");
+  std::vector<double> abs(n);
+  double sum_sq = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    abs[i] = std::abs(c.residuals_nT[i]);
+    sum_sq += c.residuals_nT[i] * c.residuals_nT[i];
+  }
+  auto quantile = [&](double q) {  // the smallest |r| with at least q of them at or below it
+    auto at = abs.begin() + static_cast<std::ptrdiff_t>(std::ceil(q * n) - 1);
+    std::nth_element(abs.begin(), at, abs.end());
+    return *at;
+  };
+  j["residuals_summary_nT"] = {{"count", n},
+                               {"rms", std::sqrt(sum_sq / n)},
+                               {"p50", quantile(0.50)},
+                               {"p90", quantile(0.90)},
+                               {"p99", quantile(0.99)},
+                               {"max", *std::max_element(abs.begin(), abs.end())}};
   return j;
 }
 

@@ -8,6 +8,7 @@
 #include <unistd.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -19,6 +20,7 @@
 
 #include "calib/polar.hpp"
 #include "protocol/calibration_formats.hpp"
+#include "protocol/fit_json.hpp"
 
 namespace fs = std::filesystem;
 using magrig::Mat3;
@@ -438,4 +440,33 @@ TEST(CalibrationExport, SecondCompassInstancesNameTheirOwnParameters) {
   e = export_calibration(c, o);
   ASSERT_TRUE(e.ok());
   EXPECT_TRUE(parameters(e->text, true).count("CAL_MAG3_ZODIAG"));
+}
+
+// FIT's reply lists residuals up to kMaxResidualsInReply; beyond, a summary whose quantiles are
+// those of a full sort of |residual| (the reply of a 330 000-sample FIT was 8 MB).
+TEST(FitReply, ManyResidualsAreSummarisedAsTheirSortedQuantiles) {
+  magrig::Calibration c;
+  for (int i = 0; i < 10000; ++i) c.residuals_nT.push_back(std::sin(i * 0.37) * (i % 7));
+  const auto listed = magrig::protocol::fit_reply_json(c);
+  EXPECT_EQ(listed["residuals_nT"].size(), 10000u);
+  EXPECT_FALSE(listed.contains("residuals_summary_nT"));
+  for (int i = 10000; i < 25001; ++i) c.residuals_nT.push_back(std::sin(i * 0.37) * (i % 7));
+  const auto summarised = magrig::protocol::fit_reply_json(c);
+  EXPECT_FALSE(summarised.contains("residuals_nT"));
+  const auto& s = summarised["residuals_summary_nT"];
+  std::vector<double> sorted;
+  double sum_sq = 0;
+  for (double r : c.residuals_nT) {
+    sorted.push_back(std::abs(r));
+    sum_sq += r * r;
+  }
+  std::sort(sorted.begin(), sorted.end());
+  const std::size_t n = sorted.size();
+  EXPECT_EQ(s["count"], n);
+  EXPECT_DOUBLE_EQ(s["rms"].get<double>(), std::sqrt(sum_sq / n));
+  EXPECT_EQ(s["p50"].get<double>(), sorted[(n + 1) / 2 - 1]);  // ceil(0.5 n) - 1
+  EXPECT_EQ(s["p90"].get<double>(), sorted[static_cast<std::size_t>(std::ceil(0.9 * n)) - 1]);
+  EXPECT_EQ(s["p99"].get<double>(), sorted[static_cast<std::size_t>(std::ceil(0.99 * n)) - 1]);
+  EXPECT_EQ(s["max"].get<double>(), sorted.back());
+  EXPECT_LT(summarised.dump().size(), 4096u);
 }

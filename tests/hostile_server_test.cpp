@@ -3,6 +3,7 @@
 // real binary runs as a process, because what is checked is what only a process shows: its exit
 // status (4, the documented unusable-daemon error, never a signal) and its peak memory (from
 // wait4: an upper bound, since the forked child's pages before exec count as well).
+#include <fcntl.h>
 #include <gtest/gtest.h>
 #include <malloc.h>
 #include <sys/resource.h>
@@ -13,6 +14,7 @@
 
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -100,15 +102,23 @@ class HostileServer : public ::testing::Test {
                                   socket.string()};
     argv.insert(argv.end(), args.begin(), args.end());
     const fs::path err_file = dir_ / "err";
-    std::fflush(stdout);  // else the child's freopen writes our buffered lines a second time
+    // Freed memory is not held back for use-after-free checks: the peak is the program's. (Set
+    // here, before the fork: only the child reads it, at its start.)
+    const std::string asan = std::getenv("ASAN_OPTIONS") ? std::getenv("ASAN_OPTIONS") : "";
+    if (asan.find("quarantine_size_mb=0") == std::string::npos)
+      ::setenv("ASAN_OPTIONS",
+               (asan + ":quarantine_size_mb=0:thread_local_quarantine_size_kb=0").c_str(), 1);
+    std::fflush(stdout);  // else our buffered lines could be written twice
     ::malloc_trim(0);     // the forked child's pages before exec count in its peak: few
     const pid_t pid = ::fork();
     if (pid == 0) {
       std::vector<char*> c;
       for (auto& s : argv) c.push_back(s.data());
       c.push_back(nullptr);
-      std::freopen("/dev/null", "w", stdout);
-      std::freopen(err_file.c_str(), "w", stderr);
+      const int null_fd = ::open("/dev/null", O_WRONLY);
+      const int err_fd = ::open(err_file.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      ::dup2(null_fd, 1);
+      ::dup2(err_fd, 2);
       ::execv(c[0], c.data());
       ::_exit(127);
     }
@@ -140,7 +150,20 @@ class HostileServer : public ::testing::Test {
   fs::path dir_;
 };
 
+// The product's limit is 100 MB. Under AddressSanitizer every allocation carries redzones and
+// shadow, and its baseline alone is about 74 MiB (measured in CI's instrumented build, with the
+// quarantine off for the child: 74–130 MiB): there the limit is twice that.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr long kMemoryLimit_kB = 200 * 1024;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr long kMemoryLimit_kB = 200 * 1024;
+#else
 constexpr long kMemoryLimit_kB = 100 * 1024;
+#endif
+#else
+constexpr long kMemoryLimit_kB = 100 * 1024;
+#endif
 
 TEST_F(HostileServer, AHelloThatIsNotAnObjectIsAnUnusableDaemon) {
   // The magrigctl before this change died of SIGABRT (exit 134) on both.

@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -158,6 +159,7 @@ TEST(Hostile, DeepJsonIsRefusedOnEveryInputPath) {
   TempDir dir;
   json config = offline_config(dir.path);
   config["api"]["max_request_bytes"] = 16 * 1024 * 1024;
+  config["turntable"]["heartbeat_timeout_ms"] = 2000;  // as on the rig where it was found
   DaemonProcess d(config, dir.path);
   const std::string deep = std::string(100000, '[') + std::string(100000, ']');
   std::ofstream(dir.path + "/deep.txt")
@@ -637,4 +639,106 @@ TEST(Hostile, SubmitExpansionDoesNotStallTheDaemon) {
       "%.2f ms, max %.2f ms\n",
       ms.size(), ms[ms.size() / 2], p99, ms.back());
   EXPECT_LT(p99, 50.0);
+}
+
+// Slow requests have workers of their own (issue 24: one worker served PLAN, planned SUBMITs and
+// JOB, and a JOB waited 4.1 s behind them): while three clients PLAN 40 vector poses and three
+// SUBMIT schedules planned the same way (refused after planning, for a bad session), a JOB is
+// answered within a second throughout, and every slow request is answered.
+TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
+  TempDir dir;
+  DaemonProcess d(offline_config(dir.path), dir.path);
+  auto prober = connect(d);
+  const json submitted = call(*prober, {{"class", "SUBMIT"}, {"spec", {{"schedule", "paper-18"}}}});
+  ASSERT_EQ(submitted["class"], "SUBMITTED") << submitted.dump();
+  const json plan{{"count", 40}, {"model", "vector"}};
+  std::vector<int> clients;
+  std::vector<std::string> rest(6);
+  for (int c = 0; c < 6; ++c) {
+    clients.push_back(magrig::testing::connect_unix(d.socket()));
+    ASSERT_GE(clients.back(), 0);
+    ASSERT_EQ(
+        magrig::testing::read_lines(clients.back(), 1, std::chrono::seconds(5), &rest[c]).size(),
+        1u);
+    json request = c < 3 ? json{{"class", "PLAN"}, {"id", c}, {"count", 40}, {"model", "vector"}}
+                         : json{{"class", "SUBMIT"},
+                                {"id", c},
+                                {"spec",
+                                 {{"schedule", {{"plan", plan}}},
+                                  {"method", "vector"},
+                                  {"sessions", {"bogus"}}}}};
+    ASSERT_TRUE(magrig::testing::send_all(clients.back(), request.dump() + "\n"));
+  }
+  std::vector<double> ms;
+  std::map<int, json> replies;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(600);
+  while (replies.size() < 6 && std::chrono::steady_clock::now() < deadline) {
+    const auto t0 = std::chrono::steady_clock::now();
+    EXPECT_EQ(call(*prober, {{"class", "JOB"}, {"job", submitted["job"]}})["class"], "JOB");
+    ms.push_back(
+        std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    for (int c = 0; c < 6; ++c)
+      for (const auto& line :
+           magrig::testing::read_lines(clients[c], 1, std::chrono::milliseconds(5), &rest[c]))
+        replies[c] = json::parse(line);
+  }
+  for (int fd : clients) ::close(fd);
+  ASSERT_EQ(replies.size(), 6u);
+  for (int c = 0; c < 3; ++c) EXPECT_EQ(replies[c]["class"], "PLAN") << replies[c].dump();
+  for (int c = 3; c < 6; ++c) {
+    EXPECT_EQ(replies[c].value("code", ""), "invalid_spec") << replies[c].dump().substr(0, 300);
+    EXPECT_NE(replies[c].value("message", "").find("spec.sessions"), std::string::npos);
+  }
+  std::sort(ms.begin(), ms.end());
+  std::printf(
+      "JOB while 3 PLANs and 3 planned SUBMITs ran: %zu replies, p50 %.2f ms, max %.2f ms\n",
+      ms.size(), ms[ms.size() / 2], ms.back());
+  EXPECT_LT(ms.back(), 1000.0);
+}
+
+// A 16 MiB request (api.max_request_bytes allows it) is parsed off the io loop: another client's
+// STATUS is answered again and again while it is parsed (before: the io loop stood still for
+// its parse, 2.08 s under ASan, and the table's watchdog feed with it), and it is answered.
+TEST(Hostile, ASixteenMiBRequestIsParsedOffTheIoLoop) {
+  TempDir dir;
+  json config = offline_config(dir.path);
+  config["api"]["max_request_bytes"] = 16 * 1024 * 1024;
+  config["turntable"]["heartbeat_timeout_ms"] = 2000;  // as on the rig where it was found
+  DaemonProcess d(config, dir.path);
+  auto prober = connect(d);
+  std::string big = R"({"class":"STATUS","id":"big","pad":[0)";
+  big.reserve(16 * 1024 * 1024);
+  while (big.size() < 16 * 1024 * 1024 - 64) big += ",0";
+  big += "]}\n";
+  const int fd = magrig::testing::connect_unix(d.socket());
+  ASSERT_GE(fd, 0);
+  std::string rest;
+  ASSERT_EQ(magrig::testing::read_lines(fd, 1, std::chrono::seconds(5), &rest).size(), 1u);
+  using Clock = std::chrono::steady_clock;
+  std::atomic<Clock::rep> sent_at{0}, answered_at{0};
+  std::string answer;
+  std::thread sender([&] {
+    EXPECT_TRUE(magrig::testing::send_all(fd, big));
+    sent_at = Clock::now().time_since_epoch().count();
+    const auto lines = magrig::testing::read_lines(fd, 1, std::chrono::seconds(120), &rest);
+    if (!lines.empty()) answer = lines[0];
+    answered_at = Clock::now().time_since_epoch().count();
+  });
+  std::vector<Clock::rep> probes;  // when each STATUS of the prober was answered
+  while (answered_at == 0) {
+    EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
+    probes.push_back(Clock::now().time_since_epoch().count());
+  }
+  sender.join();
+  ::close(fd);
+  ASSERT_EQ(json::parse(answer).value("class", ""), "STATUS") << answer.substr(0, 200);
+  const auto during = std::count_if(probes.begin(), probes.end(),
+                                    [&](Clock::rep t) { return t > sent_at && t < answered_at; });
+  const double window_ms =
+      std::chrono::duration<double, std::milli>(Clock::duration(answered_at - sent_at)).count();
+  std::printf(
+      "16 MiB request: %.0f ms from its last byte to its reply, %ld STATUS answered meanwhile\n",
+      window_ms, static_cast<long>(during));
+  EXPECT_GE(during, 20);
+  EXPECT_EQ(d.log().find("io loop has not run"), std::string::npos) << d.log();
 }

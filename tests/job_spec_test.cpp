@@ -14,6 +14,7 @@
 #include "calib/pose_order.hpp"
 #include "calib/pose_planning.hpp"
 #include "config/daemon_config.hpp"
+#include "daemon/plan_request.hpp"
 
 using namespace magrig;
 
@@ -256,4 +257,34 @@ TEST(JobSpec, StopWhenStartsFromASmallPlanAndNamesItsErrors) {
     ASSERT_FALSE(r) << spec.dump();
     EXPECT_NE(r.error().find(expect), std::string::npos) << spec.dump() << ": " << r.error();
   }
+}
+
+// PLAN's cost is capped at count × restarts 800, named in the refusal (issue 24: one PLAN of 100
+// vector poses × 50 restarts held the worker for 45 s); the largest allowed ones are planned.
+TEST(PlanRequest, CountTimesRestartsIsCappedAndTheRefusalSaysSo) {
+  const auto config = config_with(nullptr);
+  const auto refused = daemon::plan_reply(
+      {{"class", "PLAN"}, {"count", 100}, {"model", "vector"}, {"restarts", 50}}, config, 10);
+  ASSERT_FALSE(refused);
+  EXPECT_EQ(refused.error().code, "bad_request");
+  EXPECT_NE(refused.error().message.find("count × restarts is at most 800"), std::string::npos)
+      << refused.error().message;
+  EXPECT_NE(refused.error().message.find("100 × 50 = 5000"), std::string::npos);
+  EXPECT_FALSE(daemon::plan_reply({{"count", 18}, {"restarts", 45}}, config, 10));
+  const auto largest = daemon::plan_reply({{"count", 18}, {"restarts", 44}}, config, 10);
+  ASSERT_TRUE(largest) << largest.error().message;
+  EXPECT_EQ((*largest)["plan"]["attitudes"].size(), 18u);
+}
+
+// Which SUBMITs go to the plan worker: those whose expansion plans, or orders many poses.
+TEST(JobSpec, SlowSpecsAreThoseThatPlan) {
+  using daemon::spec_is_slow;
+  EXPECT_FALSE(spec_is_slow({{"schedule", "paper-18"}}));
+  EXPECT_FALSE(spec_is_slow({{"schedule", {{"count", 100}}}}));
+  EXPECT_FALSE(spec_is_slow({{"schedule", nlohmann::json::array({{{"yaw_deg", 1}}})}}));
+  EXPECT_FALSE(spec_is_slow(nlohmann::json::array()));
+  EXPECT_TRUE(spec_is_slow({{"schedule", {{"count", 101}}}}));
+  EXPECT_TRUE(spec_is_slow({{"schedule", {{"plan", {{"count", 9}}}}}}));
+  EXPECT_TRUE(spec_is_slow({{"schedule", "paper-18"}, {"validation", {{"plan", {{"count", 9}}}}}}));
+  EXPECT_TRUE(spec_is_slow({{"stop_when", {{"offset_sd_nT", 1}}}}));
 }
