@@ -177,13 +177,18 @@ class ApiSession final : public SessionBase {
   void parse_on_worker(std::string line) {
     std::weak_ptr<SessionBase> weak = this->shared_from_this();
     auto text = std::make_shared<std::string>(std::move(line));
-    const bool posted = server_.parse_worker_->try_post([weak, text, ex = socket_.get_executor()] {
-      auto request = std::make_shared<protocol::ParsedRequest>(protocol::parse_request(*text));
-      std::string().swap(*text);  // the copy of the line goes now, not with the last owner
-      asio::post(ex, [weak, request]() mutable {
-        if (auto s = weak.lock()) s->parsed(std::move(request));
-      });
-    });
+    std::weak_ptr<Worker> worker = server_.parse_worker_;
+    const bool posted =
+        server_.parse_worker_->try_post([weak, worker, text, ex = socket_.get_executor()] {
+          auto request = std::make_shared<protocol::ParsedRequest>(protocol::parse_request(*text));
+          std::string().swap(*text);  // the copy of the line goes now, not with the last owner
+          asio::post(ex, [weak, worker, request]() mutable {
+            if (auto s = weak.lock()) return s->parsed(std::move(request));
+            // The client has gone: freed on the worker all the same (unless it has stopped).
+            if (auto w = worker.lock())
+              w->post([request = std::move(request)]() mutable { request.reset(); });
+          });
+        });
     if (!posted)
       return send(protocol::error(nullptr, protocol::errc::busy,
                                   "requests over " + std::to_string(kParseOnWorkerBytes >> 10) +
@@ -193,11 +198,12 @@ class ApiSession final : public SessionBase {
   }
 
   void parsed(std::shared_ptr<protocol::ParsedRequest> request) override {
-    if (closed_) return;
-    awaiting_ = false;
-    dispatch(*request);
+    if (!closed_) {
+      awaiting_ = false;
+      dispatch(*request);
+    }
     // What the handler left of it is freed on the worker too: 8 million values took a second.
-    server_.parse_worker_->try_post([request = std::move(request)]() mutable { request.reset(); });
+    server_.parse_worker_->post([request = std::move(request)]() mutable { request.reset(); });
     if (closed_ || awaiting_) return;
     arm_idle();
     continue_reading();

@@ -106,7 +106,7 @@ class ApiServer {
   // Parses long requests off the io loop (at most kParseQueue waiting or being parsed). Last, so
   // it is stopped first: a parse that ends posts to sessions that are still there.
   static constexpr std::size_t kParseQueue = 4;
-  std::unique_ptr<Worker> parse_worker_ = std::make_unique<Worker>(kParseQueue);
+  std::shared_ptr<Worker> parse_worker_ = std::make_shared<Worker>(kParseQueue);
 };
 
 }  // namespace magrig::daemon

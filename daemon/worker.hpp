@@ -35,6 +35,16 @@ class Worker {
   // false when `capacity` tasks are already waiting or running. `then` runs on the worker once
   // the task no longer counts against the capacity (where a reply is sent: a client that asks
   // again as soon as it has its reply is not refused for its own finished task).
+  // Whatever the capacity: work that must not be done elsewhere (freeing a large request), quick.
+  void post(std::function<void()> task) {
+    {
+      std::lock_guard lock(m_);
+      if (stop_) return;
+      tasks_.push_back({std::move(task), {}});
+    }
+    cv_.notify_one();
+  }
+
   bool try_post(std::function<void()> task, std::function<void()> then = {}) {
     {
       std::lock_guard lock(m_);

@@ -41,5 +41,27 @@ TEST(Worker, ThenRunsAfterTheTaskNoLongerCounts) {
   second_ran.get_future().wait();
 }
 
+// post() is for work that must be done there whatever the load (freeing a parsed 16 MiB request
+// off the io thread): taken at capacity, run after what waits, in order.
+TEST(Worker, PostTakesWorkAtCapacityAndRunsItInOrder) {
+  Worker w(1);
+  std::promise<void> release;
+  std::future<void> released = release.get_future();
+  std::vector<int> ran;
+  std::promise<void> posted_ran;
+  ASSERT_TRUE(w.try_post([&] {
+    released.wait();
+    ran.push_back(1);
+  }));
+  EXPECT_FALSE(w.try_post([] {}));
+  w.post([&] {
+    ran.push_back(2);
+    posted_ran.set_value();
+  });
+  release.set_value();
+  posted_ran.get_future().wait();
+  EXPECT_EQ(ran, (std::vector<int>{1, 2}));
+}
+
 }  // namespace
 }  // namespace magrig::daemon
