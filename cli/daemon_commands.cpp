@@ -88,6 +88,16 @@ struct Session {
     return r;
   }
   nlohmann::json job_request() const { return {{"class", "JOB"}, {"job", a.job}}; }
+  // The next event within half a second; nullopt also when none came (status stays 0) or the
+  // connection is unusable (status 4, the reason printed).
+  std::optional<nlohmann::json> next_event() {
+    auto e = client.next_event(std::chrono::milliseconds(500), &io);
+    if (!e && !io.empty()) {
+      err << "magrigctl: " << io << "\n";
+      status = kExitUnreachable;
+    }
+    return e;
+  }
 };
 
 int query(Session& s, const std::string& command) {
@@ -139,12 +149,9 @@ int reset(Session& s, const std::string&) {
   if (!s.ask({{"class", "RESET"}})) return s.status;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
   while (std::chrono::steady_clock::now() < deadline) {
-    auto e = s.client.next_event(std::chrono::milliseconds(500), &s.io);
+    auto e = s.next_event();
     if (!e) {
-      if (!s.io.empty()) {
-        s.err << "magrigctl: " << s.io << "\n";
-        return kExitUnreachable;
-      }
+      if (s.status) return s.status;
       continue;
     }
     if (e->value("event", "") != "reset") continue;
@@ -311,12 +318,9 @@ int watch(Session& s, const std::string& command) {
       s.err << "magrigctl: job " << a.job << " still running after " << a.timeout_s << " s\n";
       return kExitTimeout;
     }
-    auto e = s.client.next_event(std::chrono::milliseconds(500), &s.io);
+    auto e = s.next_event();
     if (!e) {
-      if (!s.io.empty()) {
-        s.err << "magrigctl: " << s.io << "\n";
-        return kExitUnreachable;
-      }
+      if (s.status) return s.status;
       continue;
     }
     if (a.job && e->value("job", 0L) != a.job && e->value("event", "") != "alarm") continue;

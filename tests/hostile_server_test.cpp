@@ -24,6 +24,8 @@
 #include <thread>
 #include <vector>
 
+#include "raw_client.hpp"
+
 namespace fs = std::filesystem;
 
 namespace {
@@ -47,15 +49,7 @@ class FakeServer {
     thread_ = std::thread([this, script] {
       const int fd = ::accept4(listener_, nullptr, nullptr, SOCK_CLOEXEC);
       if (fd < 0) return;
-      auto send = [fd](const std::string& bytes) {
-        size_t sent = 0;
-        while (sent < bytes.size()) {
-          const ssize_t n = ::send(fd, bytes.data() + sent, bytes.size() - sent, MSG_NOSIGNAL);
-          if (n <= 0) return false;
-          sent += static_cast<size_t>(n);
-        }
-        return true;
-      };
+      auto send = [fd](const std::string& bytes) { return magrig::testing::send_all(fd, bytes); };
       script(send);
       ::shutdown(fd, SHUT_WR);
       char b[4096];
