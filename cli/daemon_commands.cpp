@@ -9,6 +9,7 @@
 
 #include "cli/api_client.hpp"
 #include "cli/output_file.hpp"
+#include "cli/reply_fields.hpp"
 #include "cli/reply_text.hpp"
 
 namespace magrig::cli {
@@ -267,7 +268,7 @@ int export_readings(Session& s) {
       }
     }
     if (!r->value("more", false)) break;
-    const long next = r->value("next", after);
+    const long next = whole_number_or(*r, "next", after);
     if (next <= after) {  // a page that moves nothing on would repeat for ever
       s.err << "magrigctl: EXPORT raw: the page after " << after << " did not move on\n";
       return kExitError;
@@ -323,7 +324,8 @@ int watch(Session& s, const std::string& command) {
       if (s.status) return s.status;
       continue;
     }
-    if (a.job && e->value("job", 0L) != a.job && e->value("event", "") != "alarm") continue;
+    if (a.job && whole_number_or(*e, "job", 0) != a.job && e->value("event", "") != "alarm")
+      continue;
     if (command == "watch") s.out << (a.json ? e->dump() : human_event(*e)) << std::endl;
     if (command == "wait" && e->contains("prompt") && e->at("prompt") != last_prompt) {
       last_prompt = e->at("prompt").get<std::string>();

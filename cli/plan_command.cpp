@@ -4,6 +4,7 @@
 #include <iostream>
 
 #include "calib/schedule_forecast.hpp"
+#include "cli/reply_fields.hpp"
 #include "protocol/plan_json.hpp"
 
 namespace magrig::cli {
@@ -54,7 +55,7 @@ nlohmann::json plan_message(const PlanArgs& args) {
 
 void print_plan(const nlohmann::json& j, std::ostream& out) {
   const auto& q = j.at("request");
-  out << "plan: " << q.at("count").get<int>() << " poses for the "
+  out << "plan: " << whole_number_at(q, "count") << " poses for the "
       << q.at("model").get<std::string>() << " model, criterion "
       << q.at("criterion").get<std::string>() << "; reach yaw "
       << range_text(q.at("reach").at("yaw_deg")) << ", pitch "
@@ -71,8 +72,8 @@ void print_plan(const nlohmann::json& j, std::ostream& out) {
   const auto& t = q.at("timing");
   out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
       << "(moves + in position " << fmt("%g", t.at("in_position_s").get<double>()) << " s + settle "
-      << fmt("%g", t.at("settle_s").get<double>()) << " s + " << t.at("discard").get<int>()
-      << " discarded and " << t.at("readings").get<int>() << " readings at "
+      << fmt("%g", t.at("settle_s").get<double>()) << " s + " << whole_number_at(t, "discard")
+      << " discarded and " << whole_number_at(t, "readings") << " readings at "
       << fmt("%g", t.at("sample_rate_hz").get<double>())
       << " Hz per pose; operator steps excluded):\n";
   out << "  schedule                      sd x     sd y     sd z   time_s  (moves as given)\n";

@@ -1,5 +1,7 @@
 #include "cli/reply_text.hpp"
 
+#include "cli/reply_fields.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
@@ -15,7 +17,7 @@ std::string f(const char* format, double v) {
 }
 
 std::string duration(double s) {
-  const long t = std::lround(std::max(0.0, s));
+  const long t = std::lround(std::clamp(s, 0.0, 1e12));  // the server may send any number
   char b[32];
   if (t >= 3600)
     std::snprintf(b, sizeof b, "%ldh%02ldm", t / 3600, t / 60 % 60);
@@ -43,8 +45,8 @@ void print_result(const nlohmann::json& result, std::ostream& out) {
         << f("%.2f", fit.at("residual_rms_nT").get<double>()) << " nT\n";
     if (fit.contains("summary")) {
       const auto& s = fit.at("summary");
-      out << "  fit: " << s.value("termination", "") << ", " << s.value("inliers", 0)
-          << " inliers, " << s.value("outliers", 0) << " outliers, "
+      out << "  fit: " << s.value("termination", "") << ", " << whole_number_or(s, "inliers", 0)
+          << " inliers, " << whole_number_or(s, "outliers", 0) << " outliers, "
           << (s.value("usable", false) ? "usable" : "NOT usable") << "\n";
       for (const auto& why : s.value("reasons", nlohmann::json::array()))
         out << "  not usable: " << why.get<std::string>() << "\n";
@@ -89,7 +91,8 @@ void print_job(const nlohmann::json& j, std::ostream& out) {
 
 std::string human_event(const nlohmann::json& e) {
   const std::string kind = e.value("event", "");
-  const std::string job = e.contains("job") ? "job " + std::to_string(e.at("job").get<long>()) : "";
+  const std::string job =
+      e.contains("job") ? "job " + std::to_string(whole_number_at(e, "job")) : "";
   std::string line;
   if (kind == "alarm") {
     line = "ALARM " + e.value("alarm", "") +
@@ -101,25 +104,26 @@ std::string human_event(const nlohmann::json& e) {
     line = job + " waits for the operator: " + e.value("prompt", "") +
            (e.value("operator_steps", "") == "auto"
                 ? " (operator_steps auto: not waited for)"
-                : " (magrigctl confirm " + std::to_string(e.value("job", 0L)) + ")");
+                : " (magrigctl confirm " + std::to_string(whole_number_or(e, "job", 0)) + ")");
   } else if (kind == "pose") {
     line = job + ": " + e.value("session", "") + " " + e.value("phase", "") + " pose " +
-           std::to_string(e.value("pose", 0)) + ": |B| " + f("%.1f", e.value("total_nT", 0.0)) +
-           " nT (" + std::to_string(e.value("samples", 0)) + " readings, " +
-           std::to_string(e.value("rejected", 0)) + " rejected)";
+           std::to_string(whole_number_or(e, "pose", 0)) + ": |B| " +
+           f("%.1f", e.value("total_nT", 0.0)) + " nT (" +
+           std::to_string(whole_number_or(e, "samples", 0)) + " readings, " +
+           std::to_string(whole_number_or(e, "rejected", 0)) + " rejected)";
   } else {
     line = job + ": " + e.value("state", "");
     if (e.contains("session")) line += ", " + e.at("session").get<std::string>();
     if (e.contains("phase")) line += " " + e.at("phase").get<std::string>();
     if (e.contains("pose"))
-      line += " pose " + std::to_string(e.at("pose").get<int>()) + "/" +
-              std::to_string(e.at("num_poses").get<int>());
+      line += " pose " + std::to_string(whole_number_at(e, "pose")) + "/" +
+              std::to_string(whole_number_at(e, "num_poses"));
     if (e.contains("reason")) line += " — " + e.at("reason").get<std::string>();
     if (e.contains("elapsed_s")) {
       line += "  [" + duration(e.at("elapsed_s").get<double>());
       if (e.contains("poses_total"))
-        line += ", " + std::to_string(e.value("poses_done", 0)) + "/" +
-                std::to_string(e.at("poses_total").get<int>()) + " poses";
+        line += ", " + std::to_string(whole_number_or(e, "poses_done", 0)) + "/" +
+                std::to_string(whole_number_at(e, "poses_total")) + " poses";
       if (e.contains("remaining_s")) line += ", about " + duration(e.at("remaining_s")) + " left";
       line += "]";
     }

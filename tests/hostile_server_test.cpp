@@ -231,6 +231,38 @@ TEST_F(HostileServer, EventsWatchedAsTheyComeAreNotMistakenForAMalformedReply) {
   EXPECT_EQ(bad.exit_status, 4) << bad.err;
 }
 
+TEST_F(HostileServer, NumbersWhereWholeNumbersBelongAreAnUnusableDaemon) {
+  // 70 nines parse as the double 1e70, whose conversion to an integer is undefined behaviour:
+  // fuzz_client_reply found magrigctl doing it for an event's job (UBSan, CI). Fractions,
+  // negative counts beyond long and huge values are refused where docs/api.md has integers.
+  const std::string nines(70, '9');
+  const std::vector<std::string> events{
+      R"({"class":"EVENT","event":"state","job":)" + nines + R"(,"state":"running"})",
+      R"({"class":"EVENT","event":"state","job":1,"state":"running","pose":1e300,"num_poses":18})",
+      R"({"class":"EVENT","event":"pose","job":1,"pose":2.5,"samples":10,"rejected":0})",
+      R"({"class":"EVENT","event":"state","job":1,"state":"running","elapsed_s":1,)"
+      R"("poses_total":-)" +
+          nines + "}",
+  };
+  for (const auto& e : events) {
+    const CtlRun r = run_lines({"watch", "1"}, {kHello, R"({"class":"WATCH","id":1})", e});
+    EXPECT_EQ(r.exit_status, 4) << e << ": signal " << r.signal << "; " << r.err;
+    EXPECT_NE(r.err.find("whole number"), std::string::npos) << e << ": " << r.err;
+  }
+  // A raw export whose `next` is not a whole number.
+  const CtlRun page = run_lines(
+      {"export", "1", "--raw"},
+      {kHello, R"({"class":"EXPORT","id":1,"csv":"session,phase\n","more":true,"next":1e200})"});
+  EXPECT_EQ(page.exit_status, 4) << page.err;
+  // Huge but meaningful doubles where doubles belong are printed, not refused.
+  const CtlRun ok = run_lines(
+      {"wait", "1"}, {kHello, R"({"class":"WATCH","id":1})",
+                      R"({"class":"EVENT","event":"state","job":1,"state":"running",)"
+                      R"("elapsed_s":1e300,"poses_total":18,"poses_done":3,"remaining_s":1e308})",
+                      R"({"class":"EVENT","event":"state","job":1,"state":"done","time":2})"});
+  EXPECT_EQ(ok.exit_status, 0) << ok.err;
+}
+
 TEST_F(HostileServer, AnEventFloodWithoutTheReplyEndsWithinTheMemoryLimit) {
   // The magrigctl before this change queued every event: 1.1 GB.
   const std::string event =
