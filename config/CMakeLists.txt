@@ -1,2 +1,2 @@
-add_library(magrig_config json_reader.cpp turntable_config.cpp daemon_config.cpp)
+add_library(magrig_config daemon_config.cpp)
 target_link_libraries(magrig_config PUBLIC magrig_drivers nlohmann_json::nlohmann_json)

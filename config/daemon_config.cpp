@@ -6,25 +6,13 @@
 #include <fstream>
 #include <sstream>
 
-#include "config/json_reader.hpp"
-#include "config/turntable_config.hpp"
+#include "protocol/json_reader.hpp"
 
 namespace magrig::config {
-namespace {
 
-void read_link(Reader& r, drivers::LinkConfig& link) {
-  std::string transport =
-      link.transport == drivers::LinkConfig::Transport::serial ? "serial" : "tcp";
-  r.choice("transport", transport, {"serial", "tcp"});
-  link.transport = transport == "serial" ? drivers::LinkConfig::Transport::serial
-                                         : drivers::LinkConfig::Transport::tcp;
-  r.text("device", link.device);
-  r.integer("baud", link.baud, 300, 4000000);
-  r.text("host", link.host);
-  r.integer("port", link.port, 1, 65535);
-}
-
-}  // namespace
+using protocol::read_json_file;
+using protocol::read_regular_file;
+using protocol::Reader;
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   DaemonConfig c;
@@ -57,55 +45,36 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
       tcp->text("token_file", c.api.tcp_token_file);
     }
   }
-  std::optional<std::string> turntable_error;
-  root.known("turntable");  // parsed by its own reader
-  if (j.is_object() && j.contains("turntable")) {
-    auto t = parse_turntable(j["turntable"], "turntable");
+  std::optional<std::string> device_error;  // reported after the sections' own errors
+  {
+    // Absent, the default driver with its defaults.
+    static const nlohmann::json kNoKeys = nlohmann::json::object();
+    const bool given = j.is_object() && j.contains("turntable");
+    root.known("turntable");
+    Reader table(given ? j["turntable"] : kNoKeys, "turntable");
+    auto t = drivers::configure_turntable(table, c.turntable.driver);
     if (t)
-      c.turntable = *t;
+      c.turntable.device = *t;
     else
-      turntable_error = t.error();
+      device_error = t.error();
   }
-  if (Reader* mag = keep(root.object("magnetometer"))) {
-    mag->choice("driver", c.magnetometer.driver, {"hmr2300", "ascii-line"});
-    mag->integer("samples_per_pose", c.magnetometer.samples_per_pose, 1, 100000);
-    mag->integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
-    mag->millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
-    mag->integer("pose_attempts", c.magnetometer.pose_attempts, 1, 100);
-    mag->millis("retry_backoff_ms", c.magnetometer.retry_backoff, 0, 600000);
-    mag->millis("retry_backoff_max_ms", c.magnetometer.retry_backoff_max, 0, 600000);
-    drivers::LinkConfig link;
-    read_link(*mag, link);
-    c.magnetometer.hmr2300.link = link;
-    c.magnetometer.ascii_line.link = link;
-    mag->integer("device_id", c.magnetometer.hmr2300.device_id, 0, 99);
-    mag->integer("rate_sps", c.magnetometer.hmr2300.rate_sps, 1, 1000);
-    std::string format = "binary";
-    mag->choice("format", format, {"binary", "ascii"});
-    c.magnetometer.hmr2300.format =
-        format == "binary" ? drivers::hmr2300::Format::binary : drivers::hmr2300::Format::ascii;
-    mag->text("poll_command", c.magnetometer.ascii_line.poll_command);
-    mag->text("start_command", c.magnetometer.ascii_line.start_command);
-    mag->text("stop_command", c.magnetometer.ascii_line.stop_command);
-    std::string sep(1, c.magnetometer.ascii_line.separator);
-    mag->text("separator", sep);
-    if (sep.size() != 1)
-      mag->fail("separator", "must be one character, got \"" + sep + "\"");
-    else
-      c.magnetometer.ascii_line.separator = sep[0];
-    mag->number("scale_to_nT", c.magnetometer.ascii_line.scale_to_nT, -1e12, 1e12);
-    mag->number("resolution_nT", c.magnetometer.ascii_line.resolution_nT, 1e-6, 1e6);
-    mag->number("sample_rate_hz", c.magnetometer.ascii_line.sample_rate_hz, 1e-3, 1e4);
-    if (mag->has("columns")) {
-      const auto& cols = j["magnetometer"]["columns"];
-      if (!cols.is_array() || cols.size() != 3 || !cols[0].is_number_integer() ||
-          !cols[1].is_number_integer() || !cols[2].is_number_integer())
-        mag->fail("columns", "must be three whole numbers (fields of x, y, z)");
-      else
-        for (int k = 0; k < 3; ++k)
-          c.magnetometer.ascii_line.columns[static_cast<size_t>(k)] = cols[k].get<int>();
-    }
-    mag->known("columns");
+  {
+    static const nlohmann::json kNoKeys = nlohmann::json::object();
+    const bool given = j.is_object() && j.contains("magnetometer");
+    root.known("magnetometer");
+    Reader mag(given ? j["magnetometer"] : kNoKeys, "magnetometer");
+    mag.integer("samples_per_pose", c.magnetometer.samples_per_pose, 1, 100000);
+    mag.integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
+    mag.millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
+    mag.integer("pose_attempts", c.magnetometer.pose_attempts, 1, 100);
+    mag.millis("retry_backoff_ms", c.magnetometer.retry_backoff, 0, 600000);
+    mag.millis("retry_backoff_max_ms", c.magnetometer.retry_backoff_max, 0, 600000);
+    // The driver's keys last: it reports the keys nobody read.
+    auto m = drivers::configure_magnetometer(mag, c.magnetometer.driver);
+    if (m)
+      c.magnetometer.device = *m;
+    else if (!device_error)
+      device_error = m.error();
   }
   if (Reader* site = keep(root.object("site"))) {
     double f = 0;
@@ -128,14 +97,12 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   if (auto e = root.finish()) return *e;
   for (const auto& r : children)
     if (auto e = r.finish()) return *e;
-  if (turntable_error) return *turntable_error;
+  if (device_error) return *device_error;
   if (c.api.unix_socket.empty() && !c.api.tcp_enabled)
     return std::string("api: neither a unix_socket nor tcp is configured");
   const auto& mag = c.magnetometer;
   if (mag.retry_backoff_max < mag.retry_backoff)
     return std::string("magnetometer.retry_backoff_max_ms: must be ≥ retry_backoff_ms");
-  if (auto e = mag.driver == "hmr2300" ? mag.hmr2300.validate() : mag.ascii_line.validate())
-    return *e;
   return c;
 }
 

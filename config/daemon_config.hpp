@@ -8,9 +8,7 @@
 #include <variant>
 
 #include "calib/result.hpp"
-#include "drivers/ascii_line.hpp"
-#include "drivers/hmr2300.hpp"
-#include "drivers/modbus_turntable.hpp"
+#include "drivers/registry.hpp"
 
 namespace magrig::config {
 
@@ -35,10 +33,17 @@ struct ApiConfig {
   std::chrono::milliseconds idle_timeout{300000};
 };
 
+// turntable.driver and its keys (drivers/registry.hpp): the protocol-neutral rig, and the
+// driver that makes tables.
+struct TurntableConfig {
+  std::string driver;
+  std::shared_ptr<const drivers::TurntableDriver> device;
+  const drivers::RigDescription& rig() const { return device->rig(); }
+};
+
 struct MagnetometerConfig {
-  std::string driver = "hmr2300";  // magnetometer.driver: hmr2300 | ascii-line
-  drivers::Hmr2300Config hmr2300;
-  drivers::AsciiLineConfig ascii_line;
+  std::string driver;                                         // magnetometer.driver
+  std::shared_ptr<const drivers::MagnetometerDriver> device;  // its keys, its devices
   int samples_per_pose = 20;  // magnetometer.samples_per_pose (a job may override)
   int discard_per_pose = 3;   // magnetometer.discard_per_pose: readings dropped after settling
   std::chrono::milliseconds read_timeout{10000};  // magnetometer.read_timeout_ms per pose
@@ -57,7 +62,7 @@ struct LimitsConfig {
 struct DaemonConfig {
   ApiConfig api;
   LimitsConfig limits;
-  drivers::ModbusTurntableConfig turntable;
+  TurntableConfig turntable;
   MagnetometerConfig magnetometer;
   std::optional<double> site_field_nT;  // site.field_nT: the site's known total field
   // site.inclination_deg / site.declination_deg (east of the turntable's yaw zero): the field's

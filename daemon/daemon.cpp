@@ -10,14 +10,12 @@
 #include <set>
 #include <thread>
 
-#include "config/json_reader.hpp"
 #include "daemon/journal_log.hpp"
 #include "daemon/plan_request.hpp"
 #include "daemon/service_manager.hpp"
 #include "daemon/session_time.hpp"
-#include "drivers/ascii_line.hpp"
-#include "drivers/hmr2300.hpp"
 #include "protocol/fit_json.hpp"
+#include "protocol/json_reader.hpp"
 #include "report/job_report.hpp"
 
 namespace magrig::daemon {
@@ -54,8 +52,8 @@ double unix_now() {
 // after the write with its real outcome.
 class EstopWorker {
  public:
-  EstopWorker(const drivers::ModbusTurntableConfig& c, std::function<void(nlohmann::json)> sink)
-      : table_(c), sink_(std::move(sink)) {
+  EstopWorker(std::unique_ptr<drivers::Turntable> table, std::function<void(nlohmann::json)> sink)
+      : table_(std::move(table)), sink_(std::move(sink)) {
     thread_ = std::thread([this] { loop(); });
   }
   ~EstopWorker() {
@@ -82,7 +80,7 @@ class EstopWorker {
       if (stop_) return;
       --pending_;
       lock.unlock();
-      auto s = table_.emergency_stop();  // connects by itself when there is no link yet
+      auto s = table_->emergency_stop();  // connects by itself when there is no link yet
       nlohmann::json e{{"class", "EVENT"},
                        {"event", "alarm"},
                        {"alarm", "emergency_stop"},
@@ -93,7 +91,7 @@ class EstopWorker {
       lock.lock();
     }
   }
-  drivers::ModbusTurntable table_;
+  std::unique_ptr<drivers::Turntable> table_;
   std::function<void(nlohmann::json)> sink_;
   std::mutex m_;
   std::condition_variable cv_;
@@ -109,12 +107,8 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       access_(std::move(access)),
       store_(std::move(store)),
       schedules_(std::make_shared<const Schedules>(std::move(schedules))) {
-  table_ = std::make_unique<drivers::ModbusTurntable>(config_.turntable);
-  if (config_.magnetometer.driver == "hmr2300")
-    magnetometer_ = std::make_unique<drivers::Hmr2300>(config_.magnetometer.hmr2300);
-  else
-    magnetometer_ =
-        std::make_unique<drivers::AsciiLineMagnetometer>(config_.magnetometer.ascii_line);
+  table_ = config_.turntable.device->make();
+  magnetometer_ = config_.magnetometer.device->make();
   // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
   auto sink = [this](nlohmann::json e) {
     if (e.value("event", "") != "progress") log_event(e);
@@ -122,7 +116,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       if (server_) server_->broadcast(e);
     });
   };
-  estop_ = std::make_unique<EstopWorker>(config_.turntable, sink);
+  estop_ = std::make_unique<EstopWorker>(config_.turntable.device->make(), sink);
   runner_ = std::make_unique<Runner>(
       config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
   fit_worker_ = std::make_unique<Worker>(kFitQueue);
@@ -184,7 +178,8 @@ Result<std::monostate, std::string> Daemon::start() {
   beat_io();
   // The table's watchdog is fed while the io loop and the runner both show signs of life.
   keepalive_ = std::make_unique<Keepalive>(
-      *table_, keepalive_period(config_.turntable.heartbeat_timeout), [this] { return stalled(); });
+      *table_, keepalive_period(config_.turntable.rig().heartbeat_timeout),
+      [this] { return stalled(); });
   spdlog::info("listening on {}", listening_on_);
   return std::monostate{};
 }
@@ -372,7 +367,7 @@ std::string Daemon::report_html(const nlohmann::json& job, long id) {
   in.site = {{"inclination_deg", config_.site_inclination_deg},
              {"declination_deg", config_.site_declination_deg}};
   if (config_.site_field_nT) in.site["field_nT"] = *config_.site_field_nT;
-  if (auto three = config::read_regular_file(config_.report_three_js, 16u << 20))
+  if (auto three = protocol::read_regular_file(config_.report_three_js, 16u << 20))
     in.three_js = std::move(three->text);
   else
     in.three_js_missing = three.error() + " (report.three_js; Debian's libjs-three provides it)";

@@ -12,7 +12,7 @@
 #include "daemon/runner.hpp"
 #include "daemon/store.hpp"
 #include "daemon/worker.hpp"
-#include "drivers/modbus_turntable.hpp"
+#include "drivers/device.hpp"
 
 namespace magrig::daemon {
 

@@ -49,7 +49,7 @@ FitOptions Runner::fit_options(const JobSpec& spec) const {
   // The instrument's count, so that quantisation is named as such rather than as a disturbance.
   opt.resolution_nT = magnetometer_.resolution_nT();
   // "Poorly determined" against what this table reaches, at this site.
-  const auto& axes = config_.turntable.axes;
+  const auto& axes = config_.turntable.rig().axes;
   opt.reachable = AttitudeLimits{std::min(90.0, (axes[1].max_deg - axes[1].min_deg) / 2),
                                  std::min(180.0, (axes[2].max_deg - axes[2].min_deg) / 2)};
   opt.site_inclination_deg = config_.site_inclination_deg;

@@ -10,8 +10,8 @@
 #include "calib/pose_order.hpp"
 #include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
-#include "config/json_reader.hpp"
 #include "daemon/session_time.hpp"
+#include "protocol/json_reader.hpp"
 
 #include <cmath>
 
@@ -126,7 +126,7 @@ Result<std::vector<Attitude>, std::string> resolve(const nlohmann::json& v,
     if (!in_range) return where + ".count: must be a whole number 1–1000, got " + n.dump();
     const std::uint64_t seed =
         v.contains("seed") && v["seed"].is_number_unsigned() ? v["seed"].get<std::uint64_t>() : 1;
-    const auto& axes = config.turntable.axes;
+    const auto& axes = config.turntable.rig().axes;
     AttitudeLimits limits{std::min(std::abs(axes[1].min_deg), std::abs(axes[1].max_deg)),
                           std::min(std::abs(axes[2].min_deg), std::abs(axes[2].max_deg))};
     // Planned for the site's field direction: how well attitudes fix the offset depends on it
@@ -176,7 +176,7 @@ Result<Schedules, std::string> load_schedules(const std::string& dir) {
   if (ec) return "schedules_dir " + dir + ": " + ec.message();
   std::sort(files.begin(), files.end());  // the same order, and so the same errors, every time
   for (const auto& path : files) {
-    auto j = config::read_json_file(path.string());
+    auto j = protocol::read_json_file(path.string());
     if (!j) return j.error();
     if (!j->is_object() || !j->contains("name") || !(*j)["name"].is_string() ||
         !j->contains("attitudes"))
@@ -226,7 +226,7 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
   JobSpec s;
   s.samples_per_pose = config.magnetometer.samples_per_pose;
   s.discard_per_pose = config.magnetometer.discard_per_pose;
-  config::Reader r(j, "spec");
+  protocol::Reader r(j, "spec");
   r.known("schedule");
   r.known("validation");
   r.known("sessions");
@@ -340,7 +340,7 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     for (size_t i = 0; i < list.size(); ++i) {
       const double v[3] = {list[i].yaw_deg, list[i].pitch_deg, list[i].roll_deg};
       for (int n = 0; n < 3; ++n) {
-        const auto& l = config.turntable.axes[static_cast<size_t>(n)];
+        const auto& l = config.turntable.rig().axes[static_cast<size_t>(n)];
         if (v[n] < l.min_deg || v[n] > l.max_deg) {
           char buf[160];
           std::snprintf(buf, sizeof buf,

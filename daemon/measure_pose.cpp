@@ -56,7 +56,7 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   // A move that failed on the link or met a restarted controller is issued again (the driver
   // has reconnected with backoff and re-applies its settings first); a fault of the table
   // itself (axis fault, stuck, limit, e-stop, heartbeat) is not.
-  const int attempts = config_.turntable.pose_attempts;
+  const int attempts = config_.turntable.rig().pose_attempts;
   auto st = table_.move_to(target);
   for (int attempt = 1;
        !st && attempt < attempts && drivers::is_retryable(st.error().code) && !abort_; ++attempt) {

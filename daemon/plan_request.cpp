@@ -1,10 +1,10 @@
 #include "daemon/plan_request.hpp"
 
 #include "calib/schedule_forecast.hpp"
-#include "config/json_reader.hpp"
 #include "daemon/job_spec.hpp"
 #include "daemon/session_time.hpp"
 #include "protocol/api.hpp"
+#include "protocol/json_reader.hpp"
 #include "protocol/plan_json.hpp"
 
 namespace magrig::daemon {
@@ -21,7 +21,7 @@ constexpr int kMaxPlanCost = 800;
 Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
                                                const config::DaemonConfig& config,
                                                double delivered_hz) {
-  config::Reader r(body, "PLAN");
+  protocol::Reader r(body, "PLAN");
   r.known("class");
   r.known("id");
   PlanRequest req = rig_plan_request(config);
@@ -32,9 +32,10 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   r.integer("restarts", req.restarts, 1, kMaxRestarts);
   double seed = 1;
   r.number("seed", seed, 0, 9007199254740992.0);
-  SessionTiming timing{0.5, config.magnetometer.discard_per_pose,
-                       config.magnetometer.samples_per_pose, sample_rate_hz(config, delivered_hz),
-                       std::chrono::duration<double>(config.turntable.in_position_time).count()};
+  SessionTiming timing{
+      0.5, config.magnetometer.discard_per_pose, config.magnetometer.samples_per_pose,
+      sample_rate_hz(config, delivered_hz),
+      std::chrono::duration<double>(config.turntable.rig().in_position_time).count()};
   r.number("settle_s", timing.settle_s, 0, 600);
   r.integer("samples_per_pose", timing.readings, 1, 10000);
   r.integer("discard_per_pose", timing.discard, 0, 10000);

@@ -251,6 +251,7 @@ nlohmann::json Runner::status() const {
   nlohmann::json j;
   j["turntable"] = {
       {"connected", table_connected_},
+      {"driver", config_.turntable.driver},
       {"faults", latched_faults_locked()},
       {"estop", estop_requested_ ||
                     std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0}};

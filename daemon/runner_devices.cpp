@@ -25,11 +25,6 @@ std::string join(const std::vector<std::string>& v) {
   return out;
 }
 
-// A bound on one table call that reconnects: every attempt's timeout and backoff.
-std::chrono::steady_clock::duration table_call_bound(const drivers::ModbusTurntableConfig& c) {
-  return c.max_attempts * (c.response_timeout + c.backoff_max) + std::chrono::seconds(1);
-}
-
 }  // namespace
 
 std::vector<std::string> Runner::latched_faults_locked() const {
@@ -79,7 +74,7 @@ bool Runner::clear_own_heartbeat_latch(const drivers::TurntableState& st) {
 }
 
 bool Runner::connect_table() {
-  liveness_.busy_for(3 * table_call_bound(config_.turntable));
+  liveness_.busy_for(3 * config_.turntable.rig().call_bound);
   auto s = table_.configure();
   if (s) {
     // Fed at once: after an outage of magrigd its watchdog may be about to lapse.
@@ -113,7 +108,7 @@ bool Runner::connect_magnetometer() {
     // driver or format is named now, not 16 s into a job.
     auto r = magnetometer_.read(1, 0, probe);
     if (!r) {
-      const std::string name = mc.driver == "hmr2300" ? "HMR2300" : mc.driver;
+      const std::string& name = mc.driver;
       char buf[96];
       std::snprintf(buf, sizeof buf, "no valid %s reading in %.1f s; is magnetometer.driver right?",
                     name.c_str(), std::chrono::duration<double>(probe).count());
@@ -127,7 +122,7 @@ bool Runner::connect_magnetometer() {
 }
 
 void Runner::refresh_table_state() {
-  liveness_.busy_for(table_call_bound(config_.turntable));
+  liveness_.busy_for(config_.turntable.rig().call_bound);
   auto st = table_.read_state();
   if (st && clear_own_heartbeat_latch(*st)) st = table_.read_state();
   if (st) return note_state(*st);
@@ -159,7 +154,7 @@ std::string Runner::ensure_devices() {
     if (!connected && why.empty()) why = table_error_;
   }
   if (connected && why.empty() && !active) {
-    liveness_.busy_for(table_call_bound(config_.turntable));
+    liveness_.busy_for(config_.turntable.rig().call_bound);
     auto s = table_.activate();
     std::lock_guard lock(mutex_);
     table_active_ = static_cast<bool>(s);
@@ -192,7 +187,7 @@ void Runner::do_reset() {
     emit(e);
     return;
   }
-  liveness_.busy_for(3 * table_call_bound(config_.turntable));
+  liveness_.busy_for(3 * config_.turntable.rig().call_bound);
   // What RESET writes: the global control word with fault-reset set and the e-stop bit
   // released, then without fault-reset (docs/register-map.md).
   auto s = table_.reset_faults();

@@ -5,7 +5,7 @@
 namespace magrig::daemon {
 
 PlanRequest rig_plan_request(const config::DaemonConfig& config) {
-  const auto& axes = config.turntable.axes;
+  const auto& axes = config.turntable.rig().axes;
   PlanRequest req;
   req.reach = {{axes[0].min_deg, axes[0].max_deg},
                {axes[1].min_deg, axes[1].max_deg},
@@ -19,22 +19,21 @@ RigMotion rig_motion(const config::DaemonConfig& config) {
   RigMotion motion;
   for (size_t k = 0; k < 3; ++k)
     // The driver moves each axis within its limits, never the short way round a wrap.
-    motion[k] = {config.turntable.axes[k].rate_deg_per_s,
-                 config.turntable.axes[k].acceleration_deg_per_s2, false};
+    motion[k] = {config.turntable.rig().axes[k].rate_deg_per_s,
+                 config.turntable.rig().axes[k].acceleration_deg_per_s2, false};
   return motion;
 }
 
 double sample_rate_hz(const config::DaemonConfig& config, double delivered_hz) {
   if (delivered_hz > 0) return delivered_hz;
-  return config.magnetometer.driver == "hmr2300" ? config.magnetometer.hmr2300.rate_sps
-                                                 : config.magnetometer.ascii_line.sample_rate_hz;
+  return config.magnetometer.device->sample_rate_hz();
 }
 
 SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config,
                              double delivered_hz) {
   return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose,
           sample_rate_hz(config, delivered_hz),
-          std::chrono::duration<double>(config.turntable.in_position_time).count()};
+          std::chrono::duration<double>(config.turntable.rig().in_position_time).count()};
 }
 
 SessionTime predict_session_time(const JobSpec& spec, const config::DaemonConfig& config,

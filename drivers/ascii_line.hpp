@@ -16,6 +16,7 @@
 
 #include "drivers/byte_link.hpp"
 #include "drivers/device.hpp"
+#include "drivers/registry.hpp"
 
 namespace magrig::drivers {
 
@@ -76,5 +77,10 @@ class AsciiLineMagnetometer final : public Magnetometer {
   std::deque<Arrived> ring_;                 // guarded by mutex_
   std::optional<DeviceError> reader_error_;  // guarded by mutex_: why the reader stopped
 };
+
+// The `magnetometer` section's keys for this driver (registry name "ascii-line";
+// ascii_line_config.cpp).
+Result<std::shared_ptr<const MagnetometerDriver>, std::string> configure_ascii_line(
+    protocol::Reader& section);
 
 }  // namespace magrig::drivers

@@ -13,6 +13,17 @@ std::string LinkConfig::describe() const {
   return transport == Transport::serial ? device : host + ":" + std::to_string(port);
 }
 
+void read_link_config(protocol::Reader& r, LinkConfig& link) {
+  std::string transport = link.transport == LinkConfig::Transport::serial ? "serial" : "tcp";
+  r.choice("transport", transport, {"serial", "tcp"});
+  link.transport =
+      transport == "serial" ? LinkConfig::Transport::serial : LinkConfig::Transport::tcp;
+  r.text("device", link.device);
+  r.integer("baud", link.baud, 300, 4000000);
+  r.text("host", link.host);
+  r.integer("port", link.port, 1, 65535);
+}
+
 struct ByteLink::Impl {
   asio::io_context io;
   std::optional<asio::serial_port> serial;

@@ -7,6 +7,7 @@
 #include <string>
 
 #include "drivers/device.hpp"
+#include "protocol/json_reader.hpp"
 
 namespace magrig::drivers {
 
@@ -19,6 +20,9 @@ struct LinkConfig {
   int port = 0;
   std::string describe() const;
 };
+
+// transport (serial | tcp), device, baud, host, port of a configuration section.
+void read_link_config(protocol::Reader& section, LinkConfig& link);
 
 class ByteLink {
  public:

@@ -127,6 +127,28 @@ struct TurntableState {
   }
 };
 
+// One axis' reach and motion as the table is configured to move it.
+struct AxisLimits {
+  double min_deg = -60, max_deg = 60;
+  double rate_deg_per_s = 10;
+  double acceleration_deg_per_s2 = 20;
+};
+
+// What magrigd knows of a table whatever its protocol.
+struct RigDescription {
+  std::array<AxisLimits, 3> axes;  // yaw (outer), pitch, roll (inner)
+  // The controller's own settling between arriving and reporting in position: the part of each
+  // move that session-time forecasts add to the trapezoid.
+  std::chrono::milliseconds in_position_time{0};
+  // A move that fails on the link is issued up to this many times in all; then the job fails.
+  int pose_attempts = 3;
+  // The table's watchdog, fed by the keep-alive thread; zero when it has none (nothing is fed).
+  std::chrono::milliseconds heartbeat_timeout{0};
+  // The longest one call may take while it reconnects (every attempt's timeout and backoff): how
+  // long the runner may be silent in one before the daemon counts it as wedged.
+  std::chrono::milliseconds call_bound{10000};
+};
+
 // Lifecycle: configure() opens the link and reads state but moves nothing; activate() copies the
 // actual positions into the set-points and enables the drives, so enabling never jumps;
 // deactivate() disables them. move_to() needs an active table.

@@ -6,6 +6,7 @@
 #include "drivers/byte_link.hpp"
 #include "drivers/device.hpp"
 #include "drivers/hmr2300_codec.hpp"
+#include "drivers/registry.hpp"
 
 namespace magrig::drivers {
 
@@ -46,5 +47,9 @@ class Hmr2300 final : public Magnetometer {
   hmr2300::Decoder decoder_;
   MagnetometerStats stats_;
 };
+
+// The `magnetometer` section's keys for this driver (registry name "hmr2300"; hmr2300_config.cpp).
+Result<std::shared_ptr<const MagnetometerDriver>, std::string> configure_hmr2300(
+    protocol::Reader& section);
 
 }  // namespace magrig::drivers

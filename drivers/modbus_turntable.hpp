@@ -15,6 +15,7 @@
 #include <string>
 
 #include "drivers/device.hpp"
+#include "drivers/registry.hpp"
 
 struct _modbus;  // libmodbus' modbus_t
 
@@ -47,12 +48,6 @@ struct RegisterMap {
   double velocity_lsb_deg_per_s = 1e-3;
   double acceleration_lsb_deg_per_s2 = 1e-2;
   int axis_block_registers() const { return soft_max + 2; }
-};
-
-struct AxisLimits {
-  double min_deg = -60, max_deg = 60;
-  double rate_deg_per_s = 10;
-  double acceleration_deg_per_s2 = 20;
 };
 
 struct ModbusTurntableConfig {
@@ -94,6 +89,13 @@ struct ModbusTurntableConfig {
                                     AxisLimits{-60, 60, 10, 20}};
   std::optional<std::string> validate() const;
 };
+
+// The `turntable` section for this driver (registry name "modbus"; modbus_turntable_config.cpp).
+// Absent keys keep their defaults; errors name the key and the rule.
+Result<ModbusTurntableConfig, std::string> parse_modbus_turntable(
+    const nlohmann::json& section, const std::string& path = "turntable");
+Result<std::shared_ptr<const TurntableDriver>, std::string> configure_modbus_turntable(
+    protocol::Reader& section);
 
 struct LinkStats {
   long reconnects = 0;

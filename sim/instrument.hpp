@@ -6,6 +6,7 @@
 // keeps the instrument's state (modes, rate, write enable).
 #include <functional>
 #include <memory>
+#include <span>
 #include <string>
 #include <string_view>
 
@@ -36,5 +37,19 @@ std::unique_ptr<InstrumentEmulator> make_hmr2300(bool continuous_at_power_up, do
 // opens and ignores S0 (as instruments that have no stop command do).
 std::unique_ptr<InstrumentEmulator> make_ascii_line(bool free_running, double stream_rate_hz,
                                                     double now_s);
+
+// How the rig was started (magrig-sim serve --magnetometer-stream, --stream-rate-hz).
+struct InstrumentOptions {
+  bool streams_at_power_up = false;
+  double stream_rate_hz = 10;
+};
+
+// The simulator's instruments by protocol name (--magnetometer-protocol), in instruments.cpp,
+// one line each; the first is the default.
+struct InstrumentRegistration {
+  const char* protocol;
+  std::unique_ptr<InstrumentEmulator> (*make)(const InstrumentOptions& options, double now_s);
+};
+std::span<const InstrumentRegistration> instrument_emulators();
 
 }  // namespace magrig::sim

@@ -11,6 +11,7 @@
 #include "calib/attitude.hpp"
 #include "calib/pose_planning.hpp"
 #include "calib/sample_csv.hpp"
+#include "sim/instrument.hpp"
 #include "sim/physics.hpp"
 #include "sim/rig_server.hpp"
 
@@ -202,8 +203,12 @@ int main(int argc, char** argv) {
   srv->add_option("--motion-noise-nT", serve.motion_noise_nT, "extra noise while a motor moves")
       ->capture_default_str();
   srv->add_flag("--iron", serve.iron_mounted, "start with the iron block mounted");
-  srv->add_option("--magnetometer-protocol", serve.magnetometer_protocol, "hmr2300 | ascii-line")
-      ->check(CLI::IsMember({"hmr2300", "ascii-line"}))
+  std::vector<std::string> protocols;
+  for (const auto& e : magrig::sim::instrument_emulators()) protocols.emplace_back(e.protocol);
+  std::string protocol_list;
+  for (const auto& p : protocols) protocol_list += (protocol_list.empty() ? "" : " | ") + p;
+  srv->add_option("--magnetometer-protocol", serve.magnetometer_protocol, protocol_list)
+      ->check(CLI::IsMember(protocols))
       ->capture_default_str();
   srv->add_option("--truth", serve.truth_file, "write the true parameters here as JSON");
   srv->add_flag("--magnetometer-stream", serve.magnetometer_stream,

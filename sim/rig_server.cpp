@@ -409,10 +409,11 @@ MagPort RigServer::open_port(int fd, bool is_pty) {
   MagPort p;
   p.fd = fd;
   p.is_pty = is_pty;
-  if (opt_.magnetometer_protocol == "ascii-line")
-    p.instrument = make_ascii_line(opt_.magnetometer_stream, opt_.stream_rate_hz, now_s());
-  else
-    p.instrument = make_hmr2300(opt_.magnetometer_stream, now_s());
+  const InstrumentOptions options{opt_.magnetometer_stream, opt_.stream_rate_hz};
+  for (const auto& e : instrument_emulators())
+    if (opt_.magnetometer_protocol == e.protocol) p.instrument = e.make(options, now_s());
+  if (!p.instrument)  // the command line admits only registered names
+    p.instrument = instrument_emulators().front().make(options, now_s());
   return p;
 }
 

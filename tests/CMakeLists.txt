@@ -19,6 +19,14 @@ magrig_test(driver_tests
   LIBS magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(driver_tests magrig-sim)
 
+# Configuration through the driver registry, in-process (no device is opened).
+magrig_test(config_tests
+  SOURCES driver_registry_test.cpp
+  LIBS magrig_config magrig_drivers nlohmann_json::nlohmann_json)
+# Outside drivers/ and sim/ nothing names a driver (their names read from drivers/registry.cpp).
+add_test(NAME DriverRegistry.NoSourceOutsideDriversNamesADriver
+         COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_driver_names.py ${PROJECT_SOURCE_DIR})
+
 magrig_test(interop_tests
   SOURCES interop_test.cpp
   LIBS magrig_config magrig_drivers nlohmann_json::nlohmann_json)

@@ -10,7 +10,6 @@
 #include <map>
 #include <regex>
 
-#include "config/turntable_config.hpp"
 #include "drivers/modbus_turntable.hpp"
 #include "sim_process.hpp"
 
@@ -117,7 +116,7 @@ TEST(Interop, DriverDrivesAPymodbusServerWithAnotherRegisterMap) {
       {"min_deg": -45, "max_deg": 45, "rate_deg_per_s": 40, "acceleration_deg_per_s2": 1000}
     ]
   })");
-  auto cfg = config::parse_turntable(section);
+  auto cfg = drivers::parse_modbus_turntable(section);
   ASSERT_TRUE(cfg) << cfg.error();
   ModbusTurntable table(*cfg);
   auto c = table.configure();
@@ -155,11 +154,11 @@ TEST(TurntableConfig, ErrorsNameTheKeyAndTheRule) {
                              "turntable.register_map.axis.targt: unknown key"},
                         Case{R"({"prot": 502})", "turntable.prot: unknown key"},
                         Case{R"({"transport": "rtu"})", "RTU transport needs a serial device"}}) {
-    auto r = config::parse_turntable(nlohmann::json::parse(k.json));
+    auto r = drivers::parse_modbus_turntable(nlohmann::json::parse(k.json));
     ASSERT_FALSE(r) << k.json;
     EXPECT_NE(r.error().find(k.expect), std::string::npos) << r.error();
   }
-  auto good = config::parse_turntable(
+  auto good = drivers::parse_modbus_turntable(
       nlohmann::json::parse(R"({"register_map": {"word_order": "low_first"}})"));
   ASSERT_TRUE(good) << good.error();
   EXPECT_FALSE(good->map.high_word_first);

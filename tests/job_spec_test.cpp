@@ -101,8 +101,8 @@ TEST(JobSpec, PlannedSchedulesAreOptimalOrderedAndWithinTheAxes) {
   // In the order of least travel: ordering it again finds nothing shorter.
   RigMotion motion;
   for (size_t k = 0; k < 3; ++k)
-    motion[k] = {config->turntable.axes[k].rate_deg_per_s,
-                 config->turntable.axes[k].acceleration_deg_per_s2, false};
+    motion[k] = {config->turntable.rig().axes[k].rate_deg_per_s,
+                 config->turntable.rig().axes[k].acceleration_deg_per_s2, false};
   std::vector<int> given(18);
   for (int i = 0; i < 18; ++i) given[static_cast<size_t>(i)] = i;
   EXPECT_NEAR(travel_s(planned->attitudes, given, motion),
@@ -178,8 +178,8 @@ TEST(JobSpec, NamedSchedulesAreOrderedUnlessAsGivenAndExplicitListsKeptUnlessFas
   const daemon::Schedules named = {{"paper-18", paper_18_attitudes()}};
   RigMotion motion;
   for (size_t k = 0; k < 3; ++k)
-    motion[k] = {c.turntable.axes[k].rate_deg_per_s, c.turntable.axes[k].acceleration_deg_per_s2,
-                 false};
+    motion[k] = {c.turntable.rig().axes[k].rate_deg_per_s,
+                 c.turntable.rig().axes[k].acceleration_deg_per_s2, false};
   const auto travel = [&](const std::vector<Attitude>& a) {
     std::vector<int> given(a.size());
     for (size_t i = 0; i < a.size(); ++i) given[i] = static_cast<int>(i);

@@ -9,7 +9,10 @@ set(FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
 add_library(magrig_fuzz_drivers OBJECT
   ${PROJECT_SOURCE_DIR}/drivers/hmr2300_codec.cpp ${PROJECT_SOURCE_DIR}/drivers/modbus_turntable.cpp
   ${PROJECT_SOURCE_DIR}/drivers/byte_link.cpp ${PROJECT_SOURCE_DIR}/drivers/hmr2300.cpp
-  ${PROJECT_SOURCE_DIR}/drivers/ascii_line.cpp ${PROJECT_SOURCE_DIR}/calib/attitude.cpp)
+  ${PROJECT_SOURCE_DIR}/drivers/ascii_line.cpp ${PROJECT_SOURCE_DIR}/calib/attitude.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/registry.cpp ${PROJECT_SOURCE_DIR}/drivers/modbus_turntable_config.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/hmr2300_config.cpp ${PROJECT_SOURCE_DIR}/drivers/ascii_line_config.cpp
+  ${PROJECT_SOURCE_DIR}/protocol/json_reader.cpp)
 target_include_directories(magrig_fuzz_drivers PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(magrig_fuzz_drivers PUBLIC Eigen3::Eigen Boost::headers PkgConfig::MODBUS
                                                  nlohmann_json::nlohmann_json)
@@ -26,9 +29,7 @@ function(magrig_fuzzer name)
 endfunction()
 
 magrig_fuzzer(api_request ${PROJECT_SOURCE_DIR}/protocol/api.cpp)
-magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
-              ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
-              ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
+magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
 magrig_fuzzer(hmr2300)
 magrig_fuzzer(ascii_line)
 magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
@@ -47,8 +48,6 @@ target_compile_options(magrig_fuzz_planner PRIVATE -O2)
 magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
               ${PROJECT_SOURCE_DIR}/daemon/session_time.cpp
               ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp
-              ${PROJECT_SOURCE_DIR}/config/json_reader.cpp
-              ${PROJECT_SOURCE_DIR}/config/turntable_config.cpp
               ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
 target_link_libraries(fuzz_job_spec PRIVATE magrig_fuzz_planner)
 # magrigctl's side: its reading of replies and events from an untrusted server, through the

@@ -26,7 +26,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
     for (const auto& a : *list) {
       const double v[3] = {a.yaw_deg, a.pitch_deg, a.roll_deg};
       for (int n = 0; n < 3; ++n) {
-        const auto& l = kConfig.turntable.axes[static_cast<std::size_t>(n)];
+        const auto& l = kConfig.turntable.rig().axes[static_cast<std::size_t>(n)];
         if (!(v[n] >= l.min_deg && v[n] <= l.max_deg)) std::abort();
       }
     }

@@ -1,4 +1,4 @@
-#include "config/json_reader.hpp"
+#include "protocol/json_reader.hpp"
 
 #include "protocol/json_limits.hpp"
 
@@ -11,7 +11,7 @@
 #include <cstring>
 #include <sstream>
 
-namespace magrig::config {
+namespace magrig::protocol {
 namespace {
 std::string shown(const nlohmann::json& v) {
   std::string s = v.dump();
@@ -160,4 +160,4 @@ Result<nlohmann::json, std::string> read_json_file(const std::string& path) {
   }
 }
 
-}  // namespace magrig::config
+}  // namespace magrig::protocol

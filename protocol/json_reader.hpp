@@ -12,7 +12,7 @@
 #include <vector>
 #include "calib/result.hpp"
 
-namespace magrig::config {
+namespace magrig::protocol {
 
 class Reader {
  public:
@@ -23,6 +23,12 @@ class Reader {
   const std::string& path() const { return path_; }
   bool has(const std::string& key) const { return j_.is_object() && j_.contains(key); }
   void known(const std::string& key) { seen_.insert(key); }  // read by other means
+  // The value at `key` for a reading of its own (nullptr when absent); counts as read.
+  const nlohmann::json* value(const std::string& key) {
+    if (!has(key)) return nullptr;
+    seen_.insert(key);
+    return &j_.at(key);
+  }
   std::optional<std::string> error() const { return error_; }
 
   void number(const std::string& key, double& out, double min, double max);
@@ -60,4 +66,4 @@ Result<FileText, std::string> read_regular_file(const std::string& path,
 // for bad JSON, where.
 Result<nlohmann::json, std::string> read_json_file(const std::string& path);
 
-}  // namespace magrig::config
+}  // namespace magrig::protocol

@@ -1,17 +1,20 @@
-#include "config/turntable_config.hpp"
+// The `turntable` section of magrigd.json for the Modbus table (docs/configuration.md,
+// docs/register-map.md), and the driver the registry makes of it.
+#include "drivers/modbus_turntable.hpp"
 
-#include "config/json_reader.hpp"
+namespace magrig::drivers {
+namespace {
 
-namespace magrig::config {
+using protocol::Reader;
 
-Result<drivers::ModbusTurntableConfig, std::string> parse_turntable(const nlohmann::json& section,
-                                                                    const std::string& path) {
-  drivers::ModbusTurntableConfig c;
-  Reader r(section, path);
+// Reads every key of the Modbus table except `driver`; finishes the nested objects and `r`
+// itself, then checks what combines keys.
+Result<ModbusTurntableConfig, std::string> read_modbus_turntable(Reader& r) {
+  ModbusTurntableConfig c;
   std::string transport = "tcp", parity = "N";
   r.choice("transport", transport, {"tcp", "rtu"});
-  c.transport = transport == "tcp" ? drivers::ModbusTurntableConfig::Transport::tcp
-                                   : drivers::ModbusTurntableConfig::Transport::rtu;
+  c.transport = transport == "tcp" ? ModbusTurntableConfig::Transport::tcp
+                                   : ModbusTurntableConfig::Transport::rtu;
   r.text("host", c.host);
   r.integer("port", c.port, 1, 65535);
   r.text("device", c.device);
@@ -88,4 +91,40 @@ Result<drivers::ModbusTurntableConfig, std::string> parse_turntable(const nlohma
   return c;
 }
 
-}  // namespace magrig::config
+class ModbusTurntableDriver final : public TurntableDriver {
+ public:
+  explicit ModbusTurntableDriver(ModbusTurntableConfig c) : config_(std::move(c)) {
+    rig_.axes = config_.axes;
+    rig_.in_position_time = config_.in_position_time;
+    rig_.pose_attempts = config_.pose_attempts;
+    rig_.heartbeat_timeout = config_.heartbeat_timeout;
+    // Every attempt's response timeout and backoff, and a second for the rest.
+    rig_.call_bound = config_.max_attempts * (config_.response_timeout + config_.backoff_max) +
+                      std::chrono::seconds(1);
+  }
+  const RigDescription& rig() const override { return rig_; }
+  std::unique_ptr<Turntable> make() const override {
+    return std::make_unique<ModbusTurntable>(config_);
+  }
+
+ private:
+  ModbusTurntableConfig config_;
+  RigDescription rig_;
+};
+
+}  // namespace
+
+Result<ModbusTurntableConfig, std::string> parse_modbus_turntable(const nlohmann::json& section,
+                                                                  const std::string& path) {
+  Reader r(section, path);
+  return read_modbus_turntable(r);
+}
+
+Result<std::shared_ptr<const TurntableDriver>, std::string> configure_modbus_turntable(
+    Reader& section) {
+  auto c = read_modbus_turntable(section);
+  if (!c) return c.error();
+  return std::shared_ptr<const TurntableDriver>(std::make_shared<ModbusTurntableDriver>(*c));
+}
+
+}  // namespace magrig::drivers

@@ -1,0 +1,52 @@
+#include "drivers/registry.hpp"
+
+#include <vector>
+
+#include "drivers/ascii_line.hpp"
+#include "drivers/hmr2300.hpp"
+#include "drivers/modbus_turntable.hpp"
+
+namespace magrig::drivers {
+
+// One line per driver. A plain list rather than self-registering statics: a static library's
+// object that nothing references is left out of the link, and its driver would vanish silently.
+namespace {
+constexpr TurntableRegistration kTurntables[] = {
+    {"modbus", configure_modbus_turntable},
+};
+constexpr MagnetometerRegistration kMagnetometers[] = {
+    {"hmr2300", configure_hmr2300},
+    {"ascii-line", configure_ascii_line},
+};
+
+template <typename Driver>
+Result<std::shared_ptr<const Driver>, std::string> configure(
+    std::span<const Registration<Driver>> drivers, protocol::Reader& section, std::string& name) {
+  std::vector<std::string> names;
+  for (const auto& d : drivers) names.emplace_back(d.name);
+  name = names.front();
+  section.choice("driver", name, names);
+  if (auto e = section.error()) return *e;
+  for (const auto& d : drivers)
+    if (name == d.name) return d.configure(section);
+  return section.path() + ".driver: no driver " + name;  // choice() has refused it already
+}
+}  // namespace
+
+std::span<const TurntableRegistration> turntable_drivers() {
+  return kTurntables;
+}
+std::span<const MagnetometerRegistration> magnetometer_drivers() {
+  return kMagnetometers;
+}
+
+Result<std::shared_ptr<const TurntableDriver>, std::string> configure_turntable(
+    protocol::Reader& section, std::string& name) {
+  return configure(turntable_drivers(), section, name);
+}
+Result<std::shared_ptr<const MagnetometerDriver>, std::string> configure_magnetometer(
+    protocol::Reader& section, std::string& name) {
+  return configure(magnetometer_drivers(), section, name);
+}
+
+}  // namespace magrig::drivers
