@@ -15,12 +15,6 @@ namespace {
 constexpr std::uint16_t kEnableAll = 1 << 0, kEstop = 1 << 1, kFaultReset = 1 << 2, kStart = 1 << 3;
 constexpr std::uint16_t kAxisHome = 1 << 1, kAxisHalt = 1 << 2;
 
-std::string fmt(double v, int precision = 3) {
-  char buf[32];
-  std::snprintf(buf, sizeof buf, "%.*f", precision, v);
-  return buf;
-}
-
 bool is_exception(int e) {
   return e >= EMBXILFUN && e <= EMBXGTAR;
 }
@@ -69,7 +63,14 @@ std::optional<std::string> ModbusTurntableConfig::validate() const {
   return os.str();
 }
 
-ModbusTurntable::ModbusTurntable(ModbusTurntableConfig config) : config_(std::move(config)) {}
+namespace {
+MotionSettings motion_settings(const ModbusTurntableConfig& c) {
+  return {c.axes, c.in_position_window_deg, c.move_time_margin, c.settle_allowance, c.poll_period};
+}
+}  // namespace
+
+ModbusTurntable::ModbusTurntable(ModbusTurntableConfig config)
+    : config_(std::move(config)), motion_(motion_settings(config_), *this) {}
 
 ModbusTurntable::~ModbusTurntable() {
   std::lock_guard lock(link_mutex_);
@@ -255,57 +256,6 @@ DeviceResult<TurntableState> ModbusTurntable::read_state() {
   return st;
 }
 
-std::optional<DeviceError> ModbusTurntable::state_error(const TurntableState& s) const {
-  if (s.emergency_stop)
-    return device_error(DeviceErrc::emergency_stop, "turntable: emergency stop is active");
-  if (s.heartbeat_lost)
-    return device_error(DeviceErrc::heartbeat_lost,
-                        "turntable: the table halted because the heartbeat lapsed");
-  for (int n = 0; n < 3; ++n) {
-    const auto& a = s.axes[static_cast<size_t>(n)];
-    if (a.fault || a.following_error)
-      return device_error(DeviceErrc::axis_fault,
-                          std::string("turntable: ") + kAxisNames[n] + " axis fault, error code " +
-                              std::to_string(a.error_code) +
-                              (a.following_error ? " (following error)" : ""));
-    if (a.plus_limit || a.minus_limit)
-      return device_error(DeviceErrc::limit_switch,
-                          std::string("turntable: ") + kAxisNames[n] + " axis on its " +
-                              (a.plus_limit ? "+" : "−") + " limit switch at " +
-                              fmt(a.position_deg) + "°");
-  }
-  return std::nullopt;
-}
-
-Status ModbusTurntable::check_limits(const Attitude& t) const {
-  const double v[3] = {t.yaw_deg, t.pitch_deg, t.roll_deg};
-  for (int n = 0; n < 3; ++n) {
-    const auto& l = config_.axes[static_cast<size_t>(n)];
-    if (!std::isfinite(v[n]) || v[n] < l.min_deg || v[n] > l.max_deg)
-      return device_error(DeviceErrc::out_of_range,
-                          std::string("turntable: ") + kAxisNames[n] + " " + fmt(v[n], 2) +
-                              "° is outside its limits [" + fmt(l.min_deg, 1) + ", " +
-                              fmt(l.max_deg, 1) + "]°; nothing was moved");
-  }
-  return ok();
-}
-
-std::array<double, 3> ModbusTurntable::move_budget_s(const Attitude& from,
-                                                     const Attitude& to) const {
-  const double d[3] = {std::abs(to.yaw_deg - from.yaw_deg), std::abs(to.pitch_deg - from.pitch_deg),
-                       std::abs(to.roll_deg - from.roll_deg)};
-  std::array<double, 3> out{};
-  for (int n = 0; n < 3; ++n) {
-    const auto& l = config_.axes[static_cast<size_t>(n)];
-    const double v = l.rate_deg_per_s, a = l.acceleration_deg_per_s2;
-    const double t =
-        d[n] >= v * v / a ? d[n] / v + v / a : 2 * std::sqrt(d[n] / a);  // trapezoid or triangle
-    out[static_cast<size_t>(n)] = config_.move_time_margin * t +
-                                  std::chrono::duration<double>(config_.settle_allowance).count();
-  }
-  return out;
-}
-
 Status ModbusTurntable::configure() {
   {
     std::lock_guard lock(link_mutex_);
@@ -366,7 +316,7 @@ Status ModbusTurntable::apply_settings() {
 Status ModbusTurntable::activate() {
   auto st = read_state();
   if (!st) return st.error();
-  if (auto e = state_error(*st)) return *e;
+  if (auto e = MotionSupervisor::state_error(*st)) return *e;
   // Set-points first, so that enabling holds the table where it is.
   for (int n = 0; n < 3; ++n) {
     const double p = st->axes[static_cast<size_t>(n)].position_deg;
@@ -385,112 +335,57 @@ Status ModbusTurntable::deactivate() {
 }
 
 Status ModbusTurntable::home() {
+  return motion_.home(poll_hook_);
+}
+
+Status ModbusTurntable::start_homing() {
   for (int n = 0; n < 3; ++n)
     if (auto s = write_register(axis_address(n, config_.map.axis_control), kAxisHome); !s) return s;
-  auto first = read_state();
-  if (!first) return first.error();
-  const auto budget = move_budget_s(first->attitude(), Attitude{});
-  const auto start = std::chrono::steady_clock::now();
-  while (true) {
-    std::this_thread::sleep_for(config_.poll_period);
-    if (poll_hook_) poll_hook_();
-    auto st = read_state();
-    if (!st) return st.error();
-    if (auto e = state_error(*st)) return *e;
-    if (std::all_of(st->axes.begin(), st->axes.end(),
-                    [](const AxisState& a) { return a.homed && !a.moving; }))
-      return ok();
-    const double elapsed =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    if (elapsed > *std::max_element(budget.begin(), budget.end())) {
-      (void)halt();
-      return device_error(DeviceErrc::stuck_axis,
-                          "turntable: homing did not finish in " + fmt(elapsed, 1) + " s");
-    }
-  }
+  return ok();
 }
 
 DeviceResult<TurntableState> ModbusTurntable::move_to(const Attitude& target) {
-  if (auto s = check_limits(target); !s) return s.error();
-  auto st = read_state();
-  if (!st) return st.error();
+  return motion_.move_to(target, cancel_, poll_hook_);
+}
+
+DeviceResult<bool> ModbusTurntable::prepare_move() {
+  bool restored = false;
   if (settings_stale()) {
     // A reconnect, or a controller that restarted with its power-on settings: ours again, and
     // the drives enabled again where they stand, before anything moves.
     if (auto s = apply_settings(); !s) return s.error();
     if (control_ & kEnableAll)
       if (auto s = activate(); !s) return s.error();
-    st = read_state();
-    if (!st) return st.error();
+    restored = true;
   }
-  if (auto e = state_error(*st)) return *e;
-  long generation;
-  {
-    std::lock_guard lock(link_mutex_);
-    generation = link_generation_;
-  }
-  const Attitude from = st->attitude();
+  std::lock_guard lock(link_mutex_);
+  move_generation_ = link_generation_;
+  return restored;
+}
+
+Status ModbusTurntable::write_targets(const Attitude& target) {
   const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
   for (int n = 0; n < 3; ++n)
     if (auto s = write_int32(
             axis_address(n, config_.map.target),
             static_cast<std::int32_t>(std::lround(goal[n] / config_.map.angle_lsb_deg)));
         !s)
-      return s.error();
+      return s;
   // Start all set-points together; the table clears the start bit itself.
-  if (auto s =
-          write_register(config_.map.global_control, static_cast<std::uint16_t>(control_ | kStart));
-      !s)
-    return s.error();
-  const auto budget = move_budget_s(from, target);
-  const auto start = std::chrono::steady_clock::now();
-  while (true) {
-    std::this_thread::sleep_for(config_.poll_period);
-    if (poll_hook_) poll_hook_();
-    if (cancel_ && cancel_->load()) {
-      (void)halt();
-      return device_error(DeviceErrc::cancelled, "turntable: move cancelled; table halted");
-    }
-    st = read_state();
-    if (!st) {
-      (void)halt();
-      return st.error();
-    }
-    if (auto e = state_error(*st)) {
-      (void)halt();
-      return *e;
-    }
-    if (settings_stale()) {  // the controller restarted under the move: it has forgotten it
-      (void)halt();
-      std::lock_guard lock(link_mutex_);
-      return device_error(DeviceErrc::controller_reset,
-                          generation != link_generation_
-                              ? "turntable: the link was re-established during the move; the "
-                                "controller may have restarted"
-                              : "turntable: the controller's watchdog register reads " +
-                                    std::to_string(watchdog_register_) + " ms, not our " +
-                                    std::to_string(watchdog_value()) +
-                                    " ms: it restarted with its power-on settings");
-    }
-    bool all_there = st->all_in_position;
-    for (int n = 0; n < 3; ++n)
-      all_there = all_there && std::abs(st->axes[static_cast<size_t>(n)].position_deg - goal[n]) <=
-                                   config_.in_position_window_deg;
-    if (all_there) return st;
-    const double elapsed =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-    for (int n = 0; n < 3; ++n) {
-      const auto& a = st->axes[static_cast<size_t>(n)];
-      const bool there = std::abs(a.position_deg - goal[n]) <= config_.in_position_window_deg;
-      if (!there && elapsed > budget[static_cast<size_t>(n)]) {
-        (void)halt();
-        return device_error(DeviceErrc::stuck_axis,
-                            std::string("turntable: ") + kAxisNames[n] + " did not reach " +
-                                fmt(goal[n], 2) + "° in " + fmt(elapsed, 1) + " s (at " +
-                                fmt(a.position_deg, 3) + "°); table halted");
-      }
-    }
-  }
+  return write_register(config_.map.global_control, static_cast<std::uint16_t>(control_ | kStart));
+}
+
+std::optional<DeviceError> ModbusTurntable::move_lost() {
+  if (!settings_stale()) return std::nullopt;  // the controller restarted: it forgot the move
+  std::lock_guard lock(link_mutex_);
+  return device_error(DeviceErrc::controller_reset,
+                      move_generation_ != link_generation_
+                          ? "turntable: the link was re-established during the move; the "
+                            "controller may have restarted"
+                          : "turntable: the controller's watchdog register reads " +
+                                std::to_string(watchdog_register_) + " ms, not our " +
+                                std::to_string(watchdog_value()) +
+                                " ms: it restarted with its power-on settings");
 }
 
 Status ModbusTurntable::halt() {

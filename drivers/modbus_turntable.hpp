@@ -15,6 +15,7 @@
 #include <string>
 
 #include "drivers/device.hpp"
+#include "drivers/motion_supervisor.hpp"
 #include "drivers/registry.hpp"
 
 struct _modbus;  // libmodbus' modbus_t
@@ -105,7 +106,9 @@ struct LinkStats {
   long reconfigurations = 0;  // settings re-applied after a reconnect or a controller restart
 };
 
-class ModbusTurntable final : public Turntable {
+// The runner's Turntable; its moves and homing are the MotionSupervisor's, over this class' own
+// Modbus I/O as the TablePort (read_state and halt serve both).
+class ModbusTurntable final : public Turntable, private TablePort {
  public:
   explicit ModbusTurntable(ModbusTurntableConfig config);
   ~ModbusTurntable() override;
@@ -129,9 +132,17 @@ class ModbusTurntable final : public Turntable {
     return stats_;
   }
   // Time a move from `from` to `to` may take before it counts as stuck, per axis.
-  std::array<double, 3> move_budget_s(const Attitude& from, const Attitude& to) const;
+  std::array<double, 3> move_budget_s(const Attitude& from, const Attitude& to) const {
+    return motion_.move_budget_s(from, to);
+  }
 
  private:
+  // TablePort
+  DeviceResult<bool> prepare_move() override;
+  Status write_targets(const Attitude& target) override;
+  Status start_homing() override;
+  std::optional<DeviceError> move_lost() override;
+
   Status connect();  // with the link mutex held
   void disconnect();
   // may_connect false: fail at once when there is no link (the heartbeat never reconnects).
@@ -147,8 +158,6 @@ class ModbusTurntable final : public Turntable {
   int axis_address(int axis, int offset) const {
     return config_.map.axis_base + axis * config_.map.axis_stride + offset;
   }
-  Status check_limits(const Attitude& target) const;
-  std::optional<DeviceError> state_error(const TurntableState& s) const;
 
   ModbusTurntableConfig config_;
   mutable std::mutex link_mutex_;  // ctx_, stats_, heartbeat_, the generations
@@ -160,8 +169,10 @@ class ModbusTurntable final : public Turntable {
   long link_generation_ = 0;      // +1 per connection made
   long applied_generation_ = -1;  // the connection our settings were written on
   int watchdog_register_ = -1;    // the heartbeat-timeout register as last read
+  long move_generation_ = 0;      // the connection the current move was started on
   const std::atomic<bool>* cancel_ = nullptr;
   std::function<void()> poll_hook_;
+  MotionSupervisor motion_;
 };
 
 }  // namespace magrig::drivers

@@ -19,9 +19,10 @@ magrig_test(driver_tests
   LIBS magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(driver_tests magrig-sim)
 
-# Configuration through the driver registry, in-process (no device is opened).
+# In-process, no device opened: configuration through the driver registry, and the motion
+# supervisor against a fake port.
 magrig_test(config_tests
-  SOURCES driver_registry_test.cpp
+  SOURCES driver_registry_test.cpp motion_supervisor_test.cpp
   LIBS magrig_config magrig_drivers nlohmann_json::nlohmann_json)
 # Outside drivers/ and sim/ nothing names a driver (their names read from drivers/registry.cpp).
 add_test(NAME DriverRegistry.NoSourceOutsideDriversNamesADriver
