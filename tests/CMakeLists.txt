@@ -9,7 +9,7 @@ magrig_test(calib_tests
 magrig_test(cli_tests
   SOURCES cli_fit_test.cpp docs_test.cpp calibration_formats_test.cpp hostile_server_test.cpp
   LIBS magrig_cli_commands nlohmann_json::nlohmann_json)
-add_dependencies(cli_tests magrigctl magrig-sim)
+add_dependencies(cli_tests magrigctl magrig-sim magrigd)
 # The C header export is compiled as firmware compiles it, with the compiler that built us.
 target_compile_definitions(cli_tests PRIVATE MAGRIG_CXX="${CMAKE_CXX_COMPILER}")
 

@@ -2,6 +2,7 @@
 // compared with what they document.
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
 #include <unistd.h>
 #include <cstdlib>
 #include <fstream>
@@ -103,4 +104,37 @@ TEST(Docs, CalibrationExportTranscriptMatchesLiveOutput) {
   ASSERT_EQ(doc_numbers.size(), live_numbers.size());
   for (size_t i = 0; i < doc_numbers.size(); ++i)
     EXPECT_NEAR(doc_numbers[i], live_numbers[i], 1e-6 * (1 + std::abs(live_numbers[i]))) << i;
+}
+
+// The README's rig configurations are what magrigd accepts: each ```json block (the second is
+// a "magnetometer" fragment, put in place of the first's) passes magrigd --check-config.
+TEST(Docs, TheReadmesRigConfigurationsAreValid) {
+  const std::string readme = slurp(std::string(MAGRIG_SOURCE_DIR) + "/README.md");
+  std::vector<std::string> blocks;
+  for (size_t at = readme.find("```json\n"); at != std::string::npos;
+       at = readme.find("```json\n", at + 1)) {
+    const size_t start = at + 8, end = readme.find("```", start);
+    ASSERT_NE(end, std::string::npos);
+    blocks.push_back(readme.substr(start, end - start));
+  }
+  ASSERT_EQ(blocks.size(), 2u) << "the README's configuration examples changed: update this test";
+  const auto rig = nlohmann::json::parse(blocks[0]);
+  const auto fluxgate = nlohmann::json::parse("{" + blocks[1] + "}");
+  const std::string dir = ::testing::TempDir() + "magrig-readme-" + std::to_string(::getpid());
+  ASSERT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
+  for (int n = 0; n < 2; ++n) {
+    nlohmann::json config = rig;
+    if (n == 1) config["magnetometer"] = fluxgate.at("magnetometer");
+    // Paths of this machine for what the package installs under /etc and /var.
+    config["schedules_dir"] = std::string(MAGRIG_SOURCE_DIR) + "/config/schedules";
+    config["store"] = {{"path", dir + "/magrigd.db"}};
+    config["api"] = {{"unix_socket", dir + "/magrigd.sock"}};
+    const std::string file = dir + "/readme-" + std::to_string(n) + ".json";
+    std::ofstream(file) << config.dump(2);
+    const std::string cmd = std::string(MAGRIG_BIN_DIR) + "/magrigd --check-config --config " +
+                            file + " > " + dir + "/out 2>&1";
+    const int rc = std::system(cmd.c_str());
+    EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == 0) << file << ": " << slurp(dir + "/out");
+  }
+  std::system(("rm -rf " + dir).c_str());
 }
