@@ -33,6 +33,7 @@ enum class DeviceErrc {
   io_error,          // any other operating-system error
   cancelled,         // the caller cancelled the operation (abort, emergency stop)
   controller_reset,  // the controller came back with its power-on settings (restarted)
+  command_refused,   // the controller refused a command; its error queue said why
 };
 
 // Worth issuing the same command again: the link or the controller's state was lost, not the
@@ -75,6 +76,8 @@ constexpr std::string_view to_string(DeviceErrc c) {
       return "cancelled";
     case DeviceErrc::controller_reset:
       return "controller_reset";
+    case DeviceErrc::command_refused:
+      return "command_refused";
   }
   return "?";
 }

@@ -109,15 +109,17 @@ DeviceResult<TurntableState> MotionSupervisor::move_to(const Attitude& target,
   }
   if (auto e = state_error(*st)) return *e;
   const Attitude from = st->attitude();
-  if (auto s = port_.write_targets(target); !s) return s.error();
-  const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
-  const auto budget = move_budget_s(from, target);
-  const auto start = std::chrono::steady_clock::now();
-  // From here every way out but arrival halts the table: it must not go on moving unwatched.
+  // From here every way out but arrival halts the table: it must not go on moving unwatched
+  // (also when only some set-points were taken: a table that moves each axis as its demand
+  // arrives may be moving already).
   auto halted = [&](DeviceError e) -> DeviceResult<TurntableState> {
     (void)port_.halt();
     return e;
   };
+  if (auto s = port_.write_targets(target); !s) return halted(s.error());
+  const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
+  const auto budget = move_budget_s(from, target);
+  const auto start = std::chrono::steady_clock::now();
   while (true) {
     std::this_thread::sleep_for(settings_.poll_period);
     if (poll_hook) poll_hook();

@@ -2,6 +2,7 @@
 
 #include <vector>
 
+#include "drivers/acutrol_turntable.hpp"
 #include "drivers/ascii_line.hpp"
 #include "drivers/hmr2300.hpp"
 #include "drivers/modbus_turntable.hpp"
@@ -13,6 +14,7 @@ namespace magrig::drivers {
 namespace {
 constexpr TurntableRegistration kTurntables[] = {
     {"modbus", configure_modbus_turntable},
+    {"acutrol", configure_acutrol_turntable},
 };
 constexpr MagnetometerRegistration kMagnetometers[] = {
     {"hmr2300", configure_hmr2300},

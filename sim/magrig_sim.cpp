@@ -195,6 +195,9 @@ int main(int argc, char** argv) {
   srv->add_option("--magnetometer-port", serve.magnetometer_port, "0 = any free port")
       ->capture_default_str();
   srv->add_option("--ctl-port", serve.ctl_port, "0 = any free port")->capture_default_str();
+  srv->add_option("--acutrol-port", serve.acutrol_port,
+                  "the table as an ACUTROL3000-style SCPI controller; 0 = any free port")
+      ->capture_default_str();
   srv->add_option("--modbus-rtu", serve.modbus_rtu_device,
                   "also serve Modbus RTU (unit 1, 115200 8N1) on this tty");
   srv->add_option("--noise-nT", serve.noise_nT, "white noise per axis")->capture_default_str();

@@ -27,6 +27,7 @@
 #include <vector>
 
 #include "calib/attitude.hpp"
+#include "sim/acutrol_emulator.hpp"
 #include "sim/instrument.hpp"
 #include "sim/turntable_model.hpp"
 
@@ -123,6 +124,11 @@ class RigServer {
   void serve_rtu();
   void respond(modbus_t* ctx, const uint8_t* query, int length);
   void serve_magnetometer(MagPort& p);
+  struct Ctl {
+    int fd;
+    std::string in;
+  };
+  void serve_acutrol(Ctl& c);
   MagPort open_port(int fd, bool is_pty);
   Vec3 reading();
   void mag_write(MagPort& p, std::string bytes);
@@ -149,11 +155,9 @@ class RigServer {
   int last_heartbeat_timeout_ = 0;
   std::vector<int> mb_clients_;
   std::vector<MagPort> mag_;
-  struct Ctl {
-    int fd;
-    std::string in;
-  };
   std::vector<Ctl> ctl_;
+  AcutrolEmulator acutrol_{table_};
+  std::vector<Ctl> acutrol_clients_;  // SCPI connections, each with its partial line
   long readings_sent_ = 0, readings_marked_ = 0;
   double last_unsettled_s_ = -1e9;      // the last time any axis was moving or not in position
   double controller_down_until_s_ = 0;  // a restarting controller answers nobody
@@ -203,6 +207,12 @@ void RigServer::restart_controller(double down_s) {
   table_.emergency_stop(true);
   table_.reset_faults();
   power_on_registers();
+  for (auto& c : acutrol_clients_)
+    if (c.fd >= 0) {
+      ::close(c.fd);
+      c.fd = -1;
+    }
+  acutrol_.power_on();  // interlocks open, modes off: it comes up holding nothing
   controller_down_until_s_ = now_s() + down_s;
   ++controller_restarts_;
 }
@@ -432,6 +442,30 @@ void RigServer::serve_magnetometer(MagPort& p) {
   mag_write(p, std::move(out));
 }
 
+// One ACUTROL connection's bytes: each LF-ended line to the emulator, its reply (if any) back.
+// A line longer than the controller's input buffer is refused by closing the connection.
+void RigServer::serve_acutrol(Ctl& c) {
+  char b[512];
+  const ssize_t n = ::read(c.fd, b, sizeof b);
+  if (n <= 0 || now_s() < controller_down_until_s_) {
+    ::close(c.fd);
+    c.fd = -1;
+    return;
+  }
+  c.in.append(b, static_cast<size_t>(n));
+  size_t nl;
+  while ((nl = c.in.find('\n')) != std::string::npos) {
+    advance();  // the state a query reads is the table's now
+    const std::string reply = acutrol_.line(std::string_view(c.in).substr(0, nl));
+    c.in.erase(0, nl + 1);
+    if (!reply.empty()) (void)!::write(c.fd, reply.data(), reply.size());
+  }
+  if (c.in.size() > 4096) {
+    ::close(c.fd);
+    c.fd = -1;
+  }
+}
+
 std::string RigServer::handle_ctl(const std::string& line) {
   std::istringstream in(line);
   std::string a, b, c;
@@ -519,7 +553,11 @@ std::string RigServer::handle_ctl(const std::string& line) {
         {"heartbeat_timeout_ms", map_->tab_registers[kHeartbeatTimeout]},
         {"controller_restarts", controller_restarts_},
         {"line_held_bytes", mag_.empty() || !mag_[0].is_pty ? 0 : mag_[0].held_bytes},
-        {"line_overrun_bytes", line_overrun_bytes_}};
+        {"line_overrun_bytes", line_overrun_bytes_},
+        {"acutrol_interlocks_closed",
+         {acutrol_.interlock_closed(0), acutrol_.interlock_closed(1),
+          acutrol_.interlock_closed(2)}},
+        {"acutrol_errors_queued", acutrol_.errors_queued()}};
     return "OK " + j.dump();
   }
   return "ERR unknown command '" + line +
@@ -564,7 +602,9 @@ int RigServer::run() {
   const int mb_listen = listen_loopback(opt_.modbus_port, &mb_port);
   const int mag_listen = listen_loopback(opt_.magnetometer_port, &mag_port);
   const int ctl_listen = listen_loopback(opt_.ctl_port, &ctl_port);
-  if (mb_listen < 0 || mag_listen < 0 || ctl_listen < 0) {
+  int acutrol_port = 0;
+  const int acutrol_listen = listen_loopback(opt_.acutrol_port, &acutrol_port);
+  if (mb_listen < 0 || mag_listen < 0 || ctl_listen < 0 || acutrol_listen < 0) {
     std::cerr << "magrig-sim serve: cannot listen on loopback: " << std::strerror(errno) << "\n";
     return 1;
   }
@@ -607,14 +647,16 @@ int RigServer::run() {
     std::cerr << "magrig-sim serve: --truth " << opt_.truth_file << ": cannot write\n";
     return 1;
   }
-  nlohmann::json ready{
-      {"modbus_tcp_port", mb_port}, {"magnetometer_tcp_port", mag_port}, {"ctl_port", ctl_port}};
+  nlohmann::json ready{{"modbus_tcp_port", mb_port},
+                       {"magnetometer_tcp_port", mag_port},
+                       {"ctl_port", ctl_port},
+                       {"acutrol_tcp_port", acutrol_port}};
   if (!pty_path.empty()) ready["magnetometer_pty"] = pty_path;
   std::cout << ready.dump() << std::endl;  // the line tests and the demo wait for
 
   while (!g_stop) {
     std::vector<pollfd> fds;
-    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl, kRtu };
+    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl, kRtu, kAcListen, kAc };
     std::vector<std::pair<Kind, size_t>> what;
     auto add = [&](int fd, Kind k, size_t i) {
       fds.push_back({fd, POLLIN, 0});
@@ -628,6 +670,8 @@ int RigServer::run() {
     for (size_t i = 0; i < mag_.size(); ++i) add(mag_[i].fd, kMag, i);
     add(ctl_listen, kCtlListen, 0);
     for (size_t i = 0; i < ctl_.size(); ++i) add(ctl_[i].fd, kCtl, i);
+    add(acutrol_listen, kAcListen, 0);
+    for (size_t i = 0; i < acutrol_clients_.size(); ++i) add(acutrol_clients_[i].fd, kAc, i);
     const int rc = ::poll(fds.data(), fds.size(), 2);
     if (rc < 0 && errno != EINTR) break;
     advance();
@@ -657,6 +701,14 @@ int RigServer::run() {
           ::close(mag_[i].fd);
           mag_[i].fd = -1;
         }
+      } else if (kind == kAcListen) {
+        const int c = ::accept4(acutrol_listen, nullptr, nullptr, SOCK_CLOEXEC);
+        if (c >= 0 && now_s() < controller_down_until_s_)
+          ::close(c);  // still booting: nobody is answered
+        else if (c >= 0)
+          acutrol_clients_.push_back({c, {}});
+      } else if (kind == kAc) {
+        serve_acutrol(acutrol_clients_[i]);
       } else if (kind == kCtlListen) {
         const int c = ::accept4(ctl_listen, nullptr, nullptr, SOCK_CLOEXEC);
         if (c >= 0) ctl_.push_back({c, {}});
@@ -686,8 +738,10 @@ int RigServer::run() {
     std::erase(mb_clients_, -1);
     std::erase_if(mag_, [](const MagPort& p) { return p.fd < 0; });
     std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });
+    std::erase_if(acutrol_clients_, [](const Ctl& c) { return c.fd < 0; });
   }
   for (int c : mb_clients_) ::close(c);
+  for (const auto& c : acutrol_clients_) ::close(c.fd);
   if (rtu_) {
     modbus_close(rtu_);
     modbus_free(rtu_);

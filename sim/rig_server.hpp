@@ -1,6 +1,7 @@
 #pragma once
 // magrig-sim serve: one process, one poll() loop, serving
-//  - the turntable over Modbus TCP (libmodbus server side) with the default register map,
+//  - the turntable over Modbus TCP (libmodbus server side) with the default register map, and
+//    as an ACUTROL3000-style SCPI controller on a TCP port of its own,
 //  - the magnetometer on a pty and on a TCP port, speaking the HMR2300 or an ASCII-line protocol
 //    (sim/instrument.hpp: one emulator per protocol),
 //  - a control channel (text lines over TCP) to mount the iron block and inject faults.
@@ -17,6 +18,9 @@ struct ServeOptions {
   std::uint64_t seed = 1;
   int modbus_port = 0;            // 0: any free port (printed on stdout)
   std::string modbus_rtu_device;  // also serve Modbus RTU (unit 1, 115200 8N1) on this tty
+  // The same table also as an ACUTROL3000-style controller: SCPI lines over TCP
+  // (sim/acutrol_emulator.hpp). 0: any free port (printed on stdout as acutrol_tcp_port).
+  int acutrol_port = 0;
   int magnetometer_port = 0;
   int ctl_port = 0;
   bool magnetometer_pty = true;

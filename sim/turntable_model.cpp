@@ -31,21 +31,30 @@ bool TurntableModel::any_moving() const {
 }
 
 void TurntableModel::start() {
-  if (estop_ || heartbeat_lost_) return;
+  // One distribution for the three axes, as always: the draws (and so every seeded run) stay.
   std::normal_distribution<double> error(0, kPositioningErrorSdDeg);
-  for (auto& a : axes_) {
-    if (a.fault) continue;
-    if (a.target_deg < a.soft_min_deg || a.target_deg > a.soft_max_deg) {
-      a.fault = true;
-      a.error_code = 2;  // target beyond soft limit
-      continue;
-    }
-    a.halting = false;
-    a.goal_deg = a.target_deg + std::clamp(error(rng_), -0.004, 0.004);
-    if (std::abs(a.goal_deg - a.position_deg) > 1e-9) {
-      a.moving = true;
-      a.in_position = false;
-    }
+  for (int n = 0; n < 3; ++n) start_axis(n, error);
+}
+
+void TurntableModel::start_axis(int n) {
+  std::normal_distribution<double> error(0, kPositioningErrorSdDeg);
+  start_axis(n, error);
+}
+
+void TurntableModel::start_axis(int n, std::normal_distribution<double>& error) {
+  if (estop_ || heartbeat_lost_) return;
+  auto& a = axis(n);
+  if (a.fault) return;
+  if (a.target_deg < a.soft_min_deg || a.target_deg > a.soft_max_deg) {
+    a.fault = true;
+    a.error_code = 2;  // target beyond soft limit
+    return;
+  }
+  a.halting = false;
+  a.goal_deg = a.target_deg + std::clamp(error(rng_), -0.004, 0.004);
+  if (std::abs(a.goal_deg - a.position_deg) > 1e-9) {
+    a.moving = true;
+    a.in_position = false;
   }
 }
 

@@ -31,6 +31,7 @@ class TurntableModel {
   explicit TurntableModel(std::uint64_t seed);
   void step(double dt_s);  // advance the mechanics
   void start();            // latch all set-points together (control bit3)
+  void start_axis(int n);  // latch one axis' set-point (a controller that moves axes singly)
   void set_enabled(bool on);
   void emergency_stop(bool on);
   void reset_faults();
@@ -55,6 +56,7 @@ class TurntableModel {
 
  private:
   void move_axis(SimAxis& a, double dt);
+  void start_axis(int n, std::normal_distribution<double>& error);
   std::array<SimAxis, 3> axes_;
   bool estop_ = false, heartbeat_lost_ = false;
   int heartbeat_timeout_ms_ = 0;

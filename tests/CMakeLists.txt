@@ -15,7 +15,7 @@ target_compile_definitions(cli_tests PRIVATE MAGRIG_CXX="${CMAKE_CXX_COMPILER}")
 
 magrig_test(driver_tests
   SOURCES hmr2300_codec_test.cpp turntable_driver_test.cpp magnetometer_driver_test.cpp
-          ascii_line_test.cpp
+          ascii_line_test.cpp acutrol_driver_test.cpp
   LIBS magrig_drivers nlohmann_json::nlohmann_json)
 add_dependencies(driver_tests magrig-sim)
 

@@ -71,6 +71,7 @@ class SimProcess {
   int modbus_port() const { return info_["modbus_tcp_port"]; }
   int magnetometer_port() const { return info_["magnetometer_tcp_port"]; }
   int ctl_port() const { return info_["ctl_port"]; }
+  int acutrol_port() const { return info_["acutrol_tcp_port"]; }
   std::string magnetometer_pty() const { return info_["magnetometer_pty"]; }
 
   // Sends a control command (`magrig-sim ctl`); returns its reply line.

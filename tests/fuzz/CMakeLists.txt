@@ -11,7 +11,8 @@ add_library(magrig_fuzz_drivers OBJECT
   ${PROJECT_SOURCE_DIR}/drivers/byte_link.cpp ${PROJECT_SOURCE_DIR}/drivers/hmr2300.cpp
   ${PROJECT_SOURCE_DIR}/drivers/ascii_line.cpp ${PROJECT_SOURCE_DIR}/calib/attitude.cpp
   ${PROJECT_SOURCE_DIR}/drivers/registry.cpp ${PROJECT_SOURCE_DIR}/drivers/modbus_turntable_config.cpp
-  ${PROJECT_SOURCE_DIR}/drivers/motion_supervisor.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/motion_supervisor.cpp ${PROJECT_SOURCE_DIR}/drivers/acutrol_turntable.cpp
+  ${PROJECT_SOURCE_DIR}/drivers/acutrol_turntable_config.cpp
   ${PROJECT_SOURCE_DIR}/drivers/hmr2300_config.cpp ${PROJECT_SOURCE_DIR}/drivers/ascii_line_config.cpp
   ${PROJECT_SOURCE_DIR}/protocol/json_reader.cpp)
 target_include_directories(magrig_fuzz_drivers PUBLIC ${PROJECT_SOURCE_DIR})
