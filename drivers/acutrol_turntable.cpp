@@ -332,6 +332,10 @@ DeviceResult<bool> AcutrolTurntable::prepare_move() {
     if (auto s = apply_settings(); !s) return s.error();
     if (active_)
       if (auto s = engage(); !s) return s.error();
+    if (applied_generation_ != generation_)  // it restarted again meanwhile
+      return device_error(DeviceErrc::controller_reset,
+                          "turntable: the link to " + config_.link.describe() +
+                              " was re-established while its settings were written");
     restored = true;
   }
   move_generation_ = generation_;
@@ -344,9 +348,13 @@ Status AcutrolTurntable::write_targets(const Attitude& target) {
   const double goal[3] = {target.yaw_deg, target.pitch_deg, target.roll_deg};
   for (int n = 0; n < 3; ++n) {
     // Position mode again first: a halt (Mode:Off) left the axis out of it.
-    if (auto s = set(command(config_.commands.mode_position, n)); !s) return s;
+    auto s = set(command(config_.commands.mode_position, n));
     demand_deg_[static_cast<size_t>(n)] = goal[n];
-    if (auto s = set(command(config_.commands.demand_position, n, goal[n])); !s) return s;
+    if (s) s = set(command(config_.commands.demand_position, n, goal[n]));
+    // Reconnected on the way: the controller restarted after prepare_move and refuses with its
+    // interlocks open. That is a lost move, issued again, not the demand's refusal.
+    if (auto lost = move_lost_locked()) return *lost;
+    if (!s) return s;
   }
   return ok();
 }
@@ -362,6 +370,10 @@ Status AcutrolTurntable::start_homing() {
 
 std::optional<DeviceError> AcutrolTurntable::move_lost() {
   std::lock_guard lock(mutex_);
+  return move_lost_locked();
+}
+
+std::optional<DeviceError> AcutrolTurntable::move_lost_locked() const {
   if (move_generation_ == generation_) return std::nullopt;
   return device_error(DeviceErrc::controller_reset,
                       "turntable: the link to " + config_.link.describe() +

@@ -105,6 +105,7 @@ class AcutrolTurntable final : public Turntable, private TablePort {
   Status apply_settings();  // with the mutex held: limits, after a new connection
   Status engage();          // with the mutex held: interlocks closed, position mode, hold here
   DeviceResult<TurntableState> read_state_locked();
+  std::optional<DeviceError> move_lost_locked() const;
 
   AcutrolTurntableConfig config_;
   mutable std::mutex mutex_;  // the link and everything below: the e-stop may come from anywhere

@@ -99,6 +99,8 @@ DeviceResult<TurntableState> MotionSupervisor::move_to(const Attitude& target,
                                                        const std::atomic<bool>* cancel,
                                                        const std::function<void()>& poll_hook) {
   if (auto s = check_limits(target); !s) return s.error();
+  if (cancel && cancel->load())
+    return device_error(DeviceErrc::cancelled, "turntable: move cancelled before it began");
   auto st = port_.read_state();
   if (!st) return st.error();
   auto restored = port_.prepare_move();
@@ -114,6 +116,11 @@ DeviceResult<TurntableState> MotionSupervisor::move_to(const Attitude& target,
   // arrives may be moving already).
   auto halted = [&](DeviceError e) -> DeviceResult<TurntableState> {
     (void)port_.halt();
+    // An error that comes with a cancellation is the cancellation's doing: an e-stop on another
+    // connection opens the interlocks, and the next command here is refused for it.
+    if (cancel && cancel->load() && e.code != DeviceErrc::cancelled)
+      return device_error(DeviceErrc::cancelled,
+                          "turntable: move cancelled; table halted (" + e.message + ")");
     return e;
   };
   if (auto s = port_.write_targets(target); !s) return halted(s.error());

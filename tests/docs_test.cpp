@@ -106,8 +106,9 @@ TEST(Docs, CalibrationExportTranscriptMatchesLiveOutput) {
     EXPECT_NEAR(doc_numbers[i], live_numbers[i], 1e-6 * (1 + std::abs(live_numbers[i]))) << i;
 }
 
-// The README's rig configurations are what magrigd accepts: each ```json block (the second is
-// a "magnetometer" fragment, put in place of the first's) passes magrigd --check-config.
+// The README's rig configurations are what magrigd accepts: the first ```json block whole, and
+// each later one (a "turntable" or "magnetometer" fragment) put in place of its section, pass
+// magrigd --check-config.
 TEST(Docs, TheReadmesRigConfigurationsAreValid) {
   const std::string readme = slurp(std::string(MAGRIG_SOURCE_DIR) + "/README.md");
   std::vector<std::string> blocks;
@@ -117,14 +118,13 @@ TEST(Docs, TheReadmesRigConfigurationsAreValid) {
     ASSERT_NE(end, std::string::npos);
     blocks.push_back(readme.substr(start, end - start));
   }
-  ASSERT_EQ(blocks.size(), 2u) << "the README's configuration examples changed: update this test";
+  ASSERT_GE(blocks.size(), 3u) << "the README's configuration examples changed: update this test";
   const auto rig = nlohmann::json::parse(blocks[0]);
-  const auto fluxgate = nlohmann::json::parse("{" + blocks[1] + "}");
   const std::string dir = ::testing::TempDir() + "magrig-readme-" + std::to_string(::getpid());
   ASSERT_EQ(std::system(("mkdir -p " + dir).c_str()), 0);
-  for (int n = 0; n < 2; ++n) {
+  for (size_t n = 0; n < blocks.size(); ++n) {
     nlohmann::json config = rig;
-    if (n == 1) config["magnetometer"] = fluxgate.at("magnetometer");
+    if (n > 0) config.update(nlohmann::json::parse("{" + blocks[n] + "}"));
     // Paths of this machine for what the package installs under /etc and /var.
     config["schedules_dir"] = std::string(MAGRIG_SOURCE_DIR) + "/config/schedules";
     config["store"] = {{"path", dir + "/magrigd.db"}};

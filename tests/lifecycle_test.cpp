@@ -5,6 +5,8 @@
 // whose readings while moving must never reach a pose, and wrong instrument settings.
 #include <gtest/gtest.h>
 
+#include <functional>
+
 #include <filesystem>
 #include <fstream>
 #include <future>
@@ -85,6 +87,34 @@ std::string ctl_cmd(const DaemonProcess& d) {
   return std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
 }
 
+// A person at both operator steps: waits `wait` at each (calling `meanwhile` then), mounts the
+// simulator's iron block at the second, confirms.
+void answer_operator_steps(ApiClient& c, const SimProcess& sim, long id,
+                           std::chrono::milliseconds wait,
+                           const std::function<void()>& meanwhile = {}) {
+  for (const char* step : {"remove the iron block", "mount the iron block"}) {
+    json j = until(c, id, [&](const json& j) { return waiting_for(j, step); });
+    ASSERT_TRUE(waiting_for(j, step)) << j.dump();
+    std::this_thread::sleep_for(wait);
+    if (meanwhile) meanwhile();
+    EXPECT_TRUE(status(c)["turntable"]["faults"].empty());
+    if (std::string(step) == "mount the iron block") {
+      EXPECT_EQ(sim.ctl("iron on"), "OK iron on");
+    }
+    EXPECT_EQ(call(c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  }
+}
+
+// The table stands still, but for its settling ring (a few 1e-4°), over 0.3 s.
+void expect_table_still(const SimProcess& sim) {
+  const json s1 = sim_state(sim);
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const json s2 = sim_state(sim);
+  for (int n = 0; n < 3; ++n)
+    EXPECT_NEAR(s2["attitude_deg"][n].get<double>(), s1["attitude_deg"][n].get<double>(), 0.01)
+        << "the table must be halted: " << s1.dump() << " then " << s2.dump();
+}
+
 }  // namespace
 
 // The operator takes ten times the table's watchdog timeout at each step: the table never
@@ -97,19 +127,11 @@ TEST(Lifecycle, AnOperatorWhoTakesTenWatchdogTimeoutsDoesNotFailTheJob) {
   json spec = quick_spec();
   spec["sessions"] = {"without_iron", "with_iron"};
   const long id = submit(*c, spec);
-  for (const char* step : {"remove the iron block", "mount the iron block"}) {
-    json j = until(*c, id, [&](const json& j) { return waiting_for(j, step); });
-    ASSERT_TRUE(waiting_for(j, step)) << j.dump();
-    // A person: 3 s, ten watchdog timeouts.
-    std::this_thread::sleep_for(std::chrono::milliseconds(10 * kHeartbeatMs));
+  // A person: 3 s, ten watchdog timeouts, at each step.
+  answer_operator_steps(*c, sim, id, std::chrono::milliseconds(10 * kHeartbeatMs), [&] {
     const json s = sim_state(sim);
     EXPECT_EQ(s["heartbeat_lost"], false) << s.dump();
-    EXPECT_TRUE(status(*c)["turntable"]["faults"].empty());
-    if (std::string(step) == "mount the iron block") {
-      EXPECT_EQ(sim.ctl("iron on"), "OK iron on");
-    }
-    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
-  }
+  });
   const json j = until(*c, id, [](const json& j) {
     return j["state"] != "running" && j["state"] != "awaiting_operator" && j["state"] != "fitting";
   });
@@ -287,12 +309,7 @@ TEST(Lifecycle, SigtermLeavesTheJobInterruptedAndResumeFinishesIt) {
     EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
     EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << status;
   }
-  const json s1 = sim_state(sim);
-  std::this_thread::sleep_for(std::chrono::milliseconds(300));
-  const json s2 = sim_state(sim);
-  for (int n = 0; n < 3; ++n)  // still but for the settling ring (a few 1e-4°)
-    EXPECT_NEAR(s2["attitude_deg"][n].get<double>(), s1["attitude_deg"][n].get<double>(), 0.01)
-        << "the table must be halted: " << s1.dump() << " then " << s2.dump();
+  expect_table_still(sim);
   d.start();
   auto c = connect(d);
   json j = job(*c, id);
@@ -613,4 +630,150 @@ TEST(StreamingInstrumentOnALateLine, EveryReadingArrivedAfterItsPoseSettledAfter
           << "pose " << p.pose << ": a reading from while the table moved or settled";
     }
   EXPECT_EQ(checked, 10u * 8u);
+}
+
+// The same lifecycle on the ACUTROL-style table (magrig-sim's ACUTROL emulator), configured
+// only through turntable.driver and its keys (docs/configuration.md): the operator's steps, a
+// controller restart mid-job (the connection drops, it comes back with its interlocks open),
+// SIGKILL and resume, SIGTERM, e-stop and reset, a stuck axis and a demand the controller
+// refuses.
+namespace {
+
+json acutrol_config(const SimProcess& sim, const std::string& dir) {
+  json config = sim_daemon_config(sim, dir);
+  json axes = config["turntable"]["axes"];
+  config["turntable"] = {{"driver", "acutrol"},     {"transport", "tcp"},
+                         {"host", "127.0.0.1"},     {"port", sim.acutrol_port()},
+                         {"reply_timeout_ms", 500}, {"backoff_initial_ms", 50},
+                         {"backoff_max_ms", 400},   {"max_attempts", 6},
+                         {"pose_attempts", 4},      {"axes", axes}};
+  return config;
+}
+
+bool ended(const json& j) {
+  return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted" ||
+         j["state"] == "interrupted";
+}
+
+}  // namespace
+
+TEST(AcutrolLifecycle, OperatorStepsARestartMidJobAndSigkillThenResumeEndDone) {
+  TempDir dir;
+  SimProcess sim;
+  DaemonProcess d(acutrol_config(sim, dir.path), dir.path);
+  auto c = connect(d);
+  auto watcher = connect(d);
+  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}})["class"], "WATCH");
+  EXPECT_EQ(status(*c)["turntable"]["driver"], "acutrol");
+  json spec = quick_spec(12);
+  spec["sessions"] = {"without_iron", "with_iron"};
+  const long id = submit(*c, spec);
+  answer_operator_steps(*c, sim, id, std::chrono::seconds(2));  // a person; no watchdog to trip
+  // Mid-move in the with-iron session: the controller restarts, the pose is issued again.
+  ASSERT_FALSE(next_event_where(*watcher, [](const json& e) {
+                 return e.value("session", "") == "with_iron" &&
+                        e.value("reason", "") == "moving" && e.value("pose", 0) >= 3;
+               }).is_null());
+  EXPECT_EQ(sim.ctl("restart 300"), "OK restart");
+  json j = until(*c, id, ended, std::chrono::seconds(120));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  EXPECT_EQ(sim_state(sim)["controller_restarts"], 1);
+  EXPECT_EQ(sim_state(sim)["acutrol_interlocks_closed"], json({true, true, true}));
+  EXPECT_NE(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
+
+  // SIGKILL at pose 3 of another job: interrupted with every sample, resumed to done.
+  spec = quick_spec(10);
+  spec["operator_steps"] = "auto";
+  const long second = submit(*c, spec);
+  ASSERT_TRUE(
+      running_at_pose(until(*c, second, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  d.stop(SIGKILL);
+  d.start();
+  c = connect(d);
+  j = job(*c, second);
+  ASSERT_EQ(j["state"], "interrupted") << j.dump();
+  const size_t kept = j["poses"].size();
+  EXPECT_GE(kept, 3u);
+  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", second}})["class"], "OK");
+  j = until(*c, second, ended, std::chrono::seconds(120));
+  EXPECT_EQ(j["state"], "done") << j.dump() << d.log();
+  EXPECT_EQ(j["poses"].size(), 10u);
+
+  // SIGTERM at pose 3: interrupted, the table halted where it stands.
+  const long third = submit(*c, spec);
+  ASSERT_TRUE(
+      running_at_pose(until(*c, third, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  int exit_status = 0;
+  EXPECT_TRUE(d.stop_within(SIGTERM, std::chrono::seconds(5), &exit_status));
+  EXPECT_TRUE(WIFEXITED(exit_status) && WEXITSTATUS(exit_status) == 0) << exit_status;
+  expect_table_still(sim);
+  d.start();
+  c = connect(d);
+  EXPECT_EQ(job(*c, third)["state"], "interrupted");
+}
+
+TEST(AcutrolLifecycle, EstopAndResetThenAStuckAxisIsNamed) {
+  TempDir dir;
+  SimProcess sim;
+  json config = acutrol_config(sim, dir.path);
+  config["turntable"]["settle_allowance_ms"] = 500;
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json spec = quick_spec(12);
+  spec["operator_steps"] = "auto";
+  const long id = submit(*c, spec);
+  ASSERT_TRUE(
+      running_at_pose(until(*c, id, [](const json& j) { return running_at_pose(j, 3); }), 3));
+  EXPECT_EQ(call(*c, {{"class", "ESTOP"}})["class"], "OK");
+  json j = until(*c, id, ended);
+  EXPECT_EQ(j["state"], "aborted") << j.dump();
+  EXPECT_EQ(sim_state(sim)["acutrol_interlocks_closed"], json({false, false, false}));
+  json s = until_status(*c, [](const json& s) { return s["turntable"]["estop"] == true; });
+  EXPECT_NE(s["turntable"]["faults"].dump().find("emergency_stop"), std::string::npos);
+  EXPECT_EQ(call(*c, {{"class", "SUBMIT"}, {"spec", spec}})["code"], "rig_fault");
+  int rc = -1;
+  const std::string out = run_command(ctl_cmd(d) + " reset 2>&1", &rc);
+  EXPECT_EQ(rc, 0) << out;
+  s = status(*c);
+  EXPECT_TRUE(s["turntable"]["faults"].empty()) << s.dump();
+  j = until(*c, submit(*c, spec), ended, std::chrono::seconds(120));
+  EXPECT_EQ(j["state"], "done") << j.dump() << d.log();
+
+  // A stuck axis: the job fails naming it, the table halted.
+  EXPECT_EQ(sim.ctl("axis stuck roll"), "OK");
+  const long stuck = submit(*c, spec);
+  j = until(*c, stuck, ended, std::chrono::seconds(60));
+  EXPECT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.dump().find("stuck_axis"), std::string::npos) << j.dump();
+  EXPECT_NE(j.dump().find("roll did not reach"), std::string::npos) << j.dump();
+  EXPECT_EQ(sim.ctl("clear"), "OK");
+  EXPECT_EQ(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
+}
+
+TEST(AcutrolLifecycle, ADemandTheControllerRefusesFailsTheJobNamingItNotRetried) {
+  TempDir dir;
+  SimProcess sim;
+  json config = acutrol_config(sim, dir.path);
+  // Our reach wider than the controller's own ±60° on pitch: it refuses (−222) what we allow.
+  config["turntable"]["axes"][1]["min_deg"] = -80;
+  config["turntable"]["axes"][1]["max_deg"] = 80;
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  json spec = quick_spec(12);
+  spec["operator_steps"] = "auto";
+  json attitudes = json::array();
+  for (int k = 0; k < 12; ++k)
+    attitudes.push_back({{"yaw_deg", 30 * k},
+                         {"pitch_deg", k == 2 ? 75 : 40 - 8 * (k % 10)},
+                         {"roll_deg", k % 2 ? 30 : -30}});
+  spec["schedule"] = attitudes;
+  spec["order"] = "as_given";
+  const long id = submit(*c, spec);
+  ASSERT_GT(id, 0);
+  const json j = until(*c, id, ended, std::chrono::seconds(60));
+  EXPECT_EQ(j["state"], "failed") << j.dump();
+  EXPECT_NE(j.dump().find("-222"), std::string::npos) << j.dump();
+  EXPECT_NE(j.dump().find("pose 3"), std::string::npos) << j.dump();
+  EXPECT_EQ(j["poses"].size(), 2u);  // the two before it kept
+  EXPECT_EQ(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
 }

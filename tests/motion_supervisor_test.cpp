@@ -28,6 +28,7 @@ class FakePort : public TablePort {
   std::vector<std::string> log;    // what the supervisor asked for, in order
   int reads = 0;
   bool homing = false;
+  std::atomic<bool>* cancel_with_fault = nullptr;  // set as the fault appears (an e-stop's doing)
 
   DeviceResult<TurntableState> read_state() override {
     ++reads;
@@ -44,6 +45,7 @@ class FakePort : public TablePort {
     }
     st.all_in_position = report_in_position && position == target;
     if (fault_after_reads >= 0 && reads > fault_after_reads) {
+      if (cancel_with_fault) *cancel_with_fault = true;
       st.axes[1].fault = true;
       st.axes[1].error_code = 17;
       st.any_fault = true;
@@ -163,6 +165,30 @@ TEST(MotionSupervisor, CancellingAMoveHaltsTheTable) {
   EXPECT_EQ(st.error().code, DeviceErrc::cancelled);
   EXPECT_TRUE(port.halted());
   EXPECT_LT(port.position[0], 40);
+}
+
+TEST(MotionSupervisor, AnErrorThatComesWithACancellationIsTheCancellation) {
+  // An e-stop sets the cancel flag, then opens the interlocks on its own connection: the next
+  // poll here fails for it, and the runner must see the abort, not a device fault.
+  FakePort port;
+  port.step_deg = 1;
+  port.fault_after_reads = 3;
+  MotionSupervisor m(settings(), port);
+  std::atomic<bool> cancel{false};
+  port.cancel_with_fault = &cancel;
+  auto st = m.move_to({40, 0, 0}, &cancel, {});
+  ASSERT_FALSE(st);
+  EXPECT_EQ(st.error().code, DeviceErrc::cancelled) << st.error().message;
+  EXPECT_TRUE(port.halted());
+  // Cancelled before it began: nothing is read or written.
+  FakePort idle;
+  std::atomic<bool> already{true};
+  MotionSupervisor n(settings(), idle);
+  auto none = n.move_to({10, 0, 0}, &already, {});
+  ASSERT_FALSE(none);
+  EXPECT_EQ(none.error().code, DeviceErrc::cancelled);
+  EXPECT_TRUE(idle.log.empty());
+  EXPECT_EQ(idle.reads, 0);
 }
 
 TEST(MotionSupervisor, AFaultDuringAMoveHaltsTheTableAndIsNamed) {
