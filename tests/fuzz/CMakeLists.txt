@@ -34,6 +34,8 @@ magrig_fuzzer(api_request ${PROJECT_SOURCE_DIR}/protocol/api.cpp)
 magrig_fuzzer(config ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
 magrig_fuzzer(hmr2300)
 magrig_fuzzer(ascii_line)
+# The ACUTROL driver against a controller answering anything (its own TCP peer in the harness).
+magrig_fuzzer(acutrol)
 magrig_fuzzer(sample_csv ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp)
 # Job specs plan attitudes ({"plan": …}): the planner, its order and the Cramér–Rao bound come
 # with it (their models are Ceres' Jets, headers only). That numeric code is built plain (-O2, no
