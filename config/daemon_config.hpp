@@ -1,6 +1,7 @@
 #pragma once
 // magrigd's configuration: one JSON file (/etc/magrigd/magrigd.json or --config FILE).
 // Parse → validate → construct; every error names the key and the rule. docs/configuration.md.
+#include <cassert>
 #include <chrono>
 #include <nlohmann/json.hpp>
 #include <optional>
@@ -35,10 +36,14 @@ struct ApiConfig {
 
 // turntable.driver and its keys (drivers/registry.hpp): the protocol-neutral rig, and the
 // driver that makes tables.
+// Both are set by parse_daemon_config; a default-constructed DaemonConfig has no devices.
 struct TurntableConfig {
   std::string driver;
   std::shared_ptr<const drivers::TurntableDriver> device;
-  const drivers::RigDescription& rig() const { return device->rig(); }
+  const drivers::RigDescription& rig() const {
+    assert(device && "a DaemonConfig from parse_daemon_config");
+    return device->rig();
+  }
 };
 
 struct MagnetometerConfig {

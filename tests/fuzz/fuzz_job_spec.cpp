@@ -5,13 +5,17 @@
 #include <cstdlib>
 #include <string_view>
 
+#include "config/daemon_config.hpp"
 #include "daemon/job_spec.hpp"
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
   using namespace magrig;
   static const daemon::Schedules kSchedules = {
       {"four", {{0, 0, 0}, {90, 10, 0}, {180, -10, 5}, {270, 0, -5}}}};
-  static const config::DaemonConfig kConfig{};
+  // A configuration as magrigd reads one: its drivers (and so the rig's reach) come from the
+  // registry, which a default-constructed DaemonConfig does not have.
+  static const config::DaemonConfig kConfig = *config::parse_daemon_config(
+      {{"magnetometer", {{"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 1}}}});
   const auto j = nlohmann::json::parse(std::string_view(reinterpret_cast<const char*>(data), size),
                                        nullptr, false);
   if (j.is_discarded()) return 0;
