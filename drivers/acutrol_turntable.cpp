@@ -228,6 +228,7 @@ Status AcutrolTurntable::set(const std::string& line) {
 
 Status AcutrolTurntable::apply_settings() {
   if (auto r = exchange(config_.commands.identify, 1); !r) return r.error();
+  const long generation = generation_;  // the connection these settings are for
   if (auto s = set(config_.commands.clear_status); !s) return s;
   for (int n = 0; n < 3; ++n) {
     const auto& a = config_.axes[static_cast<size_t>(n)];
@@ -236,7 +237,13 @@ Status AcutrolTurntable::apply_settings() {
         !s)
       return s;
   }
-  applied_generation_ = generation_;
+  // A setting written just before the link dropped may never have arrived (a write succeeds
+  // into the kernel's buffer): the controller behind the new connection has not got them all.
+  if (generation != generation_)
+    return device_error(DeviceErrc::controller_reset,
+                        "turntable: the link to " + config_.link.describe() +
+                            " was re-established while its settings were written");
+  applied_generation_ = generation;
   return ok();
 }
 
