@@ -46,10 +46,10 @@ double unix_now() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
 
-// The emergency stop has its own thread and Modbus connection, so it is not queued behind a
-// move that the runner's thread is blocked in. It only stops: it connects (if it must) and
-// writes the e-stop bit, never the table's configuration; one `alarm` event per request, sent
-// after the write with its real outcome.
+// The emergency stop has its own thread and its own table (a connection of its own, made by the
+// driver), so it is not queued behind a move that the runner's thread is blocked in. It only
+// stops: it connects (if it must) and sends the driver's e-stop, never the table's
+// configuration; one `alarm` event per request, sent after the stop with its real outcome.
 class EstopWorker {
  public:
   EstopWorker(std::unique_ptr<drivers::Turntable> table, std::function<void(nlohmann::json)> sink)

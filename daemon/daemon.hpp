@@ -1,7 +1,7 @@
 #pragma once
 // magrigd's parts wired together: configuration, store, devices, runner, API. The API handlers
 // run on the io thread; the devices are touched only by the runner's thread and the e-stop
-// worker's (each with its own Modbus connection).
+// worker's (each with a table and a connection of its own).
 #include <boost/asio.hpp>
 #include <memory>
 #include <string>
