@@ -22,15 +22,7 @@ Result<AcutrolTurntableConfig, std::string> read_acutrol_turntable(Reader& r) {
   r.number("move_time_margin", c.move_time_margin, 1, 100);
   r.millis("settle_allowance_ms", c.settle_allowance, 0, 600000);
   r.millis("poll_period_ms", c.poll_period, 1, 10000);
-  auto axes = r.objects("axes", 3);
-  for (size_t n = 0; n < axes.size(); ++n) {
-    auto& a = c.axes[n];
-    const double tilt_max = n == 0 ? 720 : 90;  // yaw may turn twice around; pitch and roll tilt
-    axes[n].number("min_deg", a.min_deg, -tilt_max, tilt_max);
-    axes[n].number("max_deg", a.max_deg, -tilt_max, tilt_max);
-    axes[n].number("rate_deg_per_s", a.rate_deg_per_s, 1e-3, 1000);
-    axes[n].number("acceleration_deg_per_s2", a.acceleration_deg_per_s2, 1e-3, 10000);
-  }
+  auto axes = read_axis_limits(r, c.axes);
   std::optional<Reader> commands = r.object("commands");
   if (commands) {
     auto& k = c.commands;
@@ -59,26 +51,17 @@ Result<AcutrolTurntableConfig, std::string> read_acutrol_turntable(Reader& r) {
   return c;
 }
 
-class AcutrolTurntableDriver final : public TurntableDriver {
- public:
-  explicit AcutrolTurntableDriver(AcutrolTurntableConfig c) : config_(std::move(c)) {
-    rig_.axes = config_.axes;
-    rig_.in_position_time = config_.in_position_time;
-    rig_.pose_attempts = config_.pose_attempts;
-    rig_.heartbeat_timeout = std::chrono::milliseconds(0);  // no watchdog to feed
-    // Every attempt's reply timeout and backoff, two exchanges per setting, and a second more.
-    rig_.call_bound = 2 * config_.max_attempts * (config_.reply_timeout + config_.backoff_max) +
-                      std::chrono::seconds(1);
-  }
-  const RigDescription& rig() const override { return rig_; }
-  std::unique_ptr<Turntable> make() const override {
-    return std::make_unique<AcutrolTurntable>(config_);
-  }
-
- private:
-  AcutrolTurntableConfig config_;
-  RigDescription rig_;
-};
+// What planning, forecasts and the runner know of this table.
+RigDescription rig_of(const AcutrolTurntableConfig& c) {
+  RigDescription rig;
+  rig.axes = c.axes;
+  rig.in_position_time = c.in_position_time;
+  rig.pose_attempts = c.pose_attempts;
+  rig.heartbeat_timeout = std::chrono::milliseconds(0);  // no watchdog to feed
+  // Every attempt's reply timeout and backoff, two exchanges per setting, and a second more.
+  rig.call_bound = 2 * c.max_attempts * (c.reply_timeout + c.backoff_max) + std::chrono::seconds(1);
+  return rig;
+}
 
 }  // namespace
 
@@ -93,7 +76,9 @@ Result<std::shared_ptr<const TurntableDriver>, std::string> configure_acutrol_tu
     Reader& section) {
   auto c = read_acutrol_turntable(section);
   if (!c) return c.error();
-  return std::shared_ptr<const TurntableDriver>(std::make_shared<AcutrolTurntableDriver>(*c));
+  return std::shared_ptr<const TurntableDriver>(
+      std::make_shared<ConfiguredTurntable<AcutrolTurntable, AcutrolTurntableConfig>>(*c,
+                                                                                      rig_of(*c)));
 }
 
 }  // namespace magrig::drivers

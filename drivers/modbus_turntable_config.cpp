@@ -69,15 +69,7 @@ Result<ModbusTurntableConfig, std::string> read_modbus_turntable(Reader& r) {
         axis_offsets->integer(key, *field, 0, 999);
     }
   }
-  auto axes = r.objects("axes", 3);
-  for (size_t n = 0; n < axes.size(); ++n) {
-    auto& a = c.axes[n];
-    const double tilt_max = n == 0 ? 720 : 90;  // yaw may turn twice around; pitch and roll tilt
-    axes[n].number("min_deg", a.min_deg, -tilt_max, tilt_max);
-    axes[n].number("max_deg", a.max_deg, -tilt_max, tilt_max);
-    axes[n].number("rate_deg_per_s", a.rate_deg_per_s, 1e-3, 1000);
-    axes[n].number("acceleration_deg_per_s2", a.acceleration_deg_per_s2, 1e-3, 10000);
-  }
+  auto axes = read_axis_limits(r, c.axes);
   std::vector<const Reader*> children;
   if (map) children.push_back(&*map);
   if (axis_offsets) children.push_back(&*axis_offsets);
@@ -91,26 +83,17 @@ Result<ModbusTurntableConfig, std::string> read_modbus_turntable(Reader& r) {
   return c;
 }
 
-class ModbusTurntableDriver final : public TurntableDriver {
- public:
-  explicit ModbusTurntableDriver(ModbusTurntableConfig c) : config_(std::move(c)) {
-    rig_.axes = config_.axes;
-    rig_.in_position_time = config_.in_position_time;
-    rig_.pose_attempts = config_.pose_attempts;
-    rig_.heartbeat_timeout = config_.heartbeat_timeout;
-    // Every attempt's response timeout and backoff, and a second for the rest.
-    rig_.call_bound = config_.max_attempts * (config_.response_timeout + config_.backoff_max) +
-                      std::chrono::seconds(1);
-  }
-  const RigDescription& rig() const override { return rig_; }
-  std::unique_ptr<Turntable> make() const override {
-    return std::make_unique<ModbusTurntable>(config_);
-  }
-
- private:
-  ModbusTurntableConfig config_;
-  RigDescription rig_;
-};
+// What planning, forecasts and the runner know of this table.
+RigDescription rig_of(const ModbusTurntableConfig& c) {
+  RigDescription rig;
+  rig.axes = c.axes;
+  rig.in_position_time = c.in_position_time;
+  rig.pose_attempts = c.pose_attempts;
+  rig.heartbeat_timeout = c.heartbeat_timeout;
+  // Every attempt's response timeout and backoff, and a second for the rest.
+  rig.call_bound = c.max_attempts * (c.response_timeout + c.backoff_max) + std::chrono::seconds(1);
+  return rig;
+}
 
 }  // namespace
 
@@ -124,7 +107,9 @@ Result<std::shared_ptr<const TurntableDriver>, std::string> configure_modbus_tur
     Reader& section) {
   auto c = read_modbus_turntable(section);
   if (!c) return c.error();
-  return std::shared_ptr<const TurntableDriver>(std::make_shared<ModbusTurntableDriver>(*c));
+  return std::shared_ptr<const TurntableDriver>(
+      std::make_shared<ConfiguredTurntable<ModbusTurntable, ModbusTurntableConfig>>(*c,
+                                                                                    rig_of(*c)));
 }
 
 }  // namespace magrig::drivers

@@ -35,6 +35,20 @@ Result<std::shared_ptr<const Driver>, std::string> configure(
 }
 }  // namespace
 
+std::vector<protocol::Reader> read_axis_limits(protocol::Reader& r,
+                                               std::array<AxisLimits, 3>& limits) {
+  auto axes = r.objects("axes", 3);
+  for (size_t n = 0; n < axes.size(); ++n) {
+    auto& a = limits[n];
+    const double tilt_max = n == 0 ? 720 : 90;  // yaw may turn twice around; pitch and roll tilt
+    axes[n].number("min_deg", a.min_deg, -tilt_max, tilt_max);
+    axes[n].number("max_deg", a.max_deg, -tilt_max, tilt_max);
+    axes[n].number("rate_deg_per_s", a.rate_deg_per_s, 1e-3, 1000);
+    axes[n].number("acceleration_deg_per_s2", a.acceleration_deg_per_s2, 1e-3, 10000);
+  }
+  return axes;
+}
+
 std::span<const TurntableRegistration> turntable_drivers() {
   return kTurntables;
 }

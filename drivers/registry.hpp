@@ -8,6 +8,7 @@
 #include <memory>
 #include <span>
 #include <string>
+#include <vector>
 
 #include "calib/result.hpp"
 #include "drivers/device.hpp"
@@ -31,6 +32,27 @@ class MagnetometerDriver {
   virtual double sample_rate_hz() const = 0;
   virtual std::unique_ptr<Magnetometer> make() const = 0;
 };
+
+// A TurntableDriver that makes a Table from its configuration and states the rig it describes:
+// what most drivers need (modbus_turntable_config.cpp, acutrol_turntable_config.cpp).
+template <typename Table, typename Config>
+class ConfiguredTurntable final : public TurntableDriver {
+ public:
+  ConfiguredTurntable(Config config, RigDescription rig)
+      : config_(std::move(config)), rig_(std::move(rig)) {}
+  const RigDescription& rig() const override { return rig_; }
+  std::unique_ptr<Turntable> make() const override { return std::make_unique<Table>(config_); }
+
+ private:
+  Config config_;
+  RigDescription rig_;
+};
+
+// A table's `axes`: three objects of min_deg, max_deg (yaw within ±720°, pitch and roll ±90°),
+// rate_deg_per_s and acceleration_deg_per_s2, read into `axes`. The readers are returned for
+// the caller to finish with its other nested objects.
+std::vector<protocol::Reader> read_axis_limits(protocol::Reader& section,
+                                               std::array<AxisLimits, 3>& axes);
 
 template <typename Driver>
 struct Registration {
