@@ -3,21 +3,6 @@
 #include "drivers/ascii_line.hpp"
 
 namespace magrig::drivers {
-namespace {
-
-class AsciiLineDriver final : public MagnetometerDriver {
- public:
-  explicit AsciiLineDriver(AsciiLineConfig c) : config_(std::move(c)) {}
-  double sample_rate_hz() const override { return config_.sample_rate_hz; }
-  std::unique_ptr<Magnetometer> make() const override {
-    return std::make_unique<AsciiLineMagnetometer>(config_);
-  }
-
- private:
-  AsciiLineConfig config_;
-};
-
-}  // namespace
 
 Result<std::shared_ptr<const MagnetometerDriver>, std::string> configure_ascii_line(
     protocol::Reader& r) {
@@ -50,7 +35,9 @@ Result<std::shared_ptr<const MagnetometerDriver>, std::string> configure_ascii_l
   }
   if (auto e = r.finish()) return *e;
   if (auto e = c.validate()) return *e;
-  return std::shared_ptr<const MagnetometerDriver>(std::make_shared<AsciiLineDriver>(c));
+  return std::shared_ptr<const MagnetometerDriver>(
+      std::make_shared<ConfiguredMagnetometer<AsciiLineMagnetometer, AsciiLineConfig>>(
+          c, c.sample_rate_hz));
 }
 
 }  // namespace magrig::drivers

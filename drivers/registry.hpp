@@ -48,6 +48,20 @@ class ConfiguredTurntable final : public TurntableDriver {
   RigDescription rig_;
 };
 
+// The same for a magnetometer: makes a Device from its configuration, at the rate it promises.
+template <typename Device, typename Config>
+class ConfiguredMagnetometer final : public MagnetometerDriver {
+ public:
+  ConfiguredMagnetometer(Config config, double sample_rate_hz)
+      : config_(std::move(config)), sample_rate_hz_(sample_rate_hz) {}
+  double sample_rate_hz() const override { return sample_rate_hz_; }
+  std::unique_ptr<Magnetometer> make() const override { return std::make_unique<Device>(config_); }
+
+ private:
+  Config config_;
+  double sample_rate_hz_;
+};
+
 // A table's `axes`: three objects of min_deg, max_deg (yaw within ±720°, pitch and roll ±90°),
 // rate_deg_per_s and acceleration_deg_per_s2, read into `axes`. The readers are returned for
 // the caller to finish with its other nested objects.
