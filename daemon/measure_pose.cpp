@@ -13,10 +13,6 @@
 namespace magrig::daemon {
 namespace {
 
-double now_s() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
 std::string describe(const drivers::DeviceError& e) {
   return std::string(drivers::to_string(e.code)) + ": " + e.message;
 }
@@ -81,7 +77,7 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   set_progress([&](Progress& p) { p.reason = "settling"; });
   if (!wait_interruptible(spec.settle_s)) return aborted();
   set_progress([&](Progress& p) { p.reason = "sampling"; });
-  const double t_start = now_s();
+  const double t_start = clock_.now_s();
   // A reading burst spoilt by silence, garbage, spikes or a dropped link is measured again
   // (the driver resynchronises or reconnects first), up to magnetometer.pose_attempts in all,
   // with a doubling pause between, so a device that takes seconds to come back is waited for.
@@ -110,10 +106,9 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
       spdlog::info("{}: magnetometer reconnected", where);
     }
     // The driver drops whatever arrived before this call: only readings after the settle.
-    const auto read_began = std::chrono::steady_clock::now();
+    const double read_began_s = clock_.now_s();
     auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, mc.read_timeout);
-    const double took_s =
-        std::chrono::duration<double>(std::chrono::steady_clock::now() - read_began).count();
+    const double took_s = clock_.now_s() - read_began_s;
     liveness_.beat();
     if (!r) {
       last_error = describe(r.error());
@@ -155,7 +150,7 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     rec.num_samples = stats.kept;
     rec.num_rejected = static_cast<int>(fields.size()) - stats.kept;
     rec.t_start = t_start;
-    rec.t_end = now_s();
+    rec.t_end = clock_.now_s();
     if (!unsteady.empty()) {
       rec.flags = "non_stationary";
       spdlog::warn("{}: stored flagged non_stationary after {} samplings: {}", where,

@@ -11,10 +11,6 @@
 namespace magrig::daemon {
 namespace {
 
-double now_s() {
-  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
-}
-
 std::string prompt_for(SessionKind s, bool resuming) {
   if (resuming)  // once, for the steps not yet done: the rig must be as it was
     return s == SessionKind::with_iron
@@ -30,13 +26,15 @@ std::string prompt_for(SessionKind s, bool resuming) {
 }  // namespace
 
 Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
-               drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink)
+               drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink,
+               const Clock& clock)
     : config_(config),
       store_(store),
       table_(table),
       magnetometer_(magnetometer),
       estop_fn_(std::move(estop)),
-      sink_(std::move(sink)) {
+      sink_(std::move(sink)),
+      clock_(clock) {
   table_.set_cancel_flag(&abort_);
   table_.set_poll_hook([this] { liveness_.beat(); });  // a move in progress is a live runner
   for (const auto& j : store_.jobs())
@@ -64,12 +62,12 @@ void Runner::stop() {
 
 void Runner::emit(nlohmann::json event) {
   event["class"] = "EVENT";
-  event["time"] = now_s();
+  event["time"] = clock_.now_s();
   if (sink_) sink_(event);
 }
 
 // The fields a progress event, the STATUS snapshot and WATCH's first event share.
-nlohmann::json Runner::progress_json(const Progress& p) {
+nlohmann::json Runner::progress_json(const Progress& p) const {
   nlohmann::json j{{"state", p.state}};
   if (!p.reason.empty()) j["reason"] = p.reason;
   if (!p.session.empty()) j["session"] = p.session;
@@ -80,7 +78,7 @@ nlohmann::json Runner::progress_json(const Progress& p) {
   }
   if (!p.prompt.empty()) j["prompt"] = p.prompt;
   if (p.job && p.started_s > 0) {
-    const double elapsed = now_s() - p.started_s;
+    const double elapsed = clock_.now_s() - p.started_s;
     j["elapsed_s"] = elapsed;
     j["poses_done"] = p.poses_done;
     j["poses_total"] = p.poses_total;
@@ -285,20 +283,19 @@ nlohmann::json Runner::snapshot_event(long job) const {
   e["event"] = "state";
   e["job"] = job;
   e["snapshot"] = true;  // the present, not a change
-  e["time"] = now_s();
+  e["time"] = clock_.now_s();
   return e;
 }
 
 void Runner::thread_main() {
-  auto next_connect = std::chrono::steady_clock::now();
+  double next_connect_s = clock_.now_s();
   while (true) {
     liveness_.beat();
     long job = 0;
     bool reset = false;
     {
       std::unique_lock lock(mutex_);
-      cv_.wait_for(lock, std::chrono::milliseconds(250),
-                   [&] { return stopping_ || !queue_.empty() || reset_requested_; });
+      if (!stopping_ && queue_.empty() && !reset_requested_) clock_.wait(lock, cv_, 0.25);
       if (stopping_) return;
       if (reset_requested_) {
         reset_requested_ = false;
@@ -340,14 +337,14 @@ void Runner::thread_main() {
     try {
       store_unsaved_states();
       if (table_up) refresh_table_state();
-      if ((!table_up || !mag_up) && std::chrono::steady_clock::now() >= next_connect) {
+      if ((!table_up || !mag_up) && clock_.now_s() >= next_connect_s) {
         if (!table_up) connect_table();
         if (!mag_up) connect_magnetometer();
-        next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+        next_connect_s = clock_.now_s() + 2;
       }
     } catch (const std::exception& e) {
       spdlog::error("runner: {}", e.what());
-      next_connect = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+      next_connect_s = clock_.now_s() + 2;
     }
   }
 }
@@ -358,13 +355,10 @@ void Runner::release_claim() {
 }
 
 bool Runner::wait_interruptible(double seconds) {
-  const auto until = std::chrono::steady_clock::now() +
-                     std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                         std::chrono::duration<double>(seconds));
+  const double until_s = clock_.now_s() + seconds;
   std::unique_lock lock(mutex_);
-  while (!abort_ && std::chrono::steady_clock::now() < until) {
-    cv_.wait_until(
-        lock, std::min(until, std::chrono::steady_clock::now() + std::chrono::milliseconds(100)));
+  for (double left_s; !abort_ && (left_s = until_s - clock_.now_s()) > 0;) {
+    clock_.wait(lock, cv_, std::min(left_s, 0.1));
     liveness_.beat();
   }
   return !abort_;
@@ -432,7 +426,7 @@ void Runner::run_job(long id) {
         p.reason = "connecting to the devices";
         p.poses_total = total;
         p.poses_done = done;
-        p.started_s = now_s();
+        p.started_s = clock_.now_s();
       },
       "state");
   if (auto s = store_.set_state(id, "running", ""); !s) return end_job(id, "failed", s.error());
@@ -482,7 +476,7 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
     // A person may take minutes or hours: wake to show the runner is alive meanwhile.
     std::unique_lock lock(mutex_);
     while (!confirmed_ && !abort_) {
-      cv_.wait_for(lock, std::chrono::milliseconds(100));
+      clock_.wait(lock, cv_, 0.1);
       liveness_.beat();
     }
   }
@@ -513,7 +507,7 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     if (complete) continue;
     if (auto f = operator_step(id, kind, done_here > 0, spec)) return f;
     SessionClock& clock = clocks_[session];
-    clock.start_s = now_s();
+    clock.start_s = clock_.now_s();
     clock.start = last_attitude().value_or(Attitude{});
     clock.whole = done_here == 0;
     for (const char* phase : {"calibration", "validation"}) {
@@ -541,7 +535,7 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
         if (abort_) return aborted();
       }
     }
-    clock.end_s = now_s();
+    clock.end_s = clock_.now_s();
   }
   return std::nullopt;
 }

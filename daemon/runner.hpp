@@ -22,6 +22,7 @@
 
 #include "calib/calibration.hpp"
 #include "config/daemon_config.hpp"
+#include "daemon/clock.hpp"
 #include "daemon/job_spec.hpp"
 #include "daemon/keepalive.hpp"
 #include "daemon/store.hpp"
@@ -45,7 +46,8 @@ class Runner {
   using EstopFn = std::function<void()>;  // asks the e-stop worker, which reports the outcome
 
   Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
-         drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink);
+         drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink,
+         const Clock& clock = system_clock());
   ~Runner();
   Runner(const Runner&) = delete;
   Runner& operator=(const Runner&) = delete;
@@ -91,7 +93,7 @@ class Runner {
     bool aborted = false;
   };
 
-  static nlohmann::json progress_json(const Progress& p);
+  nlohmann::json progress_json(const Progress& p) const;
   void thread_main();
   void run_job(long id);
   void end_job(long id, const std::string& state, const std::string& reason);
@@ -150,6 +152,7 @@ class Runner {
   drivers::Magnetometer& magnetometer_;
   EstopFn estop_fn_;
   EventSink sink_;
+  const Clock& clock_;
   Liveness liveness_;
 
   mutable std::mutex mutex_;

@@ -412,7 +412,12 @@ Status AcutrolTurntable::emergency_stop() {
   std::lock_guard lock(mutex_);
   // Every interlock opened on one line first (nothing waits for an error query in between).
   std::string line;
-  for (int n = 0; n < 3; ++n) line += (n ? ";" : "") + command(config_.commands.interlock_open, n);
+  for (int n = 0; n < 3; ++n) {
+    if (n)
+      line += ';';  // appended, not prefixed: GCC 12 at -O3 warns falsely (-Wrestrict) on "x" +
+                    // string&&
+    line += command(config_.commands.interlock_open, n);
+  }
   auto r = exchange(line, 0);
   estop_latched_ = estop_latched_ || bool(r);
   active_ = false;

@@ -1,0 +1,461 @@
+// The job runner in-process, over fake devices (tests/runner_fakes.hpp), a temporary SQLite store
+// and a clock the test controls: the job state machine, measuring a pose (move, settle, read),
+// re-sampling, re-issued moves, operator steps of any length, abort, e-stop, stop and resume,
+// reset of latched faults and adaptive sessions. Each runs in well under a second of real time;
+// the process tests keep what only processes show (docs/reliability.md says which).
+#include "daemon/runner.hpp"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <set>
+
+#include "config/daemon_config.hpp"
+#include "daemon/job_spec.hpp"
+#include "daemon/store.hpp"
+#include "runner_fakes.hpp"
+
+using namespace magrig;
+using namespace magrig::testing;
+using nlohmann::json;
+
+namespace {
+
+json rig_config() {
+  return {{"turntable",
+           {{"port", 1},
+            {"pose_attempts", 3},
+            {"axes",
+             {{{"min_deg", -360}, {"max_deg", 360}, {"rate_deg_per_s", 20}},
+              {{"min_deg", -90}, {"max_deg", 90}, {"rate_deg_per_s", 10}},
+              {{"min_deg", -90}, {"max_deg", 90}, {"rate_deg_per_s", 10}}}}}},
+          {"magnetometer",
+           {{"driver", "hmr2300"},
+            {"transport", "tcp"},
+            {"port", 1},
+            {"read_timeout_ms", 2000},
+            {"retry_backoff_ms", 500},
+            {"retry_backoff_max_ms", 4000},
+            {"pose_attempts", 3}}}};
+}
+
+json spec_of(int count, int validation = 0, const char* sessions = nullptr) {
+  json s = {{"schedule", {{"count", count}, {"seed", 3}}},
+            {"settle_s", 2.0},
+            {"samples_per_pose", 10},
+            {"discard_per_pose", 2}};
+  if (validation) s["validation"] = {{"count", validation}, {"seed", 4}};
+  if (sessions) s["sessions"] = {sessions};
+  return s;
+}
+
+bool is_final(const std::string& s) {
+  return s == "done" || s == "failed" || s == "aborted" || s == "interrupted";
+}
+
+// A rig of fakes with the runner over it.
+struct Rig {
+  ScratchDir dir;
+  TestClock clock;
+  FakeTable table{clock};
+  FakeMagnetometer magnetometer{clock, table};
+  EventLog events;
+  config::DaemonConfig config;
+  std::unique_ptr<daemon::Store> store;
+  std::unique_ptr<daemon::Runner> runner;
+
+  // Started and its devices connected (the magnetometer's probe reading taken), unless
+  // before_start leaves one of them unreachable.
+  explicit Rig(const std::function<void(Rig&)>& before_start = {},
+               json overrides = json::object()) {
+    json c = rig_config();
+    c.merge_patch(overrides);
+    auto parsed = config::parse_daemon_config(c);
+    if (!parsed) throw std::runtime_error(parsed.error());
+    config = *parsed;
+    auto s = daemon::Store::open(dir.path + "/magrigd.db");
+    if (!s) throw std::runtime_error(s.error());
+    store = std::move(*s);
+    if (before_start) before_start(*this);
+    start();
+    if (!before_start) {
+      EXPECT_TRUE(status_until([](const json& st) {
+        return st["turntable"]["connected"] == true && st["magnetometer"]["connected"] == true;
+      })) << "the fakes did not connect";
+    }
+  }
+  ~Rig() { runner.reset(); }
+  void start() {
+    runner = std::make_unique<daemon::Runner>(
+        config, *store, table, magnetometer, [this] { (void)table.emergency_stop(); },
+        events.sink(), clock);
+    runner->start();
+  }
+  Result<long, daemon::RequestError> submit(const json& spec) {
+    auto parsed = daemon::parse_job_spec(spec, {}, config);
+    if (!parsed) return daemon::RequestError{"bad_request", parsed.error()};
+    return runner->submit(*parsed);
+  }
+  long submitted(const json& spec) {
+    auto id = submit(spec);
+    EXPECT_TRUE(id) << (id ? "" : id.error().message);
+    return id ? *id : 0;
+  }
+  // The operator's step: mounts or removes the block as the prompt says, then confirms.
+  json operator_step(long id) {
+    auto e =
+        events.await([&](const json& j) { return j["event"] == "operator" && j["job"] == id; });
+    EXPECT_TRUE(e) << "no operator prompt for job " << id;
+    if (!e) return json();
+    magnetometer.mount_iron((*e)["session"] == "with_iron");
+    EXPECT_FALSE(runner->confirm(id)) << "CONFIRM refused";
+    return *e;
+  }
+  std::string final_state(long id) {
+    auto e = events.await([&](const json& j) {
+      return j["event"] == "state" && j["job"] == id && is_final(j.value("state", ""));
+    });
+    return e ? (*e)["state"].get<std::string>() +
+                   (e->contains("reason") ? ": " + (*e)["reason"].get<std::string>() : "")
+             : "(no final state)";
+  }
+  json result(long id) {
+    auto rec = store->job(id);
+    return rec && !rec->result.empty() ? json::parse(rec->result) : json();
+  }
+  // Until the runner's STATUS satisfies pred (real time, bounded).
+  bool status_until(const std::function<bool(const json&)>& pred) {
+    const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+    while (std::chrono::steady_clock::now() < until) {
+      if (pred(runner->status())) return true;
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    return false;
+  }
+};
+
+std::string head(const std::string& s) {
+  return s.substr(0, s.find(':'));
+}
+
+}  // namespace
+
+// The whole story on fakes: both sessions with their operator steps, every pose measured once,
+// each reading taken after its move ended and the settle passed, the fits close to the sensor's
+// true offset, and Table 5 at the noise floor.
+TEST(Runner, AJobThroughBothSessionsIsMeasuredFittedAndCompared) {
+  Rig rig;
+  const long id = rig.submitted(spec_of(18, 6));
+  const json first = rig.operator_step(id);
+  EXPECT_EQ(first["session"], "without_iron");
+  const json second = rig.operator_step(id);
+  EXPECT_EQ(second["session"], "with_iron");
+  ASSERT_EQ(rig.final_state(id), "done");
+
+  const auto poses = rig.store->poses(id);
+  ASSERT_EQ(poses.size(), 2u * (18 + 6));
+  std::set<std::tuple<std::string, std::string, int>> keys;
+  for (const auto& p : poses) keys.insert({p.session, p.phase, p.pose});
+  EXPECT_EQ(keys.size(), poses.size()) << "a pose stored twice";
+
+  // Each pose's readings came after its move ended plus settle_s: the moves and the readings
+  // are in the same order, one burst of 10 (after 2 discarded) per successful move.
+  const auto moves = rig.table.moves();
+  const auto stamps = rig.magnetometer.stamps_s();
+  ASSERT_EQ(moves.size(), poses.size());
+  ASSERT_EQ(stamps.size(), 10 * poses.size() + 1);  // the connect probe's one reading first
+  for (size_t k = 0; k < moves.size(); ++k)
+    for (int i = 0; i < 10; ++i)
+      ASSERT_GE(stamps[1 + 10 * k + i], moves[k].ended_s + 2.0) << "pose " << k << " reading " << i;
+  for (const auto& p : poses)
+    EXPECT_EQ(rig.store->samples(id, p.session, p.phase, p.pose).size(), 10u);
+
+  const json r = rig.result(id);
+  for (const char* session : {"without_iron", "with_iron"}) {
+    const auto& fit = r["sessions"][session];
+    ASSERT_TRUE(fit.is_object()) << session << ": " << r.dump();
+    const Vec3 b = rig.magnetometer.sensor(std::string(session) == "with_iron").offset_nT;
+    for (int a = 0; a < 3; ++a) {
+      const double sd = fit["sd"]["offset_nT"][a].get<double>();
+      EXPECT_NEAR(fit["offset_nT"][a].get<double>(), b[a], 5 * sd + 0.5)
+          << session << " axis " << a;
+    }
+    // Per reading, from 18 poses' residuals: within about two of its own standard errors.
+    EXPECT_NEAR(fit["noise_nT"].get<double>(), FakeMagnetometer::kNoise_nT, 0.35);
+  }
+  // Before correction the block's hundreds of nT; after it, the noise of a 10-reading mean.
+  EXPECT_GT(r["comparison"]["rms_error_before_nT"].get<double>(), 50);
+  EXPECT_LT(r["comparison"]["rms_error_after_nT"].get<double>(), 2.0);
+}
+
+// An operator may take an hour: the job waits, nothing moves, the runner stays alive, and the
+// confirmation then goes on from exactly there.
+TEST(Runner, AnOperatorWhoTakesAnHourHoldsTheJobWithNothingMoving) {
+  Rig rig;
+  const long id = rig.submitted(spec_of(10, 0, "with_iron"));
+  ASSERT_TRUE(rig.events.await([&](const json& j) { return j["event"] == "operator"; }));
+  const double asked_s = rig.clock.now_s();
+  // The runner's own 100 ms polls move the clock; an hour of them.
+  while (rig.clock.now_s() < asked_s + 3600) {
+    rig.clock.advance(60);
+    ASSERT_EQ(rig.runner->status()["current"]["state"], "awaiting_operator");
+    ASSERT_TRUE(rig.runner->liveness().alive(std::chrono::seconds(5)));
+  }
+  EXPECT_TRUE(rig.table.moves().empty()) << "the table moved before the operator confirmed";
+  EXPECT_EQ(rig.store->job(id)->state, "awaiting_operator");
+  EXPECT_TRUE(rig.runner->confirm(id + 1)) << "CONFIRM of another job taken";
+  rig.magnetometer.mount_iron(true);
+  EXPECT_FALSE(rig.runner->confirm(id));
+  EXPECT_EQ(rig.final_state(id), "done");
+  EXPECT_EQ(rig.table.moves().size(), 10u);
+  EXPECT_GE(rig.table.moves().front().started_s, asked_s + 3600);
+}
+
+// A burst spoilt by silence or by readings that drift is sampled again after a doubling pause;
+// one that drifts every time is stored flagged and named by the fit; one that never comes fails
+// the job naming the pose and the count.
+TEST(Runner, ASpoiltBurstIsSampledAgainAfterADoublingPause) {
+  Rig rig;
+  using Next = FakeMagnetometer::Next;
+  // Pose 1: silence, drift, then good.
+  rig.magnetometer.script({Next{DeviceErrc::timeout}, Next{std::nullopt, 40.0}, Next{}});
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  EXPECT_EQ(rig.magnetometer.reads(), 1 + 10 + 2);
+  const auto poses = rig.store->poses(id);
+  ASSERT_EQ(poses.size(), 10u);
+  for (const auto& p : poses) EXPECT_EQ(p.flags, "") << "pose " << p.pose;
+  // Readings of the first pose: its good burst came after the timeout (2 s), the first pause
+  // (0.5 s), the drifting burst and the second pause (1 s).
+  const auto first = rig.store->samples(id, "without_iron", "calibration", 0);
+  ASSERT_EQ(first.size(), 10u);
+  EXPECT_GE(first.front().t - rig.table.moves()[0].ended_s, 2.0 + 2.0 + 0.5 + 1.0);
+
+  // Drifting every time: stored flagged, and the fit says which pose.
+  rig.magnetometer.script(
+      {Next{std::nullopt, 40.0}, Next{std::nullopt, 40.0}, Next{std::nullopt, 40.0}});
+  const long id2 = rig.submitted(spec_of(12, 0, "without_iron"));
+  rig.operator_step(id2);
+  ASSERT_EQ(rig.final_state(id2), "done");
+  EXPECT_EQ(rig.store->poses(id2).front().flags, "non_stationary");
+  const std::string warnings = rig.result(id2)["sessions"]["without_iron"]["warnings"].dump();
+  EXPECT_NE(warnings.find("non_stationary_poses"), std::string::npos) << warnings;
+  EXPECT_NE(warnings.find("poses 1:"), std::string::npos) << warnings;
+
+  // Silent every time: the job fails naming the pose and the attempts; nothing is stored for it.
+  rig.magnetometer.script(
+      {Next{DeviceErrc::timeout}, Next{DeviceErrc::timeout}, Next{DeviceErrc::timeout}});
+  const long id3 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id3);
+  const std::string end = rig.final_state(id3);
+  EXPECT_EQ(head(end), "failed");
+  EXPECT_NE(end.find("without_iron calibration pose 1: magnetometer: timeout"), std::string::npos)
+      << end;
+  EXPECT_NE(end.find("sampled 3 times"), std::string::npos) << end;
+  EXPECT_TRUE(rig.store->poses(id3).empty());
+}
+
+// A dropped link is reconnected before the next sampling (close, open, configure).
+TEST(Runner, ADroppedMagnetometerLinkIsReopenedBeforeTheNextSampling) {
+  Rig rig;
+  using Next = FakeMagnetometer::Next;
+  rig.magnetometer.script({Next{DeviceErrc::connection_lost}});
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  EXPECT_EQ(rig.final_state(id), "done");  // the fake refuses reads on a closed link
+  EXPECT_EQ(rig.store->poses(id).size(), 10u);
+  EXPECT_EQ(rig.magnetometer.opens(), 2);  // connected, then reopened once
+  EXPECT_EQ(rig.magnetometer.reads(), 1 + 10 + 1);
+}
+
+// A move lost to the link or to a restarted controller is issued again, up to pose_attempts;
+// a fault of the table itself is not, and the job fails naming it with the table halted.
+TEST(Runner, AMoveLostToTheLinkOrARestartIsIssuedAgainAFaultIsNot) {
+  Rig rig;
+  rig.table.fail_next_moves({DeviceErrc::connection_lost, DeviceErrc::controller_reset});
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  EXPECT_EQ(rig.table.moves().size(), 10u + 2);
+  EXPECT_EQ(rig.store->poses(id).size(), 10u);
+
+  // A controller that power-cycles before the third pose's move: it says so once, the move is
+  // issued again, and every pose is measured once.
+  const auto before = rig.table.moves().size();
+  rig.table.power_cycle_before_move(before + 2);
+  const long id2 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id2);
+  ASSERT_EQ(rig.final_state(id2), "done");
+  EXPECT_EQ(rig.table.moves().size() - before, 11u);
+  EXPECT_FALSE(rig.table.moves()[before + 2].ok);
+  EXPECT_EQ(rig.store->poses(id2).size(), 10u);
+
+  // Lost three times: failed, saying how often it was issued.
+  rig.table.fail_next_moves({DeviceErrc::timeout, DeviceErrc::timeout, DeviceErrc::timeout});
+  const long id3 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id3);
+  const std::string end3 = rig.final_state(id3);
+  EXPECT_NE(end3.find("pose 1: timeout"), std::string::npos) << end3;
+  EXPECT_NE(end3.find("issued 3 times"), std::string::npos) << end3;
+
+  // A stuck axis: once, and the table halted.
+  const int halts = rig.table.halts();
+  const auto moves = rig.table.moves().size();
+  rig.table.fail_next_moves({DeviceErrc::stuck_axis});
+  const long id4 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id4);
+  const std::string end4 = rig.final_state(id4);
+  EXPECT_NE(end4.find("pose 1: stuck_axis"), std::string::npos) << end4;
+  EXPECT_EQ(rig.table.moves().size(), moves + 1);
+  EXPECT_GT(rig.table.halts(), halts);
+}
+
+// ABORT takes during a move (the table halted, the job `aborted`) and of a queued job (never
+// moved); an e-stop ends the running job `aborted` and refuses SUBMITs until a RESET.
+TEST(Runner, AbortAndEstopTakeDuringAMoveAndOfAQueuedJob) {
+  Rig rig;
+  rig.table.hold_moves(true);
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  const long queued = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
+  EXPECT_FALSE(rig.runner->abort(queued, "not needed"));
+  EXPECT_FALSE(rig.runner->abort(id, "wrong sensor"));
+  EXPECT_EQ(rig.final_state(id), "aborted: wrong sensor");
+  EXPECT_EQ(rig.store->job(queued)->state, "aborted");
+  EXPECT_GE(rig.table.halts(), 1);
+  EXPECT_EQ(rig.table.moves().size(), 1u);  // the cancelled one; the queued job never ran
+  EXPECT_TRUE(rig.store->poses(id).empty());
+  auto again = rig.runner->abort(id);
+  ASSERT_TRUE(again);
+  EXPECT_EQ(again->code, "invalid_state");
+
+  const long id2 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id2);
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
+  rig.runner->estop();
+  EXPECT_EQ(rig.final_state(id2), "aborted: emergency stop");
+  rig.table.hold_moves(false);
+  auto refused = rig.submit(spec_of(10, 0, "without_iron"));
+  ASSERT_FALSE(refused);
+  EXPECT_EQ(refused.error().code, "rig_fault");
+  EXPECT_NE(refused.error().message.find("emergency_stop"), std::string::npos);
+  EXPECT_FALSE(rig.runner->reset());
+  auto reset = rig.events.await([](const json& j) { return j["event"] == "reset"; });
+  ASSERT_TRUE(reset);
+  EXPECT_EQ((*reset)["ok"], true) << reset->dump();
+  const long id3 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id3);
+  EXPECT_EQ(rig.final_state(id3), "done");
+}
+
+// A latched axis fault refuses SUBMITs; RESET leaves it while its cause remains (and says so),
+// clears it once the cause is gone, and the next job runs.
+TEST(Runner, ALatchedFaultRefusesJobsUntilAResetFindsItsCauseGone) {
+  Rig rig;
+  rig.table.fail_next_moves({DeviceErrc::axis_fault});  // latches pitch.axis_fault
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  EXPECT_NE(rig.final_state(id).find("axis_fault"), std::string::npos);
+  rig.table.latch_fault(1, /*cause_remains=*/true);
+  ASSERT_TRUE(rig.status_until([](const json& s) {
+    return s["turntable"]["faults"].dump().find("pitch.axis_fault") != std::string::npos;
+  }));
+  auto refused = rig.submit(spec_of(10, 0, "without_iron"));
+  ASSERT_FALSE(refused);
+  EXPECT_EQ(refused.error().code, "rig_fault");
+  EXPECT_NE(refused.error().message.find("pitch.axis_fault"), std::string::npos);
+
+  EXPECT_FALSE(rig.runner->reset());
+  auto kept = rig.events.await([](const json& j) { return j["event"] == "reset"; });
+  ASSERT_TRUE(kept);
+  EXPECT_EQ((*kept)["ok"], false);
+  EXPECT_NE((*kept)["error"].get<std::string>().find("still latched"), std::string::npos);
+
+  rig.table.remove_fault_cause();
+  EXPECT_FALSE(rig.runner->reset());
+  auto cleared = rig.events.await([](const json& j) { return j["event"] == "reset"; });
+  ASSERT_TRUE(cleared);
+  EXPECT_EQ((*cleared)["ok"], true) << cleared->dump();
+  const long id2 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id2);
+  EXPECT_EQ(rig.final_state(id2), "done");
+}
+
+// Stopped mid-job (magrigd's SIGTERM), the job is `interrupted` with its poses kept; a new runner
+// on the same store resumes it: the operator checks the rig, and only the poses not yet measured
+// are measured.
+TEST(Runner, StoppedMidJobItIsInterruptedAndANewRunnerResumesWithTheNextPose) {
+  Rig rig;
+  const long id = rig.submitted(spec_of(10, 4));
+  rig.operator_step(id);
+  ASSERT_TRUE(rig.events.await(
+      [&](const json& j) { return j["event"] == "pose" && j["job"] == id && j["pose"] == 5; }));
+  rig.runner->stop();
+  EXPECT_EQ(head(rig.final_state(id)), "interrupted");
+  const auto kept = rig.store->poses(id).size();
+  EXPECT_GE(kept, 5u);
+  EXPECT_LT(kept, 14u);
+  const auto moved_before = rig.table.moves().size();
+
+  rig.start();  // the daemon restarted
+  EXPECT_FALSE(rig.runner->resume(id));
+  const json again = rig.operator_step(id);
+  EXPECT_NE(again["prompt"].get<std::string>().find("resuming the without-iron session"),
+            std::string::npos)
+      << again.dump();
+  rig.operator_step(id);  // with iron, from its start
+  ASSERT_EQ(rig.final_state(id), "done");
+  EXPECT_EQ(rig.table.moves().size() - moved_before, 2 * 14 - kept);
+  const auto poses = rig.store->poses(id);
+  std::set<std::tuple<std::string, std::string, int>> keys;
+  for (const auto& p : poses) keys.insert({p.session, p.phase, p.pose});
+  EXPECT_EQ(poses.size(), 28u);
+  EXPECT_EQ(keys.size(), 28u);
+  EXPECT_LT(rig.result(id)["comparison"]["rms_error_after_nT"].get<double>(), 2.5);
+}
+
+// A device that is not there fails the job naming it; once it is back, the next job runs.
+TEST(Runner, ADeviceThatIsNotThereIsNamedAndTheNextJobRunsOnceItIs) {
+  Rig rig([](Rig& r) { r.magnetometer.set_down(true); });
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  const std::string end = rig.final_state(id);
+  EXPECT_EQ(head(end), "failed");
+  EXPECT_NE(end.find("devices unavailable"), std::string::npos) << end;
+  EXPECT_NE(end.find("no such device"), std::string::npos) << end;
+  EXPECT_TRUE(rig.table.moves().empty());
+  EXPECT_EQ(rig.runner->status()["magnetometer"]["connected"], false);
+  rig.magnetometer.set_down(false);
+  ASSERT_TRUE(
+      rig.status_until([](const json& s) { return s["magnetometer"]["connected"] == true; }));
+  const long id2 = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id2);
+  EXPECT_EQ(rig.final_state(id2), "done");
+}
+
+// An adaptive session (spec.stop_when) measures until its offset sd reaches the target, and the
+// result says why it stopped; a budget it cannot reach stops at max_poses.
+TEST(Runner, AnAdaptiveSessionStopsAtItsTargetOrItsBudget) {
+  Rig rig;
+  json spec = spec_of(0, 0, "without_iron");
+  spec.erase("schedule");
+  spec["stop_when"] = {{"offset_sd_nT", 0.3}, {"max_poses", 40}};
+  const long id = rig.submitted(spec);
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  const json outcome = rig.result(id)["adaptive"]["without_iron"];
+  ASSERT_TRUE(outcome.is_object()) << rig.result(id).dump();
+  for (int a = 0; a < 3; ++a) EXPECT_LE(outcome["offset_sd_nT"][a].get<double>(), 0.3);
+  const int measured = static_cast<int>(rig.store->poses(id).size());
+  EXPECT_EQ(outcome["poses"].get<int>(), measured);
+  EXPECT_LT(measured, 40);
+
+  spec["stop_when"] = {{"offset_sd_nT", 0.001}, {"max_poses", 15}};
+  const long id2 = rig.submitted(spec);
+  rig.operator_step(id2);
+  ASSERT_EQ(rig.final_state(id2), "done");
+  EXPECT_EQ(rig.store->poses(id2).size(), 15u);
+  EXPECT_EQ(rig.result(id2)["adaptive"]["without_iron"]["poses"], 15);
+}
