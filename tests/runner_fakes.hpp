@@ -64,10 +64,16 @@ class FakeTable final : public drivers::Turntable {
       : clock_(clock), rate_deg_per_s_(rate_deg_per_s) {}
 
   // --- scripting ---
-  // The next moves end with these errors, in order (the table does not move for them).
+  // The next moves end with these errors, in order (the table does not move for them); or the
+  // moves from the n-th on (0-based, counting every move_to call).
   void fail_next_moves(std::vector<DeviceErrc> errors) {
     std::lock_guard lock(m_);
     for (auto e : errors) failures_.push_back(e);
+  }
+  void fail_moves_from(size_t n, std::vector<DeviceErrc> errors) {
+    std::lock_guard lock(m_);
+    fail_from_move_ = n;
+    later_failures_ = std::move(errors);
   }
   // The controller restarts with its power-on defaults (drives off, settings lost). The next
   // command is told `controller_reset`, once: by the driver contract (drivers/device.hpp) the
@@ -89,9 +95,24 @@ class FakeTable final : public drivers::Turntable {
     fault_cause_remains_ = cause_remains;
     active_ = false;
   }
+  // The table's own watchdog tripped (magrigd was silent longer than its timeout).
+  void latch_heartbeat_lost() {
+    std::lock_guard lock(m_);
+    state_.heartbeat_lost = true;
+    active_ = false;
+  }
+  int fault_resets() const {
+    std::lock_guard lock(m_);
+    return fault_resets_;
+  }
   void remove_fault_cause() {
     std::lock_guard lock(m_);
     fault_cause_remains_ = false;
+  }
+  // Moves from the n-th on block (the table creeps) until released or cancelled.
+  void hold_from_move(size_t n) {
+    std::lock_guard lock(m_);
+    hold_from_move_ = n;
   }
   // Moves block (the table creeps) until released or cancelled.
   void hold_moves(bool hold) {
@@ -147,6 +168,9 @@ class FakeTable final : public drivers::Turntable {
   drivers::DeviceResult<drivers::TurntableState> move_to(const Attitude& target) override {
     std::unique_lock lock(m_);
     if (cycle_before_move_ == moves_.size()) power_cycle_locked();
+    if (fail_from_move_ == moves_.size())
+      for (auto e : later_failures_) failures_.push_back(e);
+    if (hold_from_move_ == moves_.size()) hold_ = true;
     if (auto s = usable_locked(); !s) {
       moves_.push_back({target, clock_.now_s(), clock_.now_s(), false});
       return s.error();
@@ -214,6 +238,7 @@ class FakeTable final : public drivers::Turntable {
   drivers::Status reset_faults() override {
     std::lock_guard lock(m_);
     if (auto s = usable_locked(); !s) return s;
+    ++fault_resets_;
     state_.emergency_stop = state_.heartbeat_lost = false;
     if (!fault_cause_remains_)
       for (auto& a : state_.axes) a.fault = false;
@@ -251,10 +276,11 @@ class FakeTable final : public drivers::Turntable {
   drivers::TurntableState state_;
   bool connected_ = false, active_ = false, restarted_ = false, hold_ = false;
   bool reachable_ = true, fault_cause_remains_ = false, restarted_was_active_ = false;
-  size_t cycle_before_move_ = SIZE_MAX;
+  size_t cycle_before_move_ = SIZE_MAX, fail_from_move_ = SIZE_MAX, hold_from_move_ = SIZE_MAX;
+  std::vector<DeviceErrc> later_failures_;
   std::deque<DeviceErrc> failures_;
   std::vector<Move> moves_;
-  int halts_ = 0;
+  int halts_ = 0, fault_resets_ = 0;
   std::atomic<int> in_move_{0};
   const std::atomic<bool>* cancel_ = nullptr;
   std::function<void()> poll_hook_;
@@ -271,10 +297,13 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     sensor_ = sim::random_sensor(r);
     iron_ = sim::with_iron(sensor_, sim::random_iron_block(r));
   }
-  // What a read does next, in order: an error, or readings that drift `drift_nT` per reading.
+  // What a read does next, in order: an error, or readings that drift `drift_nT` per reading,
+  // or with `spikes` of them (every third from the second on) off by spike_nT on every axis.
   struct Next {
     std::optional<DeviceErrc> error;
     double drift_nT = 0;
+    int spikes = 0;
+    double spike_nT = 5000;
   };
   void script(std::vector<Next> next) {
     std::lock_guard lock(m_);
@@ -283,6 +312,11 @@ class FakeMagnetometer final : public drivers::Magnetometer {
   void mount_iron(bool on) {
     std::lock_guard lock(m_);
     iron_on_ = on;
+  }
+  // Every reading the same, whatever the attitude (a frozen instrument).
+  void freeze(bool frozen) {
+    std::lock_guard lock(m_);
+    frozen_ = frozen;
   }
   void set_down(bool down) {  // the link is gone; open() fails until it is back
     std::lock_guard lock(m_);
@@ -331,14 +365,19 @@ class FakeMagnetometer final : public drivers::Magnetometer {
           *next.error, "fake: scripted " + std::string(drivers::to_string(*next.error)));
     }
     const Vec3 m = sim::SiteField{}.vector_lab_nT();
-    const Vec3 truth = sim::true_reading(iron_on_ ? iron_ : sensor_, m, table_.attitude());
+    const Vec3 truth = frozen_
+                           ? Vec3(12000, -3000, 41000)
+                           : sim::true_reading(iron_on_ ? iron_ : sensor_, m, table_.attitude());
     std::normal_distribution<double> noise(0, kNoise_nT);
     std::vector<drivers::FieldSample> out;
     for (int i = 0; i < n + discard; ++i) {
       clock_.advance(1 / rate_hz_);
       if (i < discard) continue;
-      Vec3 v =
-          truth + Vec3(noise(rng_), noise(rng_), noise(rng_)) + Vec3::Constant(next.drift_nT * i);
+      const int kept = i - discard;
+      Vec3 v = truth;
+      if (!frozen_)
+        v += Vec3(noise(rng_), noise(rng_), noise(rng_)) + Vec3::Constant(next.drift_nT * kept);
+      if (kept % 3 == 1 && kept / 3 < next.spikes) v += Vec3::Constant(next.spike_nT);
       for (int a = 0; a < 3; ++a) v[a] = std::round(v[a] / 0.1) * 0.1;
       const auto t = std::chrono::system_clock::time_point(
           std::chrono::duration_cast<std::chrono::system_clock::duration>(
@@ -360,7 +399,7 @@ class FakeMagnetometer final : public drivers::Magnetometer {
   mutable std::mutex m_;
   std::mt19937_64 rng_;
   sim::SensorModel sensor_, iron_;
-  bool iron_on_ = false, open_ = false, down_ = false;
+  bool iron_on_ = false, open_ = false, down_ = false, frozen_ = false;
   std::deque<Next> next_;
   std::vector<double> stamps_s_;
   int reads_ = 0, opens_ = 0;

@@ -390,14 +390,14 @@ TEST(Runner, ALatchedFaultRefusesJobsUntilAResetFindsItsCauseGone) {
 TEST(Runner, StoppedMidJobItIsInterruptedAndANewRunnerResumesWithTheNextPose) {
   Rig rig;
   const long id = rig.submitted(spec_of(10, 4));
+  rig.table.hold_from_move(5);  // the sixth move creeps: SIGTERM comes during it
   rig.operator_step(id);
-  ASSERT_TRUE(rig.events.await(
-      [&](const json& j) { return j["event"] == "pose" && j["job"] == id && j["pose"] == 5; }));
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
   rig.runner->stop();
   EXPECT_EQ(head(rig.final_state(id)), "interrupted");
   const auto kept = rig.store->poses(id).size();
-  EXPECT_GE(kept, 5u);
-  EXPECT_LT(kept, 14u);
+  EXPECT_EQ(kept, 5u);
+  rig.table.hold_moves(false);
   const auto moved_before = rig.table.moves().size();
 
   rig.start();  // the daemon restarted
@@ -458,4 +458,122 @@ TEST(Runner, AnAdaptiveSessionStopsAtItsTargetOrItsBudget) {
   ASSERT_EQ(rig.final_state(id2), "done");
   EXPECT_EQ(rig.store->poses(id2).size(), 15u);
   EXPECT_EQ(rig.result(id2)["adaptive"]["without_iron"]["poses"], 15);
+}
+
+// Spikes within a burst are left out of the pose's mean, kept in the store flagged as rejected.
+TEST(Runner, SpikesInABurstAreRejectedAndStoredAsSuch) {
+  Rig rig;
+  using Next = FakeMagnetometer::Next;
+  rig.magnetometer.script({Next{std::nullopt, 0, 3}});  // 3 of the first pose's 10 readings
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  const auto pose = rig.store->poses(id).front();
+  EXPECT_EQ(pose.num_rejected, 3);
+  EXPECT_EQ(pose.num_samples, 7);
+  const Vec3 truth = sim::true_reading(rig.magnetometer.sensor(false),
+                                       sim::SiteField{}.vector_lab_nT(), pose.actual);
+  EXPECT_LT((pose.mean_nT - truth).norm(), 3.0) << "a spike reached the mean";
+  const auto samples = rig.store->samples(id, "without_iron", "calibration", 0);
+  EXPECT_EQ(std::count_if(samples.begin(), samples.end(), [](auto& s) { return s.rejected; }), 3);
+  EXPECT_EQ(rig.magnetometer.reads(), 1 + 10);  // not re-sampled: the rest is one attitude
+}
+
+// The table's watchdog tripped alone (magrigd silent too long) is magrigd's own latch: cleared
+// without a RESET. Tripped together with an axis fault, it is left with it for the operator.
+TEST(Runner, OnlyALoneHeartbeatLatchIsClearedWithoutAReset) {
+  Rig rig;
+  rig.table.latch_heartbeat_lost();
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.fault_resets() == 1; }));
+  ASSERT_TRUE(rig.status_until([](const json& s) { return s["turntable"]["faults"].empty(); }));
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.operator_step(id);
+  EXPECT_EQ(rig.final_state(id), "done");
+
+  rig.table.latch_fault(2);
+  rig.table.latch_heartbeat_lost();
+  ASSERT_TRUE(rig.status_until([](const json& s) {
+    return s["turntable"]["faults"] == json{"heartbeat_lost", "roll.axis_fault"};
+  })) << rig.runner->status().dump();
+  EXPECT_EQ(rig.table.fault_resets(), 1);  // not cleared behind the operator's back
+  EXPECT_EQ(rig.submit(spec_of(10, 0, "without_iron")).error().code, "rig_fault");
+}
+
+// A fault part-way through a session keeps every pose measured before it, with its readings.
+TEST(Runner, AFaultMidSessionKeepsWhatWasMeasured) {
+  Rig rig;
+  rig.table.fail_moves_from(6, {DeviceErrc::limit_switch});
+  const long id = rig.submitted(spec_of(12, 0, "without_iron"));
+  rig.operator_step(id);
+  const std::string end = rig.final_state(id);
+  EXPECT_EQ(head(end), "failed");
+  EXPECT_NE(end.find("pose 7: limit_switch"), std::string::npos) << end;
+  const auto poses = rig.store->poses(id);
+  ASSERT_EQ(poses.size(), 6u);
+  EXPECT_EQ(rig.store->count_samples(id), static_cast<long>(10 * poses.size()));
+  EXPECT_EQ(rig.store->job(id)->state, "failed");
+}
+
+// One session's fit failing (a frozen instrument with the block on) keeps the other's result.
+TEST(Runner, OneFailedFitKeepsTheOtherSessionsResult) {
+  Rig rig;
+  const long id = rig.submitted(spec_of(12, 3));
+  rig.operator_step(id);
+  auto e =
+      rig.events.await([&](const json& j) { return j["event"] == "operator" && j["job"] == id; });
+  ASSERT_TRUE(e);
+  rig.magnetometer.freeze(true);
+  EXPECT_FALSE(rig.runner->confirm(id));
+  const std::string end = rig.final_state(id);
+  EXPECT_NE(end.find("fit of with_iron"), std::string::npos) << end;
+  const json r = rig.result(id);
+  EXPECT_TRUE(r["sessions"]["without_iron"].is_object()) << r.dump();
+  EXPECT_TRUE(r["fit_errors"]["with_iron"].is_object()) << r.dump();
+  EXPECT_FALSE(r.contains("comparison"));
+  EXPECT_EQ(rig.store->poses(id).size(), 2u * 15);
+}
+
+// An adaptive session stopped part-way resumes from its last pose: nothing measured again, and
+// it still stops by its rule.
+TEST(Runner, AnAdaptiveSessionStoppedAndResumedGoesOnFromItsLastPose) {
+  Rig rig;
+  json spec = spec_of(0, 0, "without_iron");
+  spec.erase("schedule");
+  spec["stop_when"] = {{"offset_sd_nT", 0.001}, {"max_poses", 20}};
+  const long id = rig.submitted(spec);
+  rig.table.hold_from_move(14);
+  rig.operator_step(id);
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
+  rig.runner->stop();
+  EXPECT_EQ(head(rig.final_state(id)), "interrupted");
+  const auto kept = rig.store->poses(id).size();
+  EXPECT_EQ(kept, 14u);
+  rig.table.hold_moves(false);
+  const auto moved_before = rig.table.moves().size();
+  rig.start();
+  EXPECT_FALSE(rig.runner->resume(id));
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  const auto poses = rig.store->poses(id);
+  EXPECT_EQ(poses.size(), 20u);
+  std::set<int> numbers;
+  for (const auto& p : poses) numbers.insert(p.pose);
+  EXPECT_EQ(numbers.size(), 20u);
+  EXPECT_EQ(rig.table.moves().size() - moved_before, 20u - kept);
+}
+
+// WATCH's first event is the job's present: a pending prompt with it, and after the end the end.
+TEST(Runner, TheSnapshotOfAJobIsItsPresent) {
+  Rig rig;
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  ASSERT_TRUE(rig.events.await([&](const json& j) { return j["event"] == "operator"; }));
+  json now = rig.runner->snapshot_event(id);
+  EXPECT_EQ(now["state"], "awaiting_operator");
+  EXPECT_EQ(now["snapshot"], true);
+  EXPECT_NE(now["prompt"].get<std::string>().find("remove the iron block"), std::string::npos);
+  EXPECT_FALSE(rig.runner->confirm(id));
+  EXPECT_EQ(rig.final_state(id), "done");
+  now = rig.runner->snapshot_event(id);
+  EXPECT_EQ(now["state"], "done");
+  EXPECT_TRUE(rig.runner->snapshot_event(id + 7).is_null());
 }
