@@ -464,40 +464,6 @@ TEST(Lifecycle, AControllerRestartedMidJobGetsItsSettingsBackAndTheJobIsDone) {
   EXPECT_NE(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
 }
 
-// One session's fit fails (the instrument froze: every with-iron reading the same): the job
-// fails naming that fit, and the other session's result is kept.
-TEST(Lifecycle, OneFailedFitKeepsTheOtherSessionsResult) {
-  TempDir dir;
-  SimProcess sim;
-  DaemonProcess d(config_with_heartbeat(sim, dir.path), dir.path);
-  auto c = connect(d);
-  auto watcher = connect(d);
-  json spec = quick_spec(10);
-  spec["sessions"] = {"without_iron", "with_iron"};
-  const long id = submit(*c, spec);
-  EXPECT_EQ(call(*watcher, {{"class", "WATCH"}, {"job", id}})["class"], "WATCH");
-  for (int step = 0; step < 2; ++step) {
-    const json e = next_event_where(*watcher, [](const json& e) { return e.contains("prompt"); });
-    ASSERT_FALSE(e.is_null());
-    if (step == 1) {
-      EXPECT_EQ(sim.ctl("mag frozen on"), "OK");
-    }
-    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
-  }
-  const json j =
-      until(*c, id, [](const json& j) { return j["state"] == "failed" || j["state"] == "done"; });
-  ASSERT_EQ(j["state"], "failed") << j.dump();
-  EXPECT_NE(j.value("reason", "").find("fit of with_iron"), std::string::npos) << j.dump();
-  ASSERT_TRUE(j.contains("result")) << j.dump();
-  EXPECT_TRUE(j["result"]["sessions"].contains("without_iron")) << j.dump();
-  EXPECT_TRUE(j["result"]["fit_errors"].contains("with_iron")) << j.dump();
-  int rc = -1;
-  const std::string out = run_command(ctl_cmd(d) + " result " + std::to_string(id) + " 2>&1", &rc);
-  EXPECT_EQ(rc, 1) << out;
-  EXPECT_NE(out.find("without_iron: field"), std::string::npos) << out;
-  EXPECT_NE(out.find("with_iron: fit failed"), std::string::npos) << out;
-}
-
 // Wrong instrument settings are named at connect: the simulator speaks HMR2300, the
 // configuration says ascii-line; STATUS says why, and the log says it once, not per retry.
 TEST(Lifecycle, AWrongMagnetometerDriverIsNamedInStatusAndLoggedOnce) {

@@ -211,3 +211,25 @@ TEST(Hmr2300SimFaults, BadConfigurationIsRefusedBeforeOpening) {
   ASSERT_FALSE(m);
   EXPECT_EQ(m.error().code, DeviceErrc::not_connected);
 }
+
+// The TCP link pulled mid-stream: a named link error (the runner then reopens, Runner.*), and a
+// reopened driver reads again.
+TEST(Hmr2300SimFaults, ADroppedLinkIsNamedAndAReopenedDriverReadsAgain) {
+  SimProcess sim;
+  Hmr2300 mag(tcp_config(sim));
+  ASSERT_TRUE(mag.open());
+  ASSERT_TRUE(mag.configure());
+  ASSERT_TRUE(mag.read(3, 0, std::chrono::seconds(3)));
+  EXPECT_EQ(sim.ctl("mag drop"), "OK dropped 1");
+  auto r = mag.read(10, 0, std::chrono::seconds(2));
+  ASSERT_FALSE(r);
+  EXPECT_TRUE(r.error().code == DeviceErrc::connection_lost ||
+              r.error().code == DeviceErrc::not_connected)
+      << to_string(r.error().code) << ": " << r.error().message;
+  mag.close();
+  ASSERT_TRUE(mag.open());
+  ASSERT_TRUE(mag.configure());
+  auto again = mag.read(5, 0, std::chrono::seconds(3));
+  ASSERT_TRUE(again) << again.error().message;
+  EXPECT_EQ(again->size(), 5u);
+}

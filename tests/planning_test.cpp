@@ -41,11 +41,6 @@ std::string ctl(const DaemonProcess& d) {
   return std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
 }
 
-json read_json(const std::string& path) {
-  std::ifstream in(path);
-  return json::parse(in);
-}
-
 }  // namespace
 
 // PLAN is the offline planner run for the daemon's rig: the same attitudes in the same order,
@@ -194,46 +189,6 @@ TEST(Planning, TheTimeModelLearnsTheRateTheInstrumentDelivers) {
   call(*c, {{"class", "ABORT"}, {"job", again["job"]}});
 }
 
-// An adaptive session on the simulator: it starts from a small plan, fits after each pose,
-// and stops when every axis' offset sd is at most the target, well within its pose budget; the
-// job says how many poses it took and why it stopped, and the simulator's true offset lies
-// within the uncertainty the session stopped at.
-TEST(Planning, AdaptiveSessionStopsAtItsTargetAndTheTruthAgrees) {
-  TempDir dir;
-  SimProcess sim({"--seed", "8", "--noise-nT", "20", "--drift-nT-per-s", "0",
-                  "--magnetometer-protocol", "ascii-line", "--truth", dir.path + "/truth.json"});
-  const json truth = read_json(dir.path + "/truth.json");
-  DaemonProcess d(sim_daemon_config(sim, dir.path, true), dir.path);
-  auto c = connect(d);
-  const json spec = {{"stop_when", {{"offset_sd_nT", 6}, {"max_poses", 60}}},
-                     {"sessions", {"without_iron"}},
-                     {"operator_steps", "auto"},
-                     {"settle_s", 0.1}};
-  const json sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
-  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
-  const long id = sub["job"];
-  const json j = until(
-      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
-      std::chrono::seconds(300));
-  ASSERT_EQ(j["state"], "done") << j.dump().substr(0, 2000);
-  const json& a = j.at("result").at("adaptive").at("without_iron");
-  const int poses = a.at("poses");
-  std::printf("adaptive session: %d poses, %s, offset sd %s nT, noise %.1f nT\n", poses,
-              a.at("reason").get<std::string>().c_str(), a.at("offset_sd_nT").dump().c_str(),
-              a.value("noise_nT", 0.0));
-  EXPECT_EQ(a.at("reason"), "target_met");
-  EXPECT_GE(poses, 15);
-  EXPECT_LT(poses, 60);
-  EXPECT_EQ(j.at("poses").size(), static_cast<size_t>(poses));
-  const json& fit = j.at("result").at("sessions").at("without_iron");
-  for (int k = 0; k < 3; ++k) {
-    EXPECT_LE(a["offset_sd_nT"][k].get<double>(), 6.0);
-    EXPECT_NEAR(fit["offset_nT"][k].get<double>(),
-                truth["without_iron"]["offset_nT"][k].get<double>(), 4 * 6.0)
-        << k;
-  }
-}
-
 // docs/api.md's PLAN transcript, sent again to a daemon of the configuration it states: the
 // same reply (numbers within 10⁻⁶).
 TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
@@ -277,49 +232,3 @@ TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
   same(documented, live, "PLAN");
 }
 
-// An adaptive session killed in its adaptive part (SIGKILL: no chance to tidy up) and resumed:
-// the poses measured before stay as they were, the session goes on from the last one with the
-// same rule, and ends at its target with every pose numbered once.
-TEST(Planning, AdaptiveSessionKilledAndResumedGoesOnFromItsLastPose) {
-  TempDir dir;
-  SimProcess sim({"--seed", "9", "--noise-nT", "25", "--drift-nT-per-s", "0",
-                  "--magnetometer-protocol", "ascii-line"});
-  DaemonProcess d(sim_daemon_config(sim, dir.path, true), dir.path);
-  auto c = connect(d);
-  const json spec = {{"stop_when", {{"offset_sd_nT", 5}, {"max_poses", 80}}},
-                     {"sessions", {"without_iron"}},
-                     {"operator_steps", "auto"},
-                     {"settle_s", 0.1}};
-  const json sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
-  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
-  const long id = sub["job"];
-  // Past the start of 15 poses: the next ones are the adaptive rule's.
-  json before = until(*c, id, [](const json& j) {
-    return j["poses"].size() >= 17 || j["state"] == "done" || j["state"] == "failed";
-  });
-  ASSERT_EQ(before["state"], "running") << before.dump().substr(0, 500);
-  d.stop(SIGKILL);
-  d.start();
-  c = connect(d);
-  before = job(*c, id);  // what the store kept
-  EXPECT_EQ(before["state"], "interrupted") << before.dump().substr(0, 500);
-  const size_t kept = before["poses"].size();
-  EXPECT_GE(kept, 17u);
-  EXPECT_EQ(call(*c, {{"class", "RESUME"}, {"job", id}})["class"], "OK");
-  const json j = until(
-      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
-      std::chrono::seconds(300));
-  ASSERT_EQ(j["state"], "done") << j.dump().substr(0, 2000);
-  const json& a = j.at("result").at("adaptive").at("without_iron");
-  EXPECT_EQ(a.at("reason"), "target_met") << a.dump();
-  const size_t poses = a.at("poses").get<size_t>();
-  ASSERT_EQ(j["poses"].size(), poses);
-  EXPECT_GT(poses, kept);
-  for (size_t k = 0; k < poses; ++k) EXPECT_EQ(j["poses"][k]["pose"].get<size_t>(), k + 1);
-  for (size_t k = 0; k < kept; ++k)
-    EXPECT_EQ(j["poses"][k]["field_nT"], before["poses"][k]["field_nT"]) << k;
-  // Measured over two runs: the result says so rather than comparing one run's clock.
-  const json& t = j.at("result").at("session_time_s").at("without_iron");
-  EXPECT_TRUE(t.at("measured").is_null()) << t.dump();
-  EXPECT_TRUE(t.contains("why_not_measured"));
-}

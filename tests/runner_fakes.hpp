@@ -313,6 +313,10 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     std::lock_guard lock(m_);
     iron_on_ = on;
   }
+  void set_noise(double sigma_nT) {
+    std::lock_guard lock(m_);
+    noise_nT_ = sigma_nT;
+  }
   // Every reading the same, whatever the attitude (a frozen instrument).
   void freeze(bool frozen) {
     std::lock_guard lock(m_);
@@ -336,7 +340,7 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     return opens_;
   }
   const sim::SensorModel& sensor(bool with_iron) const { return with_iron ? iron_ : sensor_; }
-  static constexpr double kNoise_nT = 1.0;
+  static constexpr double kNoise_nT = 1.0;  // per reading and axis, unless set_noise()
 
   drivers::Status open() override {
     std::lock_guard lock(m_);
@@ -368,7 +372,7 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     const Vec3 truth = frozen_
                            ? Vec3(12000, -3000, 41000)
                            : sim::true_reading(iron_on_ ? iron_ : sensor_, m, table_.attitude());
-    std::normal_distribution<double> noise(0, kNoise_nT);
+    std::normal_distribution<double> noise(0, noise_nT_);
     std::vector<drivers::FieldSample> out;
     for (int i = 0; i < n + discard; ++i) {
       clock_.advance(1 / rate_hz_);
@@ -400,6 +404,7 @@ class FakeMagnetometer final : public drivers::Magnetometer {
   std::mt19937_64 rng_;
   sim::SensorModel sensor_, iron_;
   bool iron_on_ = false, open_ = false, down_ = false, frozen_ = false;
+  double noise_nT_ = kNoise_nT;
   std::deque<Next> next_;
   std::vector<double> stamps_s_;
   int reads_ = 0, opens_ = 0;

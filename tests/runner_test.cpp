@@ -10,7 +10,9 @@
 #include <algorithm>
 #include <cmath>
 #include <set>
+#include <sstream>
 
+#include "cli/reply_text.hpp"
 #include "config/daemon_config.hpp"
 #include "daemon/job_spec.hpp"
 #include "daemon/store.hpp"
@@ -436,22 +438,37 @@ TEST(Runner, ADeviceThatIsNotThereIsNamedAndTheNextJobRunsOnceItIs) {
 }
 
 // An adaptive session (spec.stop_when) measures until its offset sd reaches the target, and the
-// result says why it stopped; a budget it cannot reach stops at max_poses.
+// result says why it stopped, with the truth within the sd it stopped at (20 nT per reading,
+// 10 readings a pose, target 2.5 nT: more poses than its start of 15); a target it cannot reach
+// stops at max_poses.
 TEST(Runner, AnAdaptiveSessionStopsAtItsTargetOrItsBudget) {
   Rig rig;
+  rig.magnetometer.set_noise(20);
   json spec = spec_of(0, 0, "without_iron");
   spec.erase("schedule");
-  spec["stop_when"] = {{"offset_sd_nT", 0.3}, {"max_poses", 40}};
+  spec["stop_when"] = {{"offset_sd_nT", 2.5}, {"max_poses", 60}};
   const long id = rig.submitted(spec);
   rig.operator_step(id);
   ASSERT_EQ(rig.final_state(id), "done");
-  const json outcome = rig.result(id)["adaptive"]["without_iron"];
-  ASSERT_TRUE(outcome.is_object()) << rig.result(id).dump();
-  for (int a = 0; a < 3; ++a) EXPECT_LE(outcome["offset_sd_nT"][a].get<double>(), 0.3);
+  const json result = rig.result(id);
+  const json& outcome = result["adaptive"]["without_iron"];
+  ASSERT_TRUE(outcome.is_object()) << result.dump();
+  std::printf("adaptive session: %d poses, %s, offset sd %s nT, noise %.1f nT\n",
+              outcome["poses"].get<int>(), outcome["reason"].get<std::string>().c_str(),
+              outcome["offset_sd_nT"].dump().c_str(), outcome.value("noise_nT", 0.0));
+  EXPECT_EQ(outcome["reason"], "target_met");
+  const json& fit = result["sessions"]["without_iron"];
+  for (int a = 0; a < 3; ++a) {
+    EXPECT_LE(outcome["offset_sd_nT"][a].get<double>(), 2.5);
+    EXPECT_NEAR(fit["offset_nT"][a].get<double>(), rig.magnetometer.sensor(false).offset_nT[a],
+                4 * 2.5);
+  }
   const int measured = static_cast<int>(rig.store->poses(id).size());
   EXPECT_EQ(outcome["poses"].get<int>(), measured);
-  EXPECT_LT(measured, 40);
+  EXPECT_GT(measured, 15);
+  EXPECT_LT(measured, 60);
 
+  rig.magnetometer.set_noise(1);
   spec["stop_when"] = {{"offset_sd_nT", 0.001}, {"max_poses", 15}};
   const long id2 = rig.submitted(spec);
   rig.operator_step(id2);
@@ -531,6 +548,10 @@ TEST(Runner, OneFailedFitKeepsTheOtherSessionsResult) {
   EXPECT_TRUE(r["fit_errors"]["with_iron"].is_object()) << r.dump();
   EXPECT_FALSE(r.contains("comparison"));
   EXPECT_EQ(rig.store->poses(id).size(), 2u * 15);
+  std::ostringstream text;  // what `magrigctl result` prints of it
+  cli::print_result(r, text);
+  EXPECT_NE(text.str().find("without_iron: field"), std::string::npos) << text.str();
+  EXPECT_NE(text.str().find("with_iron: fit failed"), std::string::npos) << text.str();
 }
 
 // An adaptive session stopped part-way resumes from its last pose: nothing measured again, and
