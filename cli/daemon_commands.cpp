@@ -11,6 +11,7 @@
 #include "cli/output_file.hpp"
 #include "cli/reply_fields.hpp"
 #include "cli/reply_text.hpp"
+#include "protocol/job_state.hpp"
 
 namespace magrig::cli {
 namespace {
@@ -19,7 +20,13 @@ constexpr int kExitError = 1, kExitUsage = 2, kExitUnreachable = 4, kExitTimeout
 const std::chrono::milliseconds kRequestTimeout{10000};
 
 bool ended(const std::string& state) {
-  return state == "done" || state == "failed" || state == "aborted" || state == "interrupted";
+  const auto s = protocol::parse_job_state(state);
+  return s && protocol::run_ended(*s);
+}
+
+// A state that is not a string throws nlohmann's type_error: an unusable daemon (exit 4).
+bool is_done(const nlohmann::json& state) {
+  return state.get<std::string>() == protocol::to_string(protocol::JobState::done);
 }
 
 int api_error(const nlohmann::json& reply, std::ostream& err) {
@@ -191,7 +198,7 @@ int result(Session& s, const std::string& command) {
     s.out << r->at("result").dump() << "\n";
   else
     print_result(r->at("result"), s.out);
-  return r->at("state").get<std::string>() == "done" ? 0 : kExitError;
+  return is_done(r->at("state")) ? 0 : kExitError;
 }
 
 int calibration(Session& s, const std::string& command) {
@@ -332,7 +339,7 @@ int watch(Session& s, const std::string& command) {
       s.err << human_event(*e) << "\n";
     }
     if (a.job && e->value("event", "") == "state" && ended(e->value("state", ""))) {
-      const bool done = e->at("state") == "done";
+      const bool done = is_done(e->at("state"));
       if (!done)
         s.err << "magrigctl: job " << a.job << " " << e->at("state").get<std::string>() << ": "
               << e->value("reason", "") << "\n";

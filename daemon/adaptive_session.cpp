@@ -73,7 +73,7 @@ std::optional<Runner::JobFailure> Runner::run_adaptive(long id, const std::strin
       return std::nullopt;
     }
     set_progress([&](Progress& p) {
-      p.state = "running";
+      p.state = JobState::running;
       p.session = session;
       p.prompt.clear();
       p.phase = "calibration";

@@ -29,9 +29,9 @@ namespace {
 // fields.
 void log_event(const nlohmann::json& e) {
   const std::string kind = e.value("event", "");
-  const std::string state = e.value("state", "");
+  const auto state = protocol::parse_job_state(e.value("state", ""));
   const bool bad =
-      (kind == "state" && (state == "failed" || state == "aborted" || state == "interrupted")) ||
+      (kind == "state" && state && protocol::run_ended(*state) && *state != JobState::done) ||
       kind == "alarm" || (kind == "reset" && !e.value("ok", false));
   const LogScope scope({.job = e.value("job", 0L),
                         .session = e.value("session", ""),
@@ -264,13 +264,13 @@ nlohmann::json Daemon::job_json(long id, bool with_poses) {
   auto rec = store_->job(id);
   if (!rec) return nullptr;
   nlohmann::json j{{"job", rec->id},
-                   {"state", rec->state},
+                   {"state", to_string(rec->state)},
                    {"created", rec->created},
                    {"updated", rec->updated},
                    {"spec", nlohmann::json::parse(rec->spec)}};
   if (!rec->reason.empty()) j["reason"] = rec->reason;
   if (auto unsaved = runner_->unsaved_state(id)) {  // what the store could not take yet
-    j["state"] = unsaved->first;
+    j["state"] = to_string(unsaved->first);
     j["reason"] = unsaved->second + " (not yet in the store, which cannot be written: retried)";
   }
   if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
@@ -547,11 +547,13 @@ nlohmann::json Daemon::handle(protocol::Request& r, ClientInfo& client) {
   if (r.cls == "JOBS") {
     auto list = nlohmann::json::array();
     for (const auto& j : store_->jobs()) {
-      nlohmann::json e{
-          {"job", j.id}, {"state", j.state}, {"created", j.created}, {"updated", j.updated}};
+      nlohmann::json e{{"job", j.id},
+                       {"state", to_string(j.state)},
+                       {"created", j.created},
+                       {"updated", j.updated}};
       if (!j.reason.empty()) e["reason"] = j.reason;
       if (auto unsaved = runner_->unsaved_state(j.id)) {
-        e["state"] = unsaved->first;
+        e["state"] = to_string(unsaved->first);
         e["reason"] = unsaved->second;
       }
       e["schedule_name"] = j.schedule_name;

@@ -67,10 +67,10 @@ Observation observation_of(const PoseRecord& p) {
 }
 
 std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec& spec) {
-  (void)store_.set_state(id, "fitting", "");
+  (void)store_.set_state(id, JobState::fitting, "");
   set_progress(
       [&](Progress& p) {
-        p.state = "fitting";
+        p.state = JobState::fitting;
         p.reason.clear();
         p.num_poses = 0;
       },

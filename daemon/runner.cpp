@@ -38,7 +38,8 @@ Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turnta
   table_.set_cancel_flag(&abort_);
   table_.set_poll_hook([this] { liveness_.beat(); });  // a move in progress is a live runner
   for (const auto& j : store_.jobs())
-    if (j.state == "queued") queue_.push_back(j.id);  // queued before a restart: still queued
+    if (j.state == JobState::queued)
+      queue_.push_back(j.id);  // queued before a restart: still queued
 }
 
 Runner::~Runner() {
@@ -68,7 +69,7 @@ void Runner::emit(nlohmann::json event) {
 
 // The fields a progress event, the STATUS snapshot and WATCH's first event share.
 nlohmann::json Runner::progress_json(const Progress& p) const {
-  nlohmann::json j{{"state", p.state}};
+  nlohmann::json j{{"state", p.state ? to_string(*p.state) : "idle"}};
   if (!p.reason.empty()) j["reason"] = p.reason;
   if (!p.session.empty()) j["session"] = p.session;
   if (!p.phase.empty()) j["phase"] = p.phase;
@@ -125,7 +126,7 @@ Result<long, RequestError> Runner::submit(const JobSpec& spec) {
   auto id = store_.create_job(spec.to_json().dump(), spec.schedule_name);
   if (!id) return RequestError{"store_error", id.error()};
   // Said before the runner can see it, so `queued` never follows `running`.
-  emit({{"event", "state"}, {"job", *id}, {"state", "queued"}});
+  emit({{"event", "state"}, {"job", *id}, {"state", to_string(JobState::queued)}});
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(*id);
@@ -136,7 +137,7 @@ Result<long, RequestError> Runner::submit(const JobSpec& spec) {
 
 RequestResult Runner::confirm(long job) {
   std::lock_guard lock(mutex_);
-  if (progress_.job != job || progress_.state != "awaiting_operator")
+  if (progress_.job != job || progress_.state != JobState::awaiting_operator)
     return RequestError{"invalid_state",
                         "job " + std::to_string(job) + " is not waiting for the operator"};
   confirmed_ = true;
@@ -150,7 +151,7 @@ RequestResult Runner::abort(long job, const std::string& why) {
   {
     std::lock_guard lock(mutex_);
     const bool claimed = claimed_ == job && !claimed_cancelled_;
-    if ((progress_.job == job && progress_.state != "idle") || (claimed && claimed_started_)) {
+    if ((progress_.job == job && progress_.state) || (claimed && claimed_started_)) {
       abort_reason_ = why;
       abort_ = true;
       cv_.notify_all();
@@ -161,18 +162,20 @@ RequestResult Runner::abort(long job, const std::string& why) {
     } else {
       const auto it = std::find(queue_.begin(), queue_.end(), job);
       if (it == queue_.end())
-        return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+        return RequestError{"invalid_state", "job " + std::to_string(job) + " is " +
+                                                 std::string(to_string(rec->state)) +
                                                  "; only queued or running jobs can be aborted"};
       queue_.erase(it);
     }
   }
-  if (auto s = store_.set_state(job, "aborted", why); !s)
+  if (auto s = store_.set_state(job, JobState::aborted, why); !s)
     return RequestError{"store_error", s.error()};
-  emit({{"event", "state"}, {"job", job}, {"state", "aborted"}, {"reason", why}});
+  emit(
+      {{"event", "state"}, {"job", job}, {"state", to_string(JobState::aborted)}, {"reason", why}});
   return std::nullopt;
 }
 
-std::optional<std::pair<std::string, std::string>> Runner::unsaved_state(long job) const {
+std::optional<std::pair<JobState, std::string>> Runner::unsaved_state(long job) const {
   std::lock_guard lock(mutex_);
   const auto it = unsaved_.find(job);
   if (it == unsaved_.end()) return std::nullopt;
@@ -180,14 +183,14 @@ std::optional<std::pair<std::string, std::string>> Runner::unsaved_state(long jo
 }
 
 void Runner::store_unsaved_states() {
-  std::map<long, std::pair<std::string, std::string>> pending;
+  std::map<long, std::pair<JobState, std::string>> pending;
   {
     std::lock_guard lock(mutex_);
     pending = unsaved_;
   }
   for (const auto& [id, sr] : pending)
     if (store_.set_state(id, sr.first, sr.second)) {
-      spdlog::info("job {}: its state {} is stored now", id, sr.first);
+      spdlog::info("job {}: its state {} is stored now", id, to_string(sr.first));
       std::lock_guard lock(mutex_);
       unsaved_.erase(id);
     }
@@ -197,16 +200,21 @@ RequestResult Runner::resume(long job) {
   auto rec = store_.job(job);
   if (!rec) return RequestError{"not_found", "no job " + std::to_string(job)};
   if (auto unsaved = unsaved_state(job)) rec->state = unsaved->first;
-  if (rec->state != "interrupted" && rec->state != "failed" && rec->state != "aborted")
-    return RequestError{"invalid_state", "job " + std::to_string(job) + " is " + rec->state +
+  if (rec->state != JobState::interrupted && rec->state != JobState::failed &&
+      rec->state != JobState::aborted)
+    return RequestError{"invalid_state", "job " + std::to_string(job) + " is " +
+                                             std::string(to_string(rec->state)) +
                                              "; only interrupted, failed or aborted jobs resume"};
-  if (auto s = store_.set_state(job, "queued", "resumed"); !s)
+  if (auto s = store_.set_state(job, JobState::queued, "resumed"); !s)
     return RequestError{"store_error", s.error()};
   {
     std::lock_guard lock(mutex_);
     unsaved_.erase(job);  // superseded
   }
-  emit({{"event", "state"}, {"job", job}, {"state", "queued"}, {"reason", "resumed"}});
+  emit({{"event", "state"},
+        {"job", job},
+        {"state", to_string(JobState::queued)},
+        {"reason", "resumed"}});
   {
     std::lock_guard lock(mutex_);
     queue_.push_back(job);
@@ -219,7 +227,7 @@ void Runner::estop() {
   {
     std::lock_guard lock(mutex_);
     estop_requested_ = true;  // latched for us too, until a RESET finds it released
-    if (progress_.state != "idle") {
+    if (progress_.state) {
       abort_reason_ = "emergency stop";
       abort_ = true;
     }
@@ -230,9 +238,9 @@ void Runner::estop() {
 
 RequestResult Runner::reset() {
   std::lock_guard lock(mutex_);
-  if (progress_.state != "idle")
+  if (progress_.state)
     return RequestError{"invalid_state", "job " + std::to_string(progress_.job) + " is " +
-                                             progress_.state +
+                                             std::string(to_string(*progress_.state)) +
                                              "; RESET only when no job runs (abort it first)"};
   reset_requested_ = true;
   cv_.notify_all();
@@ -271,12 +279,12 @@ nlohmann::json Runner::snapshot_event(long job) const {
   nlohmann::json e;
   {
     std::lock_guard lock(mutex_);
-    if (progress_.job == job && progress_.state != "idle") e = progress_json(progress_);
+    if (progress_.job == job && progress_.state) e = progress_json(progress_);
   }
   if (e.is_null()) {
     auto rec = store_.job(job);
     if (!rec) return nullptr;
-    e = {{"state", rec->state}};
+    e = {{"state", to_string(rec->state)}};
     if (!rec->reason.empty()) e["reason"] = rec->reason;
   }
   e["class"] = "EVENT";
@@ -323,7 +331,7 @@ void Runner::thread_main() {
       }
     } catch (const std::exception& e) {
       spdlog::error("runner: {}", e.what());
-      if (job) end_job(job, "failed", std::string("internal error: ") + e.what());
+      if (job) end_job(job, JobState::failed, std::string("internal error: ") + e.what());
       release_claim();
       continue;
     }
@@ -369,14 +377,14 @@ std::optional<Runner::JobFailure> Runner::aborted() const {
   return JobFailure{abort_reason_, true};
 }
 
-void Runner::end_job(long id, const std::string& state, const std::string& reason) {
-  if (state != "done") {
+void Runner::end_job(long id, JobState state, const std::string& reason) {
+  if (state != JobState::done) {
     (void)table_.halt();
     refresh_table_state();  // the fault that ended it, for STATUS and the next SUBMIT
   }
   if (auto s = store_.set_state(id, state, reason); !s) {
-    spdlog::error("job {}: could not store its state {} ({}); kept and retried", id, state,
-                  s.error());
+    spdlog::error("job {}: could not store its state {} ({}); kept and retried", id,
+                  to_string(state), s.error());
     std::lock_guard lock(mutex_);
     unsaved_[id] = {state, reason};
   }
@@ -385,7 +393,7 @@ void Runner::end_job(long id, const std::string& state, const std::string& reaso
     progress_ = Progress{};
     if (claimed_ == id) claimed_ = 0;  // ended: a later ABORT finds it in its final state
   }
-  nlohmann::json e{{"event", "state"}, {"job", id}, {"state", state}};
+  nlohmann::json e{{"event", "state"}, {"job", id}, {"state", to_string(state)}};
   if (!reason.empty()) e["reason"] = reason;
   emit(e);
 }
@@ -405,7 +413,7 @@ void Runner::run_job(long id) {
   }
   Schedules none;
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);
-  if (!spec) return end_job(id, "failed", "stored spec no longer valid: " + spec.error());
+  if (!spec) return end_job(id, JobState::failed, "stored spec no longer valid: " + spec.error());
   int total = 0, done = 0;
   const auto stored = store_.poses(id);  // read once, not once per session
   clocks_.clear();
@@ -422,28 +430,29 @@ void Runner::run_job(long id) {
       [&](Progress& p) {
         p = Progress{};
         p.job = id;
-        p.state = "running";
+        p.state = JobState::running;
         p.reason = "connecting to the devices";
         p.poses_total = total;
         p.poses_done = done;
         p.started_s = clock_.now_s();
       },
       "state");
-  if (auto s = store_.set_state(id, "running", ""); !s) return end_job(id, "failed", s.error());
+  if (auto s = store_.set_state(id, JobState::running, ""); !s)
+    return end_job(id, JobState::failed, s.error());
   if (auto why = ensure_devices(); !why.empty())
-    return end_job(id, "failed", "devices unavailable: " + why);
+    return end_job(id, JobState::failed, "devices unavailable: " + why);
   auto f = run_sessions(id, *spec);
   if (!f) f = fit_and_report(id, *spec);
-  if (!f) return end_job(id, "done", "");
+  if (!f) return end_job(id, JobState::done, "");
   bool stopping;
   {
     std::lock_guard lock(mutex_);
     stopping = stopping_;
   }
   if (stopping && f->aborted)
-    return end_job(id, "interrupted",
+    return end_job(id, JobState::interrupted,
                    "magrigd stopped during the job; RESUME continues with the next pose");
-  end_job(id, f->aborted ? "aborted" : "failed", f->reason);
+  end_job(id, f->aborted ? JobState::aborted : JobState::failed, f->reason);
 }
 
 std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kind, bool resuming,
@@ -458,13 +467,13 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
     return std::nullopt;
   }
   // The rig cannot know whether the block is on the probe: a person says so.
-  (void)store_.set_state(id, "awaiting_operator", prompt);
+  (void)store_.set_state(id, JobState::awaiting_operator, prompt);
   // The flag is cleared under the same lock that publishes the prompt: a CONFIRM sent the
   // moment the event arrives must not be wiped out afterwards.
   set_progress(
       [&](Progress& p) {
         confirmed_ = false;
-        p.state = "awaiting_operator";
+        p.state = JobState::awaiting_operator;
         p.session = session;
         p.phase.clear();
         p.num_poses = 0;
@@ -481,7 +490,7 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
     }
   }
   if (abort_) return aborted();
-  (void)store_.set_state(id, "running", "");
+  (void)store_.set_state(id, JobState::running, "");
   return std::nullopt;
 }
 
@@ -519,7 +528,7 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
         if (done.count({session, phase, static_cast<int>(k)}))
           continue;  // measured before an interruption
         set_progress([&](Progress& p) {
-          p.state = "running";
+          p.state = JobState::running;
           p.session = session;
           p.prompt.clear();
           p.phase = phase;

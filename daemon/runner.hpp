@@ -70,7 +70,7 @@ class Runner {
   nlohmann::json snapshot_event(long job) const;
   // A job state the store could not take (disk full): kept here and written again until it is
   // stored, so JOB never says `running` for a job that is not. {state, reason}.
-  std::optional<std::pair<std::string, std::string>> unsaved_state(long job) const;
+  std::optional<std::pair<JobState, std::string>> unsaved_state(long job) const;
   const Liveness& liveness() const { return liveness_; }
   // Where the table was last seen (a job's predicted time starts there).
   std::optional<Attitude> last_attitude() const;
@@ -82,7 +82,8 @@ class Runner {
  private:
   struct Progress {
     long job = 0;
-    std::string state = "idle", reason, session, phase, prompt;
+    std::optional<JobState> state;  // none: idle
+    std::string reason, session, phase, prompt;
     int pose = 0, num_poses = 0;
     int poses_done = 0, poses_total = 0;  // over every session and phase of the job
     double started_s = 0;                 // when this run of the job began
@@ -96,7 +97,7 @@ class Runner {
   nlohmann::json progress_json(const Progress& p) const;
   void thread_main();
   void run_job(long id);
-  void end_job(long id, const std::string& state, const std::string& reason);
+  void end_job(long id, JobState state, const std::string& reason);
   void store_unsaved_states();  // retried from the idle loop
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
   std::optional<JobFailure> operator_step(long id, SessionKind kind, bool resuming,
@@ -183,7 +184,7 @@ class Runner {
   std::atomic<double> delivered_hz_{0};
   std::string stationarity_problem(long id, const std::string& session,
                                    const std::vector<Vec3>& readings, double spread_nT);
-  std::map<long, std::pair<std::string, std::string>> unsaved_;  // job → {state, reason}
+  std::map<long, std::pair<JobState, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };
 

@@ -15,6 +15,17 @@
 namespace magrig::daemon {
 namespace {
 
+// A stored state by name; one this magrigd does not know is read as failed, saying so.
+void read_state(const std::string& text, JobState& state, std::string& reason) {
+  if (auto known = protocol::parse_job_state(text)) {
+    state = *known;
+    return;
+  }
+  state = JobState::failed;
+  reason = "the store holds state '" + text + "', which this magrigd does not know" +
+           (reason.empty() ? "" : "; " + reason);
+}
+
 double now_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
@@ -271,14 +282,19 @@ Result<long, std::string> Store::create_job(const std::string& spec,
   std::lock_guard lock(mutex_);
   Stmt s(db_,
          "INSERT INTO jobs(spec, state, created, updated, schedule_name) "
-         "VALUES(?, 'queued', ?, ?, ?)");
+         "VALUES(?, ?, ?, ?, ?)");
   const double t = now_s();
-  s.bind(1, spec).bind(2, t).bind(3, t).bind(4, schedule_name);
+  s.bind(1, spec)
+      .bind(2, std::string(protocol::to_string(JobState::queued)))
+      .bind(3, t)
+      .bind(4, t)
+      .bind(5, schedule_name);
   if (s.step() != SQLITE_DONE) return "store: cannot create the job: " + s.error();
   return static_cast<long>(sqlite3_last_insert_rowid(db_));
 }
 
-StoreStatus Store::set_state(long job, const std::string& state, const std::string& reason) {
+StoreStatus Store::set_state(long job, JobState state_enum, const std::string& reason) {
+  const std::string state(protocol::to_string(state_enum));
   std::lock_guard lock(mutex_);
   Stmt s(db_, "UPDATE jobs SET state = ?, reason = ?, updated = ? WHERE id = ?");
   s.bind(1, state).bind(2, reason).bind(3, now_s()).bind(4, job);
@@ -342,14 +358,19 @@ std::optional<JobRecord> Store::job(long id) {
   Stmt s(db_, "SELECT id, spec, state, reason, created, updated, result FROM jobs WHERE id = ?");
   s.bind(1, id);
   if (s.step() != SQLITE_ROW) return std::nullopt;
-  return JobRecord{s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5), s.t(6)};
+  JobRecord rec{s.l(0), s.t(1), JobState::queued, s.t(3), s.d(4), s.d(5), s.t(6)};
+  read_state(s.t(2), rec.state, rec.reason);
+  return rec;
 }
 
 std::vector<JobSummary> Store::jobs() {
   std::lock_guard lock(mutex_);
   Stmt s(db_, "SELECT id, state, reason, schedule_name, created, updated FROM jobs ORDER BY id");
   std::vector<JobSummary> out;
-  while (s.step() == SQLITE_ROW) out.push_back({s.l(0), s.t(1), s.t(2), s.t(3), s.d(4), s.d(5)});
+  while (s.step() == SQLITE_ROW) {
+    out.push_back({s.l(0), JobState::queued, s.t(2), s.t(3), s.d(4), s.d(5)});
+    read_state(s.t(1), out.back().state, out.back().reason);
+  }
   return out;
 }
 
@@ -421,10 +442,13 @@ std::vector<long> Store::mark_interrupted(const std::string& reason) {
   std::vector<long> ids;
   {
     std::lock_guard lock(mutex_);
-    Stmt s(db_, "SELECT id FROM jobs WHERE state IN ('running', 'awaiting_operator', 'fitting')");
+    Stmt s(db_, "SELECT id FROM jobs WHERE state IN (?, ?, ?)");
+    s.bind(1, std::string(protocol::to_string(JobState::running)))
+        .bind(2, std::string(protocol::to_string(JobState::awaiting_operator)))
+        .bind(3, std::string(protocol::to_string(JobState::fitting)));
     while (s.step() == SQLITE_ROW) ids.push_back(s.l(0));
   }
-  for (long id : ids) (void)set_state(id, "interrupted", reason);
+  for (long id : ids) (void)set_state(id, JobState::interrupted, reason);
   return ids;
 }
 

@@ -12,6 +12,7 @@
 
 #include "calib/result.hpp"
 #include "calib/types.hpp"
+#include "protocol/job_state.hpp"
 
 struct sqlite3;
 
@@ -19,10 +20,14 @@ namespace magrig::daemon {
 
 using StoreStatus = Result<std::monostate, std::string>;
 
+using protocol::JobState;
+
+// A state the store holds that this magrigd does not know (a newer magrig's, a damaged row) is
+// read as `failed`, its reason saying what was there; the row itself is left as it is.
 struct JobRecord {
   long id = 0;
   std::string spec;  // JSON text, as submitted (normalised)
-  std::string state;
+  JobState state = JobState::queued;
   std::string reason;
   double created = 0, updated = 0;  // Unix seconds
   std::string result;               // JSON text, empty until done
@@ -32,7 +37,8 @@ struct JobRecord {
 // hold a million attitudes).
 struct JobSummary {
   long id = 0;
-  std::string state, reason, schedule_name;
+  JobState state = JobState::queued;
+  std::string reason, schedule_name;
   double created = 0, updated = 0;  // Unix seconds
 };
 
@@ -81,7 +87,7 @@ class Store {
 
   Result<long, std::string> create_job(const std::string& spec_json,
                                        const std::string& schedule_name);
-  StoreStatus set_state(long job, const std::string& state, const std::string& reason);
+  StoreStatus set_state(long job, JobState state, const std::string& reason);
   StoreStatus set_result(long job, const std::string& result_json);
   StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
   std::optional<JobRecord> job(long id);

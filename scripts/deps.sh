@@ -2,7 +2,7 @@
 # Installs the Debian packages magrig needs that are not installed yet (sourced by demo and test).
 set -euo pipefail
 MAGRIG_PACKAGES=(
-  build-essential cmake pkg-config python3 clang libclang-rt-14-dev
+  build-essential cmake ninja-build pkg-config python3 clang libclang-rt-14-dev
   libmodbus-dev libboost-dev libspdlog-dev nlohmann-json3-dev libgtest-dev libgmock-dev
   libeigen3-dev libceres-dev libsqlite3-dev libsystemd-dev libcli11-dev libbenchmark-dev
   mbpoll python3-pymodbus python3-serial python3-serial-asyncio python3-yaml socat systemd

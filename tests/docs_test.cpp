@@ -11,6 +11,8 @@
 #include <sstream>
 #include <vector>
 
+#include "protocol/job_state.hpp"
+
 namespace {
 std::string slurp(const std::string& path) {
   std::ifstream in(path);
@@ -137,4 +139,30 @@ TEST(Docs, TheReadmesRigConfigurationsAreValid) {
     EXPECT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == 0) << file << ": " << slurp(dir + "/out");
   }
   std::system(("rm -rf " + dir).c_str());
+}
+
+// docs/api.md's job states are the ones the runner, the store and magrigctl name
+// (protocol/job_state.hpp), each of them and no other.
+TEST(Docs, TheJobStatesOfTheApiAreTheProgramsOwn) {
+  std::ifstream in(std::string(MAGRIG_SOURCE_DIR) + "/docs/api.md");
+  std::stringstream all;
+  all << in.rdbuf();
+  const std::string text = all.str();
+  const auto begin = text.find("### Job states");
+  ASSERT_NE(begin, std::string::npos);
+  const std::string section = text.substr(begin, text.find("\n#", begin + 1) - begin);
+  for (auto s : magrig::protocol::kJobStates) {
+    std::string quoted(1, '`');  // built, not "`" + …: GCC 12 at -O3 warns falsely (-Wrestrict)
+    quoted.append(to_string(s)).push_back('`');
+    EXPECT_NE(section.find(quoted), std::string::npos)
+        << to_string(s) << " is not in docs/api.md's job states";
+  }
+  // Every word an arrow of the diagram leads from or to is a state.
+  const std::regex arrow("`([a-z_]+)`\\s*(?:→|⇄)|(?:→|⇄)\\s*`([a-z_]+)`");
+  int named = 0;
+  for (std::sregex_iterator m(section.begin(), section.end(), arrow), end; m != end; ++m, ++named) {
+    const std::string word = (*m)[1].matched ? (*m)[1].str() : (*m)[2].str();
+    EXPECT_TRUE(magrig::protocol::parse_job_state(word)) << "docs/api.md names a state " << word;
+  }
+  EXPECT_GE(named, 4);
 }

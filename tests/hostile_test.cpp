@@ -481,7 +481,7 @@ void large_job_store(const std::string& path, int poses) {
     ASSERT_TRUE(store) << store.error();
     ASSERT_TRUE((*store)->create_job(
         R"({"schedule_name":"large","sessions":["without_iron","with_iron"]})", "large"));
-    ASSERT_TRUE((*store)->set_state(1, "done", ""));
+    ASSERT_TRUE((*store)->set_state(1, magrig::daemon::JobState::done, ""));
   }
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);

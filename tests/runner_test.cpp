@@ -205,7 +205,7 @@ TEST(Runner, AnOperatorWhoTakesAnHourHoldsTheJobWithNothingMoving) {
     ASSERT_TRUE(rig.runner->liveness().alive(std::chrono::seconds(5)));
   }
   EXPECT_TRUE(rig.table.moves().empty()) << "the table moved before the operator confirmed";
-  EXPECT_EQ(rig.store->job(id)->state, "awaiting_operator");
+  EXPECT_EQ(rig.store->job(id)->state, daemon::JobState::awaiting_operator);
   EXPECT_TRUE(rig.runner->confirm(id + 1)) << "CONFIRM of another job taken";
   rig.magnetometer.mount_iron(true);
   EXPECT_FALSE(rig.runner->confirm(id));
@@ -326,7 +326,7 @@ TEST(Runner, AbortAndEstopTakeDuringAMoveAndOfAQueuedJob) {
   EXPECT_FALSE(rig.runner->abort(queued, "not needed"));
   EXPECT_FALSE(rig.runner->abort(id, "wrong sensor"));
   EXPECT_EQ(rig.final_state(id), "aborted: wrong sensor");
-  EXPECT_EQ(rig.store->job(queued)->state, "aborted");
+  EXPECT_EQ(rig.store->job(queued)->state, daemon::JobState::aborted);
   EXPECT_GE(rig.table.halts(), 1);
   EXPECT_EQ(rig.table.moves().size(), 1u);  // the cancelled one; the queued job never ran
   EXPECT_TRUE(rig.store->poses(id).empty());
@@ -528,7 +528,7 @@ TEST(Runner, AFaultMidSessionKeepsWhatWasMeasured) {
   const auto poses = rig.store->poses(id);
   ASSERT_EQ(poses.size(), 6u);
   EXPECT_EQ(rig.store->count_samples(id), static_cast<long>(10 * poses.size()));
-  EXPECT_EQ(rig.store->job(id)->state, "failed");
+  EXPECT_EQ(rig.store->job(id)->state, daemon::JobState::failed);
 }
 
 // One session's fit failing (a frozen instrument with the block on) keeps the other's result.

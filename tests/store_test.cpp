@@ -44,7 +44,7 @@ TEST(Store, AStoreOfTheFirstSchemaGetsItsScheduleNamesAndKeepsEverything) {
   const auto jobs = store->jobs();
   ASSERT_EQ(jobs.size(), 2u);
   EXPECT_EQ(jobs[0].schedule_name, "paper-18");
-  EXPECT_EQ(jobs[0].state, "done");
+  EXPECT_EQ(jobs[0].state, daemon::JobState::done);
   EXPECT_EQ(jobs[0].created, 10);
   EXPECT_EQ(jobs[1].schedule_name, "");  // a spec without one
   EXPECT_EQ(jobs[1].reason, "disk full");
@@ -60,7 +60,7 @@ TEST(Store, AStoreOfTheFirstSchemaGetsItsScheduleNamesAndKeepsEverything) {
   const auto after = (*again)->jobs();
   ASSERT_EQ(after.size(), 3u);
   EXPECT_EQ(after[2].schedule_name, "cube-24");
-  EXPECT_EQ(after[2].state, "queued");
+  EXPECT_EQ(after[2].state, daemon::JobState::queued);
 }
 
 TEST(Store, AStoreWithoutPoseFlagsGetsTheColumnAndKeepsEveryPoseAndReading) {
@@ -247,4 +247,38 @@ TEST(Store, NewAndEarlierStoresCarryMagrigsApplicationId) {
   EXPECT_EQ((*again)->jobs().size(), 1u);
   again->reset();
   EXPECT_EQ(application_id(earlier), 0x4D475247);
+}
+
+// A state this magrigd does not know (a newer magrig's, a damaged row) is read as failed with a
+// reason saying what the store holds; the row is not rewritten.
+TEST(Store, AnUnknownStateIsReadAsFailedSayingSoAndTheRowIsLeft) {
+  TempDir dir;
+  const std::string path = dir.path + "/magrigd.db";
+  {
+    auto opened = daemon::Store::open(path);
+    ASSERT_TRUE(opened) << opened.error();
+    ASSERT_TRUE((*opened)->create_job("{}", "explicit"));
+    ASSERT_TRUE((*opened)->set_state(1, daemon::JobState::done, "all good"));
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  exec(db, "UPDATE jobs SET state = 'paused_by_v9' WHERE id = 1");
+  sqlite3_close(db);
+  auto opened = daemon::Store::open(path);
+  ASSERT_TRUE(opened) << opened.error();
+  const auto rec = (*opened)->job(1);
+  ASSERT_TRUE(rec);
+  EXPECT_EQ(rec->state, daemon::JobState::failed);
+  EXPECT_EQ(rec->reason,
+            "the store holds state 'paused_by_v9', which this magrigd does not know; all good");
+  EXPECT_EQ((*opened)->jobs().at(0).state, daemon::JobState::failed);
+  opened->reset();
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  ASSERT_EQ(sqlite3_prepare_v2(db, "SELECT state FROM jobs WHERE id = 1", -1, &st, nullptr),
+            SQLITE_OK);
+  ASSERT_EQ(sqlite3_step(st), SQLITE_ROW);
+  EXPECT_STREQ(reinterpret_cast<const char*>(sqlite3_column_text(st, 0)), "paused_by_v9");
+  sqlite3_finalize(st);
+  sqlite3_close(db);
 }
