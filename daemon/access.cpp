@@ -50,12 +50,6 @@ Result<AccessPolicy, std::string> make_access_policy(const std::string& control_
   return a;
 }
 
-bool is_control_command(std::string_view cls) {
-  static constexpr std::array<std::string_view, 6> kControl = {"SUBMIT", "CONFIRM", "ABORT",
-                                                               "RESUME", "ESTOP",   "RESET"};
-  return std::find(kControl.begin(), kControl.end(), cls) != kControl.end();
-}
-
 bool constant_time_equal(std::string_view a, std::string_view b) {
   const std::size_t n = std::max(a.size(), b.size());
   unsigned char diff = a.size() == b.size() ? 0 : 1;
@@ -71,8 +65,8 @@ bool constant_time_equal(std::string_view a, std::string_view b) {
 
 std::optional<std::string> control_refusal(const AccessPolicy& policy, Listener listener,
                                            const PeerCredentials& peer, std::string_view cls,
-                                           const std::string* token) {
-  if (!is_control_command(cls)) return std::nullopt;
+                                           bool control, const std::string* token) {
+  if (!control) return std::nullopt;
   const std::string what = std::string(cls) + " is a control command";
   switch (listener) {
     case Listener::read_only_unix:

@@ -34,14 +34,13 @@ struct AccessPolicy {
 Result<AccessPolicy, std::string> make_access_policy(const std::string& control_group,
                                                      std::string tcp_token);
 
-bool is_control_command(std::string_view cls);
-
 // Equal without an early exit, so the time taken does not tell how much of a guess was right.
 bool constant_time_equal(std::string_view a, std::string_view b);
 
-// Why this client may not send this control command (nullopt: it may). `token` is the request's.
+// Why this client may not send command `cls` (nullopt: it may): only a `control` command is
+// ever refused. `token` is the request's.
 std::optional<std::string> control_refusal(const AccessPolicy& policy, Listener listener,
                                            const PeerCredentials& peer, std::string_view cls,
-                                           const std::string* token);
+                                           bool control, const std::string* token);
 
 }  // namespace magrig::daemon

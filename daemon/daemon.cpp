@@ -128,7 +128,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       config_.api.idle_timeout,
       [this](protocol::Request& r, ClientInfo& c) { return handle(r, c); });
   server_->set_control_check([this](const ClientInfo& c) {
-    return !control_refusal(access_, c.listener, c.peer, "SUBMIT", nullptr);
+    return !control_refusal(access_, c.listener, c.peer, "SUBMIT", /*control=*/true, nullptr);
   });
 }
 
@@ -284,24 +284,6 @@ nlohmann::json Daemon::job_json(long id, bool with_poses) {
   j["samples_stored"] = store_->count_samples(id);
   return j;
 }
-
-namespace {
-
-// A job number: a whole number 1 … 2^63 − 1, read without truncation (18446744073709551615 is
-// not job −1).
-std::optional<long> job_id(const protocol::Request& r) {
-  if (!r.body.contains("job")) return std::nullopt;
-  const auto& v = r.body["job"];
-  if (v.is_number_unsigned()) {
-    const auto u = v.get<std::uint64_t>();
-    if (u < 1 || u > static_cast<std::uint64_t>(std::numeric_limits<long>::max()))
-      return std::nullopt;
-    return static_cast<long>(u);
-  }
-  if (!v.is_number_integer() || v.get<std::int64_t>() < 1) return std::nullopt;
-  return static_cast<long>(v.get<std::int64_t>());
-}
-}  // namespace
 
 nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
   using namespace protocol;
@@ -462,153 +444,6 @@ nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientI
   if (!queued) return protocol::error(r.id, protocol::errc::busy, busy);
   client.deferred = true;
   return nullptr;
-}
-
-nlohmann::json Daemon::handle(protocol::Request& r, ClientInfo& client) {
-  using namespace protocol;
-  auto need_job = [&]() -> std::optional<long> { return job_id(r); };
-  auto outcome = [&](const RequestResult& e, long job) {
-    return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", job}});
-  };
-  // Whoever reaches a socket may read; only the service's group (or the TCP token) may move
-  // the rig or change a job.
-  const std::string* token = nullptr;
-  if (r.body.contains("token") && r.body["token"].is_string())
-    token = r.body["token"].get_ptr<const std::string*>();
-  if (auto refusal = control_refusal(access_, client.listener, client.peer, r.cls, token)) {
-    spdlog::warn("refused {} from {}: {}", r.cls,
-                 client.listener == Listener::tcp ? std::string("tcp")
-                                                  : "pid " + std::to_string(client.peer.pid),
-                 *refusal);
-    return error(r.id, errc::permission_denied, *refusal);
-  }
-  if (r.cls == "VERSION")
-    return reply(
-        r, "VERSION",
-        {{"release", kRelease}, {"proto_major", kProtoMajor}, {"proto_minor", kProtoMinor}});
-  if (r.cls == "STATUS") {
-    auto s = runner_->status();
-    s["daemon"] = {
-        {"pid", ::getpid()},
-        {"uptime_s", unix_now() - started_},
-        {"clients", server_->clients()},
-        {"fits", fit_worker_->load()},           // waiting or running, at most kFitQueue
-        {"plans", plan_worker_->load()},         // PLAN and planned SUBMITs, at most kPlanQueue
-        {"requests", request_worker_->load()}};  // SUBMIT, JOB, POSES, EXPORT being answered
-    s["store"] = {{"path", config_.store_path}, {"read_only", store_->read_only()}};
-    return reply(r, "STATUS", s);
-  }
-  if (r.cls == "SUBMIT") {
-    if (!r.body.contains("spec"))
-      return error(r.id, errc::bad_request, "SUBMIT needs a \"spec\" object");
-    // Expanding a schedule of up to limits.max_attitudes_per_job attitudes is work: off the io
-    // thread, with the schedules as they were when it came; one that plans takes seconds, so
-    // on the plan worker, where it delays no JOB.
-    const bool slow = spec_is_slow(r.body["spec"]);
-    const auto req = own(r);
-    return defer(
-        slow ? *plan_worker_ : *request_worker_, *req, client,
-        [this, req, schedules = schedules_]() -> nlohmann::json {
-          const auto& r = *req;
-          auto spec = parse_job_spec(r.body["spec"], *schedules, config_);
-          if (!spec) return error(r.id, errc::invalid_spec, spec.error());
-          auto id = runner_->submit(*spec);
-          if (!id) return error(r.id, id.error().code, id.error().message);
-          // The time model's forecast, from where the table stands now (an adaptive session's
-          // for its start: how many poses follow is known when it stops).
-          return reply(
-              r, "SUBMITTED",
-              {{"job", *id},
-               {"spec", spec->to_json()},
-               {"predicted_time_s",
-                predict_job_time(*spec, config_, runner_->last_attitude().value_or(Attitude{}),
-                                 runner_->delivered_rate_hz())}});
-        },
-        slow ? "SUBMIT: " + std::to_string(kPlanQueue) +
-                   " plans are already waiting or running; try again when one has ended"
-             : busy_message(req->cls));
-  }
-  if (r.cls == "JOB" || r.cls == "POSES" || r.cls == "CONFIRM" || r.cls == "ABORT" ||
-      r.cls == "RESUME" || r.cls == "EXPORT" || r.cls == "REPORT") {
-    const auto id = need_job();
-    if (!id)
-      return error(r.id, errc::bad_request,
-                   r.cls + " needs \"job\": a job number (a whole number ≥ 1)");
-    if (r.cls == "CONFIRM") return outcome(runner_->confirm(*id), *id);
-    if (r.cls == "ABORT") return outcome(runner_->abort(*id), *id);
-    if (r.cls == "RESUME") return outcome(runner_->resume(*id), *id);
-    if (r.cls == "JOB" && r.body.contains("poses") && !r.body["poses"].is_boolean())
-      return error(r.id, errc::bad_request, "poses: true or false");
-    const auto req = own(r);
-    return defer(
-        *request_worker_, *req, client, [this, req, id = *id] { return job_request(*req, id); },
-        busy_message(req->cls));
-  }
-  if (r.cls == "JOBS") {
-    auto list = nlohmann::json::array();
-    for (const auto& j : store_->jobs()) {
-      nlohmann::json e{{"job", j.id},
-                       {"state", to_string(j.state)},
-                       {"created", j.created},
-                       {"updated", j.updated}};
-      if (!j.reason.empty()) e["reason"] = j.reason;
-      if (auto unsaved = runner_->unsaved_state(j.id)) {
-        e["state"] = to_string(unsaved->first);
-        e["reason"] = unsaved->second;
-      }
-      e["schedule_name"] = j.schedule_name;
-      list.push_back(e);
-    }
-    return reply(r, "JOBS", {{"jobs", list}});
-  }
-  if (r.cls == "WATCH") {
-    client.watching = !r.body.contains("enable") || r.body["enable"] == true;
-    nlohmann::json body{{"enable", client.watching}};
-    if (r.body.contains("job")) {
-      // The present first: a watcher that attaches late still sees the pending prompt.
-      const auto id = need_job();
-      if (!id) return error(r.id, errc::bad_request, "WATCH: \"job\" must be a job number");
-      auto e = runner_->snapshot_event(*id);
-      if (e.is_null()) return error(r.id, errc::not_found, "no job " + std::to_string(*id));
-      body["job"] = *id;
-      client.follow_ups.push_back(e);
-    }
-    return reply(r, "WATCH", body);
-  }
-  if (r.cls == "ESTOP") {
-    runner_->estop();
-    return reply(r, "OK", {{"estop", "requested"}});
-  }
-  if (r.cls == "RESET") {
-    if (auto e = runner_->reset()) return error(r.id, e->code, e->message);
-    return reply(r, "OK", {{"reset", "requested"}});
-  }
-  if (r.cls == "PLAN") {
-    // Planning is computation of seconds: on the plan worker.
-    const auto req = own(r);
-    return defer(
-        *plan_worker_, *req, client,
-        [this, req]() -> nlohmann::json {
-          const auto& r = *req;
-          auto p = plan_reply(r.body, config_, runner_->delivered_rate_hz());
-          return p ? reply(r, "PLAN", *p) : error(r.id, p.error().code, p.error().message);
-        },
-        "PLAN: " + std::to_string(kPlanQueue) +
-            " plans are already waiting or running; try again when one has ended");
-  }
-  if (r.cls == "FIT") {
-    // Checked, converted and fitted on its worker: a FIT of a 16 MiB request holds hundreds of
-    // thousands of samples, and the io loop goes on answering everyone meanwhile.
-    const auto req = own(r);
-    return defer(
-        *fit_worker_, *req, client, [this, req] { return fit_request(*req); },
-        "FIT: " + std::to_string(kFitQueue) +
-            " fits are already waiting or running; try again when one has ended");
-  }
-  return error(r.id, errc::unknown_command,
-               "unknown class \"" + r.cls +
-                   "\" (VERSION, STATUS, SUBMIT, JOB, JOBS, WATCH, CONFIRM, ABORT, RESUME, ESTOP, "
-                   "RESET, FIT, PLAN, EXPORT, POSES, REPORT)");
 }
 
 nlohmann::json Daemon::fit_request(const protocol::Request& r) {

@@ -4,7 +4,9 @@
 // worker's (each with a table and a connection of its own).
 #include <boost/asio.hpp>
 #include <memory>
+#include <span>
 #include <string>
+#include <string_view>
 
 #include "config/daemon_config.hpp"
 #include "daemon/api_server.hpp"
@@ -32,9 +34,30 @@ class Daemon {
   bool alive() const { return stalled().empty(); }
   const std::string& listening_on() const { return listening_on_; }
 
+  // The API's commands (daemon/commands.cpp): dispatch, the access check and the unknown-command
+  // message read this one table. A handler answers, or returns null having deferred its reply.
+  using Handler = nlohmann::json (Daemon::*)(protocol::Request&, ClientInfo&);
+  struct Command {
+    std::string_view cls;
+    bool control = false;  // moves the rig or changes a job: docs/api.md's access control
+    Handler handle = nullptr;
+  };
+  static std::span<const Command> commands();
+
  private:
   // May move r away into deferred work (a 16 MiB request is then freed off the io thread).
   nlohmann::json handle(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_version(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_status(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_submit(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_job_read(protocol::Request& r, ClientInfo& client);  // JOB POSES EXPORT REPORT
+  nlohmann::json on_job_control(protocol::Request& r, ClientInfo& client);  // CONFIRM ABORT RESUME
+  nlohmann::json on_jobs(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_watch(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_estop(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_reset(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_plan(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_fit(protocol::Request& r, ClientInfo& client);
   void beat_io();
   std::string stalled() const;  // "" while the io loop and the runner are alive
   nlohmann::json job_json(long id, bool with_poses = true);
