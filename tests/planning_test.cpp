@@ -144,51 +144,6 @@ TEST(Planning, MeasuredSessionTimeIsTheModelsWithinFivePercent) {
   EXPECT_NEAR(forecast.at("total").get<double>(), predicted, 0.02 * predicted);
 }
 
-// A polled fluxgate answers far faster than the 10 readings/s the configuration says by default
-// (the demo's report read measured/predicted 0.43 for that reason). The time model takes the
-// rate the instrument delivers once it has been read: the result's session time is then the
-// model's within 5 %, and a SUBMIT after the job forecasts with the learned rate.
-TEST(Planning, TheTimeModelLearnsTheRateTheInstrumentDelivers) {
-  TempDir dir;
-  SimProcess sim({"--seed", "4", "--magnetometer-protocol", "ascii-line"});
-  json config = slow_rig_config(sim, dir.path);
-  config["magnetometer"] = sim_daemon_config(sim, dir.path, /*ascii_line=*/true)["magnetometer"];
-  config["magnetometer"]["samples_per_pose"] = 20;
-  config["magnetometer"]["discard_per_pose"] = 3;  // sample_rate_hz left at its default, 10
-  DaemonProcess d(config, dir.path);
-  auto c = connect(d);
-  const json spec = {{"schedule", {{"count", 10}, {"seed", 3}}},
-                     {"sessions", {"without_iron"}},
-                     {"operator_steps", "auto"},
-                     {"settle_s", 0.5}};
-  const json sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
-  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
-  EXPECT_NEAR(sub["predicted_time_s"]["without_iron"]["readings"].get<double>(), 10 * 23 / 10.0,
-              1e-9)
-      << "before any reading, the configuration's rate";
-  const json j = until(
-      *c, sub["job"].get<long>(),
-      [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
-      std::chrono::seconds(300));
-  ASSERT_EQ(j["state"], "done") << j.dump();
-  const json t = j.at("result").at("session_time_s").at("without_iron");
-  const double predicted = t.at("predicted").at("total").get<double>();
-  const double measured = t.at("measured").get<double>();
-  const double readings = t.at("predicted").at("readings").get<double>();
-  std::printf(
-      "polled ascii-line: readings predicted %.3f s for 10 poses (%.0f readings/s "
-      "delivered), session measured / predicted %.4f\n",
-      readings, 10 * 23 / readings, measured / predicted);
-  EXPECT_LT(readings, 10 * 23 / 10.0 / 3) << "it delivers over three times the configured rate";
-  EXPECT_LE(measured, 1.05 * predicted);
-  EXPECT_GE(measured, 0.95 * predicted);
-  const json again = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
-  ASSERT_EQ(again["class"], "SUBMITTED") << again.dump();
-  EXPECT_NEAR(again["predicted_time_s"]["without_iron"]["readings"].get<double>(), readings,
-              0.5 * readings);
-  call(*c, {{"class", "ABORT"}, {"job", again["job"]}});
-}
-
 // docs/api.md's PLAN transcript, sent again to a daemon of the configuration it states: the
 // same reply (numbers within 10⁻⁶).
 TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {

@@ -15,6 +15,7 @@
 #include "cli/reply_text.hpp"
 #include "config/daemon_config.hpp"
 #include "daemon/job_spec.hpp"
+#include "daemon/session_time.hpp"
 #include "daemon/store.hpp"
 #include "runner_fakes.hpp"
 
@@ -597,4 +598,28 @@ TEST(Runner, TheSnapshotOfAJobIsItsPresent) {
   now = rig.runner->snapshot_event(id);
   EXPECT_EQ(now["state"], "done");
   EXPECT_TRUE(rig.runner->snapshot_event(id + 7).is_null());
+}
+
+// The time model takes the rate the instrument delivers once the runner has read it (a polled
+// instrument can beat its configured rate several times over): before any burst the
+// configuration's 20 readings/s (HMR2300 rate_sps), after a job the fake's 50, exactly, since
+// the test clock charges each reading 1/50 s. The model against real motion is
+// Planning.MeasuredSessionTimeIsTheModelsWithinFivePercent's, on the simulator.
+TEST(Runner, TheTimeModelLearnsTheRateTheInstrumentDelivers) {
+  Rig rig;
+  const json spec = spec_of(10, 0, "without_iron");
+  auto parsed = daemon::parse_job_spec(spec, {}, rig.config);
+  ASSERT_TRUE(parsed) << parsed.error();
+  // What a runner that has read nothing forecasts: the configured rate.
+  const auto before = daemon::predict_job_time(*parsed, rig.config, Attitude{}, 0);
+  EXPECT_NEAR(before["without_iron"]["readings"].get<double>(), 10 * 12 / 20.0, 1e-9);
+  const long id = rig.submitted(spec);
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  EXPECT_NEAR(rig.runner->delivered_rate_hz(), 50, 0.5);
+  const auto after =
+      daemon::predict_job_time(*parsed, rig.config, Attitude{}, rig.runner->delivered_rate_hz());
+  EXPECT_NEAR(after["without_iron"]["readings"].get<double>(), 10 * 12 / 50.0, 0.05);
+  const json t = rig.result(id)["session_time_s"]["without_iron"];
+  EXPECT_NEAR(t["predicted"]["readings"].get<double>(), 10 * 12 / 50.0, 0.05) << t.dump();
 }
