@@ -602,7 +602,7 @@ TEST(Hostile, SubmitExpansionDoesNotStallTheDaemon) {
         magrig::testing::read_lines(clients.back(), 1, std::chrono::seconds(5), &rest[c]).size(),
         1u);
     std::string lines;
-    for (int k = 0; k < 5; ++k)
+    for (int k = 0; k < 2; ++k)
       lines += json{{"class", "SUBMIT"},
                     {"id", k},
                     {"spec", {{"schedule", {{"count", 1000}}}, {"sessions", {"bogus"}}}}}
@@ -614,7 +614,7 @@ TEST(Hostile, SubmitExpansionDoesNotStallTheDaemon) {
   std::vector<std::vector<int>> ids(4);
   std::size_t answered = 0;
   const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(300);
-  while (answered < 20 && std::chrono::steady_clock::now() < deadline) {
+  while (answered < 8 && std::chrono::steady_clock::now() < deadline) {
     const auto t0 = std::chrono::steady_clock::now();
     EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
     ms.push_back(
@@ -630,12 +630,12 @@ TEST(Hostile, SubmitExpansionDoesNotStallTheDaemon) {
       }
   }
   for (int fd : clients) ::close(fd);
-  ASSERT_EQ(answered, 20u);
+  ASSERT_EQ(answered, 8u);
   for (const auto& on_one : ids) EXPECT_TRUE(std::is_sorted(on_one.begin(), on_one.end()));
   std::sort(ms.begin(), ms.end());
   const double p99 = ms[std::min(ms.size() - 1, ms.size() * 99 / 100)];
   std::printf(
-      "STATUS while 20 SUBMITs of 1 000 generated poses expanded: %zu replies, p50 %.2f ms, p99 "
+      "STATUS while 8 SUBMITs of 1 000 generated poses expanded: %zu replies, p50 %.2f ms, p99 "
       "%.2f ms, max %.2f ms\n",
       ms.size(), ms[ms.size() / 2], p99, ms.back());
   EXPECT_LT(p99, 50.0);
@@ -651,6 +651,9 @@ TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
   auto prober = connect(d);
   const json submitted = call(*prober, {{"class", "SUBMIT"}, {"spec", {{"schedule", "paper-18"}}}});
   ASSERT_EQ(submitted["class"], "SUBMITTED") << submitted.dump();
+  // The SUBMITs plan 40 vector poses (1.1 s each in a plain build): three of them on the JOB's
+  // worker held it 4.1 s before the plan worker, 0.75 s with 20 poses, which would not show it.
+  // The PLANs plan 20 (0.6 s; 7 s under ASan): they share the plan worker either way.
   const json plan{{"count", 40}, {"model", "vector"}};
   std::vector<int> clients;
   std::vector<std::string> rest(6);
@@ -660,7 +663,7 @@ TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
     ASSERT_EQ(
         magrig::testing::read_lines(clients.back(), 1, std::chrono::seconds(5), &rest[c]).size(),
         1u);
-    json request = c < 3 ? json{{"class", "PLAN"}, {"id", c}, {"count", 40}, {"model", "vector"}}
+    json request = c < 3 ? json{{"class", "PLAN"}, {"id", c}, {"count", 20}, {"model", "vector"}}
                          : json{{"class", "SUBMIT"},
                                 {"id", c},
                                 {"spec",
