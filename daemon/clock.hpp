@@ -15,6 +15,9 @@ class Clock {
   virtual ~Clock() = default;
   // Seconds since the Unix epoch (what the store and the events carry).
   virtual double now_s() const = 0;
+  // Seconds on a clock that never steps (an NTP correction moves now_s, not this): what waits
+  // and durations are measured on.
+  virtual double monotonic_s() const = 0;
   // Waits on cv, with lock held, until notified or `seconds` of this clock have passed (either
   // may come first; callers re-check what they wait for).
   virtual void wait(std::unique_lock<std::mutex>& lock, std::condition_variable& cv,
@@ -27,9 +30,13 @@ class SystemClock final : public Clock {
     return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch())
         .count();
   }
+  double monotonic_s() const override {
+    return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch())
+        .count();
+  }
   void wait(std::unique_lock<std::mutex>& lock, std::condition_variable& cv,
             double seconds) const override {
-    cv.wait_for(lock, std::chrono::duration<double>(seconds));
+    cv.wait_for(lock, std::chrono::duration<double>(seconds));  // on the steady clock
   }
 };
 

@@ -106,9 +106,9 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
       spdlog::info("{}: magnetometer reconnected", where);
     }
     // The driver drops whatever arrived before this call: only readings after the settle.
-    const double read_began_s = clock_.now_s();
+    const double read_began_s = clock_.monotonic_s();
     auto r = magnetometer_.read(spec.samples_per_pose, spec.discard_per_pose, mc.read_timeout);
-    const double took_s = clock_.now_s() - read_began_s;
+    const double took_s = clock_.monotonic_s() - read_began_s;
     liveness_.beat();
     if (!r) {
       last_error = describe(r.error());

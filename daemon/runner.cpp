@@ -296,7 +296,7 @@ nlohmann::json Runner::snapshot_event(long job) const {
 }
 
 void Runner::thread_main() {
-  double next_connect_s = clock_.now_s();
+  double next_connect_s = clock_.monotonic_s();
   while (true) {
     liveness_.beat();
     long job = 0;
@@ -345,14 +345,14 @@ void Runner::thread_main() {
     try {
       store_unsaved_states();
       if (table_up) refresh_table_state();
-      if ((!table_up || !mag_up) && clock_.now_s() >= next_connect_s) {
+      if ((!table_up || !mag_up) && clock_.monotonic_s() >= next_connect_s) {
         if (!table_up) connect_table();
         if (!mag_up) connect_magnetometer();
-        next_connect_s = clock_.now_s() + 2;
+        next_connect_s = clock_.monotonic_s() + 2;
       }
     } catch (const std::exception& e) {
       spdlog::error("runner: {}", e.what());
-      next_connect_s = clock_.now_s() + 2;
+      next_connect_s = clock_.monotonic_s() + 2;
     }
   }
 }
@@ -363,9 +363,9 @@ void Runner::release_claim() {
 }
 
 bool Runner::wait_interruptible(double seconds) {
-  const double until_s = clock_.now_s() + seconds;
+  const double until_s = clock_.monotonic_s() + seconds;
   std::unique_lock lock(mutex_);
-  for (double left_s; !abort_ && (left_s = until_s - clock_.now_s()) > 0;) {
+  for (double left_s; !abort_ && (left_s = until_s - clock_.monotonic_s()) > 0;) {
     clock_.wait(lock, cv_, std::min(left_s, 0.1));
     liveness_.beat();
   }

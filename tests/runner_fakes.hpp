@@ -36,6 +36,7 @@ namespace magrig::testing {
 class TestClock final : public daemon::Clock {
  public:
   double now_s() const override { return now_s_.load(); }
+  double monotonic_s() const override { return now_s_.load(); }  // virtual time never steps
   void wait(std::unique_lock<std::mutex>& lock, std::condition_variable& cv,
             double seconds) const override {
     cv.wait_for(lock, std::chrono::microseconds(200));
