@@ -186,4 +186,3 @@ TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
       };
   same(documented, live, "PLAN");
 }
-
