@@ -45,9 +45,9 @@ std::span<const Daemon::Command> Daemon::commands() {
       {"JOB", false, &Daemon::on_job_read},
       {"JOBS", false, &Daemon::on_jobs},
       {"WATCH", false, &Daemon::on_watch},
-      {"CONFIRM", true, &Daemon::on_job_control},
-      {"ABORT", true, &Daemon::on_job_control},
-      {"RESUME", true, &Daemon::on_job_control},
+      {"CONFIRM", true, &Daemon::on_confirm},
+      {"ABORT", true, &Daemon::on_abort},
+      {"RESUME", true, &Daemon::on_resume},
       {"ESTOP", true, &Daemon::on_estop},
       {"RESET", true, &Daemon::on_reset},
       {"FIT", false, &Daemon::on_fit},
@@ -148,16 +148,31 @@ nlohmann::json Daemon::on_job_read(protocol::Request& r, ClientInfo& client) {
       busy_message(req->cls));
 }
 
-// CONFIRM, ABORT and RESUME: the runner takes them at once.
-nlohmann::json Daemon::on_job_control(protocol::Request& r, ClientInfo&) {
+namespace {
+
+// CONFIRM, ABORT and RESUME: a job number, and the runner's answer at once.
+template <typename Take>
+nlohmann::json job_control(const protocol::Request& r, Take take) {
   const auto id = job_id(r);
   if (!id)
     return error(r.id, errc::bad_request,
                  r.cls + " needs \"job\": a job number (a whole number ≥ 1)");
-  const RequestResult e = r.cls == "CONFIRM" ? runner_->confirm(*id)
-                          : r.cls == "ABORT" ? runner_->abort(*id)
-                                             : runner_->resume(*id);
+  const RequestResult e = take(*id);
   return e ? error(r.id, e->code, e->message) : reply(r, "OK", {{"job", *id}});
+}
+
+}  // namespace
+
+nlohmann::json Daemon::on_confirm(protocol::Request& r, ClientInfo&) {
+  return job_control(r, [this](long id) { return runner_->confirm(id); });
+}
+
+nlohmann::json Daemon::on_abort(protocol::Request& r, ClientInfo&) {
+  return job_control(r, [this](long id) { return runner_->abort(id); });
+}
+
+nlohmann::json Daemon::on_resume(protocol::Request& r, ClientInfo&) {
+  return job_control(r, [this](long id) { return runner_->resume(id); });
 }
 
 nlohmann::json Daemon::on_jobs(protocol::Request& r, ClientInfo&) {

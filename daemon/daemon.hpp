@@ -51,7 +51,9 @@ class Daemon {
   nlohmann::json on_status(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_submit(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_job_read(protocol::Request& r, ClientInfo& client);  // JOB POSES EXPORT REPORT
-  nlohmann::json on_job_control(protocol::Request& r, ClientInfo& client);  // CONFIRM ABORT RESUME
+  nlohmann::json on_confirm(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_abort(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_resume(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_jobs(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_watch(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_estop(protocol::Request& r, ClientInfo& client);
