@@ -41,8 +41,9 @@ void write_csv(const std::string& path, long readings, long per_pose) {
     const Vec3 h = sim::true_reading(sensor, m, a);
     for (long k = 0; k < per_pose; ++k) {
       if (per_pose > 1) std::fprintf(f, "%ld,", p);
-      std::fprintf(f, "%.4f,%.4f,%.4f,%.3f,%.3f,%.3f\n", a.yaw_deg, a.pitch_deg, a.roll_deg,
-                   h.x() + noise(rng), h.y() + noise(rng), h.z() + noise(rng));
+      const Vec3 r = h + sim::draw_xyz([&] { return noise(rng); });
+      std::fprintf(f, "%.4f,%.4f,%.4f,%.3f,%.3f,%.3f\n", a.yaw_deg, a.pitch_deg, a.roll_deg, r.x(),
+                   r.y(), r.z());
     }
   }
   std::fclose(f);

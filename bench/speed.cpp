@@ -24,7 +24,7 @@ std::vector<Vec3> samples(int n) {
   out.reserve(n);
   for (int i = 0; i < n; ++i)
     out.push_back(sim::true_reading(sensor, m, {yaw(rng), tilt(rng), tilt(rng)}) +
-                  Vec3(noise(rng), noise(rng), noise(rng)));
+                  sim::draw_xyz([&] { return noise(rng); }));
   return out;
 }
 

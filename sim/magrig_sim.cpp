@@ -65,7 +65,7 @@ int generate(std::uint64_t seed, const std::string& schedule, int poses, double 
         r.observation.attitude = attitudes[i];
         r.observation.pose = static_cast<int>(i);
         for (int k = 0; k < readings; ++k) {
-          r.observation.field_nT = truth + Vec3(noise(rng), noise(rng), noise(rng));
+          r.observation.field_nT = truth + sim::draw_xyz([&] { return noise(rng); });
           rows.push_back(r);
         }
         continue;

@@ -20,12 +20,13 @@ SensorModel random_sensor(std::mt19937_64& rng, double scale_pct, double max_ang
   non_orth(1, 0) = std::sin(angle(rng) * kDeg);
   non_orth(2, 0) = std::sin(angle(rng) * kDeg);
   non_orth(2, 1) = std::sin(angle(rng) * kDeg);
+  const double about_z = angle(rng), about_y = angle(rng), about_x = angle(rng);  // see draw_xyz
   const Mat3 misalignment =
-      frame_rotation_x(angle(rng)) * frame_rotation_y(angle(rng)) * frame_rotation_z(angle(rng));
-  const Vec3 s(1 + scale(rng), 1 + scale(rng), 1 + scale(rng));
+      frame_rotation_x(about_x) * frame_rotation_y(about_y) * frame_rotation_z(about_z);
+  const Vec3 s = draw_xyz([&] { return 1 + scale(rng); });
   SensorModel m;
   m.sensor_matrix = s.asDiagonal() * non_orth * misalignment;
-  m.offset_nT = Vec3(offset(rng), offset(rng), offset(rng));
+  m.offset_nT = draw_xyz([&] { return offset(rng); });
   return m;
 }
 
@@ -38,7 +39,7 @@ IronBlock random_iron_block(std::mt19937_64& rng) {
   e(2, 0) = e(0, 2);
   e(2, 1) = e(1, 2);
   b.soft_iron = Mat3::Identity() + e;
-  b.hard_iron_nT = Vec3(hard(rng), hard(rng), hard(rng));
+  b.hard_iron_nT = draw_xyz([&] { return hard(rng); });
   return b;
 }
 
@@ -58,7 +59,7 @@ Observation measure_pose(const SensorModel& s, const Vec3& m, const Attitude& a,
   const Vec3 truth = true_reading(s, m, a);
   Vec3 sum = Vec3::Zero(), sum_sq = Vec3::Zero();
   for (int i = 0; i < readings; ++i) {
-    const Vec3 r = truth + Vec3(noise(rng), noise(rng), noise(rng));
+    const Vec3 r = truth + draw_xyz([&] { return noise(rng); });
     sum += r;
     sum_sq += r.cwiseProduct(r);
   }

@@ -39,6 +39,17 @@ IronBlock random_iron_block(std::mt19937_64& rng);
 SensorModel with_iron(const SensorModel& sensor, const IronBlock& iron);
 
 // The noise-free reading at an attitude.
+// Three draws in a fixed order: z, y, then x. `Vec3(d(rng), d(rng), d(rng))` leaves the order to
+// the compiler (GCC draws z first, clang x), so the same seed gave other data with clang; this
+// is GCC's order, so every seeded figure measured so far stays as it was.
+template <typename Draw>
+Vec3 draw_xyz(Draw&& draw) {
+  const double z = draw();
+  const double y = draw();
+  const double x = draw();
+  return {x, y, z};
+}
+
 Vec3 true_reading(const SensorModel& sensor, const Vec3& field_lab_nT, const Attitude& attitude);
 
 // The mean of `readings` noisy readings with their per-axis spread, as a pose observation.

@@ -399,9 +399,10 @@ Vec3 RigServer::reading() {
                      table_.axis(2).position_deg};
   std::normal_distribution<double> noise(0, opt_.noise_nT), motion(0, opt_.motion_noise_nT);
   Vec3 h = true_reading(s, m_, att);
-  for (int k = 0; k < 3; ++k)
-    h[k] +=
-        noise(rng_) + opt_.drift_nT_per_s * now_s() + (table_.any_moving() ? motion(rng_) : 0.0);
+  for (int k = 0; k < 3; ++k) {
+    const double n = noise(rng_);  // drawn before the motion's: `a(rng) + b(rng)` has no order
+    h[k] += n + opt_.drift_nT_per_s * now_s() + (table_.any_moving() ? motion(rng_) : 0.0);
+  }
   if (faults_.mag_spikes > 0) {
     --faults_.mag_spikes;
     h[static_cast<int>(rng_() % 3)] += 5000;

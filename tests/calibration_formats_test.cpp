@@ -21,6 +21,7 @@
 #include "calib/polar.hpp"
 #include "protocol/calibration_formats.hpp"
 #include "protocol/fit_json.hpp"
+#include "sim/physics.hpp"
 
 namespace fs = std::filesystem;
 using magrig::Mat3;
@@ -60,7 +61,7 @@ std::vector<Vec3> raw_readings(const CalibrationForExport& c, int n = 40) {
   std::normal_distribution<double> g;
   std::vector<Vec3> out;
   for (int i = 0; i < n; ++i) {
-    const Vec3 truth = Vec3(g(rng), g(rng), g(rng)).normalized() * 47000;
+    const Vec3 truth = magrig::sim::draw_xyz([&] { return g(rng); }).normalized() * 47000;
     out.push_back(c.matrix.inverse() * truth + c.offset_nT);
   }
   return out;

@@ -339,7 +339,7 @@ TEST(Auto, NinePosesOfAFourPercentScaleSensorNeverGiveASilentSphere) {
     std::uniform_real_distribution<double> u(-1, 1);
     sensor.sensor_matrix << 1.04, 0.01 * u(rng), 0.01 * u(rng), 0.01 * u(rng), 0.96, 0.01 * u(rng),
         0.01 * u(rng), 0.01 * u(rng), 1.0 + 0.02 * u(rng);
-    sensor.offset_nT = Vec3(300 * u(rng), 300 * u(rng), 300 * u(rng));
+    sensor.offset_nT = sim::draw_xyz([&] { return 300 * u(rng); });
     const auto obs = observe(sensor, m, attitudes, 1.0, rng, 8);
     FitOptions opt;
     opt.method = Method::automatic;

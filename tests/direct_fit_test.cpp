@@ -7,6 +7,7 @@
 #include <random>
 
 #include "calib/direct_fit.hpp"
+#include "sim/physics.hpp"
 
 using namespace magrig;
 
@@ -15,7 +16,8 @@ namespace {
 std::vector<Vec3> ellipsoid_points(const Mat3& a, const Vec3& c, int n, std::mt19937_64& rng) {
   std::normal_distribution<double> g(0, 1);
   std::vector<Vec3> pts;
-  for (int i = 0; i < n; ++i) pts.push_back(c + a * Vec3(g(rng), g(rng), g(rng)).normalized());
+  for (int i = 0; i < n; ++i)
+    pts.push_back(c + a * sim::draw_xyz([&] { return g(rng); }).normalized());
   return pts;
 }
 Mat3 truth_a() {
@@ -92,10 +94,10 @@ TEST(DirectFit, TheSymmetricSolutionIsTheTextbookGeneralEigenvector) {
   for (double noise : {1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7})
     for (int n : {12, 18, 60})
       for (int rep = 0; rep < 20; ++rep) {
-        const Vec3 centre(0.02 * g(rng), 0.02 * g(rng), 0.02 * g(rng));
+        const Vec3 centre = sim::draw_xyz([&] { return 0.02 * g(rng); });
         ScatterAccumulator acc(1.0);
         for (Vec3 p : ellipsoid_points(truth_a(), centre, n, rng))
-          acc.add(Vec3(p + noise * Vec3(g(rng), g(rng), g(rng))));
+          acc.add(Vec3(p + noise * sim::draw_xyz([&] { return g(rng); })));
         const Eigen::Matrix<double, 10, 10> s = acc.scatter();
         auto q = li_griffiths_fit(s);
         ASSERT_TRUE(q) << q.error().message;

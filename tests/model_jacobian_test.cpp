@@ -10,6 +10,7 @@
 
 #include "calib/attitude.hpp"
 #include "calib/models.hpp"
+#include "sim/physics.hpp"
 
 using namespace magrig;
 using namespace magrig::model;
@@ -55,7 +56,7 @@ TEST(ModelJacobians, ClosedFormEqualsAutomaticDifferentiation) {
   std::uniform_real_distribution<double> u(-1, 1), yaw(0, 360), tilt(-90, 90);
   for (int trial = 0; trial < 200; ++trial) {
     // A normalised reading near the unit sphere, an offset, a strongly non-ideal W.
-    const Vec3 h(1.2 * u(rng), 1.2 * u(rng), 1.2 * u(rng));
+    const Vec3 h = sim::draw_xyz([&] { return 1.2 * u(rng); });
     std::vector<double> e = {0.3 * u(rng),     0.3 * u(rng),     0.3 * u(rng),
                              1 + 0.4 * u(rng), 1 + 0.4 * u(rng), 1 + 0.4 * u(rng),
                              0.2 * u(rng),     0.2 * u(rng),     0.2 * u(rng)};
@@ -113,7 +114,7 @@ TEST(ModelJacobians, CompressedChunksGiveCeresTheSameCostGradientAndGaussNewtonM
   std::vector<ShapedEllipsoidResidual<9>> ellipsoid;
   std::vector<VectorResidual> vector;
   for (int i = 0; i < 256; ++i) {
-    const Vec3 h(1.1 * u(rng), 1.1 * u(rng), 1.1 * u(rng));
+    const Vec3 h = sim::draw_xyz([&] { return 1.1 * u(rng); });
     ellipsoid.push_back({{h, 1.0}});
     vector.push_back({h, sensor_from_lab({yaw(rng), tilt(rng), tilt(rng)}), 2.0});
   }
@@ -134,7 +135,7 @@ TEST(ModelJacobians, ChunkKeepsItsLastEvaluationOnlyForTheSameTheta) {
   std::vector<VectorResidual> vector;
   for (int i = 0; i < 64; ++i)
     vector.push_back(
-        {Vec3(u(rng), u(rng), u(rng)), sensor_from_lab({yaw(rng), tilt(rng), 0}), 1.0});
+        {sim::draw_xyz([&] { return u(rng); }), sensor_from_lab({yaw(rng), tilt(rng), 0}), 1.0});
   std::vector<int> index(vector.size());
   for (size_t i = 0; i < index.size(); ++i) index[i] = static_cast<int>(i);
   std::vector<double> a = {1, 0, 0, 0, 1, 0, 0, 0, 1, 0.1, 0, 0, 0.9, 0.2};

@@ -1,5 +1,6 @@
 // Grouping readings into poses, against statistics computed here directly from the readings.
 #include "calib/pose_grouping.hpp"
+#include "sim/physics.hpp"
 
 #include <gtest/gtest.h>
 
@@ -20,7 +21,7 @@ TEST(PoseGrouping, MeanCountAndSpreadPoolAsIfEveryReadingWereSeenAtOnce) {
       const int n = 1 + (round * 7 + p) % 5;
       std::vector<Vec3> part;
       for (int k = 0; k < n; ++k)
-        part.push_back(truth[p] + Vec3(noise(rng), noise(rng), noise(rng)));
+        part.push_back(truth[p] + sim::draw_xyz([&] { return noise(rng); }));
       Vec3 mean = Vec3::Zero();
       for (const auto& r : part) mean += r / n;
       Observation row;

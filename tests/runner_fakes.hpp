@@ -381,7 +381,8 @@ class FakeMagnetometer final : public drivers::Magnetometer {
       const int kept = i - discard;
       Vec3 v = truth;
       if (!frozen_)
-        v += Vec3(noise(rng_), noise(rng_), noise(rng_)) + Vec3::Constant(next.drift_nT * kept);
+        v += magrig::sim::draw_xyz([&] { return noise(rng_); }) +
+             Vec3::Constant(next.drift_nT * kept);
       if (kept % 3 == 1 && kept / 3 < next.spikes) v += Vec3::Constant(next.spike_nT);
       for (int a = 0; a < 3; ++a) v[a] = std::round(v[a] / 0.1) * 0.1;
       const auto t = std::chrono::system_clock::time_point(

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "calib/subset_search.hpp"
+#include "sim/physics.hpp"
 
 namespace {
 
@@ -25,7 +26,7 @@ Eigen::MatrixXd cap_design(int n, std::mt19937_64& rng) {
   std::normal_distribution<double> g(0, 1);
   Eigen::MatrixXd j(n, kParams);
   for (int i = 0; i < n;) {
-    Eigen::Vector3d u(g(rng), g(rng), g(rng));
+    Eigen::Vector3d u = magrig::sim::draw_xyz([&] { return g(rng); });
     u.normalize();
     if (u.z() < std::cos(60 * M_PI / 180)) continue;
     j.row(i) << u.x(), u.y(), u.z(), u.x() * u.x(), u.y() * u.y(), u.z() * u.z(), 2 * u.x() * u.y(),
