@@ -39,7 +39,9 @@ if(MAGRIG_SANITIZE)
                       -fno-sanitize-recover=all)
   # GCC 12 reports false maybe-uninitialized warnings inside libstdc++ (std::regex, std::function)
   # when instrumenting; the normal build keeps the warning.
-  add_compile_options(-Wno-maybe-uninitialized)
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    add_compile_options(-Wno-maybe-uninitialized)
+  endif()
   add_link_options(-fsanitize=address,undefined -fno-sanitize=vptr)
 endif()
 
