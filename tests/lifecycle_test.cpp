@@ -2,7 +2,8 @@
 // takes many watchdog timeouts, a daemon killed and restarted after the table's watchdog tripped,
 // an e-stop and its RESET, SIGTERM mid-job, a second daemon on the same store, watchers that
 // attach late, a controller that restarts with other power-on settings, a streaming instrument
-// whose readings while moving must never reach a pose, and wrong instrument settings.
+// whose readings while moving must never reach a pose, wrong instrument settings, and the seed's
+// procedure on an ACUTROL-style rig that is not ours (tests/peers/acutrol_rig.py).
 #include <gtest/gtest.h>
 
 #include <functional>
@@ -14,10 +15,12 @@
 
 #include "api_test_helpers.hpp"
 #include "daemon/store.hpp"
+#include "ml_oracle.hpp"
 #include "sim/physics.hpp"
 
 using namespace magrig;
 using namespace magrig::testing;
+using magrig::testing::EllipsoidOracle;
 using nlohmann::json;
 
 namespace {
@@ -742,4 +745,113 @@ TEST(AcutrolLifecycle, ADemandTheControllerRefusesFailsTheJobNamingItNotRetried)
   EXPECT_NE(j.dump().find("pose 3"), std::string::npos) << j.dump();
   EXPECT_EQ(j["poses"].size(), 2u);  // the two before it kept
   EXPECT_EQ(d.log().find("re-issuing the pose"), std::string::npos) << d.log();
+}
+
+// A rig that is not ours: tests/peers/acutrol_rig.py, an ACUTROL-style table and a fluxgate
+// streaming while it moves, written from docs/ alone (no code shared with magrig-sim), with a
+// sensor and an iron block of its own. magrigd configured from docs/configuration.md's keys
+// runs the seed's procedure on it — the 18 attitudes, the operator's steps, the validation
+// attitudes in both sessions — and its with-iron validation must come within 2× that of an
+// independent maximum-likelihood fit (tests/ml_oracle.hpp) of the same stored readings.
+TEST(AcutrolInterop, AnIndependentTableAndFluxgateRunTheSeedsProcedureWithinTwiceAnOracle) {
+  TempDir dir;
+  PeerProcess peer(
+      {"/usr/bin/python3", std::string(MAGRIG_SOURCE_DIR) + "/tests/peers/acutrol_rig.py"});
+  const json& info = peer.info();
+  const double field_nT = info["field_nT"];
+  json axis = {{"min_deg", -80},
+               {"max_deg", 80},
+               {"rate_deg_per_s", 240},
+               {"acceleration_deg_per_s2", 1200}};
+  json yaw = {{"min_deg", -360},
+              {"max_deg", 360},
+              {"rate_deg_per_s", 360},
+              {"acceleration_deg_per_s2", 1800}};
+  const json config = {{"api", {{"unix_socket", dir.path + "/magrigd.sock"}}},
+                       {"turntable",
+                        {{"driver", "acutrol"},
+                         {"transport", "tcp"},
+                         {"host", "127.0.0.1"},
+                         {"port", info["acutrol_port"]},
+                         {"axes", {yaw, axis, axis}}}},
+                       {"magnetometer",
+                        {{"driver", "ascii-line"},
+                         {"transport", "tcp"},
+                         {"port", info["fluxgate_port"]},
+                         {"sample_rate_hz", 100},
+                         {"resolution_nT", 0.1},
+                         {"samples_per_pose", 10},
+                         {"discard_per_pose", 2}}},
+                       {"site", {{"field_nT", field_nT}}},
+                       {"store", {{"path", dir.path + "/magrigd.db"}}},
+                       {"schedules_dir", std::string(MAGRIG_SOURCE_DIR) + "/config/schedules"}};
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const json spec = {{"schedule", "paper-18"},
+                     {"validation", "paper-validation"},
+                     {"sessions", {"without_iron", "with_iron"}},
+                     {"method", "ellipsoid"},
+                     {"settle_s", 0.1}};
+  const long id = submit(*c, spec);
+  ASSERT_GT(id, 0);
+  for (const char* step : {"remove the iron block", "mount the iron block"}) {
+    json j = until(
+        *c, id, [&](const json& j) { return waiting_for(j, step) || ended(j); },
+        std::chrono::seconds(180));
+    ASSERT_TRUE(waiting_for(j, step)) << j.dump() << d.log();
+    if (std::string(step) == "mount the iron block") {
+      EXPECT_EQ(peer.command("iron on"), R"({"ok": "iron on"})");
+    }
+    EXPECT_EQ(call(*c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  }
+  const json j = until(*c, id, ended, std::chrono::seconds(180));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+
+  // The oracle on the stored means, started from the peer's truth (with the block:
+  // A' = A·S, b' = A·h_iron + b).
+  const auto matrix = [](const json& m) {
+    Mat3 a;
+    for (int r = 0; r < 3; ++r)
+      for (int k = 0; k < 3; ++k) a(r, k) = m[r][k].get<double>();
+    return a;
+  };
+  const auto vec = [](const json& v) { return Vec3(v[0].get<double>(), v[1], v[2]); };
+  const json& truth = info["truth"];
+  const Mat3 a_iron = matrix(truth["sensor_matrix"]) * matrix(truth["iron_matrix"]);
+  const Vec3 b_iron =
+      matrix(truth["sensor_matrix"]) * vec(truth["iron_nT"]) + vec(truth["offset_nT"]);
+  std::vector<Observation> calibration;
+  std::vector<Vec3> validation;
+  for (const auto& p : j["poses"]) {
+    if (p["session"] != "with_iron") continue;
+    if (p["phase"] == "validation") {
+      validation.push_back(vec(p["field_nT"]));
+    } else {
+      Observation o;
+      o.field_nT = vec(p["field_nT"]);
+      o.num_samples = p["samples"];
+      calibration.push_back(o);
+    }
+  }
+  ASSERT_EQ(calibration.size(), 18u);
+  const json& rows = j["result"]["comparison"]["rows"];
+  ASSERT_EQ(rows.size(), validation.size());
+  ASSERT_EQ(validation.size(), 9u);
+  const EllipsoidOracle oracle = fit_ellipsoid_oracle(calibration, a_iron, b_iron, field_nT);
+  double ours_ss = 0, oracle_ss = 0;
+  for (size_t k = 0; k < validation.size(); ++k) {
+    const double ours = rows[k]["with_iron_corrected_nT"].get<double>() - field_nT;
+    const double theirs = oracle.corrected_total_nT(validation[k]) - field_nT;
+    ours_ss += ours * ours;
+    oracle_ss += theirs * theirs;
+  }
+  const double ours_rms = std::sqrt(ours_ss / double(validation.size()));
+  const double oracle_rms = std::sqrt(oracle_ss / double(validation.size()));
+  std::printf("with-iron validation RMS: magrig %.3f nT, oracle %.3f nT (%.2f×)\n", ours_rms,
+              oracle_rms, ours_rms / oracle_rms);
+  EXPECT_LE(ours_rms, 2 * oracle_rms) << j["result"].dump();
+  // The block is real: uncorrected, the with-iron totals are far off the field.
+  const double before_nT = j["result"]["comparison"]["rms_error_before_nT"];
+  std::printf("the block's effect uncorrected: %.1f nT RMS\n", before_nT);
+  EXPECT_GT(before_nT, 100);
 }

@@ -19,9 +19,14 @@
 #include "calib/cramer_rao.hpp"
 #include "calib/pose_planning.hpp"
 #include "calib/robust_solver.hpp"
+#include "ml_oracle.hpp"
 #include "sim/physics.hpp"
 
 using namespace magrig;
+using magrig::testing::EllipsoidOracle;
+using magrig::testing::gauss_newton;
+using magrig::testing::numerical_jacobian;
+using magrig::testing::sym;
 
 namespace {
 
@@ -29,82 +34,13 @@ constexpr double kSigma = 1.0;  // nT per axis, one reading
 constexpr int kReadings = 4;
 const double kPoseSigma = kSigma / std::sqrt(double(kReadings));
 
-Mat3 sym(const Eigen::VectorXd& p, int at) {
-  Mat3 w;
-  w << p[at], p[at + 3], p[at + 4], p[at + 3], p[at + 1], p[at + 5], p[at + 4], p[at + 5],
-      p[at + 2];
-  return w;
-}
-
-// The Jacobian of `residuals` at θ by central differences (and the residuals there).
-template <typename Residuals>
-Eigen::MatrixXd numerical_jacobian(const Eigen::VectorXd& theta, const Residuals& residuals,
-                                   Eigen::VectorXd* r) {
-  *r = residuals(theta);
-  Eigen::MatrixXd j(r->size(), theta.size());
-  for (int k = 0; k < theta.size(); ++k) {
-    const double h = 1e-6 * std::max(1.0, std::abs(theta[k]));
-    Eigen::VectorXd up = theta, down = theta;
-    up[k] += h;
-    down[k] -= h;
-    j.col(k) = (residuals(up) - residuals(down)) / (2 * h);
-  }
-  return j;
-}
-
-// Minimises Σ r(θ)ᵀr(θ) by Gauss–Newton with central differences, from `start` (the truth:
-// the oracle only has to find the optimum near it).
-template <typename Residuals>
-Eigen::VectorXd gauss_newton(Eigen::VectorXd theta, const Residuals& residuals) {
-  for (int it = 0; it < 30; ++it) {
-    Eigen::VectorXd r;
-    const Eigen::MatrixXd j = numerical_jacobian(theta, residuals, &r);
-    const Eigen::VectorXd step = (j.transpose() * j).ldlt().solve(-j.transpose() * r);
-    theta += step;
-    if (step.norm() < 1e-12 * (1 + theta.norm())) break;
-  }
-  return theta;
-}
-
-// Ellipsoid oracle: θ = [b, W (6)], the magnitude F given; residual of pose i is its first-order
-// orthogonal distance to the surface |W(h − b)| = F, times sqrt(readings).
-struct EllipsoidOracle {
-  Vec3 offset;
-  Mat3 w;
-  double field;
-  double validation_error(const Vec3& h, const Attitude&) const {
-    return (w * (h - offset)).norm() - field;
-  }
-};
-
 // With `jacobian`, also the residuals and their Jacobian at the optimum (for the
 // best-subset test below).
 EllipsoidOracle fit_ellipsoid_oracle(const std::vector<Observation>& obs, const sim::SensorModel& s,
                                      double field, Eigen::MatrixXd* jacobian = nullptr,
                                      Eigen::VectorXd* residual = nullptr) {
-  // Start on the truth's own ellipsoid: W = (A Aᵀ)^(-1/2).
-  Eigen::SelfAdjointEigenSolver<Mat3> e(s.sensor_matrix * s.sensor_matrix.transpose());
-  const Mat3 w_true = e.eigenvectors() * e.eigenvalues().cwiseSqrt().cwiseInverse().asDiagonal() *
-                      e.eigenvectors().transpose();
-  Eigen::VectorXd theta(9);
-  theta.head<3>() = s.offset_nT;
-  theta.segment<6>(3) << w_true(0, 0), w_true(1, 1), w_true(2, 2), w_true(0, 1), w_true(0, 2),
-      w_true(1, 2);
-  const auto residuals = [&](const Eigen::VectorXd& p) {
-    const Vec3 b = p.head<3>();
-    const Mat3 w = sym(p, 3);
-    Eigen::VectorXd r(obs.size());
-    for (size_t i = 0; i < obs.size(); ++i) {
-      const Vec3 u = w * (obs[i].field_nT - b);
-      const Vec3 gradient = w.transpose() * u / u.norm();
-      r[static_cast<long>(i)] =
-          std::sqrt(double(obs[i].num_samples)) * (u.norm() - field) / gradient.norm();
-    }
-    return r;
-  };
-  const Eigen::VectorXd p = gauss_newton(theta, residuals);
-  if (jacobian) *jacobian = numerical_jacobian(p, residuals, residual);
-  return {p.head<3>(), sym(p, 3), field};
+  return magrig::testing::fit_ellipsoid_oracle(obs, s.sensor_matrix, s.offset_nT, field, jacobian,
+                                               residual);
 }
 
 // Vector oracle: θ = [A (9, row-major), b, inclination, declination], F given;
@@ -195,7 +131,7 @@ Trial make_trial(const Case& c, const std::vector<Attitude>& attitudes, const Ve
   for (int k = 0; k < c.displaced; ++k) {
     const auto i = static_cast<size_t>(order[static_cast<size_t>(k)]);
     Vec3 dir = c.direction == Direction::radial ? (t.obs[i].field_nT - t.sensor.offset_nT)
-                                                : Vec3(g(rng), g(rng), g(rng));
+                                                : sim::draw_xyz([&] { return g(rng); });
     // Away from or towards the centre, as a nearby magnet would either way.
     const double sign = c.direction == Direction::radial && (k % 2) ? -1 : 1;
     t.obs[i].field_nT += sign * c.displacement_sigma * kPoseSigma * dir.normalized();
