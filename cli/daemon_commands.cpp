@@ -198,7 +198,12 @@ int result(Session& s, const std::string& command) {
     s.out << r->at("result").dump() << "\n";
   else
     print_result(r->at("result"), s.out);
-  return is_done(r->at("state")) ? 0 : kExitError;
+  if (is_done(r->at("state"))) return 0;
+  // A result of a job that did not end done (one session's fit kept, then a fault): printed,
+  // and the status says it is not the job's outcome.
+  s.err << "magrigctl " << command << ": job " << s.a.job << " is "
+        << r->at("state").get<std::string>() << ", not done: its result is partial\n";
+  return kExitError;
 }
 
 int calibration(Session& s, const std::string& command) {

@@ -218,6 +218,27 @@ TEST_F(HostileServer, RepliesOfTheWrongShapeAreAnUnusableDaemonNeverACrash) {
   }
 }
 
+// A result of a job that did not end done — one session's fit kept, then a fault; or a state
+// this magrigctl does not know — is printed, and exit 1 says why on stderr (fuzz_client_reply
+// found exit 1 with nothing said, for a state "dgne").
+TEST_F(HostileServer, AResultOfAJobNotDoneExitsOneSayingSo) {
+  const std::string result =
+      R"("result":{"sessions":{"without_iron":{"method":"ellipsoid","offset_nT":[1,2,3],)"
+      R"("matrix":[[1,0,0],[0,1,0],[0,0,1]],"field_nT":48000,"field_convention":"det1",)"
+      R"("residual_rms_nT":1,"noise_nT":1,"sd":{"available":true,"offset_nT":[0.5,0.5,0.5]},)"
+      R"("warnings":[],"rejected":[]}}}})";
+  for (const std::string state : {"failed", "dgne"}) {
+    const std::string reply = R"({"class":"JOB","id":1,"job":1,"state":")" + state + "\"," + result;
+    const CtlRun r = run_lines({"result", "1"}, {kHello, reply});
+    EXPECT_EQ(r.exit_status, 1) << state << ": signal " << r.signal << "; " << r.err;
+    EXPECT_NE(r.err.find("job 1 is " + state + ", not done"), std::string::npos) << r.err;
+  }
+  const CtlRun done = run_lines(
+      {"result", "1"}, {kHello, R"({"class":"JOB","id":1,"job":1,"state":"done",)" + result});
+  EXPECT_EQ(done.exit_status, 0) << done.err;
+  EXPECT_EQ(done.err, "");
+}
+
 TEST_F(HostileServer, EventsWatchedAsTheyComeAreNotMistakenForAMalformedReply) {
   // `wait` on events of the right shape, then one of the wrong shape.
   const CtlRun done = run_lines(
