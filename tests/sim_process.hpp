@@ -48,10 +48,10 @@ inline nlohmann::json spawn_until_ready(const std::vector<std::string>& args, pi
         deadline - std::chrono::steady_clock::now());
     if (left.count() <= 0 || ::poll(&p, 1, static_cast<int>(left.count())) <= 0)
       throw std::runtime_error(args[0] + " did not start");
-    char b[256];
-    const ssize_t n = ::read(*stdout_fd, b, 1);  // one byte: what follows the line stays unread
-    if (n <= 0) throw std::runtime_error(args[0] + " exited before it was ready");
-    line.append(b, static_cast<size_t>(n));
+    char ch;  // a byte at a time: what follows the line stays unread, for PeerProcess
+    if (::read(*stdout_fd, &ch, 1) != 1)
+      throw std::runtime_error(args[0] + " exited before it was ready");
+    line += ch;
   }
   return nlohmann::json::parse(line.substr(0, line.find('\n')));
 }
