@@ -66,9 +66,9 @@ void print_plan(const nlohmann::json& j, std::ostream& out) {
   out << "   # yaw_deg pitch_deg roll_deg   (in visiting order)\n";
   const auto& att = j.at("plan").at("attitudes");
   for (size_t i = 0; i < att.size(); ++i)
-    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", att.at(i).at("yaw_deg").get<double>())
-        << fmt("%10.1f", att.at(i).at("pitch_deg").get<double>())
-        << fmt("%9.1f", att.at(i).at("roll_deg").get<double>()) << "\n";
+    out << fmt("%4.0f", double(i + 1)) << fmt("%8.1f", att.at(i).at(0).get<double>())
+        << fmt("%10.1f", att.at(i).at(1).get<double>())
+        << fmt("%9.1f", att.at(i).at(2).get<double>()) << "\n";
   const auto& t = q.at("timing");
   out << "predicted offset sd per nT of noise (one reading per pose), and session time\n"
       << "(moves + in position " << fmt("%g", t.at("in_position_s").get<double>()) << " s + settle "

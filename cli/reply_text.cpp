@@ -63,9 +63,9 @@ void print_result(const nlohmann::json& result, std::ostream& out) {
     out << "validation (total field, nT):\n   yaw  pitch   roll   without      with    error  "
            "corr.w/o corr.with   error\n";
     for (const auto& r : c.at("rows")) {
-      out << f("%6.1f", r.at("attitude_deg").at("yaw").get<double>())
-          << f(" %6.1f", r.at("attitude_deg").at("pitch").get<double>())
-          << f(" %6.1f", r.at("attitude_deg").at("roll").get<double>())
+      const auto& a = r.at("attitude_deg");  // [yaw, pitch, roll]
+      out << f("%6.1f", a.at(0).get<double>()) << f(" %6.1f", a.at(1).get<double>())
+          << f(" %6.1f", a.at(2).get<double>())
           << f(" %9.1f", r.at("without_iron_total_nT").get<double>())
           << f(" %9.1f", r.at("with_iron_total_nT").get<double>())
           << f(" %8.1f", r.at("error_before_nT").get<double>())

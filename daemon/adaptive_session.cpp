@@ -17,7 +17,7 @@ Runner::AdaptiveStep Runner::adaptive_step(long id, const std::string& session,
                                            const JobSpec& spec) {
   std::vector<Observation> obs;
   for (const auto& p : store_.poses(id))
-    if (p.session == session && p.phase == "calibration") obs.push_back(observation_of(p));
+    if (p.session == session && p.phase == Phase::calibration) obs.push_back(observation_of(p));
   PlanRequest planning = rig_plan_request(config_);
   planning.model = spec.method;
   liveness_.busy_for(std::chrono::seconds(60));  // a fit of the session's poses is bounded
@@ -33,7 +33,7 @@ Runner::AdaptiveStep Runner::adaptive_step(long id, const std::string& session,
        {"max_poses", spec.stop_when->max_poses},
        {"reason", d.reason}};
   if (d.offset_sd_nT) {
-    o["offset_sd_nT"] = {d.offset_sd_nT->x(), d.offset_sd_nT->y(), d.offset_sd_nT->z()};
+    o["offset_sd_nT"] = protocol::vec_json(*d.offset_sd_nT);
     o["noise_nT"] = d.noise_nT;
   } else {
     o["offset_sd_nT"] = nullptr;
@@ -54,17 +54,14 @@ std::optional<Runner::JobFailure> Runner::run_adaptive(long id, const std::strin
                                                        const JobSpec& spec, int first_pose) {
   int k = first_pose;
   for (const auto& p : store_.poses(id))  // a resumed session goes on after its last pose
-    if (p.session == session && p.phase == "calibration") k = std::max(k, p.pose + 1);
+    if (p.session == session && p.phase == Phase::calibration) k = std::max(k, p.pose + 1);
   while (true) {
     auto step = adaptive_step(id, session, spec);
     nlohmann::json event = step.outcome;
     event["event"] = "adaptive";
     event["job"] = id;
     event["session"] = session;
-    if (step.next)
-      event["next_deg"] = {{"yaw", step.next->yaw_deg},
-                           {"pitch", step.next->pitch_deg},
-                           {"roll", step.next->roll_deg}};
+    if (step.next) event["next_attitude_deg"] = protocol::attitude_json(*step.next);
     emit(event);
     if (!step.next) {
       spdlog::info("{}: adaptive calibration stopped after {} poses: {}", session,
@@ -76,11 +73,11 @@ std::optional<Runner::JobFailure> Runner::run_adaptive(long id, const std::strin
       p.state = JobState::running;
       p.session = session;
       p.prompt.clear();
-      p.phase = "calibration";
+      p.phase = Phase::calibration;
       p.pose = k + 1;
       p.num_poses = spec.stop_when->max_poses;
     });
-    if (auto f = measure_pose(id, session, "calibration", k, *step.next, spec)) return f;
+    if (auto f = measure_pose(id, session, Phase::calibration, k, *step.next, spec)) return f;
     {
       std::lock_guard lock(mutex_);
       ++progress_.poses_done;

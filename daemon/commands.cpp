@@ -92,15 +92,17 @@ nlohmann::json Daemon::on_version(protocol::Request& r, ClientInfo&) {
 }
 
 nlohmann::json Daemon::on_status(protocol::Request& r, ClientInfo&) {
-  auto s = runner_->status();
-  s["daemon"] = {{"pid", ::getpid()},
-                 {"uptime_s", system_clock().now_s() - started_},
-                 {"clients", server_->clients()},
-                 {"fits", fit_worker_->load()},           // waiting or running, at most kFitQueue
-                 {"plans", plan_worker_->load()},         // PLAN and planned SUBMITs, kPlanQueue
-                 {"requests", request_worker_->load()}};  // SUBMIT, JOB, POSES, EXPORT answered
-  s["store"] = {{"path", config_.store_path}, {"read_only", store_->read_only()}};
-  return reply(r, "STATUS", s);
+  protocol::StatusEntry s;
+  s.rig = runner_->status();
+  s.pid = ::getpid();
+  s.uptime_s = system_clock().now_s() - started_;
+  s.clients = server_->clients();
+  s.fits = fit_worker_->load();          // waiting or running, at most kFitQueue
+  s.plans = plan_worker_->load();        // PLAN and planned SUBMITs, kPlanQueue
+  s.requests = request_worker_->load();  // SUBMIT, JOB, POSES, EXPORT answered
+  s.store_path = config_.store_path;
+  s.store_read_only = store_->read_only();
+  return reply(r, "STATUS", protocol::status_json(s));
 }
 
 nlohmann::json Daemon::on_submit(protocol::Request& r, ClientInfo& client) {

@@ -81,11 +81,7 @@ class EstopWorker {
       --pending_;
       lock.unlock();
       auto s = table_->emergency_stop();  // connects by itself when there is no link yet
-      nlohmann::json e{{"class", "EVENT"},
-                       {"event", "alarm"},
-                       {"alarm", "emergency_stop"},
-                       {"time", unix_now()},
-                       {"ok", bool(s)}};
+      auto e = protocol::event("alarm", unix_now(), {{"alarm", "emergency_stop"}, {"ok", bool(s)}});
       if (!s) e["error"] = s.error().message;
       sink_(e);
       lock.lock();
@@ -220,69 +216,61 @@ void Daemon::reload(const config::DaemonConfig& fresh, Schedules schedules) {
 
 std::string Daemon::status_line() const {
   const auto s = runner_->status();
-  const auto& cur = s["current"];
+  const auto& cur = s.current;
   std::string line;
-  if (cur.contains("job")) {
-    line = "job " + std::to_string(cur["job"].get<long>()) + " " + cur["state"].get<std::string>();
-    if (cur.contains("session")) line += ": " + cur["session"].get<std::string>();
-    if (cur.contains("phase")) line += " " + cur["phase"].get<std::string>();
-    if (cur.contains("pose"))
-      line += " pose " + std::to_string(cur["pose"].get<int>()) + "/" +
-              std::to_string(cur["num_poses"].get<int>());
-    if (cur.contains("prompt")) line += " — " + cur["prompt"].get<std::string>();
+  if (s.job) {
+    line = "job " + std::to_string(s.job) + " " +
+           std::string(cur.state ? to_string(*cur.state) : "idle");
+    if (!cur.session.empty()) line += ": " + cur.session;
+    if (cur.phase) line += " " + std::string(to_string(*cur.phase));
+    if (cur.num_poses)
+      line += " pose " + std::to_string(cur.pose) + "/" + std::to_string(cur.num_poses);
+    if (!cur.prompt.empty()) line += " — " + cur.prompt;
   } else {
     line = "idle";
   }
-  if (!s["turntable"]["faults"].empty()) {
+  if (!s.turntable.faults.empty()) {
     std::string faults;
-    for (const auto& f : s["turntable"]["faults"])
-      faults += (faults.empty() ? "" : ", ") + f.get<std::string>();
+    for (const auto& f : s.turntable.faults) faults += (faults.empty() ? "" : ", ") + f;
     line += "; turntable latched: " + faults + " (magrigctl reset after checking the rig)";
   }
-  for (const char* device : {"turntable", "magnetometer"})
-    if (!s[device]["connected"].get<bool>())
-      line += std::string("; ") + device + " not connected" +
-              (s[device].contains("error") ? ": " + s[device]["error"].get<std::string>() : "");
+  for (const auto& [device, d] :
+       {std::pair<const char*, const protocol::DeviceEntry&>{"turntable", s.turntable},
+        {"magnetometer", s.magnetometer}})
+    if (!d.connected)
+      line +=
+          std::string("; ") + device + " not connected" + (d.error.empty() ? "" : ": " + d.error);
   return line;
 }
 
-nlohmann::json Daemon::pose_json(const PoseRecord& p) {
-  nlohmann::json j{{"session", p.session},
-                   {"phase", p.phase},
-                   {"pose", p.pose + 1},
-                   {"attitude_deg", {p.actual.yaw_deg, p.actual.pitch_deg, p.actual.roll_deg}},
-                   {"field_nT", {p.mean_nT.x(), p.mean_nT.y(), p.mean_nT.z()}},
-                   {"total_nT", p.mean_nT.norm()},
-                   {"spread_nT", p.spread_nT},
-                   {"samples", p.num_samples},
-                   {"rejected", p.num_rejected}};
-  if (!p.flags.empty()) j["flags"] = {p.flags};
-  return j;
+protocol::PoseEntry Daemon::pose_entry(const PoseRecord& p) {
+  return {p.session,   p.phase,       p.pose + 1,     p.actual, p.mean_nT,
+          p.spread_nT, p.num_samples, p.num_rejected, p.flags};
 }
 
 nlohmann::json Daemon::job_json(long id, bool with_poses) {
   auto rec = store_->job(id);
   if (!rec) return nullptr;
-  nlohmann::json j{{"job", rec->id},
-                   {"state", to_string(rec->state)},
-                   {"created", rec->created},
-                   {"updated", rec->updated},
-                   {"spec", nlohmann::json::parse(rec->spec)}};
-  if (!rec->reason.empty()) j["reason"] = rec->reason;
+  protocol::JobEntry e;
+  e.job = rec->id;
+  e.state = rec->state;
+  e.reason = rec->reason;
+  e.created = rec->created;
+  e.updated = rec->updated;
+  e.spec = nlohmann::json::parse(rec->spec);
+  e.result = rec->result;
   if (auto unsaved = runner_->unsaved_state(id)) {  // what the store could not take yet
-    j["state"] = to_string(unsaved->first);
-    j["reason"] = unsaved->second + " (not yet in the store, which cannot be written: retried)";
+    e.state = unsaved->first;
+    e.reason = unsaved->second + " (not yet in the store, which cannot be written: retried)";
   }
-  if (!rec->result.empty()) j["result"] = nlohmann::json::parse(rec->result);
   const auto stored = store_->poses(id);
-  j["num_poses"] = stored.size();
+  e.num_poses = stored.size();
   if (with_poses) {
-    auto poses = nlohmann::json::array();
-    for (const auto& p : stored) poses.push_back(pose_json(p));
-    j["poses"] = poses;
+    e.poses.emplace();
+    for (const auto& p : stored) e.poses->push_back(pose_entry(p));
   }
-  j["samples_stored"] = store_->count_samples(id);
-  return j;
+  e.samples_stored = store_->count_samples(id);
+  return protocol::job_json(e);
 }
 
 nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
@@ -305,29 +293,20 @@ nlohmann::json Daemon::job_request(const protocol::Request& r, long id) {
       *out = static_cast<long>(b[key].get<std::int64_t>());
     }
     const auto stored = store_->poses(id);
-    auto page = nlohmann::json::array();
+    std::vector<protocol::PoseEntry> page;
     for (size_t k = static_cast<size_t>(offset);
          k < stored.size() && page.size() < static_cast<size_t>(limit); ++k)
-      page.push_back(pose_json(stored[k]));
-    return reply(r, "POSES",
-                 {{"job", id}, {"offset", offset}, {"total", stored.size()}, {"poses", page}});
+      page.push_back(pose_entry(stored[k]));
+    return reply(r, "POSES", protocol::poses_page_json(id, offset, stored.size(), page));
   }
   const auto& b = r.body;
   if (b.contains("raw") && !b["raw"].is_boolean())
     return error(r.id, errc::bad_request, "raw: true or false");
   if (b.value("raw", false)) return export_readings(r, id);
   // EXPORT: the poses as the CSV `magrigctl fit` reads; poses numbered from 1, as in events.
-  std::string csv =
-      "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT\n";
-  char line[256];
-  for (const auto& p : store_->poses(id)) {
-    std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
-                  p.session.c_str(), p.phase.c_str(), p.pose + 1, p.actual.yaw_deg,
-                  p.actual.pitch_deg, p.actual.roll_deg, p.mean_nT.x(), p.mean_nT.y(),
-                  p.mean_nT.z(), p.num_samples, p.spread_nT);
-    csv += line;
-  }
-  return reply(r, "EXPORT", {{"job", id}, {"csv", csv}});
+  std::vector<protocol::PoseEntry> poses;
+  for (const auto& p : store_->poses(id)) poses.push_back(pose_entry(p));
+  return reply(r, "EXPORT", protocol::poses_export_json(id, poses));
 }
 
 // The job's calibration report (report/job_report.hpp): its readings subsampled to what the
@@ -342,7 +321,8 @@ std::string Daemon::report_html(const nlohmann::json& job, long id) {
   while (true) {
     const auto page = store_->readings(id, after, protocol::kMaxReadingsPerPage);
     for (const auto& x : page)
-      if (seen++ % stride == 0) in.readings.push_back({x.session, x.phase, x.field_nT, x.rejected});
+      if (seen++ % stride == 0)
+        in.readings.push_back({x.session, std::string(to_string(x.phase)), x.field_nT, x.rejected});
     if (static_cast<long>(page.size()) < protocol::kMaxReadingsPerPage) break;
     after = page.back().rowid;
   }
@@ -382,36 +362,17 @@ nlohmann::json Daemon::export_readings(const protocol::Request& r, long id) {
   auto rows = store_->readings(id, after, limit + 1);
   const bool more = static_cast<long>(rows.size()) > limit;
   if (more) rows.pop_back();
-  nlohmann::json j{{"job", id},
-                   {"raw", true},
-                   {"total", store_->count_samples(id)},
-                   {"count", rows.size()},
-                   {"next", rows.empty() ? after : rows.back().rowid},
-                   {"more", more}};
-  if (format == "json") {
-    auto list = nlohmann::json::array();
-    for (const auto& x : rows)
-      list.push_back({{"session", x.session},
-                      {"phase", x.phase},
-                      {"pose", x.pose + 1},
-                      {"t_s", x.t},
-                      {"attitude_deg", {x.actual.yaw_deg, x.actual.pitch_deg, x.actual.roll_deg}},
-                      {"field_nT", {x.field_nT.x(), x.field_nT.y(), x.field_nT.z()}},
-                      {"rejected", x.rejected}});
-    j["readings"] = std::move(list);
-    return reply(r, "EXPORT", j);
-  }
-  std::string csv = after == 0 ? std::string(kReadingsCsvHeader) + "\n" : std::string();
-  char line[256];
-  for (const auto& x : rows) {
-    std::snprintf(line, sizeof line, "%s,%s,%d,%.6f,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d\n",
-                  x.session.c_str(), x.phase.c_str(), x.pose + 1, x.t, x.actual.yaw_deg,
-                  x.actual.pitch_deg, x.actual.roll_deg, x.field_nT.x(), x.field_nT.y(),
-                  x.field_nT.z(), x.rejected ? 1 : 0);
-    csv += line;
-  }
-  j["csv"] = std::move(csv);
-  return reply(r, "EXPORT", j);
+  ReadingsPage page;
+  page.job = id;
+  page.total = store_->count_samples(id);
+  page.next = rows.empty() ? after : rows.back().rowid;
+  page.more = more;
+  page.json = format == "json";
+  page.csv_header = after == 0;
+  for (const auto& x : rows)
+    page.readings.push_back(
+        {x.session, x.phase, x.pose + 1, x.t, x.actual, x.field_nT, x.rejected});
+  return reply(r, "EXPORT", readings_page_json(page));
 }
 
 std::string Daemon::busy_message(const std::string& cls) {

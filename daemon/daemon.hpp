@@ -73,7 +73,7 @@ class Daemon {
   static std::string busy_message(const std::string& cls);
   nlohmann::json fit_request(const protocol::Request& r);  // FIT, on its worker
   static std::shared_ptr<const protocol::Request> own(protocol::Request& r);
-  static nlohmann::json pose_json(const PoseRecord& p);
+  static protocol::PoseEntry pose_entry(const PoseRecord& p);
 
   boost::asio::io_context& io_;
   config::DaemonConfig config_;

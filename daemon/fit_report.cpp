@@ -17,7 +17,7 @@ nlohmann::json Runner::session_time_json(const std::string& session,
                                          const std::vector<PoseRecord>& poses,
                                          const JobSpec& spec) const {
   std::vector<Attitude> visited;
-  for (const char* phase : {"calibration", "validation"})
+  for (Phase phase : protocol::kPhases)
     for (const auto& p : poses)  // the store orders them by phase, then pose
       if (p.session == session && p.phase == phase) visited.push_back(p.target);
   nlohmann::json j;
@@ -77,25 +77,27 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
       "state");
   liveness_.busy_for(std::chrono::seconds(60));  // a fit of the job's poses is bounded
   std::map<std::string, std::vector<Observation>> calibration, validation;
-  std::map<std::string, std::string> unsteady;  // "calibration:session" → "3, 7" (1-based)
+  std::map<std::pair<Phase, std::string>, std::string> unsteady;  // → "3, 7" (1-based)
   const auto poses = store_.poses(id);
   for (const auto& p : poses) {
-    (p.phase == "calibration" ? calibration : validation)[p.session].push_back(observation_of(p));
+    (p.phase == Phase::calibration ? calibration : validation)[p.session].push_back(
+        observation_of(p));
     if (p.flags.empty()) continue;
-    std::string& list = unsteady[p.phase + ":" + p.session];
+    std::string& list = unsteady[{p.phase, p.session}];
     list += (list.empty() ? "" : ", ") + std::to_string(p.pose + 1);
   }
-  auto unsteady_warning = [&](const std::string& phase, const std::string& session) {
-    const auto it = unsteady.find(phase + ":" + session);
+  auto unsteady_warning = [&](Phase phase, const std::string& session) {
+    const auto it = unsteady.find({phase, session});
     if (it == unsteady.end()) return std::optional<FitWarning>{};
     return std::optional<FitWarning>{FitWarning{
-        "non_stationary_poses", session + " " + phase + " poses " + it->second +
+        "non_stationary_poses", session + " " + std::string(to_string(phase)) + " poses " +
+                                    it->second +
                                     ": their readings did not look like one attitude in any "
                                     "sampling (a trend, a step or a spread far above the rest); "
                                     "stored flagged and used as measured"}};
   };
-  nlohmann::json result;
-  std::map<std::string, Calibration> fits;
+  protocol::JobResult result;
+  auto& fits = result.sessions;
   std::string failure;
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
@@ -105,37 +107,34 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
           fits.at("without_iron").field_nT;  // the sensor alone is the reference
     auto cal = fit(calibration[session], opt);
     if (!cal) {
-      result["fit_errors"][session] = {{"code", std::string(to_string(cal.error().code))},
-                                       {"message", cal.error().message}};
+      result.fit_errors[session] = {std::string(to_string(cal.error().code)), cal.error().message};
       failure += (failure.empty() ? "" : "; ") +
                  ("fit of " + session + ": " + std::string(to_string(cal.error().code)) + ": " +
                   cal.error().message);
       continue;
     }
-    if (auto w = unsteady_warning("calibration", session)) cal->warnings.push_back(*w);
+    if (auto w = unsteady_warning(Phase::calibration, session)) cal->warnings.push_back(*w);
     fits[session] = *cal;
-    result["sessions"][session] = protocol::to_json(*cal);
   }
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
     if (auto a = adaptive_outcomes_.find(session); a != adaptive_outcomes_.end())
-      result["adaptive"][session] = a->second;
-    result["session_time_s"][session] = session_time_json(session, poses, spec);
+      result.adaptive[session] = a->second;
+    result.session_time_s[session] = session_time_json(session, poses, spec);
   }
   if (fits.count("without_iron") && fits.count("with_iron") &&
       !validation["without_iron"].empty()) {
     auto table = compare_sessions(fits.at("without_iron"), fits.at("with_iron"),
                                   validation["without_iron"], validation["with_iron"]);
     if (table) {
-      result["comparison"] = protocol::to_json(*table);
-      auto warnings = nlohmann::json::array();
+      result.comparison = *table;
       for (const char* session : {"without_iron", "with_iron"})
-        if (auto w = unsteady_warning("validation", session))
-          warnings.push_back({{"code", w->code}, {"message", w->message}});
-      if (!warnings.empty()) result["comparison"]["warnings"] = warnings;
+        if (auto w = unsteady_warning(Phase::validation, session))
+          result.comparison_warnings.push_back(*w);
     }
   }
-  if (auto s = store_.set_result(id, result.dump()); !s) return JobFailure{s.error()};
+  if (auto s = store_.set_result(id, protocol::result_json(result).dump()); !s)
+    return JobFailure{s.error()};
   if (!failure.empty()) return JobFailure{failure};
   return std::nullopt;
 }

@@ -12,37 +12,21 @@
 #include "calib/pose_planning.hpp"
 #include "daemon/session_time.hpp"
 #include "protocol/json_reader.hpp"
+#include "protocol/messages.hpp"
 
 #include <cmath>
 
 namespace magrig::daemon {
 namespace {
 
-nlohmann::json attitude_json(const Attitude& a) {
-  return {{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}};
-}
-
 Result<std::vector<Attitude>, std::string> attitude_list(const nlohmann::json& a,
                                                          const std::string& where) {
   if (!a.is_array()) return where + ": must be a list of attitudes";
   std::vector<Attitude> out;
   for (size_t i = 0; i < a.size(); ++i) {
-    const auto& e = a[i];
-    const std::string at = where + "[" + std::to_string(i) + "]";
-    if (!e.is_object()) return at + ": must be an object {yaw_deg, pitch_deg, roll_deg}";
-    Attitude t;
-    for (auto [key, field] :
-         {std::pair{"yaw_deg", &t.yaw_deg}, std::pair{"pitch_deg", &t.pitch_deg},
-          std::pair{"roll_deg", &t.roll_deg}}) {
-      if (!e.contains(key)) continue;  // an absent angle is 0
-      if (!e[key].is_number() || !std::isfinite(e[key].get<double>()))
-        return at + "." + key + ": must be a number";
-      *field = e[key].get<double>();
-    }
-    for (auto it = e.begin(); it != e.end(); ++it)
-      if (it.key() != "yaw_deg" && it.key() != "pitch_deg" && it.key() != "roll_deg")
-        return at + "." + it.key() + ": unknown key";
-    out.push_back(t);
+    auto t = protocol::parse_attitude(a[i], where + "[" + std::to_string(i) + "]");
+    if (!t) return t.error();
+    out.push_back(*t);
   }
   return out;
 }
@@ -196,11 +180,11 @@ nlohmann::json JobSpec::to_json() const {
   nlohmann::json j;
   j["schedule_name"] = schedule_name;
   j["schedule"] = nlohmann::json::array();
-  for (const auto& a : attitudes) j["schedule"].push_back(attitude_json(a));
+  for (const auto& a : attitudes) j["schedule"].push_back(protocol::attitude_json(a));
   j["sessions"] = nlohmann::json::array();
   for (auto s : sessions) j["sessions"].push_back(std::string(to_string(s)));
   j["validation"] = nlohmann::json::array();
-  for (const auto& a : validation) j["validation"].push_back(attitude_json(a));
+  for (const auto& a : validation) j["validation"].push_back(protocol::attitude_json(a));
   j["samples_per_pose"] = samples_per_pose;
   j["discard_per_pose"] = discard_per_pose;
   j["settle_s"] = settle_s;

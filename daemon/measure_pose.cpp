@@ -43,11 +43,11 @@ std::string Runner::stationarity_problem(long id, const std::string& session,
 }
 
 std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
-                                                       const std::string& phase, int k,
-                                                       const Attitude& target,
+                                                       Phase phase, int k, const Attitude& target,
                                                        const JobSpec& spec) {
-  const std::string where = session + " " + phase + " pose " + std::to_string(k + 1);
-  const LogScope log_scope({.job = id, .session = session, .phase = phase, .pose = k + 1});
+  const std::string phase_name(to_string(phase));
+  const std::string where = session + " " + phase_name + " pose " + std::to_string(k + 1);
+  const LogScope log_scope({.job = id, .session = session, .phase = phase_name, .pose = k + 1});
   set_progress([&](Progress& p) { p.reason = "moving"; });
   // A move that failed on the link or met a restarted controller is issued again (the driver
   // has reconnected with backoff and re-applies its settings first); a fault of the table
@@ -166,9 +166,9 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
     nlohmann::json event{{"event", "pose"},
                          {"job", id},
                          {"session", session},
-                         {"phase", phase},
+                         {"phase", phase_name},
                          {"pose", k + 1},
-                         {"field_nT", {rec.mean_nT.x(), rec.mean_nT.y(), rec.mean_nT.z()}},
+                         {"field_nT", protocol::vec_json(rec.mean_nT)},
                          {"total_nT", rec.mean_nT.norm()},
                          {"samples", rec.num_samples},
                          {"rejected", rec.num_rejected}};

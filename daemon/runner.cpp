@@ -62,32 +62,31 @@ void Runner::stop() {
 }
 
 void Runner::emit(nlohmann::json event) {
-  event["class"] = "EVENT";
-  event["time"] = clock_.now_s();
-  if (sink_) sink_(event);
+  const std::string kind = event.value("event", "");
+  event.erase("event");
+  if (sink_) sink_(protocol::event(kind, clock_.now_s(), std::move(event)));
 }
 
 // The fields a progress event, the STATUS snapshot and WATCH's first event share.
-nlohmann::json Runner::progress_json(const Progress& p) const {
-  nlohmann::json j{{"state", p.state ? to_string(*p.state) : "idle"}};
-  if (!p.reason.empty()) j["reason"] = p.reason;
-  if (!p.session.empty()) j["session"] = p.session;
-  if (!p.phase.empty()) j["phase"] = p.phase;
-  if (p.num_poses) {
-    j["pose"] = p.pose;
-    j["num_poses"] = p.num_poses;
-  }
-  if (!p.prompt.empty()) j["prompt"] = p.prompt;
+protocol::ProgressEntry Runner::progress_entry(const Progress& p) const {
+  protocol::ProgressEntry e;
+  e.state = p.state;
+  e.reason = p.reason;
+  e.session = p.session;
+  e.prompt = p.prompt;
+  e.phase = p.phase;
+  e.pose = p.pose;
+  e.num_poses = p.num_poses;
   if (p.job && p.started_s > 0) {
     const double elapsed = clock_.now_s() - p.started_s;
-    j["elapsed_s"] = elapsed;
-    j["poses_done"] = p.poses_done;
-    j["poses_total"] = p.poses_total;
+    e.elapsed_s = elapsed;
+    e.poses_done = p.poses_done;
+    e.poses_total = p.poses_total;
     // From this run's own pace (operator waits included, so it errs long).
     if (p.measured_this_run > 0)
-      j["remaining_s"] = elapsed / p.measured_this_run * (p.poses_total - p.poses_done);
+      e.remaining_s = elapsed / p.measured_this_run * (p.poses_total - p.poses_done);
   }
-  return j;
+  return e;
 }
 
 void Runner::set_progress(const std::function<void(Progress&)>& change, const char* event) {
@@ -95,7 +94,7 @@ void Runner::set_progress(const std::function<void(Progress&)>& change, const ch
   {
     std::lock_guard lock(mutex_);
     change(progress_);
-    e = progress_json(progress_);
+    e = protocol::progress_json(progress_entry(progress_));
     e["event"] = event;
     e["job"] = progress_.job;
   }
@@ -252,34 +251,29 @@ std::optional<Attitude> Runner::last_attitude() const {
   return last_attitude_;
 }
 
-nlohmann::json Runner::status() const {
+protocol::RigEntry Runner::status() const {
   std::lock_guard lock(mutex_);
-  nlohmann::json j;
-  j["turntable"] = {
-      {"connected", table_connected_},
-      {"driver", config_.turntable.driver},
-      {"faults", latched_faults_locked()},
-      {"estop", estop_requested_ ||
-                    std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0}};
-  if (!table_error_.empty()) j["turntable"]["error"] = table_error_;
-  if (last_attitude_)
-    j["turntable"]["attitude_deg"] = {{"yaw", last_attitude_->yaw_deg},
-                                      {"pitch", last_attitude_->pitch_deg},
-                                      {"roll", last_attitude_->roll_deg}};
-  j["magnetometer"] = {{"connected", magnetometer_ready_}, {"driver", config_.magnetometer.driver}};
-  if (!magnetometer_error_.empty()) j["magnetometer"]["error"] = magnetometer_error_;
-  nlohmann::json p = progress_json(progress_);
-  if (progress_.job) p["job"] = progress_.job;
-  j["current"] = p;
-  j["queued"] = std::vector<long>(queue_.begin(), queue_.end());
-  return j;
+  protocol::RigEntry r;
+  r.turntable.connected = table_connected_;
+  r.turntable.driver = config_.turntable.driver;
+  r.turntable.faults = latched_faults_locked();
+  r.turntable.estop = estop_requested_ ||
+                      std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0;
+  r.turntable.error = table_error_;
+  r.turntable.attitude = last_attitude_;
+  r.magnetometer = {magnetometer_ready_, config_.magnetometer.driver, magnetometer_error_};
+  r.job = progress_.job;
+  r.current = progress_entry(progress_);
+  r.queued.assign(queue_.begin(), queue_.end());
+  return r;
 }
 
 nlohmann::json Runner::snapshot_event(long job) const {
   nlohmann::json e;
   {
     std::lock_guard lock(mutex_);
-    if (progress_.job == job && progress_.state) e = progress_json(progress_);
+    if (progress_.job == job && progress_.state)
+      e = protocol::progress_json(progress_entry(progress_));
   }
   if (e.is_null()) {
     auto rec = store_.job(job);
@@ -287,12 +281,9 @@ nlohmann::json Runner::snapshot_event(long job) const {
     e = {{"state", to_string(rec->state)}};
     if (!rec->reason.empty()) e["reason"] = rec->reason;
   }
-  e["class"] = "EVENT";
-  e["event"] = "state";
   e["job"] = job;
   e["snapshot"] = true;  // the present, not a change
-  e["time"] = clock_.now_s();
-  return e;
+  return protocol::event("state", clock_.now_s(), std::move(e));
 }
 
 void Runner::thread_main() {
@@ -475,7 +466,7 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
         confirmed_ = false;
         p.state = JobState::awaiting_operator;
         p.session = session;
-        p.phase.clear();
+        p.phase.reset();
         p.num_poses = 0;
         p.reason.clear();
         p.prompt = prompt;
@@ -495,7 +486,7 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
 }
 
 std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& spec) {
-  std::set<std::tuple<std::string, std::string, int>> done;
+  std::set<std::tuple<std::string, Phase, int>> done;
   for (const auto& p : store_.poses(id)) done.insert({p.session, p.phase, p.pose});
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
@@ -503,7 +494,7 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     for (const auto& d : done)
       if (std::get<0>(d) == session) {
         ++done_here;
-        (std::get<1>(d) == "calibration" ? calibrated : validated)++;
+        (std::get<1>(d) == Phase::calibration ? calibrated : validated)++;
       }
     // Measured before an interruption: nothing to ask. An adaptive session is complete when
     // its stop rule holds for the poses stored and its validation is measured.
@@ -519,9 +510,9 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
     clock.start_s = clock_.now_s();
     clock.start = last_attitude().value_or(Attitude{});
     clock.whole = done_here == 0;
-    for (const char* phase : {"calibration", "validation"}) {
-      const auto& list = std::string(phase) == "calibration" ? spec.attitudes : spec.validation;
-      if (std::string(phase) == "validation" && spec.stop_when)
+    for (Phase phase : protocol::kPhases) {
+      const auto& list = phase == Phase::calibration ? spec.attitudes : spec.validation;
+      if (phase == Phase::validation && spec.stop_when)
         if (auto f = run_adaptive(id, session, spec, static_cast<int>(spec.attitudes.size())))
           return f;
       for (size_t k = 0; k < list.size(); ++k) {

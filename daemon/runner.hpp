@@ -27,6 +27,7 @@
 #include "daemon/keepalive.hpp"
 #include "daemon/store.hpp"
 #include "drivers/device.hpp"
+#include "protocol/messages.hpp"
 
 namespace magrig::daemon {
 
@@ -65,7 +66,7 @@ class Runner {
   // Clears the table's latched faults once the operator has checked the rig: done on the
   // runner's thread when no job runs; the outcome follows as a `reset` event.
   RequestResult reset();
-  nlohmann::json status() const;
+  protocol::RigEntry status() const;
   // A job's current state as a `state` event (with the pending prompt): what WATCH sends first.
   nlohmann::json snapshot_event(long job) const;
   // A job state the store could not take (disk full): kept here and written again until it is
@@ -83,7 +84,8 @@ class Runner {
   struct Progress {
     long job = 0;
     std::optional<JobState> state;  // none: idle
-    std::string reason, session, phase, prompt;
+    std::string reason, session, prompt;
+    std::optional<Phase> phase;  // while measuring a pose
     int pose = 0, num_poses = 0;
     int poses_done = 0, poses_total = 0;  // over every session and phase of the job
     double started_s = 0;                 // when this run of the job began
@@ -94,7 +96,7 @@ class Runner {
     bool aborted = false;
   };
 
-  nlohmann::json progress_json(const Progress& p) const;
+  protocol::ProgressEntry progress_entry(const Progress& p) const;
   void thread_main();
   void run_job(long id);
   void end_job(long id, JobState state, const std::string& reason);
@@ -102,9 +104,8 @@ class Runner {
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
   std::optional<JobFailure> operator_step(long id, SessionKind kind, bool resuming,
                                           const JobSpec& spec);
-  std::optional<JobFailure> measure_pose(long id, const std::string& session,
-                                         const std::string& phase, int k, const Attitude& target,
-                                         const JobSpec& spec);
+  std::optional<JobFailure> measure_pose(long id, const std::string& session, Phase phase, int k,
+                                         const Attitude& target, const JobSpec& spec);
   std::optional<JobFailure> fit_and_report(long id, const JobSpec& spec);
   FitOptions fit_options(const JobSpec& spec) const;  // the job's (site's reference field)
   nlohmann::json session_time_json(const std::string& session, const std::vector<PoseRecord>& poses,

@@ -26,6 +26,10 @@ void read_state(const std::string& text, JobState& state, std::string& reason) {
            (reason.empty() ? "" : "; " + reason);
 }
 
+std::string name(protocol::Phase p) {
+  return std::string(protocol::to_string(p));
+}
+
 double now_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
 }
@@ -323,7 +327,7 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
   };
   {
     Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?, ?)");
-    s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose);
+    s.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose);
     s.bind(5, p.target.yaw_deg).bind(6, p.target.pitch_deg).bind(7, p.target.roll_deg);
     s.bind(8, p.actual.yaw_deg).bind(9, p.actual.pitch_deg).bind(10, p.actual.roll_deg);
     s.bind(11, p.mean_nT.x()).bind(12, p.mean_nT.y()).bind(13, p.mean_nT.z());
@@ -337,12 +341,12 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
   }
   {
     Stmt del(db_, "DELETE FROM samples WHERE job = ? AND session = ? AND phase = ? AND pose = ?");
-    del.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose);
+    del.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose);
     if (del.step() != SQLITE_DONE) return fail(del.error());
   }
   for (const auto& r : samples) {
     Stmt s(db_, "INSERT INTO samples VALUES(?,?,?,?, ?,?,?,?, ?)");
-    s.bind(1, p.job).bind(2, p.session).bind(3, p.phase).bind(4, p.pose).bind(5, r.t);
+    s.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose).bind(5, r.t);
     s.bind(6, r.field_nT.x())
         .bind(7, r.field_nT.y())
         .bind(8, r.field_nT.z())
@@ -360,6 +364,26 @@ std::optional<JobRecord> Store::job(long id) {
   if (s.step() != SQLITE_ROW) return std::nullopt;
   JobRecord rec{s.l(0), s.t(1), JobState::queued, s.t(3), s.d(4), s.d(5), s.t(6)};
   read_state(s.t(2), rec.state, rec.reason);
+  // Poses of a phase this magrigd does not know (a newer magrig's, a damaged row) are not
+  // served (poses() and readings() skip them), so the job says so, as for an unknown state;
+  // the rows are left as they are.
+  Stmt odd(db_,
+           "SELECT session, phase, pose FROM poses WHERE job = ? AND phase NOT IN (?, ?) "
+           "ORDER BY session, phase, pose");
+  odd.bind(1, id).bind(2, name(Phase::calibration)).bind(3, name(Phase::validation));
+  std::string list;
+  int count = 0;
+  while (odd.step() == SQLITE_ROW)
+    if (++count <= 3)
+      list += (list.empty() ? "" : ", ") + odd.t(0) + " '" + odd.t(1) + "' pose " +
+              std::to_string(odd.l(2) + 1);
+  if (count > 0) {
+    rec.reason = "the store holds " + std::to_string(count) + " pose" + (count > 1 ? "s" : "") +
+                 " of a phase this magrigd does not know (" + list + (count > 3 ? ", …" : "") +
+                 "), left as they are and not served" +
+                 (rec.reason.empty() ? "" : "; " + rec.reason);
+    rec.state = JobState::failed;
+  }
   return rec;
 }
 
@@ -387,7 +411,9 @@ std::vector<PoseRecord> Store::poses(long job) {
     PoseRecord p;
     p.job = job;
     p.session = s.t(0);
-    p.phase = s.t(1);
+    const auto phase = protocol::parse_phase(s.t(1));
+    if (!phase) continue;  // job() names it
+    p.phase = *phase;
     p.pose = static_cast<int>(s.l(2));
     p.target = {s.d(3), s.d(4), s.d(5)};
     p.actual = {s.d(6), s.d(7), s.d(8)};
@@ -403,13 +429,13 @@ std::vector<PoseRecord> Store::poses(long job) {
   return out;
 }
 
-std::vector<SampleRecord> Store::samples(long job, const std::string& session,
-                                         const std::string& phase, int pose) {
+std::vector<SampleRecord> Store::samples(long job, const std::string& session, Phase phase,
+                                         int pose) {
   std::lock_guard lock(mutex_);
   Stmt s(db_,
          "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND session = ? AND phase = ? "
          "AND pose = ? ORDER BY rowid");
-  s.bind(1, job).bind(2, session).bind(3, phase).bind(4, pose);
+  s.bind(1, job).bind(2, session).bind(3, name(phase)).bind(4, pose);
   std::vector<SampleRecord> out;
   while (s.step() == SQLITE_ROW) out.push_back({s.d(0), Vec3(s.d(1), s.d(2), s.d(3)), s.l(4) != 0});
   return out;
@@ -422,12 +448,17 @@ std::vector<ReadingRecord> Store::readings(long job, long after, long limit) {
          "SELECT s.rowid, s.session, s.phase, s.pose, s.t, p.yaw, p.pitch, p.roll, s.bx, s.by, "
          "s.bz, s.rejected FROM samples s JOIN poses p ON p.job = s.job AND p.session = s.session "
          "AND p.phase = s.phase AND p.pose = s.pose WHERE s.job = ? AND s.rowid > ? "
-         "ORDER BY s.rowid LIMIT ?");
-  s.bind(1, job).bind(2, after).bind(3, limit);
+         "AND s.phase IN (?, ?) ORDER BY s.rowid LIMIT ?");
+  // Poses of a phase this magrigd does not know are left out here, a page still full.
+  s.bind(1, job).bind(2, after).bind(3, name(Phase::calibration)).bind(4, name(Phase::validation));
+  s.bind(5, limit);
   std::vector<ReadingRecord> out;
-  while (s.step() == SQLITE_ROW)
-    out.push_back({s.l(0), s.t(1), s.t(2), static_cast<int>(s.l(3)), s.d(4),
+  while (s.step() == SQLITE_ROW) {
+    const auto phase = protocol::parse_phase(s.t(2));
+    if (!phase) continue;  // not reached: the query keeps known phases only
+    out.push_back({s.l(0), s.t(1), *phase, static_cast<int>(s.l(3)), s.d(4),
                    Attitude{s.d(5), s.d(6), s.d(7)}, Vec3(s.d(8), s.d(9), s.d(10)), s.l(11) != 0});
+  }
   return out;
 }
 

@@ -13,6 +13,7 @@
 #include "calib/result.hpp"
 #include "calib/types.hpp"
 #include "protocol/job_state.hpp"
+#include "protocol/phase.hpp"
 
 struct sqlite3;
 
@@ -21,9 +22,12 @@ namespace magrig::daemon {
 using StoreStatus = Result<std::monostate, std::string>;
 
 using protocol::JobState;
+using protocol::Phase;
 
 // A state the store holds that this magrigd does not know (a newer magrig's, a damaged row) is
-// read as `failed`, its reason saying what was there; the row itself is left as it is.
+// read as `failed`, its reason saying what was there; the row itself is left as it is. So is a
+// job with poses of a phase it does not know: those poses are not served, and the reason names
+// them.
 struct JobRecord {
   long id = 0;
   std::string spec;  // JSON text, as submitted (normalised)
@@ -45,7 +49,7 @@ struct JobSummary {
 struct PoseRecord {
   long job = 0;
   std::string session;  // without_iron | with_iron
-  std::string phase;    // calibration | validation
+  Phase phase = Phase::calibration;
   int pose = 0;
   Attitude target, actual;  // commanded and encoder attitude
   Vec3 mean_nT = Vec3::Zero();
@@ -66,7 +70,8 @@ struct SampleRecord {
 // One stored reading with its pose's names and encoder attitude (EXPORT raw).
 struct ReadingRecord {
   long rowid = 0;  // the store's order: a cursor for the next page
-  std::string session, phase;
+  std::string session;
+  Phase phase = Phase::calibration;
   int pose = 0;  // 0-based, as PoseRecord
   double t = 0;  // Unix seconds
   Attitude actual;
@@ -93,8 +98,7 @@ class Store {
   std::optional<JobRecord> job(long id);
   std::vector<JobSummary> jobs();
   std::vector<PoseRecord> poses(long job);
-  std::vector<SampleRecord> samples(long job, const std::string& session, const std::string& phase,
-                                    int pose);
+  std::vector<SampleRecord> samples(long job, const std::string& session, Phase phase, int pose);
   long count_samples(long job);
   // At most `limit` readings of the job stored after the reading `after` (0: from the first), in
   // the order they were stored.

@@ -9,14 +9,12 @@
 
 namespace magrig::protocol {
 
-inline constexpr int kProtoMajor = 1;
+inline constexpr int kProtoMajor = 2;  // 2: one encoding of an attitude (docs/api.md)
 inline constexpr int kProtoMinor = 0;
 inline constexpr const char* kRelease = "0.1.0";
 // EXPORT with "raw": true: the readings a page holds at most (about 2 MB of CSV, far below a
-// client's output limit), and the CSV's columns.
+// client's output limit; the columns are protocol/messages.hpp's).
 inline constexpr long kMaxReadingsPerPage = 20000;
-inline constexpr const char* kReadingsCsvHeader =
-    "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected";
 
 // Stable error codes for scripts.
 namespace errc {

@@ -1,14 +1,12 @@
 #include "protocol/fit_json.hpp"
 
+#include "protocol/messages.hpp"
+
 #include <algorithm>
 #include <cmath>
 
 namespace magrig::protocol {
 namespace {
-
-nlohmann::json vec(const Vec3& v) {
-  return nlohmann::json::array({v.x(), v.y(), v.z()});
-}
 
 nlohmann::json rows(const Mat3& m) {
   auto out = nlohmann::json::array();
@@ -23,7 +21,7 @@ nlohmann::json to_json(const Calibration& c) {
   j["method"] = std::string(to_string(c.method));
   j["poses"] = c.num_poses;
   j["samples"] = c.num_samples;
-  j["offset_nT"] = vec(c.offset_nT);
+  j["offset_nT"] = vec_json(c.offset_nT);
   j["matrix"] = rows(c.matrix);
   j["field_nT"] = c.field_nT;
   j["field_convention"] = std::string(to_string(c.field_convention));
@@ -35,7 +33,7 @@ nlohmann::json to_json(const Calibration& c) {
   nlohmann::json sd;
   sd["available"] = c.sd.available;
   if (c.sd.available) {
-    sd["offset_nT"] = vec(c.sd.offset_nT);
+    sd["offset_nT"] = vec_json(c.sd.offset_nT);
     sd["matrix"] = rows(c.sd.matrix);
     sd["field_nT"] = c.sd.field_nT;
     if (c.vector) sd["inclination_deg"] = c.sd.inclination_deg;
@@ -57,8 +55,8 @@ nlohmann::json to_json(const Calibration& c) {
                   {"reasons", s.reasons}};
   if (!c.model_choice.empty()) j["model_choice"] = c.model_choice;
   if (c.vector) {
-    j["misalignment_deg"] = vec(c.vector->misalignment_deg);
-    j["field_vector_nT"] = vec(c.vector->field_vector_nT);
+    j["misalignment_deg"] = vec_json(c.vector->misalignment_deg);
+    j["field_vector_nT"] = vec_json(c.vector->field_vector_nT);
     j["inclination_deg"] = c.vector->inclination_deg;
     j["declination_deg"] = c.vector->declination_deg;
     j["sensor_matrix"] = rows(c.vector->sensor_matrix);
@@ -72,10 +70,7 @@ nlohmann::json to_json(const SessionComparison& s) {
   for (const auto& r : s.rows) {
     nlohmann::json row;
     if (r.pose >= 0) row["pose"] = r.pose;
-    if (r.attitude)
-      row["attitude_deg"] = {{"yaw", r.attitude->yaw_deg},
-                             {"pitch", r.attitude->pitch_deg},
-                             {"roll", r.attitude->roll_deg}};
+    if (r.attitude) row["attitude_deg"] = attitude_json(*r.attitude);
     row["without_iron_total_nT"] = r.without_iron_total_nT;
     row["with_iron_total_nT"] = r.with_iron_total_nT;
     row["error_before_nT"] = r.error_before_nT;

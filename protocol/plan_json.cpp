@@ -1,22 +1,17 @@
 #include "protocol/plan_json.hpp"
 
-namespace magrig::protocol {
+#include "protocol/messages.hpp"
 
-namespace {
-nlohmann::json vec(const Vec3& v) {
-  return {v.x(), v.y(), v.z()};
-}
-}  // namespace
+namespace magrig::protocol {
 
 nlohmann::json to_json(const ScheduleForecast& f) {
   nlohmann::json att = nlohmann::json::array();
-  for (const auto& a : f.attitudes)
-    att.push_back({{"yaw_deg", a.yaw_deg}, {"pitch_deg", a.pitch_deg}, {"roll_deg", a.roll_deg}});
+  for (const auto& a : f.attitudes) att.push_back(attitude_json(a));
   nlohmann::json matrix = nlohmann::json::array();
   for (int r = 0; r < 3; ++r)
     matrix.push_back(
         {f.sd_per_noise.matrix(r, 0), f.sd_per_noise.matrix(r, 1), f.sd_per_noise.matrix(r, 2)});
-  nlohmann::json sd = {{"offset_nT", vec(f.sd_per_noise.offset_nT)}, {"matrix", matrix}};
+  nlohmann::json sd = {{"offset_nT", vec_json(f.sd_per_noise.offset_nT)}, {"matrix", matrix}};
   if (f.sd_per_noise.field_nT > 0) sd["field_nT"] = f.sd_per_noise.field_nT;
   if (f.sd_per_noise.inclination_deg > 0) sd["inclination_deg"] = f.sd_per_noise.inclination_deg;
   return {{"name", f.name},

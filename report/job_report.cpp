@@ -42,6 +42,10 @@ std::string utc(double unix_s) {
 double num(const json& j, const char* key, double otherwise = NAN) {
   return j.is_object() && j.contains(key) && j[key].is_number() ? j[key].get<double>() : otherwise;
 }
+// Element k of an `…_deg` [yaw, pitch, roll] (or of any number list), NaN if it is not one.
+double element(const json& j, std::size_t k) {
+  return j.is_array() && j.size() > k && j[k].is_number() ? j[k].get<double>() : NAN;
+}
 std::string str(const json& j, const char* key) {
   return j.is_object() && j.contains(key) && j[key].is_string() ? j[key].get<std::string>() : "";
 }
@@ -217,12 +221,11 @@ std::string comparison_section(const json& c) {
   int k = 0;
   for (const auto& r : c.value("rows", json::array())) {
     ++k;
-    const json a = r.value("attitude_deg", json::object());
-    out += "<tr><td>" + f(num(a, "yaw"), 1) + "</td><td>" + f(num(a, "pitch"), 1) + "</td><td>" +
-           f(num(a, "roll"), 1) + "</td><td>" + f(num(r, "without_iron_total_nT"), 1) +
-           "</td><td>" + f(num(r, "with_iron_total_nT"), 1) + "</td><td>" +
-           f(num(r, "error_before_nT"), 1) + "</td><td>" +
-           f(num(r, "without_iron_corrected_nT"), 1) + "</td><td>" +
+    const json a = r.value("attitude_deg", json::array());
+    out += "<tr><td>" + f(element(a, 0), 1) + "</td><td>" + f(element(a, 1), 1) + "</td><td>" +
+           f(element(a, 2), 1) + "</td><td>" + f(num(r, "without_iron_total_nT"), 1) + "</td><td>" +
+           f(num(r, "with_iron_total_nT"), 1) + "</td><td>" + f(num(r, "error_before_nT"), 1) +
+           "</td><td>" + f(num(r, "without_iron_corrected_nT"), 1) + "</td><td>" +
            f(num(r, "with_iron_corrected_nT"), 1) + "</td><td>" + f(num(r, "error_after_nT"), 1) +
            "</td></tr>";
     for (auto [s, key] :

@@ -31,7 +31,7 @@ add_test(NAME DriverRegistry.NoSourceOutsideDriversNamesADriver
 # The job runner in-process (fake devices, a temporary store, a clock the tests control), and
 # the API's command table against docs/api.md.
 magrig_test(runner_tests
-  SOURCES runner_test.cpp commands_test.cpp
+  SOURCES runner_test.cpp commands_test.cpp messages_test.cpp
   LIBS magrig_daemon magrig_cli_commands magrig_sim_physics nlohmann_json::nlohmann_json)
 
 magrig_test(interop_tests

@@ -328,7 +328,7 @@ TEST_F(CliFit, PlanBeatsPaper18AndAddsUpItsSessionTime) {
   ASSERT_EQ(two.status, 0) << two.err;
   const auto two_axis = nlohmann::json::parse(two.out);  // alive for the loop below
   for (const auto& a : two_axis.at("plan").at("attitudes"))
-    EXPECT_EQ(a.at("roll_deg").get<double>(), 0.0);
+    EXPECT_EQ(a.at(2).get<double>(), 0.0);  // [yaw, pitch, roll]
   // And the table a person reads names the schedules.
   const auto text = run(ctl() + " plan");
   ASSERT_EQ(text.status, 0) << text.err;

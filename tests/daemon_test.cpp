@@ -37,7 +37,7 @@ json read_truth(const std::string& path) {
 Vec3 offset_bound(const json& spec, const json& truth) {
   std::vector<Attitude> attitudes;
   for (const auto& a : spec["schedule"])
-    attitudes.push_back({a["yaw_deg"], a["pitch_deg"], a["roll_deg"]});
+    attitudes.push_back({a[0], a[1], a[2]});  // [yaw, pitch, roll]
   PoseSetTruth t;
   for (int r = 0; r < 3; ++r) {
     for (int c = 0; c < 3; ++c)
@@ -58,7 +58,7 @@ TEST(Daemon, HelloVersionAndCodedErrors) {
   Rig rig;
   auto& [dir, sim, d, c] = rig;
   EXPECT_EQ(c->hello()["class"], "HELLO");
-  EXPECT_EQ(c->hello()["proto_major"], 1);
+  EXPECT_EQ(c->hello()["proto_major"], 2);  // protocol/api.hpp: kProtoMajor
   EXPECT_TRUE(c->hello().contains("release"));
   auto v = call(*c, {{"class", "VERSION"}});
   EXPECT_EQ(v["class"], "VERSION");
@@ -205,9 +205,9 @@ TEST(Daemon, CalibrationJobEndToEndMatchesTruth) {
     };
     if (col("session") != "with_iron" || col("phase") != "validation") continue;
     for (const auto& r : cmp["rows"]) {
-      if (std::abs(double(r["attitude_deg"]["yaw"]) - std::stod(col("yaw_deg"))) > 0.05 ||
-          std::abs(double(r["attitude_deg"]["pitch"]) - std::stod(col("pitch_deg"))) > 0.05 ||
-          std::abs(double(r["attitude_deg"]["roll"]) - std::stod(col("roll_deg"))) > 0.05)
+      if (std::abs(double(r["attitude_deg"][0]) - std::stod(col("yaw_deg"))) > 0.05 ||
+          std::abs(double(r["attitude_deg"][1]) - std::stod(col("pitch_deg"))) > 0.05 ||
+          std::abs(double(r["attitude_deg"][2]) - std::stod(col("roll_deg"))) > 0.05)
         continue;
       EXPECT_NEAR(std::stod(col("corrected_total_nT")), double(r["with_iron_corrected_nT"]), 0.01)
           << line;

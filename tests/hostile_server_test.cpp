@@ -30,7 +30,7 @@ namespace fs = std::filesystem;
 
 namespace {
 
-const std::string kHello = R"({"class":"HELLO","release":"0.1.0","proto_major":1,"proto_minor":0})"
+const std::string kHello = R"({"class":"HELLO","release":"0.1.0","proto_major":2,"proto_minor":0})"
                            "\n";
 
 // Writes to the connection until the peer goes away (or the script returns false).
@@ -170,7 +170,7 @@ TEST_F(HostileServer, AHelloThatIsNotAnObjectIsAnUnusableDaemon) {
 }
 
 TEST_F(HostileServer, AnotherProtocolMajorIsRefusedByName) {
-  for (const std::string major : {"99", "0", "\"1\"", "1.5"}) {
+  for (const std::string major : {"99", "0", "1", "\"2\"", "1.5"}) {  // 1: before the one attitude
     const CtlRun r = run_lines({"status"}, {R"({"class":"HELLO","release":"9.0.0","proto_major":)" +
                                                 major + R"(,"proto_minor":0})",
                                             R"({"class":"STATUS","id":1,"state":"idle"})"});

@@ -288,3 +288,45 @@ TEST(JobSpec, SlowSpecsAreThoseThatPlan) {
   EXPECT_TRUE(spec_is_slow({{"schedule", "paper-18"}, {"validation", {{"plan", {{"count", 9}}}}}}));
   EXPECT_TRUE(spec_is_slow({{"stop_when", {{"offset_sd_nT", 1}}}}));
 }
+
+// An attitude is read in either form (proto_major 2's [yaw, pitch, roll], and the object every
+// older spec, schedule file and stored job holds), and written in one: the stored spec a resumed
+// job reads back is the same job.
+TEST(JobSpec, AttitudesAreReadInBothFormsAndWrittenInOne) {
+  const auto config = config_with(nullptr);
+  auto spec = nlohmann::json::parse(R"({
+      "schedule": [[10, 20, 30], {"yaw_deg": 10, "pitch_deg": 20, "roll_deg": 30}, {"roll_deg": 5}],
+      "validation": [[-90, 0, 45.5]]})");
+  for (int k = 1; k <= 6; ++k)  // the ellipsoid's nine poses
+    spec["schedule"].push_back({50.0 * k, 10.0 * (k % 3) - 10, 15.0 * (k % 4) - 20});
+  auto parsed = daemon::parse_job_spec(spec, {}, config);
+  ASSERT_TRUE(parsed) << parsed.error();
+  ASSERT_EQ(parsed->attitudes.size(), 9u);
+  for (const Attitude& a : {parsed->attitudes[0], parsed->attitudes[1]}) {
+    EXPECT_EQ(a.yaw_deg, 10);
+    EXPECT_EQ(a.pitch_deg, 20);
+    EXPECT_EQ(a.roll_deg, 30);
+  }
+  EXPECT_EQ(parsed->attitudes[2].yaw_deg, 0);  // an absent angle of the object form is 0
+  EXPECT_EQ(parsed->attitudes[2].roll_deg, 5);
+  const auto stored = parsed->to_json();
+  EXPECT_EQ(stored.at("schedule").at(1), nlohmann::json::parse("[10, 20, 30]"));
+  EXPECT_EQ(stored.at("validation").at(0), nlohmann::json::parse("[-90, 0, 45.5]"));
+  auto again = daemon::parse_job_spec(stored, {}, config);
+  ASSERT_TRUE(again) << again.error();
+  ASSERT_EQ(again->attitudes.size(), 9u);
+  for (size_t k = 0; k < 9; ++k) {
+    EXPECT_EQ(again->attitudes[k].yaw_deg, parsed->attitudes[k].yaw_deg);
+    EXPECT_EQ(again->attitudes[k].pitch_deg, parsed->attitudes[k].pitch_deg);
+    EXPECT_EQ(again->attitudes[k].roll_deg, parsed->attitudes[k].roll_deg);
+  }
+  // What is wrong is named where it is.
+  for (const auto& [bad, where] :
+       {std::pair{"[[1, 2]]", "schedule[0]: must be [yaw, pitch, roll]"},
+        std::pair{"[[0, 0, 0], [1, \"up\", 3]]", "schedule[1][1]: must be a number"},
+        std::pair{"[{\"yaw\": 1}]", "schedule[0].yaw: unknown key"}}) {
+    auto r = daemon::parse_job_spec({{"schedule", nlohmann::json::parse(bad)}}, {}, config);
+    ASSERT_FALSE(r) << bad;
+    EXPECT_NE(r.error().find(where), std::string::npos) << r.error();
+  }
+}

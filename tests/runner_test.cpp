@@ -127,11 +127,17 @@ struct Rig {
     auto rec = store->job(id);
     return rec && !rec->result.empty() ? json::parse(rec->result) : json();
   }
+  // The runner's part of STATUS, as the daemon sends it.
+  json status() const {
+    protocol::StatusEntry s;
+    s.rig = runner->status();
+    return protocol::status_json(s);
+  }
   // Until the runner's STATUS satisfies pred (real time, bounded).
   bool status_until(const std::function<bool(const json&)>& pred) {
     const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(20);
     while (std::chrono::steady_clock::now() < until) {
-      if (pred(runner->status())) return true;
+      if (pred(status())) return true;
       std::this_thread::sleep_for(std::chrono::milliseconds(2));
     }
     return false;
@@ -158,7 +164,7 @@ TEST(Runner, AJobThroughBothSessionsIsMeasuredFittedAndCompared) {
 
   const auto poses = rig.store->poses(id);
   ASSERT_EQ(poses.size(), 2u * (18 + 6));
-  std::set<std::tuple<std::string, std::string, int>> keys;
+  std::set<std::tuple<std::string, protocol::Phase, int>> keys;
   for (const auto& p : poses) keys.insert({p.session, p.phase, p.pose});
   EXPECT_EQ(keys.size(), poses.size()) << "a pose stored twice";
 
@@ -202,7 +208,7 @@ TEST(Runner, AnOperatorWhoTakesAnHourHoldsTheJobWithNothingMoving) {
   // The runner's own 100 ms polls move the clock; an hour of them.
   while (rig.clock.now_s() < asked_s + 3600) {
     rig.clock.advance(60);
-    ASSERT_EQ(rig.runner->status()["current"]["state"], "awaiting_operator");
+    ASSERT_EQ(rig.status()["current"]["state"], "awaiting_operator");
     ASSERT_TRUE(rig.runner->liveness().alive(std::chrono::seconds(5)));
   }
   EXPECT_TRUE(rig.table.moves().empty()) << "the table moved before the operator confirmed";
@@ -232,7 +238,7 @@ TEST(Runner, ASpoiltBurstIsSampledAgainAfterADoublingPause) {
   for (const auto& p : poses) EXPECT_EQ(p.flags, "") << "pose " << p.pose;
   // Readings of the first pose: its good burst came after the timeout (2 s), the first pause
   // (0.5 s), the drifting burst and the second pause (1 s).
-  const auto first = rig.store->samples(id, "without_iron", "calibration", 0);
+  const auto first = rig.store->samples(id, "without_iron", protocol::Phase::calibration, 0);
   ASSERT_EQ(first.size(), 10u);
   EXPECT_GE(first.front().t - rig.table.moves()[0].ended_s, 2.0 + 2.0 + 0.5 + 1.0);
 
@@ -413,7 +419,7 @@ TEST(Runner, StoppedMidJobItIsInterruptedAndANewRunnerResumesWithTheNextPose) {
   ASSERT_EQ(rig.final_state(id), "done");
   EXPECT_EQ(rig.table.moves().size() - moved_before, 2 * 14 - kept);
   const auto poses = rig.store->poses(id);
-  std::set<std::tuple<std::string, std::string, int>> keys;
+  std::set<std::tuple<std::string, protocol::Phase, int>> keys;
   for (const auto& p : poses) keys.insert({p.session, p.phase, p.pose});
   EXPECT_EQ(poses.size(), 28u);
   EXPECT_EQ(keys.size(), 28u);
@@ -429,7 +435,7 @@ TEST(Runner, ADeviceThatIsNotThereIsNamedAndTheNextJobRunsOnceItIs) {
   EXPECT_NE(end.find("devices unavailable"), std::string::npos) << end;
   EXPECT_NE(end.find("no such device"), std::string::npos) << end;
   EXPECT_TRUE(rig.table.moves().empty());
-  EXPECT_EQ(rig.runner->status()["magnetometer"]["connected"], false);
+  EXPECT_EQ(rig.status()["magnetometer"]["connected"], false);
   rig.magnetometer.set_down(false);
   ASSERT_TRUE(
       rig.status_until([](const json& s) { return s["magnetometer"]["connected"] == true; }));
@@ -492,7 +498,7 @@ TEST(Runner, SpikesInABurstAreRejectedAndStoredAsSuch) {
   const Vec3 truth = sim::true_reading(rig.magnetometer.sensor(false),
                                        sim::SiteField{}.vector_lab_nT(), pose.actual);
   EXPECT_LT((pose.mean_nT - truth).norm(), 3.0) << "a spike reached the mean";
-  const auto samples = rig.store->samples(id, "without_iron", "calibration", 0);
+  const auto samples = rig.store->samples(id, "without_iron", protocol::Phase::calibration, 0);
   EXPECT_EQ(std::count_if(samples.begin(), samples.end(), [](auto& s) { return s.rejected; }), 3);
   EXPECT_EQ(rig.magnetometer.reads(), 1 + 10);  // not re-sampled: the rest is one attitude
 }
@@ -512,7 +518,7 @@ TEST(Runner, OnlyALoneHeartbeatLatchIsClearedWithoutAReset) {
   rig.table.latch_heartbeat_lost();
   ASSERT_TRUE(rig.status_until([](const json& s) {
     return s["turntable"]["faults"] == json{"heartbeat_lost", "roll.axis_fault"};
-  })) << rig.runner->status().dump();
+  })) << rig.status().dump();
   EXPECT_EQ(rig.table.fault_resets(), 1);  // not cleared behind the operator's back
   EXPECT_EQ(rig.submit(spec_of(10, 0, "without_iron")).error().code, "rig_fault");
 }

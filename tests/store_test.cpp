@@ -97,7 +97,7 @@ TEST(Store, AStoreWithoutPoseFlagsGetsTheColumnAndKeepsEveryPoseAndReading) {
   EXPECT_EQ(poses[0].mean_nT, Vec3(21000, -3400, 41000));
   EXPECT_EQ(poses[0].spread_nT, 1.25);
   EXPECT_EQ(poses[0].t_end, 101);
-  const auto samples = store->samples(1, "without_iron", "calibration", 0);
+  const auto samples = store->samples(1, "without_iron", protocol::Phase::calibration, 0);
   ASSERT_EQ(samples.size(), 2u);
   EXPECT_EQ(samples[1].field_nT, Vec3(20999, -3399, 40999));
   // A flagged pose stored now reads back flagged.
@@ -106,6 +106,67 @@ TEST(Store, AStoreWithoutPoseFlagsGetsTheColumnAndKeepsEveryPoseAndReading) {
   flagged.flags = "non_stationary";
   ASSERT_TRUE(store->add_pose(flagged, samples));
   EXPECT_EQ(store->poses(1).at(1).flags, "non_stationary");
+}
+
+// A pose of a phase this magrigd does not know (a newer magrig's, a row edited by hand): not
+// served as if it were one it knows, the job says so by reason, the row is left as it was, and
+// the job's other poses and readings are served whole.
+TEST(Store, APoseOfAnUnknownPhaseIsNamedNotServedAndKept) {
+  TempDir dir;
+  const std::string path = dir.path + "/phase.db";
+  {
+    auto store = daemon::Store::open(path);
+    ASSERT_TRUE(store) << store.error();
+    ASSERT_TRUE((*store)->create_job("{}", "x"));
+    ASSERT_TRUE((*store)->set_state(1, daemon::JobState::done, ""));
+    for (int k = 0; k < 3; ++k) {
+      daemon::PoseRecord p;
+      p.job = 1;
+      p.session = "without_iron";
+      p.phase = k < 2 ? protocol::Phase::calibration : protocol::Phase::validation;
+      p.pose = k;
+      p.mean_nT = Vec3(1000.0 * k, 2, 3);
+      ASSERT_TRUE(
+          (*store)->add_pose(p, {{100.0 + k, p.mean_nT, false}, {100.5 + k, p.mean_nT, false}}));
+    }
+  }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  exec(db,
+       "UPDATE poses SET phase = 'verification' WHERE pose = 1;"
+       "UPDATE samples SET phase = 'verification' WHERE pose = 1;");
+  sqlite3_close(db);
+
+  auto store = daemon::Store::open(path);
+  ASSERT_TRUE(store) << store.error();
+  const auto job = (*store)->job(1);
+  ASSERT_TRUE(job);
+  EXPECT_EQ(job->state, daemon::JobState::failed);
+  EXPECT_NE(job->reason.find("without_iron 'verification' pose 2"), std::string::npos)
+      << job->reason;
+  EXPECT_NE(job->reason.find("does not know"), std::string::npos) << job->reason;
+  const auto poses = (*store)->poses(1);
+  ASSERT_EQ(poses.size(), 2u);
+  EXPECT_EQ(poses[0].pose, 0);
+  EXPECT_EQ(poses[0].phase, protocol::Phase::calibration);
+  EXPECT_EQ(poses[1].pose, 2);
+  EXPECT_EQ(poses[1].phase, protocol::Phase::validation);
+  // A page of readings is full with the known ones (the cursor skips the row, not the page).
+  const auto page = (*store)->readings(1, 0, 3);
+  ASSERT_EQ(page.size(), 3u);
+  for (const auto& r : page) EXPECT_NE(r.pose, 1);
+  EXPECT_EQ(page.back().pose, 2);
+  // Nothing was removed: the rows are where they were.
+  EXPECT_EQ((*store)->count_samples(1), 6);
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  ASSERT_EQ(sqlite3_prepare_v2(db, "SELECT COUNT(*) FROM poses WHERE phase = 'verification'", -1,
+                               &st, nullptr),
+            SQLITE_OK);
+  ASSERT_EQ(sqlite3_step(st), SQLITE_ROW);
+  EXPECT_EQ(sqlite3_column_int(st, 0), 1);
+  sqlite3_finalize(st);
+  sqlite3_close(db);
 }
 
 TEST(Store, TheJobListDoesNotReadSpecs) {

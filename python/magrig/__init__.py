@@ -24,7 +24,7 @@ Matrix3 = Tuple[Vector3, Vector3, Vector3]
 
 ENDED = ("done", "failed", "aborted", "interrupted")
 
-PROTO_MAJOR = 1
+PROTO_MAJOR = 2
 # What the client accepts from the server, which it does not trust (docs/api.md, Clients):
 MAX_LINE_BYTES = 16 << 20  # one message; magrigd's own per-client limit is 8 MiB by default
 MAX_PARSE_COST_BYTES = 96 << 20  # what one message may cost once parsed, estimated before

@@ -141,6 +141,15 @@ class ClientAgainstDaemon(unittest.TestCase):
                 self.assertIsNotNone(cal.offset_sd_nT)
                 self.assertTrue(cal.usable)
             self.assertIsNotNone(result.comparison)
+            # Table 5's rows and STATUS name an attitude as every reply does (proto_major 2):
+            # [yaw, pitch, roll], though the spec gave the validation poses as objects.
+            rows = result.comparison["rows"]
+            self.assertEqual(len(rows), 2)
+            for row, (yaw, pitch) in zip(rows, [(20, 10), (250, 40)]):
+                self.assertEqual(len(row["attitude_deg"]), 3, row)
+                self.assertAlmostEqual((row["attitude_deg"][0] - yaw + 180) % 360 - 180, 0, delta=0.1)
+                self.assertAlmostEqual(row["attitude_deg"][1], pitch, delta=0.1)
+            self.assertEqual(len(c.status()["turntable"]["attitude_deg"]), 3)
             # apply(): every calibration pose corrected onto the fitted sphere.
             j = c.job(job)
             self.assertEqual(len(j.poses), 2 * (12 + 2))

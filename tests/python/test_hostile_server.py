@@ -17,7 +17,7 @@ import unittest
 
 import magrig
 
-HELLO = b'{"class":"HELLO","release":"0.1.0","proto_major":1,"proto_minor":0}\n'
+HELLO = b'{"class":"HELLO","release":"0.1.0","proto_major":2,"proto_minor":0}\n'
 ALLOWED = (magrig.UnusableDaemonError, magrig.MagrigError, TimeoutError)
 
 
@@ -120,7 +120,8 @@ class HostileServer(unittest.TestCase):
         # The client before this change raised AttributeError on [1,2,3] and accepted 99.
         for hello in (b"[1,2,3]", b"42", b'"HELLO"', b"null", b'{"class":7}', b"not json",
                       b"\xff\xfe{}", b'{"class":"JOB"}', b'{"class":"HELLO","proto_major":99}',
-                      b'{"class":"HELLO","proto_major":"1"}', b'{"class":"HELLO"}',
+                      b'{"class":"HELLO","proto_major":"2"}', b'{"class":"HELLO"}',
+                      b'{"class":"HELLO","proto_major":1}',  # before the one attitude encoding
                       b'{"class":"HELLO","proto_major":true}', b"[" * 100000):
             with self.assertRaises(magrig.UnusableDaemonError, msg=hello[:40]):
                 client_for([hello + b"\n"])

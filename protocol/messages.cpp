@@ -1,0 +1,205 @@
+#include "protocol/messages.hpp"
+
+#include <cmath>
+#include <cstdio>
+
+#include "protocol/fit_json.hpp"
+
+namespace magrig::protocol {
+
+nlohmann::json vec_json(const Vec3& v) {
+  return nlohmann::json::array({v.x(), v.y(), v.z()});
+}
+
+nlohmann::json attitude_json(const Attitude& a) {
+  return {a.yaw_deg, a.pitch_deg, a.roll_deg};
+}
+
+Result<Attitude, std::string> parse_attitude(const nlohmann::json& j, const std::string& at) {
+  static constexpr const char* kForms =
+      "must be [yaw, pitch, roll] in degrees or {yaw_deg, pitch_deg, roll_deg}";
+  Attitude a;
+  double* angle[3] = {&a.yaw_deg, &a.pitch_deg, &a.roll_deg};
+  if (j.is_array()) {
+    if (j.size() != 3) return at + ": " + kForms + " (a list of " + std::to_string(j.size()) + ")";
+    for (int k = 0; k < 3; ++k) {
+      if (!j[k].is_number() || !std::isfinite(j[k].get<double>()))
+        return at + "[" + std::to_string(k) + "]: must be a number";
+      *angle[k] = j[k].get<double>();
+    }
+    return a;
+  }
+  if (!j.is_object()) return at + ": " + kForms;
+  static constexpr const char* kKeys[3] = {"yaw_deg", "pitch_deg", "roll_deg"};
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    int k = 0;
+    while (k < 3 && it.key() != kKeys[k]) ++k;
+    if (k == 3) return at + "." + it.key() + ": unknown key (" + kForms + ")";
+    if (!it->is_number() || !std::isfinite(it->get<double>()))
+      return at + "." + it.key() + ": must be a number";
+    *angle[k] = it->get<double>();  // an absent angle stays 0
+  }
+  return a;
+}
+
+nlohmann::json pose_json(const PoseEntry& p) {
+  nlohmann::json j{{"session", p.session},
+                   {"phase", to_string(p.phase)},
+                   {"pose", p.pose},
+                   {"attitude_deg", attitude_json(p.attitude)},
+                   {"field_nT", vec_json(p.field_nT)},
+                   {"total_nT", p.field_nT.norm()},
+                   {"spread_nT", p.spread_nT},
+                   {"samples", p.samples},
+                   {"rejected", p.rejected}};
+  if (!p.flags.empty()) j["flags"] = {p.flags};
+  return j;
+}
+
+std::string pose_csv_row(const PoseEntry& p) {
+  char line[256];
+  std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
+                p.session.c_str(), std::string(to_string(p.phase)).c_str(), p.pose,
+                p.attitude.yaw_deg, p.attitude.pitch_deg, p.attitude.roll_deg, p.field_nT.x(),
+                p.field_nT.y(), p.field_nT.z(), p.samples, p.spread_nT);
+  return line;
+}
+
+nlohmann::json poses_page_json(long job, long offset, std::size_t total,
+                               const std::vector<PoseEntry>& page) {
+  auto poses = nlohmann::json::array();
+  for (const auto& p : page) poses.push_back(pose_json(p));
+  return {{"job", job}, {"offset", offset}, {"total", total}, {"poses", std::move(poses)}};
+}
+
+nlohmann::json poses_export_json(long job, const std::vector<PoseEntry>& poses) {
+  std::string csv = std::string(kPosesCsvHeader) + "\n";
+  for (const auto& p : poses) csv += pose_csv_row(p);
+  return {{"job", job}, {"csv", std::move(csv)}};
+}
+
+nlohmann::json reading_json(const ReadingEntry& r) {
+  return {{"session", r.session},
+          {"phase", to_string(r.phase)},
+          {"pose", r.pose},
+          {"t_s", r.t_s},
+          {"attitude_deg", attitude_json(r.attitude)},
+          {"field_nT", vec_json(r.field_nT)},
+          {"rejected", r.rejected}};
+}
+
+std::string reading_csv_row(const ReadingEntry& r) {
+  char line[256];
+  std::snprintf(line, sizeof line, "%s,%s,%d,%.6f,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d\n",
+                r.session.c_str(), std::string(to_string(r.phase)).c_str(), r.pose, r.t_s,
+                r.attitude.yaw_deg, r.attitude.pitch_deg, r.attitude.roll_deg, r.field_nT.x(),
+                r.field_nT.y(), r.field_nT.z(), r.rejected ? 1 : 0);
+  return line;
+}
+
+nlohmann::json readings_page_json(const ReadingsPage& p) {
+  nlohmann::json j{{"job", p.job},     {"raw", true},
+                   {"total", p.total}, {"count", p.readings.size()},
+                   {"next", p.next},   {"more", p.more}};
+  if (p.json) {
+    auto list = nlohmann::json::array();
+    for (const auto& r : p.readings) list.push_back(reading_json(r));
+    j["readings"] = std::move(list);
+  } else {
+    std::string csv = p.csv_header ? std::string(kReadingsCsvHeader) + "\n" : std::string();
+    for (const auto& r : p.readings) csv += reading_csv_row(r);
+    j["csv"] = std::move(csv);
+  }
+  return j;
+}
+
+nlohmann::json result_json(const JobResult& r) {
+  nlohmann::json j = nlohmann::json::object();
+  for (const auto& [session, cal] : r.sessions) j["sessions"][session] = to_json(cal);
+  for (const auto& [session, f] : r.fit_errors)
+    j["fit_errors"][session] = {{"code", f.code}, {"message", f.message}};
+  for (const auto& [session, a] : r.adaptive) j["adaptive"][session] = a;
+  for (const auto& [session, t] : r.session_time_s) j["session_time_s"][session] = t;
+  if (r.comparison) {
+    j["comparison"] = to_json(*r.comparison);
+    if (!r.comparison_warnings.empty()) {
+      auto warnings = nlohmann::json::array();
+      for (const auto& w : r.comparison_warnings)
+        warnings.push_back({{"code", w.code}, {"message", w.message}});
+      j["comparison"]["warnings"] = warnings;
+    }
+  }
+  return j;
+}
+
+nlohmann::json job_json(const JobEntry& e) {
+  nlohmann::json j{{"job", e.job},
+                   {"state", to_string(e.state)},
+                   {"created", e.created},
+                   {"updated", e.updated},
+                   {"spec", e.spec},
+                   {"num_poses", e.num_poses},
+                   {"samples_stored", e.samples_stored}};
+  if (!e.reason.empty()) j["reason"] = e.reason;
+  if (!e.result.empty()) j["result"] = nlohmann::json::parse(e.result);
+  if (e.poses) {
+    auto poses = nlohmann::json::array();
+    for (const auto& p : *e.poses) poses.push_back(pose_json(p));
+    j["poses"] = std::move(poses);
+  }
+  return j;
+}
+
+nlohmann::json progress_json(const ProgressEntry& p) {
+  nlohmann::json j{{"state", p.state ? to_string(*p.state) : "idle"}};
+  if (!p.reason.empty()) j["reason"] = p.reason;
+  if (!p.session.empty()) j["session"] = p.session;
+  if (p.phase) j["phase"] = to_string(*p.phase);
+  if (p.num_poses) {
+    j["pose"] = p.pose;
+    j["num_poses"] = p.num_poses;
+  }
+  if (!p.prompt.empty()) j["prompt"] = p.prompt;
+  if (p.elapsed_s) {
+    j["elapsed_s"] = *p.elapsed_s;
+    j["poses_done"] = p.poses_done;
+    j["poses_total"] = p.poses_total;
+    if (p.remaining_s) j["remaining_s"] = *p.remaining_s;
+  }
+  return j;
+}
+
+nlohmann::json status_json(const StatusEntry& s) {
+  const auto& t = s.rig.turntable;
+  nlohmann::json table{
+      {"connected", t.connected}, {"driver", t.driver}, {"faults", t.faults}, {"estop", t.estop}};
+  if (!t.error.empty()) table["error"] = t.error;
+  if (t.attitude) table["attitude_deg"] = attitude_json(*t.attitude);
+  const auto& m = s.rig.magnetometer;
+  nlohmann::json mag{{"connected", m.connected}, {"driver", m.driver}};
+  if (!m.error.empty()) mag["error"] = m.error;
+  nlohmann::json current = progress_json(s.rig.current);
+  if (s.rig.job) current["job"] = s.rig.job;
+  return {{"turntable", table},
+          {"magnetometer", mag},
+          {"current", current},
+          {"queued", s.rig.queued},
+          {"daemon",
+           {{"pid", s.pid},
+            {"uptime_s", s.uptime_s},
+            {"clients", s.clients},
+            {"fits", s.fits},
+            {"plans", s.plans},
+            {"requests", s.requests}}},
+          {"store", {{"path", s.store_path}, {"read_only", s.store_read_only}}}};
+}
+
+nlohmann::json event(std::string_view kind, double time_s, nlohmann::json fields) {
+  if (!fields.is_object()) fields = nlohmann::json::object();
+  fields["class"] = "EVENT";
+  fields["event"] = kind;
+  fields["time"] = time_s;
+  return fields;
+}
+
+}  // namespace magrig::protocol

@@ -1,0 +1,154 @@
+#pragma once
+// The API's message shapes (docs/api.md), one builder each, from plain data: STATUS, JOB, the
+// poses (JOB, POSES, EXPORT), the readings (EXPORT raw), EVENT and a job's result. The daemon
+// fills the structs; nothing else writes these shapes. Conventions: units in key names, omit
+// rather than send null, an attitude always as `…attitude_deg` [yaw, pitch, roll].
+#include <map>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "calib/calibration.hpp"
+#include "calib/compensation.hpp"
+#include "calib/result.hpp"
+#include "calib/types.hpp"
+#include "protocol/job_state.hpp"
+#include "protocol/phase.hpp"
+
+namespace magrig::protocol {
+
+// A vector on the wire: [x, y, z] (field_nT, offset_nT, …).
+nlohmann::json vec_json(const Vec3& v);
+
+// An attitude on the wire: [yaw, pitch, roll] in degrees, the one encoding of every reply and
+// event (proto_major 2; before it STATUS and Table 5 sent {yaw, pitch, roll}).
+nlohmann::json attitude_json(const Attitude& a);
+// An attitude as input (job specs, schedule files, PLAN's attitudes): [yaw, pitch, roll], or
+// the older {yaw_deg, pitch_deg, roll_deg} where an absent angle is 0. Finite numbers only; the
+// error names `at` and what is wrong there.
+Result<Attitude, std::string> parse_attitude(const nlohmann::json& j, const std::string& at);
+
+// A measured pose (JOB's and POSES' `poses`, EXPORT's CSV), numbered from 1 as in events.
+struct PoseEntry {
+  std::string session;
+  Phase phase = Phase::calibration;
+  int pose = 1;
+  Attitude attitude;  // the encoders'
+  Vec3 field_nT = Vec3::Zero();
+  double spread_nT = 0;
+  int samples = 0, rejected = 0;
+  std::string flags;  // "" or "non_stationary"
+};
+nlohmann::json pose_json(const PoseEntry& p);
+// EXPORT: the poses as the CSV `magrigctl fit` reads.
+inline constexpr const char* kPosesCsvHeader =
+    "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT";
+std::string pose_csv_row(const PoseEntry& p);  // with its newline
+// POSES' reply fields: a page of the poses from `offset` (0-based) of `total`.
+nlohmann::json poses_page_json(long job, long offset, std::size_t total,
+                               const std::vector<PoseEntry>& page);
+// EXPORT's reply fields: every pose as CSV, the header first.
+nlohmann::json poses_export_json(long job, const std::vector<PoseEntry>& poses);
+
+// A stored reading (EXPORT raw), its pose numbered from 1.
+struct ReadingEntry {
+  std::string session;
+  Phase phase = Phase::calibration;
+  int pose = 1;
+  double t_s = 0;     // Unix time
+  Attitude attitude;  // its pose's encoder attitude
+  Vec3 field_nT = Vec3::Zero();
+  bool rejected = false;
+};
+inline constexpr const char* kReadingsCsvHeader =
+    "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected";
+nlohmann::json reading_json(const ReadingEntry& r);
+std::string reading_csv_row(const ReadingEntry& r);  // with its newline
+// EXPORT raw's reply fields: one page of readings after a cursor.
+struct ReadingsPage {
+  long job = 0;
+  long total = 0;  // readings stored
+  long next = 0;   // the cursor to send as `after` for the next page
+  bool more = false;
+  bool json = false;        // `readings` as objects, else `csv`
+  bool csv_header = false;  // the first page's CSV starts with the header
+  std::vector<ReadingEntry> readings;
+};
+nlohmann::json readings_page_json(const ReadingsPage& p);
+
+// A job's result as stored and sent in JOB's `result`.
+struct JobResult {
+  struct FitFailure {
+    std::string code, message;
+  };
+  std::map<std::string, Calibration> sessions;  // by session name
+  std::map<std::string, FitFailure> fit_errors;
+  std::optional<SessionComparison> comparison;  // Table 5
+  std::vector<FitWarning> comparison_warnings;
+  std::map<std::string, nlohmann::json> session_time_s, adaptive;  // by session name
+};
+nlohmann::json result_json(const JobResult& r);
+
+// JOB's reply: a stored job, its result as stored (JSON text, "" before a fit), its poses when
+// asked for.
+struct JobEntry {
+  long job = 0;
+  JobState state = JobState::queued;
+  std::string reason;
+  double created = 0, updated = 0;  // Unix seconds
+  nlohmann::json spec;
+  std::string result;
+  std::size_t num_poses = 0;
+  std::optional<std::vector<PoseEntry>> poses;
+  long samples_stored = 0;
+};
+nlohmann::json job_json(const JobEntry& j);
+
+// Where a run stands: STATUS's `current`, and the fields of the runner's state, progress and
+// operator events.
+struct ProgressEntry {
+  std::optional<JobState> state;  // none: idle
+  std::string reason, session, prompt;
+  std::optional<Phase> phase;
+  int pose = 0, num_poses = 0;  // pose from 1; num_poses 0 when not measuring
+  // This run's clock, when a job runs: elapsed, poses done and to do over the whole job, and
+  // the time left at this run's pace (none before its first pose).
+  std::optional<double> elapsed_s, remaining_s;
+  int poses_done = 0, poses_total = 0;
+};
+nlohmann::json progress_json(const ProgressEntry& p);
+
+struct DeviceEntry {
+  bool connected = false;
+  std::string driver, error;  // error: why not connected, "" when none
+};
+struct TurntableEntry : DeviceEntry {
+  std::vector<std::string> faults;  // latched, by name
+  bool estop = false;
+  std::optional<Attitude> attitude;  // the encoders', once read
+};
+// What the runner knows of the rig and its work.
+struct RigEntry {
+  TurntableEntry turntable;
+  DeviceEntry magnetometer;
+  long job = 0;  // the job `current` is about (0: none)
+  ProgressEntry current;
+  std::vector<long> queued;
+};
+struct StatusEntry {
+  RigEntry rig;
+  long pid = 0;
+  double uptime_s = 0;
+  std::size_t clients = 0, fits = 0, plans = 0, requests = 0;
+  std::string store_path;
+  bool store_read_only = false;
+};
+nlohmann::json status_json(const StatusEntry& s);  // STATUS's fields (reply() adds class and id)
+
+// An event: {"class": "EVENT", "event": kind, "time": Unix seconds, …fields}.
+nlohmann::json event(std::string_view kind, double time_s,
+                     nlohmann::json fields = nlohmann::json::object());
+
+}  // namespace magrig::protocol
