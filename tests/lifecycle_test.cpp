@@ -546,59 +546,159 @@ TEST_P(StreamingInstrument, ReadingsFromWhileMovingOrSettlingNeverReachAPose) {
 INSTANTIATE_TEST_SUITE_P(Protocols, StreamingInstrument, ::testing::Values(true, false),
                          [](const auto& info) { return info.param ? "ascii_line" : "hmr2300"; });
 
-// The rig that found it: a fluxgate free-running at 20 Hz on a serial line that holds 15 s of
-// output and releases it late (a USB adapter behind a throttled tty, --line-buffer-s), and
-// moves of 1 to 15 s (yaw at 24°/s). Each stored reading must have arrived after its pose's
-// settle ended, and none may carry the simulator's mark of a reading taken while moving or
-// settling.
-TEST(StreamingInstrumentOnALateLine, EveryReadingArrivedAfterItsPoseSettledAfterMovesOf1To15s) {
-  TempDir dir;
-  SimProcess sim({"--magnetometer-protocol", "ascii-line", "--magnetometer-stream",
-                  "--stream-rate-hz", "20", "--line-buffer-s", "15", "--mark-unsettled-nT", "20000",
-                  "--mark-settle-s", "0.4", "--drift-nT-per-s", "0"});
-  json config = config_with_heartbeat(sim, dir.path, /*ascii=*/true);
+namespace {
+
+// The with-iron validation RMS of a done job's Table 5 and of an independent ML fit
+// (tests/ml_oracle.hpp) of the same stored with-iron calibration means, started from the
+// truth (sensor matrix, offset with the block), both against the true field.
+Mat3 json_matrix(const json& m) {
+  Mat3 a;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) a(r, k) = m[r][k].get<double>();
+  return a;
+}
+Vec3 json_vec(const json& v) {
+  return Vec3(v[0].get<double>(), v[1], v[2]);
+}
+
+struct ValidationRms {
+  double magrig_nT = 0, oracle_nT = 0;
+};
+ValidationRms with_iron_validation_rms(const json& job, const Mat3& sensor_matrix,
+                                       const Vec3& offset_nT, double field_nT,
+                                       size_t calibration_poses, size_t validation_poses) {
+  std::vector<Observation> calibration;
+  std::vector<Vec3> validation;
+  for (const auto& p : job["poses"]) {
+    if (p["session"] != "with_iron") continue;
+    if (p["phase"] == "validation") {
+      validation.push_back(json_vec(p["field_nT"]));
+    } else {
+      Observation o;
+      o.field_nT = json_vec(p["field_nT"]);
+      o.num_samples = p["samples"];
+      calibration.push_back(o);
+    }
+  }
+  EXPECT_EQ(calibration.size(), calibration_poses);
+  const json& rows = job["result"]["comparison"]["rows"];
+  EXPECT_EQ(validation.size(), validation_poses);
+  if (rows.size() != validation.size()) {
+    ADD_FAILURE() << "Table 5 has " << rows.size() << " rows for " << validation.size()
+                  << " validation poses";
+    return {};
+  }
+  const EllipsoidOracle oracle =
+      fit_ellipsoid_oracle(calibration, sensor_matrix, offset_nT, field_nT);
+  double ours_ss = 0, oracle_ss = 0;
+  for (size_t k = 0; k < validation.size(); ++k) {
+    const double ours = rows[k]["with_iron_corrected_nT"].get<double>() - field_nT;
+    const double theirs = oracle.corrected_total_nT(validation[k]) - field_nT;
+    ours_ss += ours * ours;
+    oracle_ss += theirs * theirs;
+  }
+  const double n = double(validation.size());
+  ValidationRms r{std::sqrt(ours_ss / n), std::sqrt(oracle_ss / n)};
+  std::printf("with-iron validation RMS: magrig %.3f nT, oracle %.3f nT (%.2f×)\n", r.magrig_nT,
+              r.oracle_nT, r.magrig_nT / r.oracle_nT);
+  return r;
+}
+
+// magrig-sim's fluxgate free-running at 20 Hz on a serial line that holds 15 s of output and
+// releases it late (a USB adapter behind a throttled tty), each reading taken while the table
+// moves or settles marked by +20 000 nT on x; magrigd reading it over the pty.
+std::vector<std::string> late_line_sim_args() {
+  return {"--magnetometer-protocol",
+          "ascii-line",
+          "--magnetometer-stream",
+          "--stream-rate-hz",
+          "20",
+          "--line-buffer-s",
+          "15",
+          "--mark-unsettled-nT",
+          "20000",
+          "--mark-settle-s",
+          "0.4",
+          "--drift-nT-per-s",
+          "0"};
+}
+json late_line_config(const SimProcess& sim, const std::string& dir) {
+  json config = config_with_heartbeat(sim, dir, /*ascii=*/true);
   config["magnetometer"] = {
       {"driver", "ascii-line"}, {"transport", "serial"}, {"device", sim.magnetometer_pty()},
       {"baud", 9600},           {"samples_per_pose", 8}, {"discard_per_pose", 1}};
   config["turntable"]["axes"][0]["rate_deg_per_s"] = 24;
-  DaemonProcess d(config, dir.path);
-  auto c = connect(d);
-  json spec = quick_spec();
-  spec["operator_steps"] = "auto";
-  spec["settle_s"] = 0.4;
-  spec["samples_per_pose"] = 8;
-  // Yaw moves of 1, 2, 14 and 15 s (24°/s), then six of about 1 s; pitch and roll at their own
-  // rates.
-  spec["schedule"] = json::array();
-  for (const auto& [yaw, pitch] : std::vector<std::pair<double, double>>{{24, 10},
-                                                                         {-24, -20},
-                                                                         {312, 30},
-                                                                         {-48, -40},
-                                                                         {-24, 45},
-                                                                         {0, 0},
-                                                                         {20, 50},
-                                                                         {44, -50},
-                                                                         {68, 25},
-                                                                         {92, -30}})
-    spec["schedule"].push_back({{"yaw_deg", yaw}, {"pitch_deg", pitch}, {"roll_deg", pitch / 2}});
-  const long id = submit(*c, spec);
-  const json j = until(
-      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
-      std::chrono::seconds(180));
-  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
-  const json st = sim_state(sim);
-  EXPECT_GT(st["readings_marked"].get<long>(), 500) << "it must stream while moving";
-  auto store = daemon::Store::open(dir.path + "/magrigd.db");
-  ASSERT_TRUE(store) << store.error();
+  return config;
+}
+
+// Each stored reading arrived after its pose's settle ended and carries no mark; returns how
+// many were checked.
+size_t expect_every_reading_after_its_settle(const std::string& db, long id) {
+  auto store = daemon::Store::open(db);
+  if (!store) {
+    ADD_FAILURE() << store.error();
+    return 0;
+  }
   size_t checked = 0;
   for (const auto& p : (*store)->poses(id))
     for (const auto& s : (*store)->samples(id, p.session, p.phase, p.pose)) {
       ++checked;
-      EXPECT_GE(s.t, p.t_start) << "pose " << p.pose << ": arrived before its settle ended";
+      EXPECT_GE(s.t, p.t_start) << p.session << " " << to_string(p.phase) << " pose " << p.pose
+                                << ": arrived before its settle ended";
       EXPECT_LT(std::abs(s.field_nT.x() - p.mean_nT.x()), 1000)
-          << "pose " << p.pose << ": a reading from while the table moved or settled";
+          << p.session << " " << to_string(p.phase) << " pose " << p.pose
+          << ": a reading from while the table moved or settled";
     }
-  EXPECT_EQ(checked, 10u * 8u);
+  return checked;
+}
+
+}  // namespace
+
+// The rig that found it, and the seed's procedure as it ran it: a fluxgate streaming on a line
+// that holds 15 s of output, paper-18 and the validation attitudes in both sessions, the block
+// mounted by a person between them, yaw at 24°/s: moves of 0.6–2 s between neighbouring
+// attitudes and of about 14 s to the first validation attitude and back to the first
+// calibration one (345° ↔ 15°, the move that rig stored readings from). Every stored reading
+// must have arrived after its pose's settle ended and carry no mark of the move, and the
+// with-iron validation must come within 2× an independent fit of the same readings (that rig:
+// 47.5 nT RMS against about 1 nT, before readings were stamped on arrival).
+TEST(StreamingInstrumentOnALateLine,
+     EveryReadingAfterItsSettleAndTheSeedsProcedureWithinTwiceAnOracle) {
+  TempDir dir;
+  const std::string truth_file = dir.path + "/truth.json";
+  auto args = late_line_sim_args();
+  args.insert(args.end(), {"--truth", truth_file});
+  SimProcess sim(args);
+  std::ifstream in(truth_file);
+  const json truth = json::parse(in);
+  const double field_nT = truth["field_nT"];
+  json config = late_line_config(sim, dir.path);
+  config["site"] = {{"field_nT", field_nT}};
+  config["magnetometer"]["samples_per_pose"] = 6;
+  config["schedules_dir"] = std::string(MAGRIG_SOURCE_DIR) + "/config/schedules";
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const json spec = {{"schedule", "paper-18"},
+                     {"validation", "paper-validation"},
+                     {"sessions", {"without_iron", "with_iron"}},
+                     {"method", "ellipsoid"},
+                     {"settle_s", 0.4}};
+  const long id = submit(*c, spec);
+  ASSERT_GT(id, 0);
+  answer_operator_steps(*c, sim, id, std::chrono::milliseconds(0));
+  const json j = until(
+      *c, id, [](const json& j) { return j["state"] == "done" || j["state"] == "failed"; },
+      std::chrono::seconds(300));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  EXPECT_GT(sim_state(sim)["readings_marked"].get<long>(), 500) << "it must stream while moving";
+  EXPECT_EQ(expect_every_reading_after_its_settle(dir.path + "/magrigd.db", id),
+            2u * (18u + 9u) * 6u);
+  const json& w = truth["with_iron"];
+  const ValidationRms rms = with_iron_validation_rms(j, json_matrix(w["sensor_matrix"]),
+                                                     json_vec(w["offset_nT"]), field_nT, 18, 9);
+  EXPECT_LE(rms.magrig_nT, 2 * rms.oracle_nT) << j["result"].dump();
+  EXPECT_GT(j["result"]["comparison"]["rms_error_before_nT"].get<double>(), 100)
+      << "the block must be real";
 }
 
 // The same lifecycle on the ACUTROL-style table (magrig-sim's ACUTROL emulator), configured
@@ -807,49 +907,13 @@ TEST(AcutrolInterop, AnIndependentTableAndFluxgateRunTheSeedsProcedureWithinTwic
   const json j = until(*c, id, ended, std::chrono::seconds(180));
   ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
 
-  // The oracle on the stored means, started from the peer's truth (with the block:
-  // A' = A·S, b' = A·h_iron + b).
-  const auto matrix = [](const json& m) {
-    Mat3 a;
-    for (int r = 0; r < 3; ++r)
-      for (int k = 0; k < 3; ++k) a(r, k) = m[r][k].get<double>();
-    return a;
-  };
-  const auto vec = [](const json& v) { return Vec3(v[0].get<double>(), v[1], v[2]); };
+  // The oracle started from the peer's truth (with the block: A' = A·S, b' = A·h_iron + b).
   const json& truth = info["truth"];
-  const Mat3 a_iron = matrix(truth["sensor_matrix"]) * matrix(truth["iron_matrix"]);
-  const Vec3 b_iron =
-      matrix(truth["sensor_matrix"]) * vec(truth["iron_nT"]) + vec(truth["offset_nT"]);
-  std::vector<Observation> calibration;
-  std::vector<Vec3> validation;
-  for (const auto& p : j["poses"]) {
-    if (p["session"] != "with_iron") continue;
-    if (p["phase"] == "validation") {
-      validation.push_back(vec(p["field_nT"]));
-    } else {
-      Observation o;
-      o.field_nT = vec(p["field_nT"]);
-      o.num_samples = p["samples"];
-      calibration.push_back(o);
-    }
-  }
-  ASSERT_EQ(calibration.size(), 18u);
-  const json& rows = j["result"]["comparison"]["rows"];
-  ASSERT_EQ(rows.size(), validation.size());
-  ASSERT_EQ(validation.size(), 9u);
-  const EllipsoidOracle oracle = fit_ellipsoid_oracle(calibration, a_iron, b_iron, field_nT);
-  double ours_ss = 0, oracle_ss = 0;
-  for (size_t k = 0; k < validation.size(); ++k) {
-    const double ours = rows[k]["with_iron_corrected_nT"].get<double>() - field_nT;
-    const double theirs = oracle.corrected_total_nT(validation[k]) - field_nT;
-    ours_ss += ours * ours;
-    oracle_ss += theirs * theirs;
-  }
-  const double ours_rms = std::sqrt(ours_ss / double(validation.size()));
-  const double oracle_rms = std::sqrt(oracle_ss / double(validation.size()));
-  std::printf("with-iron validation RMS: magrig %.3f nT, oracle %.3f nT (%.2f×)\n", ours_rms,
-              oracle_rms, ours_rms / oracle_rms);
-  EXPECT_LE(ours_rms, 2 * oracle_rms) << j["result"].dump();
+  const Mat3 a_iron = json_matrix(truth["sensor_matrix"]) * json_matrix(truth["iron_matrix"]);
+  const Vec3 b_iron = json_matrix(truth["sensor_matrix"]) * json_vec(truth["iron_nT"]) +
+                      json_vec(truth["offset_nT"]);
+  const ValidationRms rms = with_iron_validation_rms(j, a_iron, b_iron, field_nT, 18, 9);
+  EXPECT_LE(rms.magrig_nT, 2 * rms.oracle_nT) << j["result"].dump();
   // The block is real: uncorrected, the with-iron totals are far off the field.
   const double before_nT = j["result"]["comparison"]["rms_error_before_nT"];
   std::printf("the block's effect uncorrected: %.1f nT RMS\n", before_nT);
