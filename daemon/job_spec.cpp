@@ -12,7 +12,7 @@
 #include "calib/pose_planning.hpp"
 #include "daemon/session_time.hpp"
 #include "protocol/json_reader.hpp"
-#include "protocol/messages.hpp"
+#include "protocol/attitude_json.hpp"
 
 #include <cmath>
 

@@ -1,6 +1,6 @@
 #include "protocol/fit_json.hpp"
 
-#include "protocol/messages.hpp"
+#include "protocol/attitude_json.hpp"
 
 #include <algorithm>
 #include <cmath>

@@ -14,21 +14,11 @@
 #include "calib/compensation.hpp"
 #include "calib/result.hpp"
 #include "calib/types.hpp"
+#include "protocol/attitude_json.hpp"
 #include "protocol/job_state.hpp"
 #include "protocol/phase.hpp"
 
 namespace magrig::protocol {
-
-// A vector on the wire: [x, y, z] (field_nT, offset_nT, …).
-nlohmann::json vec_json(const Vec3& v);
-
-// An attitude on the wire: [yaw, pitch, roll] in degrees, the one encoding of every reply and
-// event (proto_major 2; before it STATUS and Table 5 sent {yaw, pitch, roll}).
-nlohmann::json attitude_json(const Attitude& a);
-// An attitude as input (job specs, schedule files, PLAN's attitudes): [yaw, pitch, roll], or
-// the older {yaw_deg, pitch_deg, roll_deg} where an absent angle is 0. Finite numbers only; the
-// error names `at` and what is wrong there.
-Result<Attitude, std::string> parse_attitude(const nlohmann::json& j, const std::string& at);
 
 // A measured pose (JOB's and POSES' `poses`, EXPORT's CSV), numbered from 1 as in events.
 struct PoseEntry {

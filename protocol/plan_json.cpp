@@ -1,6 +1,6 @@
 #include "protocol/plan_json.hpp"
 
-#include "protocol/messages.hpp"
+#include "protocol/attitude_json.hpp"
 
 namespace magrig::protocol {
 

@@ -52,6 +52,7 @@ target_compile_options(magrig_fuzz_planner PRIVATE -O2)
 magrig_fuzzer(job_spec ${PROJECT_SOURCE_DIR}/daemon/job_spec.cpp
               ${PROJECT_SOURCE_DIR}/daemon/session_time.cpp
               ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp
+              ${PROJECT_SOURCE_DIR}/protocol/attitude_json.cpp
               ${PROJECT_SOURCE_DIR}/config/daemon_config.cpp)
 target_link_libraries(fuzz_job_spec PRIVATE magrig_fuzz_planner)
 # magrigctl's side: its reading of replies and events from an untrusted server, through the
@@ -62,5 +63,6 @@ magrig_fuzzer(client_reply ${PROJECT_SOURCE_DIR}/cli/api_client.cpp
               ${PROJECT_SOURCE_DIR}/cli/plan_command.cpp
               ${PROJECT_SOURCE_DIR}/protocol/calibration_formats.cpp
               ${PROJECT_SOURCE_DIR}/protocol/plan_json.cpp ${PROJECT_SOURCE_DIR}/calib/sample_csv.cpp
+              ${PROJECT_SOURCE_DIR}/protocol/attitude_json.cpp
               ${PROJECT_SOURCE_DIR}/calib/polar.cpp)
 target_link_libraries(fuzz_client_reply PRIVATE magrig_fuzz_planner)
