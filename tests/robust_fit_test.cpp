@@ -229,6 +229,57 @@ INSTANTIATE_TEST_SUITE_P(Methods, DisplacedPoses,
                          ::testing::Values(Method::ellipsoid, Method::vector),
                          [](const auto& info) { return std::string(to_string(info.param)); });
 
+// Swamping (issue 23): `ellipsoid` at 30 poses with 3 displaced by 30 σ radially, over 40 random
+// designs (one trial each) against the oracle on the true inliers: pooled within 1.25× and no
+// single design above 2× — the rule must not trade good poses for bad. MAGRIG_DESIGNS and
+// MAGRIG_SEED0 (5000) choose others: docs/method.md has 1 600 of them.
+TEST(Swamping, ThreeDisplacedOfThirtyPooledWithinAQuarterAndNoneOfFortyDesignsAboveTwice) {
+  const int designs = std::getenv("MAGRIG_DESIGNS") ? std::atoi(std::getenv("MAGRIG_DESIGNS")) : 40;
+  const Case c{Method::ellipsoid, 30, 3, 30.0, Direction::radial};
+  double worst = 0, pooled_fit = 0, pooled_oracle = 0;
+  int kept_displaced = 0, lost_good = 0;
+  for (int k = 0; k < designs; ++k) {
+    const std::uint64_t seed =
+        (std::getenv("MAGRIG_SEED0") ? std::atoi(std::getenv("MAGRIG_SEED0")) : 5000) +
+        static_cast<std::uint64_t>(k);
+    std::mt19937_64 rng(seed);
+    const sim::SiteField site;
+    const Vec3 m = site.vector_lab_nT();
+    const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, seed);
+    const auto validation = spread_attitudes(36, {60, 60}, m, seed + 1);
+    const Trial t = make_trial(c, attitudes, m, rng);
+    FitOptions opt;
+    opt.reference_field_nT = m.norm();
+    const auto cal = fit(t.obs, opt);
+    ASSERT_TRUE(cal) << cal.error().message;
+    const auto oracle = fit_ellipsoid_oracle(t.inliers, t.sensor, m.norm());
+    double ss_fit = 0, ss_oracle = 0;
+    for (const auto& a : validation) {
+      const Vec3 h = sim::true_reading(t.sensor, m, a);
+      ss_fit += std::pow(calibration_error(*cal, h, a), 2);
+      ss_oracle += std::pow(oracle.validation_error(h, a), 2);
+    }
+    pooled_fit += ss_fit;
+    pooled_oracle += ss_oracle;
+    const double ratio = std::sqrt(ss_fit / ss_oracle);
+    int rejected_good = 0, rejected_displaced = 0;
+    for (int r : cal->rejected)
+      (t.displaced[static_cast<size_t>(r)] ? rejected_displaced : rejected_good)++;
+    kept_displaced += c.displaced - rejected_displaced;
+    lost_good += rejected_good;
+    if (ratio > 1.5 || std::getenv("MAGRIG_DESIGNS"))
+      std::printf("design %d: %.2f× the oracle, %d of %d displaced rejected, %d good lost\n", k,
+                  ratio, rejected_displaced, c.displaced, rejected_good);
+    worst = std::max(worst, ratio);
+    EXPECT_LE(ratio, 2.0) << "design " << k << ": " << rejected_displaced << " of " << c.displaced
+                          << " displaced rejected, " << rejected_good << " good lost";
+  }
+  const double pooled = std::sqrt(pooled_fit / pooled_oracle);
+  std::printf("%d designs: pooled %.3f× the oracle, worst %.2f×; %d displaced kept, %d good lost\n",
+              designs, pooled, worst, kept_displaced, lost_good);
+  EXPECT_LE(pooled, 1.25);
+}
+
 // Clean data: a pose lost in at most 1 % of fits (the Bonferroni level), from 12 poses up.
 // MAGRIG_TRIALS=4000 measures it more closely than the 400 the suite runs.
 TEST(CleanPoses, FalseRejectionsAtMostOnePercent) {
