@@ -5,6 +5,7 @@
 #include <ctime>
 #include <map>
 
+#include "protocol/phase.hpp"
 #include "report/svg_chart.hpp"
 
 namespace magrig::report {
@@ -275,7 +276,9 @@ std::string pose_plots(const json& job, const json& sessions) {
                Series::Kind::points,
                {}};
     for (const auto& p : job.value("poses", json::array())) {
-      if (str(p, "session") != session || str(p, "phase") != "calibration") continue;
+      if (str(p, "session") != session ||
+          str(p, "phase") != protocol::to_string(protocol::Phase::calibration))
+        continue;
       Vec3 b;
       if (!read_vec(p.value("field_nT", json()), b)) continue;
       raw.x.push_back(num(p, "pose", 0));

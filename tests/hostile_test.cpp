@@ -653,7 +653,8 @@ TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
   ASSERT_EQ(submitted["class"], "SUBMITTED") << submitted.dump();
   // The SUBMITs plan 40 vector poses (1.1 s each in a plain build): three of them on the JOB's
   // worker held it 4.1 s before the plan worker, 0.75 s with 20 poses, which would not show it.
-  // The PLANs plan 20 (0.6 s; 7 s under ASan): they share the plan worker either way.
+  // The PLANs plan 20 with 2 restarts (a quarter of the default 8's work): they share the plan
+  // worker either way.
   const json plan{{"count", 40}, {"model", "vector"}};
   std::vector<int> clients;
   std::vector<std::string> rest(6);
@@ -663,7 +664,11 @@ TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
     ASSERT_EQ(
         magrig::testing::read_lines(clients.back(), 1, std::chrono::seconds(5), &rest[c]).size(),
         1u);
-    json request = c < 3 ? json{{"class", "PLAN"}, {"id", c}, {"count", 20}, {"model", "vector"}}
+    json request = c < 3 ? json{{"class", "PLAN"},
+                                {"id", c},
+                                {"count", 20},
+                                {"model", "vector"},
+                                {"restarts", 2}}
                          : json{{"class", "SUBMIT"},
                                 {"id", c},
                                 {"spec",

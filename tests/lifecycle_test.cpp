@@ -627,7 +627,7 @@ json late_line_config(const SimProcess& sim, const std::string& dir) {
   config["magnetometer"] = {
       {"driver", "ascii-line"}, {"transport", "serial"}, {"device", sim.magnetometer_pty()},
       {"baud", 9600},           {"samples_per_pose", 8}, {"discard_per_pose", 1}};
-  config["turntable"]["axes"][0]["rate_deg_per_s"] = 24;
+  config["turntable"]["axes"][0]["rate_deg_per_s"] = 30;  // that rig's: 330° in 11 s
   return config;
 }
 
@@ -656,11 +656,11 @@ size_t expect_every_reading_after_its_settle(const std::string& db, long id) {
 
 // The rig that found it, and the seed's procedure as it ran it: a fluxgate streaming on a line
 // that holds 15 s of output, paper-18 and the validation attitudes in both sessions, the block
-// mounted by a person between them, yaw at 24°/s: moves of 0.6–2 s between neighbouring
-// attitudes and of about 14 s to the first validation attitude and back to the first
-// calibration one (345° ↔ 15°, the move that rig stored readings from). Every stored reading
-// must have arrived after its pose's settle ended and carry no mark of the move, and the
-// with-iron validation must come within 2× an independent fit of the same readings (that rig:
+// mounted by a person between them, yaw at that rig's 30°/s (it stored readings from its
+// 345° → 15° move of 11 s): short moves between neighbouring attitudes, long ones where the
+// calibration attitudes give way to the validation ones and back (the longest is measured). Every
+// stored reading must have arrived after its pose's settle ended and carry no mark of the move, and
+// the with-iron validation must come within 2× an independent fit of the same readings (that rig:
 // 47.5 nT RMS against about 1 nT, before readings were stamped on arrival).
 TEST(StreamingInstrumentOnALateLine,
      EveryReadingAfterItsSettleAndTheSeedsProcedureWithinTwiceAnOracle) {
@@ -693,6 +693,21 @@ TEST(StreamingInstrumentOnALateLine,
   EXPECT_GT(sim_state(sim)["readings_marked"].get<long>(), 500) << "it must stream while moving";
   EXPECT_EQ(expect_every_reading_after_its_settle(dir.path + "/magrigd.db", id),
             2u * (18u + 9u) * 6u);
+  {
+    // The longest time between one pose's last reading and the next one's settle ending: a
+    // move (and its settle) during which the line buffered what the fluxgate streamed.
+    auto store = daemon::Store::open(dir.path + "/magrigd.db");
+    ASSERT_TRUE(store) << store.error();
+    auto poses = (*store)->poses(id);
+    std::sort(poses.begin(), poses.end(),
+              [](const auto& a, const auto& b) { return a.t_start < b.t_start; });
+    double longest_s = 0;
+    for (size_t k = 1; k < poses.size(); ++k)
+      if (poses[k].session == poses[k - 1].session)
+        longest_s = std::max(longest_s, poses[k].t_start - poses[k - 1].t_end);
+    std::printf("longest move and settle within a session: %.1f s\n", longest_s);
+    EXPECT_GT(longest_s, 8.0) << "the schedule must hold a long move";  // 11.7 s measured
+  }
   const json& w = truth["with_iron"];
   const ValidationRms rms = with_iron_validation_rms(j, json_matrix(w["sensor_matrix"]),
                                                      json_vec(w["offset_nT"]), field_nT, 18, 9);
