@@ -11,8 +11,8 @@
 #include "calib/pose_planner.hpp"
 #include "calib/pose_planning.hpp"
 #include "daemon/session_time.hpp"
-#include "protocol/json_reader.hpp"
 #include "protocol/attitude_json.hpp"
+#include "protocol/json_reader.hpp"
 
 #include <cmath>
 

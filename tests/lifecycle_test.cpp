@@ -548,6 +548,15 @@ INSTANTIATE_TEST_SUITE_P(Protocols, StreamingInstrument, ::testing::Values(true,
 
 namespace {
 
+// The seed's procedure: paper-18 and its validation attitudes in both sessions, the ellipsoid.
+json seeds_procedure(double settle_s) {
+  return {{"schedule", "paper-18"},
+          {"validation", "paper-validation"},
+          {"sessions", {"without_iron", "with_iron"}},
+          {"method", "ellipsoid"},
+          {"settle_s", settle_s}};
+}
+
 // The with-iron validation RMS of a done job's Table 5 and of an independent ML fit
 // (tests/ml_oracle.hpp) of the same stored with-iron calibration means, started from the
 // truth (sensor matrix, offset with the block), both against the true field.
@@ -678,12 +687,7 @@ TEST(StreamingInstrumentOnALateLine,
   config["schedules_dir"] = std::string(MAGRIG_SOURCE_DIR) + "/config/schedules";
   DaemonProcess d(config, dir.path);
   auto c = connect(d);
-  const json spec = {{"schedule", "paper-18"},
-                     {"validation", "paper-validation"},
-                     {"sessions", {"without_iron", "with_iron"}},
-                     {"method", "ellipsoid"},
-                     {"settle_s", 0.4}};
-  const long id = submit(*c, spec);
+  const long id = submit(*c, seeds_procedure(0.4));
   ASSERT_GT(id, 0);
   answer_operator_steps(*c, sim, id, std::chrono::milliseconds(0));
   const json j = until(
@@ -902,12 +906,7 @@ TEST(AcutrolInterop, AnIndependentTableAndFluxgateRunTheSeedsProcedureWithinTwic
                        {"schedules_dir", std::string(MAGRIG_SOURCE_DIR) + "/config/schedules"}};
   DaemonProcess d(config, dir.path);
   auto c = connect(d);
-  const json spec = {{"schedule", "paper-18"},
-                     {"validation", "paper-validation"},
-                     {"sessions", {"without_iron", "with_iron"}},
-                     {"method", "ellipsoid"},
-                     {"settle_s", 0.1}};
-  const long id = submit(*c, spec);
+  const long id = submit(*c, seeds_procedure(0.1));
   ASSERT_GT(id, 0);
   for (const char* step : {"remove the iron block", "mount the iron block"}) {
     json j = until(
