@@ -40,7 +40,7 @@ class Worker {
     {
       std::lock_guard lock(m_);
       if (stop_) return;
-      tasks_.push_back({std::move(task), {}});
+      tasks_.push_back({std::move(task), nullptr});
     }
     cv_.notify_one();
   }
@@ -65,12 +65,12 @@ class Worker {
       tasks_.pop_front();
       running_ = 1;
       lock.unlock();
-      task.first();
+      task.run();
       lock.lock();
       running_ = 0;
-      if (task.second) {
+      if (task.then) {
         lock.unlock();
-        task.second();
+        task.then();
         lock.lock();
       }
     }
@@ -78,7 +78,12 @@ class Worker {
   std::size_t capacity_;
   std::mutex m_;
   std::condition_variable cv_;
-  std::deque<std::pair<std::function<void()>, std::function<void()>>> tasks_;
+  // Moved in and out, never copied: a copy left with the caller would free what the task
+  // holds on the caller's thread whenever the worker finished first.
+  struct Task {
+    std::function<void()> run, then;
+  };
+  std::deque<Task> tasks_;
   std::size_t running_ = 0;
   bool stop_ = false;
   std::thread thread_;

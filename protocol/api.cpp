@@ -53,7 +53,8 @@ ParsedRequest parse_request(std::string_view line) {
   }
   std::transform(cls.begin(), cls.end(), cls.begin(),
                  [](unsigned char c) { return static_cast<char>(std::toupper(c)); });
-  out.request = Request{cls, id, j};
+  // Moved, not copied: a 16 MiB request's 8 million values took seconds to copy and free.
+  out.request = Request{std::move(cls), std::move(id), std::move(j)};
   return out;
 }
 

@@ -704,9 +704,13 @@ TEST(Hostile, AJobIsAnsweredWithinASecondWhilePlansAndPlannedSubmitsRun) {
   EXPECT_LT(ms.back(), 1000.0);
 }
 
-// A 16 MiB request (api.max_request_bytes allows it) is parsed off the io loop: another client's
-// STATUS is answered again and again while it is parsed (before: the io loop stood still for
-// its parse, 2.08 s under ASan, and the table's watchdog feed with it), and it is answered.
+// A 16 MiB request (api.max_request_bytes allows it) is parsed and freed off the io loop: another
+// client's STATUS is answered again and again while it is parsed (before: the io loop stood
+// still for its parse, 2.08 s under ASan, and the table's watchdog feed with it), it is answered,
+// and the polling goes on for 3 s after, while the request is freed: its 8 million values took
+// 1.5 s to free on the io loop in 3 runs of 10 beside another daemon's PLANs (Worker's queue kept
+// a copy of the freeing task, Worker.APostedTasksState…), which polling that stopped at the
+// answer missed and CI's run of f6a740c caught once.
 TEST(Hostile, ASixteenMiBRequestIsParsedOffTheIoLoop) {
   TempDir dir;
   json config = offline_config(dir.path);
@@ -733,7 +737,9 @@ TEST(Hostile, ASixteenMiBRequestIsParsedOffTheIoLoop) {
     answered_at = Clock::now().time_since_epoch().count();
   });
   std::vector<Clock::rep> probes;  // when each STATUS of the prober was answered
-  while (answered_at == 0) {
+  const auto after_answer = std::chrono::duration_cast<Clock::duration>(std::chrono::seconds(3));
+  while (answered_at == 0 ||
+         Clock::now().time_since_epoch().count() < answered_at + after_answer.count()) {
     EXPECT_EQ(call(*prober, {{"class", "STATUS"}})["class"], "STATUS");
     probes.push_back(Clock::now().time_since_epoch().count());
   }
@@ -744,9 +750,14 @@ TEST(Hostile, ASixteenMiBRequestIsParsedOffTheIoLoop) {
                                     [&](Clock::rep t) { return t > sent_at && t < answered_at; });
   const double window_ms =
       std::chrono::duration<double, std::milli>(Clock::duration(answered_at - sent_at)).count();
+  Clock::rep longest = 0;  // the longest the prober waited for one answer
+  for (std::size_t i = 1; i < probes.size(); ++i)
+    longest = std::max(longest, probes[i] - probes[i - 1]);
   std::printf(
-      "16 MiB request: %.0f ms from its last byte to its reply, %ld STATUS answered meanwhile\n",
-      window_ms, static_cast<long>(during));
+      "16 MiB request: %.0f ms from its last byte to its reply, %ld STATUS answered meanwhile, "
+      "longest wait for one %.0f ms\n",
+      window_ms, static_cast<long>(during),
+      std::chrono::duration<double, std::milli>(Clock::duration(longest)).count());
   EXPECT_GE(during, 20);
   EXPECT_EQ(d.log().find("io loop has not run"), std::string::npos) << d.log();
 }
