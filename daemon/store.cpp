@@ -364,26 +364,7 @@ std::optional<JobRecord> Store::job(long id) {
   if (s.step() != SQLITE_ROW) return std::nullopt;
   JobRecord rec{s.l(0), s.t(1), JobState::queued, s.t(3), s.d(4), s.d(5), s.t(6)};
   read_state(s.t(2), rec.state, rec.reason);
-  // Poses of a phase this magrigd does not know (a newer magrig's, a damaged row) are not
-  // served (poses() and readings() skip them), so the job says so, as for an unknown state;
-  // the rows are left as they are.
-  Stmt odd(db_,
-           "SELECT session, phase, pose FROM poses WHERE job = ? AND phase NOT IN (?, ?) "
-           "ORDER BY session, phase, pose");
-  odd.bind(1, id).bind(2, name(Phase::calibration)).bind(3, name(Phase::validation));
-  std::string list;
-  int count = 0;
-  while (odd.step() == SQLITE_ROW)
-    if (++count <= 3)
-      list += (list.empty() ? "" : ", ") + odd.t(0) + " '" + odd.t(1) + "' pose " +
-              std::to_string(odd.l(2) + 1);
-  if (count > 0) {
-    rec.reason = "the store holds " + std::to_string(count) + " pose" + (count > 1 ? "s" : "") +
-                 " of a phase this magrigd does not know (" + list + (count > 3 ? ", …" : "") +
-                 "), left as they are and not served" +
-                 (rec.reason.empty() ? "" : "; " + rec.reason);
-    rec.state = JobState::failed;
-  }
+  mark_unknown_phases(unknown_phase_poses(id), id, rec.state, rec.reason);
   return rec;
 }
 
@@ -395,7 +376,40 @@ std::vector<JobSummary> Store::jobs() {
     out.push_back({s.l(0), JobState::queued, s.t(2), s.t(3), s.d(4), s.d(5)});
     read_state(s.t(1), out.back().state, out.back().reason);
   }
+  const auto odd = unknown_phase_poses(std::nullopt);  // JOBS says what JOB says
+  for (auto& j : out) mark_unknown_phases(odd, j.id, j.state, j.reason);
   return out;
+}
+
+// Poses of a phase this magrigd does not know (a newer magrig's, a damaged row) are not served
+// (poses() and readings() skip them), so their job says so, as for an unknown state; the rows
+// are left as they are. One job's, or every job's (for JOBS) in one query.
+std::map<long, Store::UnknownPhases> Store::unknown_phase_poses(std::optional<long> job) {
+  const std::string sql =
+      std::string("SELECT job, session, phase, pose FROM poses WHERE phase NOT IN (?, ?)") +
+      (job ? " AND job = ?" : "") + " ORDER BY job, session, phase, pose";
+  Stmt s(db_, sql.c_str());
+  s.bind(1, name(Phase::calibration)).bind(2, name(Phase::validation));
+  if (job) s.bind(3, *job);
+  std::map<long, UnknownPhases> out;
+  while (s.step() == SQLITE_ROW) {
+    auto& u = out[s.l(0)];
+    if (++u.count <= 3)
+      u.list += (u.list.empty() ? "" : ", ") + s.t(1) + " '" + s.t(2) + "' pose " +
+                std::to_string(s.l(3) + 1);
+  }
+  return out;
+}
+
+void Store::mark_unknown_phases(const std::map<long, UnknownPhases>& odd, long job, JobState& state,
+                                std::string& reason) {
+  const auto it = odd.find(job);
+  if (it == odd.end()) return;
+  const auto& u = it->second;
+  reason = "the store holds " + std::to_string(u.count) + " pose" + (u.count > 1 ? "s" : "") +
+           " of a phase this magrigd does not know (" + u.list + (u.count > 3 ? ", …" : "") +
+           "), left as they are and not served" + (reason.empty() ? "" : "; " + reason);
+  state = JobState::failed;
 }
 
 std::vector<PoseRecord> Store::poses(long job) {

@@ -4,6 +4,7 @@
 // so after a crash a pose is either complete or absent, and a resumed job continues with the
 // next pose. Errors (disk full, read-only store) are returned, never thrown: they fail the job,
 // not the daemon.
+#include <map>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -125,6 +126,13 @@ class Store {
   Integrity check_integrity();
   static Result<std::unique_ptr<Store>, std::string> open_read_only(
       const std::string& path, const std::string& why_not_writable);
+  struct UnknownPhases {
+    int count = 0;
+    std::string list;  // the first three, "without_iron 'verification' pose 2, …"
+  };
+  std::map<long, UnknownPhases> unknown_phase_poses(std::optional<long> job);
+  static void mark_unknown_phases(const std::map<long, UnknownPhases>& odd, long job,
+                                  JobState& state, std::string& reason);
   sqlite3* db_;
   std::mutex mutex_;  // the runner thread writes, the API thread reads
 };

@@ -109,8 +109,8 @@ TEST(Store, AStoreWithoutPoseFlagsGetsTheColumnAndKeepsEveryPoseAndReading) {
 }
 
 // A pose of a phase this magrigd does not know (a newer magrig's, a row edited by hand): not
-// served as if it were one it knows, the job says so by reason, the row is left as it was, and
-// the job's other poses and readings are served whole.
+// served as if it were one it knows, the job says so by reason in JOB and JOBS alike, the row is
+// left as it was, and the job's other poses and readings are served whole.
 TEST(Store, APoseOfAnUnknownPhaseIsNamedNotServedAndKept) {
   TempDir dir;
   const std::string path = dir.path + "/phase.db";
@@ -129,6 +129,14 @@ TEST(Store, APoseOfAnUnknownPhaseIsNamedNotServedAndKept) {
       ASSERT_TRUE(
           (*store)->add_pose(p, {{100.0 + k, p.mean_nT, false}, {100.5 + k, p.mean_nT, false}}));
     }
+    // A second job, all of whose poses this magrigd knows: JOBS marks the first alone.
+    ASSERT_TRUE((*store)->create_job("{}", "y"));
+    ASSERT_TRUE((*store)->set_state(2, daemon::JobState::done, ""));
+    daemon::PoseRecord p;
+    p.job = 2;
+    p.session = "without_iron";
+    p.phase = protocol::Phase::calibration;
+    ASSERT_TRUE((*store)->add_pose(p, {{200.0, p.mean_nT, false}}));
   }
   sqlite3* db = nullptr;
   ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
@@ -145,6 +153,14 @@ TEST(Store, APoseOfAnUnknownPhaseIsNamedNotServedAndKept) {
   EXPECT_NE(job->reason.find("without_iron 'verification' pose 2"), std::string::npos)
       << job->reason;
   EXPECT_NE(job->reason.find("does not know"), std::string::npos) << job->reason;
+  // JOBS says what JOB says (it once listed the job as done).
+  const auto list = (*store)->jobs();
+  ASSERT_EQ(list.size(), 2u);
+  EXPECT_EQ(list[0].state, daemon::JobState::failed);
+  EXPECT_EQ(list[0].reason, job->reason);
+  EXPECT_EQ(list[1].state, daemon::JobState::done);
+  EXPECT_EQ(list[1].reason, "");
+  EXPECT_EQ((*store)->job(2)->state, daemon::JobState::done);
   const auto poses = (*store)->poses(1);
   ASSERT_EQ(poses.size(), 2u);
   EXPECT_EQ(poses[0].pose, 0);
