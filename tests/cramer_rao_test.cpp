@@ -130,3 +130,40 @@ TEST(CramerRao, PoorlyDeterminedIsJudgedAgainstTheRigsReach) {
   std::printf("random sets within ±60° blamed: %d of 20 against the sphere, 0 against the rig\n",
               blamed_by_sphere);
 }
+
+// docs/method.md's table of bounds for σ = 1 nT and one reading per pose, printed here. Checked
+// against what does not come from the same code: over the whole sphere the closed forms
+// sd(offset) = σ·√(3/N) per axis and sd(R) = σ/√N; the seed's 18 attitudes, which see the
+// vertical axis from one side, two orders of magnitude worse on z; each of its tables alone worse
+// than both together.
+TEST(CramerRao, TheMethodTableOfBounds) {
+  const auto truth = unit_truth();
+  const Vec3 m = seed_site().vector_lab_nT();
+  const auto seed = paper_18_attitudes();
+  struct Row {
+    const char* name;
+    std::vector<Attitude> attitudes;
+    PredictedUncertainty p;
+  };
+  std::vector<Row> rows = {
+      {"18 spread over the whole sphere", spread_attitudes(18, AttitudeLimits{90, 180}, m, 7), {}},
+      {"18 spread, pitch and roll within ±60°", spread18(), {}},
+      {"the seed's 18 (Tables 1–2)", seed, {}},
+      {"the seed's Table 1 alone (9 poses)", {seed.begin(), seed.begin() + 9}, {}},
+      {"the seed's Table 2 alone (9 poses)", {seed.begin() + 9, seed.end()}, {}},
+  };
+  std::printf("| attitudes | sd offset x | y | z | sd R (det1) |\n");
+  for (auto& r : rows) {
+    auto p = predict_uncertainty(r.attitudes, truth, Method::ellipsoid);
+    ASSERT_TRUE(p) << r.name << ": " << p.error().message;
+    r.p = *p;
+    std::printf("| %s | %.2f | %.2f | %.2f | %.2f |\n", r.name, p->offset_nT.x(), p->offset_nT.y(),
+                p->offset_nT.z(), p->field_nT);
+  }
+  const double n = 18;
+  for (int k = 0; k < 3; ++k) EXPECT_NEAR(rows[0].p.offset_nT[k], std::sqrt(3 / n), 0.1);
+  EXPECT_NEAR(rows[0].p.field_nT, 1 / std::sqrt(n), 0.05);
+  EXPECT_GT(rows[2].p.offset_nT.z() / rows[0].p.offset_nT.z(), 100.0);
+  for (int t : {3, 4})
+    for (int k = 0; k < 3; ++k) EXPECT_GT(rows[t].p.offset_nT[k], rows[2].p.offset_nT[k]);
+}
