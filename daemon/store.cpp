@@ -72,18 +72,31 @@ class Stmt {
   bool ok_ = false;
 };
 
+// The tables as this magrigd writes them (schema 2: a sensor in every pose and reading). A store
+// of schema 1 (before several sensors: one magnetometer, no sensor column) is migrated in place
+// by migrate(); the indexes come after, as they name the columns it adds.
+constexpr int kSchemaVersion = 2;
 constexpr const char* kSchema = R"(
 CREATE TABLE IF NOT EXISTS jobs(id INTEGER PRIMARY KEY AUTOINCREMENT, spec TEXT NOT NULL, state TEXT NOT NULL,
   reason TEXT NOT NULL DEFAULT '', created REAL NOT NULL, updated REAL NOT NULL, result TEXT NOT NULL DEFAULT '',
   schedule_name TEXT NOT NULL DEFAULT '');
-CREATE TABLE IF NOT EXISTS poses(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
-  target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, pitch REAL, roll REAL,
+CREATE TABLE IF NOT EXISTS poses(job INTEGER NOT NULL, sensor TEXT NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL,
+  pose INTEGER NOT NULL, target_yaw REAL, target_pitch REAL, target_roll REAL, yaw REAL, pitch REAL, roll REAL,
   bx REAL, by REAL, bz REAL, spread REAL, n INTEGER, rejected INTEGER, t_start REAL, t_end REAL,
-  flags TEXT NOT NULL DEFAULT '', PRIMARY KEY(job, session, phase, pose));
-CREATE TABLE IF NOT EXISTS samples(job INTEGER NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL, pose INTEGER NOT NULL,
-  t REAL, bx REAL, by REAL, bz REAL, rejected INTEGER);
-CREATE INDEX IF NOT EXISTS samples_by_pose ON samples(job, session, phase, pose);
+  flags TEXT NOT NULL DEFAULT '', PRIMARY KEY(job, sensor, session, phase, pose));
+CREATE TABLE IF NOT EXISTS samples(job INTEGER NOT NULL, sensor TEXT NOT NULL, session TEXT NOT NULL, phase TEXT NOT NULL,
+  pose INTEGER NOT NULL, t REAL, bx REAL, by REAL, bz REAL, rejected INTEGER);
 )";
+constexpr const char* kIndexes = R"(
+DROP INDEX IF EXISTS samples_by_pose;
+CREATE INDEX IF NOT EXISTS samples_by_sensor_pose ON samples(job, sensor, session, phase, pose);
+)";
+// Schema 1's poses and readings were all of its one magnetometer, which a configuration of one
+// sensor calls m0 (docs/configuration.md).
+constexpr const char* kFirstSensor = "m0";
+constexpr const char* kPoseColumns =
+    "target_yaw, target_pitch, target_roll, yaw, pitch, roll, bx, by, bz, spread, n, rejected, "
+    "t_start, t_end, flags";
 
 // Written into the database header when magrig creates a store ("MGRG"), so that another
 // program's SQLite file is recognised before anything is written to it.
@@ -155,6 +168,7 @@ Result<std::unique_ptr<Store>, std::string> Store::open(const std::string& path)
       return "store " + path + ": an SQLite database that is not a magrig store (" +
              identity.detail + "); refusing to change it (name another store.path)";
     if (identity.kind == Identity::unreadable) failed = identity.detail;
+    if (auto newer = s->newer_schema()) return "store " + path + ": " + *newer;
     const std::string schema = std::string("BEGIN IMMEDIATE;") + kSchema +
                                "PRAGMA application_id = " + std::to_string(kApplicationId) +
                                ";COMMIT;";
@@ -212,6 +226,17 @@ Result<std::unique_ptr<Store>, std::string> Store::open_read_only(
   if (const Identity identity = s->identify(); identity.kind == Identity::foreign)
     return "store " + path + ": an SQLite database that is not a magrig store (" + identity.detail +
            "); refusing it (name another store.path)";
+  if (auto newer = s->newer_schema()) return "store " + path + ": " + *newer;
+  // A schema-1 store that cannot be migrated is read through views that give its one sensor its
+  // name (temporary objects are found before the file's own and are never written to it).
+  if (!s->has_sensor_column()) {
+    const std::string m0 = std::string("'") + kFirstSensor + "' AS sensor";
+    if (auto r = s->exec("CREATE TEMP VIEW poses AS SELECT *, " + m0 + " FROM main.poses;" +
+                         "CREATE TEMP VIEW samples AS SELECT rowid AS rowid, *, " + m0 +
+                         " FROM main.samples;");
+        !r)
+      return "store " + path + ": cannot read schema 1 read-only: " + r.error();
+  }
   if (auto r = s->exec("SELECT count(*) FROM jobs;"); !r)
     return "store " + path + ": cannot open (" + why_not_writable + "; read-only: " + r.error() +
            ")";
@@ -261,7 +286,43 @@ StoreStatus Store::migrate() {
       return r;
     }
   }
+  // Schema 1 → 2: a sensor in every pose and reading, part of the pose's key. SQLite cannot
+  // change a key in place: the poses are copied into the new table, in one transaction with
+  // the readings' new column, so a crash leaves schema 1 whole or schema 2 whole.
+  std::string change;
+  if (!has_sensor_column()) {
+    const std::string m0 = std::string("'") + kFirstSensor + "'";
+    change += std::string("ALTER TABLE poses RENAME TO poses_schema1;") + kSchema +
+              "INSERT INTO poses(job, sensor, session, phase, pose, " + kPoseColumns +
+              ") SELECT job, " + m0 + ", session, phase, pose, " + kPoseColumns +
+              " FROM poses_schema1;"
+              "DROP TABLE poses_schema1;"
+              "ALTER TABLE samples ADD COLUMN sensor TEXT NOT NULL DEFAULT " +
+              m0 + ";";
+  }
+  change += std::string(kIndexes) + "PRAGMA user_version = " + std::to_string(kSchemaVersion) + ";";
+  if (auto r = exec("BEGIN IMMEDIATE;" + change + "COMMIT;"); !r) {
+    (void)exec("ROLLBACK;");
+    return r;
+  }
   return std::monostate{};
+}
+
+bool Store::has_sensor_column() {
+  Stmt probe(db_, "SELECT sensor FROM poses LIMIT 0");
+  return probe.step() == SQLITE_DONE;
+}
+
+// A store a newer magrigd wrote (a schema this one does not know) is refused, never guessed at:
+// its rows may mean what this magrigd cannot say.
+std::optional<std::string> Store::newer_schema() {
+  Stmt v(db_, "PRAGMA user_version;");
+  if (v.step() != SQLITE_ROW) return std::nullopt;  // identify() reports an unreadable file
+  if (v.l(0) <= kSchemaVersion) return std::nullopt;
+  return "schema " + std::to_string(v.l(0)) +
+         ", written by a newer magrigd (this one knows up "
+         "to schema " +
+         std::to_string(kSchemaVersion) + "); refusing to change it";
 }
 
 Store::~Store() {
@@ -326,31 +387,41 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
            std::to_string(p.job) + ": " + why;
   };
   {
-    Stmt s(db_, "INSERT OR REPLACE INTO poses VALUES(?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?, ?)");
-    s.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose);
-    s.bind(5, p.target.yaw_deg).bind(6, p.target.pitch_deg).bind(7, p.target.roll_deg);
-    s.bind(8, p.actual.yaw_deg).bind(9, p.actual.pitch_deg).bind(10, p.actual.roll_deg);
-    s.bind(11, p.mean_nT.x()).bind(12, p.mean_nT.y()).bind(13, p.mean_nT.z());
-    s.bind(14, p.spread_nT)
-        .bind(15, p.num_samples)
-        .bind(16, p.num_rejected)
-        .bind(17, p.t_start)
-        .bind(18, p.t_end)
-        .bind(19, p.flags);
+    const std::string sql = std::string(
+                                "INSERT OR REPLACE INTO poses(job, sensor, session, phase, "
+                                "pose, ") +
+                            kPoseColumns +
+                            ") VALUES(?,?,?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?,?, ?,?, ?)";
+    Stmt s(db_, sql.c_str());
+    s.bind(1, p.job).bind(2, p.sensor).bind(3, p.session).bind(4, name(p.phase)).bind(5, p.pose);
+    s.bind(6, p.target.yaw_deg).bind(7, p.target.pitch_deg).bind(8, p.target.roll_deg);
+    s.bind(9, p.actual.yaw_deg).bind(10, p.actual.pitch_deg).bind(11, p.actual.roll_deg);
+    s.bind(12, p.mean_nT.x()).bind(13, p.mean_nT.y()).bind(14, p.mean_nT.z());
+    s.bind(15, p.spread_nT)
+        .bind(16, p.num_samples)
+        .bind(17, p.num_rejected)
+        .bind(18, p.t_start)
+        .bind(19, p.t_end)
+        .bind(20, p.flags);
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   {
-    Stmt del(db_, "DELETE FROM samples WHERE job = ? AND session = ? AND phase = ? AND pose = ?");
-    del.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose);
+    Stmt del(db_,
+             "DELETE FROM samples WHERE job = ? AND sensor = ? AND session = ? AND phase = ? AND "
+             "pose = ?");
+    del.bind(1, p.job).bind(2, p.sensor).bind(3, p.session).bind(4, name(p.phase)).bind(5, p.pose);
     if (del.step() != SQLITE_DONE) return fail(del.error());
   }
   for (const auto& r : samples) {
-    Stmt s(db_, "INSERT INTO samples VALUES(?,?,?,?, ?,?,?,?, ?)");
-    s.bind(1, p.job).bind(2, p.session).bind(3, name(p.phase)).bind(4, p.pose).bind(5, r.t);
-    s.bind(6, r.field_nT.x())
-        .bind(7, r.field_nT.y())
-        .bind(8, r.field_nT.z())
-        .bind(9, r.rejected ? 1 : 0);
+    Stmt s(db_,
+           "INSERT INTO samples(job, sensor, session, phase, pose, t, bx, by, bz, rejected) "
+           "VALUES(?,?,?,?,?, ?,?,?,?, ?)");
+    s.bind(1, p.job).bind(2, p.sensor).bind(3, p.session).bind(4, name(p.phase)).bind(5, p.pose);
+    s.bind(6, r.t)
+        .bind(7, r.field_nT.x())
+        .bind(8, r.field_nT.y())
+        .bind(9, r.field_nT.z())
+        .bind(10, r.rejected ? 1 : 0);
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   if (auto r = exec("COMMIT"); !r) return fail(r.error());
@@ -417,8 +488,8 @@ std::vector<PoseRecord> Store::poses(long job) {
   Stmt s(db_,
          "SELECT session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, "
          "bx, by, bz, spread, n, "
-         "rejected, t_start, t_end, flags FROM poses WHERE job = ? "
-         "ORDER BY session DESC, phase, pose");
+         "rejected, t_start, t_end, flags, sensor FROM poses WHERE job = ? "
+         "ORDER BY session DESC, phase, pose, sensor");
   s.bind(1, job);
   std::vector<PoseRecord> out;
   while (s.step() == SQLITE_ROW) {
@@ -438,18 +509,19 @@ std::vector<PoseRecord> Store::poses(long job) {
     p.t_start = s.d(15);
     p.t_end = s.d(16);
     p.flags = s.t(17);
+    p.sensor = s.t(18);
     out.push_back(p);
   }
   return out;
 }
 
 std::vector<SampleRecord> Store::samples(long job, const std::string& session, Phase phase,
-                                         int pose) {
+                                         int pose, const std::string& sensor) {
   std::lock_guard lock(mutex_);
   Stmt s(db_,
-         "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND session = ? AND phase = ? "
-         "AND pose = ? ORDER BY rowid");
-  s.bind(1, job).bind(2, session).bind(3, name(phase)).bind(4, pose);
+         "SELECT t, bx, by, bz, rejected FROM samples WHERE job = ? AND sensor = ? AND session = ? "
+         "AND phase = ? AND pose = ? ORDER BY rowid");
+  s.bind(1, job).bind(2, sensor).bind(3, session).bind(4, name(phase)).bind(5, pose);
   std::vector<SampleRecord> out;
   while (s.step() == SQLITE_ROW) out.push_back({s.d(0), Vec3(s.d(1), s.d(2), s.d(3)), s.l(4) != 0});
   return out;
@@ -460,9 +532,10 @@ std::vector<ReadingRecord> Store::readings(long job, long after, long limit) {
   // The rowid as a cursor: each page costs its own rows, not all the rows before it (OFFSET).
   Stmt s(db_,
          "SELECT s.rowid, s.session, s.phase, s.pose, s.t, p.yaw, p.pitch, p.roll, s.bx, s.by, "
-         "s.bz, s.rejected FROM samples s JOIN poses p ON p.job = s.job AND p.session = s.session "
-         "AND p.phase = s.phase AND p.pose = s.pose WHERE s.job = ? AND s.rowid > ? "
-         "AND s.phase IN (?, ?) ORDER BY s.rowid LIMIT ?");
+         "s.bz, s.rejected, s.sensor FROM samples s JOIN poses p ON p.job = s.job "
+         "AND p.sensor = s.sensor AND p.session = s.session AND p.phase = s.phase "
+         "AND p.pose = s.pose WHERE s.job = ? AND s.rowid > ? AND s.phase IN (?, ?) "
+         "ORDER BY s.rowid LIMIT ?");
   // Poses of a phase this magrigd does not know are left out here, a page still full.
   s.bind(1, job).bind(2, after).bind(3, name(Phase::calibration)).bind(4, name(Phase::validation));
   s.bind(5, limit);
@@ -471,7 +544,8 @@ std::vector<ReadingRecord> Store::readings(long job, long after, long limit) {
     const auto phase = protocol::parse_phase(s.t(2));
     if (!phase) continue;  // not reached: the query keeps known phases only
     out.push_back({s.l(0), s.t(1), *phase, static_cast<int>(s.l(3)), s.d(4),
-                   Attitude{s.d(5), s.d(6), s.d(7)}, Vec3(s.d(8), s.d(9), s.d(10)), s.l(11) != 0});
+                   Attitude{s.d(5), s.d(6), s.d(7)}, Vec3(s.d(8), s.d(9), s.d(10)), s.l(11) != 0,
+                   s.t(12)});
   }
   return out;
 }

@@ -47,8 +47,11 @@ struct JobSummary {
   double created = 0, updated = 0;  // Unix seconds
 };
 
+// Every pose and reading is one sensor's: its id in the configuration (`magnetometers[].id`; a
+// configuration of one magnetometer calls it m0, as the store calls the poses of schema 1).
 struct PoseRecord {
   long job = 0;
+  std::string sensor = "m0";
   std::string session;  // without_iron | with_iron
   Phase phase = Phase::calibration;
   int pose = 0;
@@ -78,6 +81,7 @@ struct ReadingRecord {
   Attitude actual;
   Vec3 field_nT = Vec3::Zero();
   bool rejected = false;  // left out of the pose's mean as a spike
+  std::string sensor = "m0";
 };
 
 class Store {
@@ -99,7 +103,8 @@ class Store {
   std::optional<JobRecord> job(long id);
   std::vector<JobSummary> jobs();
   std::vector<PoseRecord> poses(long job);
-  std::vector<SampleRecord> samples(long job, const std::string& session, Phase phase, int pose);
+  std::vector<SampleRecord> samples(long job, const std::string& session, Phase phase, int pose,
+                                    const std::string& sensor = "m0");
   long count_samples(long job);
   // At most `limit` readings of the job stored after the reading `after` (0: from the first), in
   // the order they were stored.
@@ -114,6 +119,8 @@ class Store {
   explicit Store(sqlite3* db) : db_(db) {}
   StoreStatus exec(const std::string& sql);
   StoreStatus migrate();
+  bool has_sensor_column();
+  std::optional<std::string> newer_schema();
   struct Identity {
     enum Kind { unknown, ours, empty, earlier, foreign, unreadable } kind = unknown;
     std::string detail;  // what a foreign or unreadable one holds, for the message

@@ -11,6 +11,7 @@
 #include <fstream>
 
 #include "api_test_helpers.hpp"
+#include "daemon/store.hpp"
 
 using namespace magrig::testing;
 using nlohmann::json;
@@ -122,6 +123,47 @@ TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) 
   EXPECT_NE(refused.value("message", "").find("is read-only"), std::string::npos) << refused.dump();
   EXPECT_EQ(call(*c, {{"class", "JOBS"}})["jobs"].size(), 1u);
   EXPECT_EQ(call(*c, {{"class", "STATUS"}})["class"], "STATUS");
+}
+
+// A store of schema 1 (before several sensors) on a read-only filesystem cannot be migrated: it
+// is served as it is, every pose and reading sensor m0's, and the file is left byte for byte.
+TEST(StoreFaults, ASchemaOneStoreOnAReadOnlyDiskIsServedUnmigrated) {
+  if (std::string why; !private_mounts(&why)) GTEST_SKIP() << why;
+  TempDir dir;
+  const std::string store_dir = dir.path + "/store";
+  std::filesystem::create_directories(store_dir);
+  const std::string path = store_dir + "/magrigd.db";
+  std::filesystem::copy_file(std::string(MAGRIG_SOURCE_DIR) + "/tests/data/store-schema1.db", path);
+  auto bytes = [&] {
+    std::ifstream in(path, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  const std::string before = bytes();
+  if (::mount(store_dir.c_str(), store_dir.c_str(), nullptr, MS_BIND, nullptr) != 0 ||
+      ::mount(nullptr, store_dir.c_str(), nullptr, MS_REMOUNT | MS_BIND | MS_RDONLY, nullptr) != 0)
+    GTEST_SKIP() << "cannot remount read-only: " << std::strerror(errno);
+  Unmount unmount{store_dir};
+  {
+    auto store = magrig::daemon::Store::open(path);
+    ASSERT_TRUE(store) << store.error();
+    EXPECT_TRUE((*store)->read_only());
+    const auto poses = (*store)->poses(1);
+    ASSERT_EQ(poses.size(), 54u);
+    for (const auto& p : poses) EXPECT_EQ(p.sensor, "m0");
+    long after = 0, served = 0;
+    for (auto page = (*store)->readings(1, after, 128); !page.empty();
+         page = (*store)->readings(1, after, 128)) {
+      served += static_cast<long>(page.size());
+      EXPECT_GT(page.front().rowid, after);
+      after = page.back().rowid;
+    }
+    EXPECT_EQ(served, 540);
+    EXPECT_EQ((*store)->count_samples(1), 540);
+    EXPECT_EQ((*store)->samples(1, poses[0].session, poses[0].phase, poses[0].pose).size(),
+              static_cast<size_t>(poses[0].num_samples + poses[0].num_rejected));
+    EXPECT_EQ((*store)->job(1)->state, magrig::daemon::JobState::done);
+  }
+  EXPECT_EQ(bytes(), before);
 }
 
 // The disk fills up completely mid-job, so that not even the job's end state can be written:

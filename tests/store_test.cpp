@@ -5,9 +5,11 @@
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 
+#include <filesystem>
 #include <fstream>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "daemon_process.hpp"
 
@@ -18,6 +20,36 @@ namespace {
 void exec(sqlite3* db, const std::string& sql) {
   char* err = nullptr;
   ASSERT_EQ(sqlite3_exec(db, sql.c_str(), nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
+}
+
+// Every row a query returns, each as its columns' text joined by '|', straight from SQLite: what
+// the file holds, independent of the Store's own reading of it.
+std::vector<std::string> rows(const std::string& path, const std::string& sql) {
+  std::vector<std::string> out;
+  sqlite3* db = nullptr;
+  if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY, nullptr) != SQLITE_OK) return out;
+  sqlite3_stmt* st = nullptr;
+  if (sqlite3_prepare_v2(db, sql.c_str(), -1, &st, nullptr) == SQLITE_OK)
+    while (sqlite3_step(st) == SQLITE_ROW) {
+      std::string row;
+      for (int c = 0; c < sqlite3_column_count(st); ++c) {
+        const auto* text = reinterpret_cast<const char*>(sqlite3_column_text(st, c));
+        row += (c ? "|" : "") + std::string(text ? text : "NULL");
+      }
+      out.push_back(row);
+    }
+  else
+    out.push_back(std::string("error: ") + sqlite3_errmsg(db));
+  sqlite3_finalize(st);
+  sqlite3_close(db);
+  return out;
+}
+
+std::string file_bytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return ss.str();
 }
 }  // namespace
 
@@ -235,12 +267,6 @@ TEST(Store, TheDocumentedSchemaIsTheStoresSchema) {
 }
 
 namespace {
-std::string file_bytes(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::stringstream ss;
-  ss << in.rdbuf();
-  return ss.str();
-}
 long application_id(const std::string& path) {
   sqlite3* db = nullptr;
   EXPECT_EQ(sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
@@ -358,4 +384,104 @@ TEST(Store, AnUnknownStateIsReadAsFailedSayingSoAndTheRowIsLeft) {
   EXPECT_STREQ(reinterpret_cast<const char*>(sqlite3_column_text(st, 0)), "paused_by_v9");
   sqlite3_finalize(st);
   sqlite3_close(db);
+}
+
+// A store a magrigd of schema 1 wrote (tests/data/store-schema1.db: magrigd of 09c6d87 running
+// the demo's rig step against magrig-sim, seed 2026 — paper-18 and paper-validation in both
+// sessions, 54 poses, 540 readings; no sensor column) opens and is
+// migrated in place: every job, pose and reading is there as it was, now sensor m0's, each
+// reading under its own rowid (EXPORT raw's cursor); opening it again changes nothing; a second
+// sensor's pose of the same session, phase and number sits beside m0's without touching it.
+TEST(Store, ASchemaOneStoreMigratesInPlaceLosingNothing) {
+  TempDir dir;
+  const std::string path = dir.path + "/old.db";
+  std::filesystem::copy_file(std::string(MAGRIG_SOURCE_DIR) + "/tests/data/store-schema1.db", path);
+  const std::string kPoseColumns =
+      "job, session, phase, pose, target_yaw, target_pitch, target_roll, yaw, pitch, roll, bx, "
+      "by, bz, spread, n, rejected, t_start, t_end, flags";
+  const std::string kSampleColumns = "rowid, job, session, phase, pose, t, bx, by, bz, rejected";
+  const auto jobs_before = rows(path, "SELECT * FROM jobs ORDER BY id");
+  const auto poses_before = rows(path, "SELECT " + kPoseColumns + " FROM poses ORDER BY rowid");
+  const auto samples_before =
+      rows(path, "SELECT " + kSampleColumns + " FROM samples ORDER BY rowid");
+  ASSERT_EQ(rows(path, "PRAGMA user_version"), std::vector<std::string>{"0"});
+  ASSERT_EQ(poses_before.size(), 54u);
+  ASSERT_EQ(samples_before.size(), 540u);
+  ASSERT_NE(rows(path, "SELECT sensor FROM poses").at(0).find("error"), std::string::npos);
+
+  {
+    auto store = daemon::Store::open(path);
+    ASSERT_TRUE(store) << store.error();
+    EXPECT_FALSE((*store)->read_only());
+  }
+  EXPECT_EQ(rows(path, "PRAGMA user_version"), std::vector<std::string>{"2"});
+  EXPECT_EQ(rows(path, "SELECT * FROM jobs ORDER BY id"), jobs_before);
+  std::vector<std::string> poses_m0, samples_m0;
+  for (const auto& r : poses_before) poses_m0.push_back(r + "|m0");
+  for (const auto& r : samples_before) samples_m0.push_back(r + "|m0");
+  const auto poses_after = rows(
+      path, "SELECT " + kPoseColumns + ", sensor FROM poses ORDER BY job, session, phase, pose");
+  auto sorted = [&](std::vector<std::string> v) {
+    std::sort(v.begin(), v.end());
+    return v;
+  };
+  EXPECT_EQ(sorted(poses_after), sorted(poses_m0));
+  EXPECT_EQ(rows(path, "SELECT " + kSampleColumns + ", sensor FROM samples ORDER BY rowid"),
+            samples_m0);
+  EXPECT_EQ(rows(path,
+                 "SELECT name FROM sqlite_master WHERE type = 'index' AND name LIKE "
+                 "'samples%'"),
+            std::vector<std::string>{"samples_by_sensor_pose"});
+
+  {
+    auto store = daemon::Store::open(path);
+    ASSERT_TRUE(store) << store.error();
+    const auto job = (*store)->job(1);
+    ASSERT_TRUE(job);
+    EXPECT_EQ(job->state, daemon::JobState::done);
+    const auto poses = (*store)->poses(1);
+    ASSERT_EQ(poses.size(), 54u);
+    for (const auto& p : poses) EXPECT_EQ(p.sensor, "m0");
+    long after = 0, served = 0;
+    for (auto page = (*store)->readings(1, after, 100); !page.empty();
+         page = (*store)->readings(1, after, 100)) {
+      served += static_cast<long>(page.size());
+      after = page.back().rowid;
+      EXPECT_EQ(page.back().sensor, "m0");
+    }
+    EXPECT_EQ(served, 540);
+    EXPECT_EQ((*store)->samples(1, poses[0].session, poses[0].phase, poses[0].pose).size(),
+              static_cast<size_t>(poses[0].num_samples + poses[0].num_rejected));
+
+    // Another sensor's pose with the same session, phase and number: beside m0's, not over it.
+    daemon::PoseRecord other = poses[0];
+    other.sensor = "m1";
+    other.mean_nT = Vec3(1, 2, 3);
+    ASSERT_TRUE((*store)->add_pose(other, {{1.0, other.mean_nT, false}}));
+    EXPECT_EQ((*store)->poses(1).size(), 55u);
+    EXPECT_EQ((*store)->samples(1, other.session, other.phase, other.pose, "m1").size(), 1u);
+    EXPECT_EQ((*store)->samples(1, other.session, other.phase, other.pose).size(),
+              static_cast<size_t>(poses[0].num_samples + poses[0].num_rejected));
+  }
+  EXPECT_EQ(rows(path, "SELECT count(*) FROM poses WHERE sensor = 'm0'"),
+            std::vector<std::string>{"54"});
+}
+
+// A store of a schema newer than this magrigd knows is refused by name and left byte for byte.
+TEST(Store, ANewerSchemaIsRefusedByNameAndLeftAsItIs) {
+  TempDir dir;
+  const std::string path = dir.path + "/newer.db";
+  { ASSERT_TRUE(daemon::Store::open(path)); }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path.c_str(), &db), SQLITE_OK);
+  exec(db, "PRAGMA user_version = 3;");
+  sqlite3_close(db);
+  const std::string before = file_bytes(path);
+  auto store = daemon::Store::open(path);
+  ASSERT_FALSE(store);
+  EXPECT_NE(store.error().find("schema 3, written by a newer magrigd (this one knows up to "
+                               "schema 2)"),
+            std::string::npos)
+      << store.error();
+  EXPECT_EQ(file_bytes(path), before);
 }
