@@ -47,7 +47,7 @@ FitOptions Runner::fit_options(const JobSpec& spec) const {
   opt.reference_field_nT =
       spec.reference_field_nT ? spec.reference_field_nT : config_.site_field_nT;
   // The instrument's count, so that quantisation is named as such rather than as a disturbance.
-  opt.resolution_nT = magnetometer_.resolution_nT();
+  opt.resolution_nT = sensor_.resolution_nT();
   // "Poorly determined" against what this table reaches, at this site.
   const auto& axes = config_.turntable.rig().axes;
   opt.reachable = AttitudeLimits{std::min(90.0, (axes[1].max_deg - axes[1].min_deg) / 2),

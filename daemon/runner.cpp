@@ -31,10 +31,10 @@ Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turnta
     : config_(config),
       store_(store),
       table_(table),
-      magnetometer_(magnetometer),
       estop_fn_(std::move(estop)),
       sink_(std::move(sink)),
-      clock_(clock) {
+      clock_(clock),
+      sensor_("m0", magnetometer, config.magnetometer, store, clock) {
   table_.set_cancel_flag(&abort_);
   table_.set_poll_hook([this] { liveness_.beat(); });  // a move in progress is a live runner
   for (const auto& j : store_.jobs())
@@ -409,7 +409,7 @@ void Runner::run_job(long id) {
   const auto stored = store_.poses(id);  // read once, not once per session
   clocks_.clear();
   adaptive_outcomes_.clear();
-  clean_spreads_.clear();
+  sensor_.new_job();
   for (SessionKind k : spec->sessions) {
     // An adaptive session's length is known when it stops: its bound counts until then.
     total +=

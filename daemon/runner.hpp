@@ -6,7 +6,8 @@
 // It sees the devices only through the Turntable and Magnetometer interfaces.
 //
 // Split by concern: runner.cpp (control requests, the job state machine), runner_devices.cpp
-// (device readiness, latched faults, RESET), measure_pose.cpp (move, settle, read, retry),
+// (device readiness, latched faults, RESET), measure_pose.cpp (move, settle, store),
+// sensor_sampler.cpp (one magnetometer's burst at a pose: read, retry, statistics),
 // fit_report.cpp (fits and Table 5).
 #include <atomic>
 #include <condition_variable>
@@ -25,6 +26,7 @@
 #include "daemon/clock.hpp"
 #include "daemon/job_spec.hpp"
 #include "daemon/keepalive.hpp"
+#include "daemon/sensor_sampler.hpp"
 #include "daemon/store.hpp"
 #include "drivers/device.hpp"
 #include "protocol/messages.hpp"
@@ -78,7 +80,7 @@ class Runner {
   // Readings per second the instrument delivered in this daemon's bursts (readings, discarded
   // ones too, over the time each read took; a running mean), 0 before the first: the time
   // model's rate once known.
-  double delivered_rate_hz() const { return delivered_hz_.load(); }
+  double delivered_rate_hz() const { return sensor_.delivered_rate_hz(); }
 
  private:
   struct Progress {
@@ -151,11 +153,12 @@ class Runner {
   const config::DaemonConfig& config_;
   Store& store_;
   drivers::Turntable& table_;
-  drivers::Magnetometer& magnetometer_;
   EstopFn estop_fn_;
   EventSink sink_;
   const Clock& clock_;
   Liveness liveness_;
+  // The magnetometer's part of each pose (the sensor the configuration calls m0).
+  SensorSampler sensor_;
 
   mutable std::mutex mutex_;
   std::condition_variable cv_;
@@ -180,11 +183,6 @@ class Runner {
   // Of the job being run, by session (runner thread only).
   std::map<std::string, SessionClock> clocks_;
   std::map<std::string, nlohmann::json> adaptive_outcomes_;
-  // The spreads of the session's stationary poses, that a burst's spread is held against.
-  std::map<std::string, std::vector<double>> clean_spreads_;
-  std::atomic<double> delivered_hz_{0};
-  std::string stationarity_problem(long id, const std::string& session,
-                                   const std::vector<Vec3>& readings, double spread_nT);
   std::map<long, std::pair<JobState, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };

@@ -96,25 +96,7 @@ bool Runner::connect_table() {
 }
 
 bool Runner::connect_magnetometer() {
-  const auto& mc = config_.magnetometer;
-  const auto probe = std::min(std::chrono::milliseconds(3000), mc.read_timeout);
-  liveness_.busy_for(probe + std::chrono::seconds(15));
-  magnetometer_.close();
-  auto s = magnetometer_.open();
-  if (s) s = magnetometer_.configure();
-  std::string error = s ? "" : s.error().message;
-  if (s) {
-    // Connected means a valid reading in the configured protocol, not an open port: a wrong
-    // driver or format is named now, not 16 s into a job.
-    auto r = magnetometer_.read(1, 0, probe);
-    if (!r) {
-      const std::string& name = mc.driver;
-      char buf[96];
-      std::snprintf(buf, sizeof buf, "no valid %s reading in %.1f s; is magnetometer.driver right?",
-                    name.c_str(), std::chrono::duration<double>(probe).count());
-      error = std::string(buf) + " (" + r.error().message + ")";
-    }
-  }
+  const std::string error = sensor_.connect(liveness_);
   std::lock_guard lock(mutex_);
   magnetometer_ready_ = error.empty();
   set_device_error(false, error);
