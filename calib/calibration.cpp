@@ -22,6 +22,7 @@
 #include "calib/fit_support.hpp"
 #include "calib/large_buffer.hpp"
 #include "calib/models.hpp"
+#include "calib/polar.hpp"
 #include "calib/propagation.hpp"
 #include "calib/robust_solver.hpp"
 
@@ -850,13 +851,43 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
                  eig.eigenvectors().transpose();
   const Attitude q = attitude_from_rotation(p.inverse() * v.sensor_matrix);
   v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
+  // Q from W's polar factor: W = A⁻¹ = Qᵀ·P⁻¹ (the rotation factor is unique, whichever side).
+  auto mount_of = [&](const Eigen::VectorXd& th) -> std::optional<Mat3> {
+    const auto gk = fn(th);
+    if (!gk) return std::nullopt;
+    const auto pd = polar_decomposition(gk->w_unit);
+    if (!pd) return std::nullopt;
+    return Mat3(pd->rotation.transpose());
+  };
+  if (auto m = mount_of(theta)) v.mount_rotation = *m;
   cal.vector = v;
 
   std::optional<Eigen::MatrixXd> info;
   if (auto i = solver.information(theta.data(), outcome.inlier)) info = *i;
   if (auto cov =
-          refinement_uncertainty(cal, obs, info, theta, norms, outcome.inlier, 3, fn, scale, opt))
+          refinement_uncertainty(cal, obs, info, theta, norms, outcome.inlier, 3, fn, scale, opt)) {
     cal.sd.inclination_deg = std::sqrt(std::max(0.0, (*cov)(12, 12))) * kRadToDeg;
+    // The mounting's sd: its small rotation Q₀ᵀ·Q(θ) about the table's axes, differentiated by
+    // central differences in each parameter and carried through the covariance.
+    Eigen::Matrix<double, 3, Eigen::Dynamic> j(3, theta.size());
+    bool ok = true;
+    for (Eigen::Index k = 0; k < theta.size() && ok; ++k) {
+      const double h = 1e-6 * std::max(1.0, std::abs(theta[k]));
+      Eigen::VectorXd up = theta, down = theta;
+      up[k] += h;
+      down[k] -= h;
+      const auto qu = mount_of(up), qd = mount_of(down);
+      ok = qu && qd;
+      if (!ok) break;
+      const Eigen::AngleAxisd au(Mat3(v.mount_rotation.transpose() * *qu));
+      const Eigen::AngleAxisd ad(Mat3(v.mount_rotation.transpose() * *qd));
+      j.col(k) = (au.angle() * au.axis() - ad.angle() * ad.axis()) / (2 * h);
+    }
+    if (ok) {
+      const Mat3 cq = j * *cov * j.transpose();
+      cal.vector->mount_sd_deg = cq.diagonal().cwiseMax(0).cwiseSqrt() * kRadToDeg;
+    }
+  }
   warn_poorly_determined(cal, opt);
   return cal;
 }

@@ -157,6 +157,11 @@ struct VectorSolution {
   double declination_deg = 0;             // east of the turntable's yaw zero
   Vec3 misalignment_deg = Vec3::Zero();   // rotations about sensor x, y, z (polar factor of A)
   Mat3 sensor_matrix = Mat3::Identity();  // A = W⁻¹: h = A·R(attitude)·m + b
+  // The sensor's mounting on the table: the rotation Q of A = P·Q (P symmetric: its scale and
+  // non-orthogonality), v_sensor = Q · v_table; and the sd of Q as a small rotation about the
+  // table's x, y, z (from the fit's covariance; 0 when none could be given).
+  Mat3 mount_rotation = Mat3::Identity();
+  Vec3 mount_sd_deg = Vec3::Zero();
 };
 
 struct Calibration {

@@ -10,6 +10,7 @@
 
 #include "calib/calibration.hpp"
 #include "calib/large_buffer.hpp"
+#include "calib/mount_presets.hpp"
 #include "calib/pose_grouping.hpp"
 #include "calib/sample_csv.hpp"
 #include "protocol/fit_json.hpp"
@@ -61,6 +62,10 @@ void print_table(const Calibration& c, std::ostream& out) {
         << "  (from the turntable's yaw zero)\n";
     out << "misalignment_deg  " << vec(c.vector->misalignment_deg, "%8.3f")
         << "  (about sensor x, y, z)\n";
+    const auto mount = zyx_angles_deg(c.vector->mount_rotation.transpose());
+    out << "mount_deg         yaw " << f("%.3f", mount.yaw_deg) << ", pitch "
+        << f("%.3f", mount.pitch_deg) << ", roll " << f("%.3f", mount.roll_deg) << "  sd "
+        << vec(c.vector->mount_sd_deg, " %.4f") << "  (v_table = R·v_sensor)\n";
   }
   out << "residual_nT       rms " << f("%.2f", c.residual_rms_nT) << ", max "
       << f("%.2f", c.residual_max_nT) << "\n";

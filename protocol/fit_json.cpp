@@ -1,5 +1,6 @@
 #include "protocol/fit_json.hpp"
 
+#include "calib/mount_presets.hpp"
 #include "protocol/attitude_json.hpp"
 
 #include <algorithm>
@@ -12,6 +13,24 @@ nlohmann::json rows(const Mat3& m) {
   auto out = nlohmann::json::array();
   for (int r = 0; r < 3; ++r) out.push_back(nlohmann::json::array({m(r, 0), m(r, 1), m(r, 2)}));
   return out;
+}
+
+// The sensor's mounting on the table: its rotation both ways, its sd, and the firmware presets
+// nearest it with the angle left (docs/calibration-export.md).
+nlohmann::json mount_json(const VectorSolution& v) {
+  const Mat3 body_from_sensor = v.mount_rotation.transpose();
+  const ZyxAngles a = zyx_angles_deg(body_from_sensor);
+  nlohmann::json j{{"matrix", rows(v.mount_rotation)},
+                   {"rotation_deg", nlohmann::json::array({a.yaw_deg, a.pitch_deg, a.roll_deg})},
+                   {"sd_deg", vec_json(v.mount_sd_deg)}};
+  for (const auto& [key, fw] :
+       {std::pair{"ardupilot", Autopilot::ardupilot}, std::pair{"px4", Autopilot::px4}})
+    if (const auto n = nearest_preset(body_from_sensor, fw))
+      j["nearest"][key] = {
+          {"name", "ROTATION_" + std::string(n->preset->name)},
+          {"value", fw == Autopilot::ardupilot ? n->preset->ardupilot : n->preset->px4},
+          {"angle_left_deg", n->angle_deg}};
+  return j;
 }
 
 }  // namespace
@@ -60,6 +79,7 @@ nlohmann::json to_json(const Calibration& c) {
     j["inclination_deg"] = c.vector->inclination_deg;
     j["declination_deg"] = c.vector->declination_deg;
     j["sensor_matrix"] = rows(c.vector->sensor_matrix);
+    j["mount"] = mount_json(*c.vector);
   }
   return j;
 }

@@ -3,6 +3,7 @@ magrig_test(calib_tests
           compensation_test.cpp models_test.cpp fit_summary_test.cpp sample_csv_test.cpp
           pose_grouping_test.cpp seed_tables_test.cpp pose_planner_test.cpp pose_order_test.cpp
           adaptive_design_test.cpp model_jacobian_test.cpp mount_presets_test.cpp
+          mount_estimate_test.cpp
   LIBS magrig_calib magrig_sim_physics magrig_protocol)
 
 # The command-line tools, run as processes.

@@ -14,7 +14,13 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include <Eigen/Geometry>
+
+#include "calib/types.hpp"
+
 namespace fs = std::filesystem;
+using magrig::Mat3;
+using magrig::Vec3;
 
 namespace {
 
@@ -91,6 +97,23 @@ TEST_F(CliFit, JsonMatchesSimulatorTruth) {
                   5 * double(j["sd"]["inclination_deg"]) + 1e-4);
       EXPECT_TRUE(j.contains("misalignment_deg"));
       EXPECT_TRUE(j.contains("field_vector_nT"));
+      // The mounting: the rotation of the simulator's own sensor matrix (A = P·Q, Q from
+      // A·(AᵀA)^−½), within 5 sd about each axis; and the preset nearest it with what is left.
+      Mat3 a, q;
+      for (int r = 0; r < 3; ++r)
+        for (int col = 0; col < 3; ++col) {
+          a(r, col) = t["without_iron"]["sensor_matrix"][r][col];
+          q(r, col) = j["mount"]["matrix"][r][col];
+        }
+      const Eigen::SelfAdjointEigenSolver<Mat3> eig(a.transpose() * a);
+      const Mat3 q_true = a * eig.operatorInverseSqrt();
+      const Eigen::AngleAxisd e(Mat3(q_true.transpose() * q));
+      const Vec3 err_deg = e.angle() * e.axis() * 180 / M_PI;
+      for (int k = 0; k < 3; ++k)
+        EXPECT_LT(std::abs(err_deg[k]), 5 * double(j["mount"]["sd_deg"][k]) + 1e-6) << k;
+      EXPECT_EQ(j["mount"]["nearest"]["ardupilot"]["name"], "ROTATION_NONE");
+      EXPECT_NEAR(double(j["mount"]["nearest"]["px4"]["angle_left_deg"]),
+                  Eigen::AngleAxisd(q).angle() * 180 / M_PI, 1e-9);
     }
   }
   const ProcessRun ref =
