@@ -490,7 +490,9 @@ void large_job_store(const std::string& path, int poses) {
   ASSERT_EQ(
       sqlite3_prepare_v2(
           db,
-          "INSERT INTO poses VALUES(1,?,'calibration',?, 0,0,0, ?,?,?, ?,?,?, 1.5,20,0, 0,1, '')",
+          "INSERT INTO poses(job, sensor, session, phase, pose, target_yaw, target_pitch, "
+          "target_roll, yaw, pitch, roll, bx, by, bz, spread, n, rejected, t_start, t_end, flags) "
+          "VALUES(1,'m0',?,'calibration',?, 0,0,0, ?,?,?, ?,?,?, 1.5,20,0, 0,1, '')",
           -1, &st, nullptr),
       SQLITE_OK);
   for (const char* session : {"without_iron", "with_iron"})
