@@ -845,13 +845,8 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   v.declination_deg = std::remainder(theta[13] * kRadToDeg, 360.0);
   v.sensor_matrix = cal.matrix.inverse();
   // Polar decomposition A = P·Q: P symmetric (scale, non-orthogonality, soft iron), Q the rotation
-  // of the sensor axes against the turntable.
-  Eigen::SelfAdjointEigenSolver<Mat3> eig(v.sensor_matrix * v.sensor_matrix.transpose());
-  const Mat3 p = eig.eigenvectors() * eig.eigenvalues().cwiseSqrt().asDiagonal() *
-                 eig.eigenvectors().transpose();
-  const Attitude q = attitude_from_rotation(p.inverse() * v.sensor_matrix);
-  v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
-  // Q from W's polar factor: W = A⁻¹ = Qᵀ·P⁻¹ (the rotation factor is unique, whichever side).
+  // of the sensor axes against the turntable — from W's polar factor, W = A⁻¹ = Qᵀ·P⁻¹ (the
+  // rotation factor is unique, whichever side).
   auto mount_of = [&](const Eigen::VectorXd& th) -> std::optional<Mat3> {
     const auto gk = fn(th);
     if (!gk) return std::nullopt;
@@ -860,6 +855,8 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
     return Mat3(pd->rotation.transpose());
   };
   if (auto m = mount_of(theta)) v.mount_rotation = *m;
+  const Attitude q = attitude_from_rotation(v.mount_rotation);
+  v.misalignment_deg = Vec3(q.roll_deg, q.pitch_deg, q.yaw_deg);
   cal.vector = v;
 
   std::optional<Eigen::MatrixXd> info;

@@ -1,5 +1,7 @@
 #include "calib/mount_presets.hpp"
 
+#include "calib/attitude.hpp"
+
 #include <algorithm>
 #include <array>
 #include <cmath>
@@ -63,26 +65,6 @@ constexpr std::array<MountPreset, 48> kPresets = {{
     {"ROLL_270_YAW_315", -1, 47, 270, 0, 315},
 }};
 
-// Vector rotations (not frame rotations): Rz(90°) takes x to y.
-Mat3 rot_x(double deg) {
-  const double c = std::cos(deg * kDeg), s = std::sin(deg * kDeg);
-  Mat3 m;
-  m << 1, 0, 0, 0, c, -s, 0, s, c;
-  return m;
-}
-Mat3 rot_y(double deg) {
-  const double c = std::cos(deg * kDeg), s = std::sin(deg * kDeg);
-  Mat3 m;
-  m << c, 0, s, 0, 1, 0, -s, 0, c;
-  return m;
-}
-Mat3 rot_z(double deg) {
-  const double c = std::cos(deg * kDeg), s = std::sin(deg * kDeg);
-  Mat3 m;
-  m << c, -s, 0, s, c, 0, 0, 0, 1;
-  return m;
-}
-
 }  // namespace
 
 std::span<const MountPreset> mount_presets() {
@@ -90,7 +72,10 @@ std::span<const MountPreset> mount_presets() {
 }
 
 Mat3 preset_rotation(const MountPreset& p) {
-  return rot_z(p.yaw_deg) * rot_y(p.pitch_deg) * rot_x(p.roll_deg);
+  // Vector rotations: calib/attitude's frame rotations transposed (Rz(90°) takes x to y).
+  return (frame_rotation_x(p.roll_deg) * frame_rotation_y(p.pitch_deg) *
+          frame_rotation_z(p.yaw_deg))
+      .transpose();
 }
 
 double rotation_angle_deg(const Mat3& a, const Mat3& b) {

@@ -21,13 +21,17 @@ SensorSampler::SensorSampler(std::string id, drivers::Magnetometer& device,
                              const Clock& clock)
     : id_(std::move(id)), device_(device), config_(config), store_(store), clock_(clock) {}
 
-std::string SensorSampler::connect(Liveness& liveness) {
-  const auto probe = std::min(std::chrono::milliseconds(3000), config_.read_timeout);
-  liveness.busy_for(probe + std::chrono::seconds(15));
+drivers::Status SensorSampler::reopen() {
   device_.close();
   auto s = device_.open();
   if (s) s = device_.configure();
-  if (!s) return s.error().message;
+  return s;
+}
+
+std::string SensorSampler::connect(Liveness& liveness) {
+  const auto probe = std::min(std::chrono::milliseconds(3000), config_.read_timeout);
+  liveness.busy_for(probe + std::chrono::seconds(15));
+  if (auto s = reopen(); !s) return s.error().message;
   // A wrong driver or format is named now, not 16 s into a job.
   auto r = device_.read(1, 0, probe);
   if (r) return "";
@@ -82,10 +86,7 @@ Result<SensorSampler::Burst, SensorSampler::Failure> SensorSampler::sample(PoseR
     }
     host.liveness.busy_for(config_.read_timeout + std::chrono::seconds(15));
     if (failure.link_broken) {  // reconnect before sampling again
-      device_.close();
-      auto s = device_.open();
-      if (s) s = device_.configure();
-      if (!s) {
+      if (auto s = reopen(); !s) {
         failure.message = "reconnecting: " + describe(s.error());
         continue;
       }

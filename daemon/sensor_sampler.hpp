@@ -61,6 +61,7 @@ class SensorSampler {
   double delivered_rate_hz() const { return delivered_hz_.load(); }
 
  private:
+  drivers::Status reopen();  // close, open, configure
   std::string stationarity_problem(long job, const std::string& session,
                                    const std::vector<Vec3>& readings, double spread_nT);
 
