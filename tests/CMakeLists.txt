@@ -1,4 +1,4 @@
-magrig_test(calib_tests
+magrig_test(calib_tests BUSY
   SOURCES attitude_test.cpp direct_fit_test.cpp calibration_test.cpp cramer_rao_test.cpp robust_fit_test.cpp subset_search_test.cpp
           compensation_test.cpp models_test.cpp fit_summary_test.cpp sample_csv_test.cpp
           pose_grouping_test.cpp seed_tables_test.cpp pose_planner_test.cpp pose_order_test.cpp
@@ -58,7 +58,7 @@ magrig_test(systemd_tests
 add_dependencies(systemd_tests magrigd magrig-sim)
 
 # The calibration report in a real browser (Debian's chromium, headless).
-magrig_test(report_tests
+magrig_test(report_tests BUSY
   SOURCES report_test.cpp
   LIBS magrig_report magrig_cli_commands nlohmann_json::nlohmann_json)
 add_dependencies(report_tests magrigd magrigctl magrig-sim)
@@ -78,3 +78,12 @@ set_tests_properties(Python.ClientAgainstHostileServer PROPERTIES
   ENVIRONMENT "PYTHONPATH=${PROJECT_SOURCE_DIR}/python;PYTHONDONTWRITEBYTECODE=1" TIMEOUT 300)
 add_test(NAME Python.PipInstall
          COMMAND ${PROJECT_SOURCE_DIR}/tests/python/pip_install.sh ${PROJECT_SOURCE_DIR})
+
+# Which tests take two slots, and which start first (tests/test_scheduling.cmake.in): set once
+# ctest has read the discovered tests (the file is included after gtest_discover_tests' own).
+configure_file(test_scheduling.cmake.in test_scheduling.cmake @ONLY)
+set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES
+             ${CMAKE_CURRENT_BINARY_DIR}/test_scheduling.cmake)
+add_test(NAME TestScheduling.EveryNamedTestExistsAndHasItsProperty
+         COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_test_scheduling.py ${PROJECT_SOURCE_DIR}
+                 ${CMAKE_BINARY_DIR})
