@@ -191,13 +191,43 @@ std::optional<nlohmann::json> job_with_result(Session& s, const std::string& com
   return r;
 }
 
+// The result of the sensor --sensor names (a job of several keeps each one's in result.sensors;
+// a job of one, its own at the top level), or the whole result without --sensor; nullopt when
+// the job has no such sensor, after saying so.
+std::optional<nlohmann::json> sensor_result(Session& s, const nlohmann::json& job,
+                                            const std::string& command) {
+  const nlohmann::json& result = job.at("result");
+  if (s.a.sensor.empty()) return result;
+  std::vector<std::string> ids;
+  const nlohmann::json& listed = result.contains("sensors") ? result["sensors"]
+                                 : job.contains("spec") && job["spec"].contains("sensors")
+                                     ? job["spec"]["sensors"]
+                                     : nlohmann::json::object();
+  for (const auto& [id, _] : listed.items()) ids.push_back(id);
+  if (std::find(ids.begin(), ids.end(), s.a.sensor) == ids.end()) {
+    std::string known;
+    for (const auto& id : ids) known += (known.empty() ? "" : ", ") + id;
+    s.err << "magrigctl " << command << ": job " << s.a.job << " has no sensor " << s.a.sensor
+          << " (its sensors: " << (known.empty() ? "not recorded" : known) << ")\n";
+    s.status = kExitError;
+    return std::nullopt;
+  }
+  if (!result.contains("sensors")) return result;  // the job's one sensor
+  nlohmann::json one = result["sensors"][s.a.sensor];
+  for (const char* shared : {"session_time_s", "adaptive"})
+    if (result.contains(shared)) one[shared] = result[shared];
+  return one;
+}
+
 int result(Session& s, const std::string& command) {
   auto r = job_with_result(s, command);
   if (!r) return s.status;
+  const auto chosen = sensor_result(s, *r, command);
+  if (!chosen) return s.status;
   if (s.a.json)
-    s.out << r->at("result").dump() << "\n";
+    s.out << chosen->dump() << "\n";
   else
-    print_result(r->at("result"), s.out);
+    print_result(*chosen, s.out);
   if (is_done(r->at("state"))) return 0;
   // A result of a job that did not end done (one session's fit kept, then a fault): printed,
   // and the status says it is not the job's outcome.
@@ -209,7 +239,9 @@ int result(Session& s, const std::string& command) {
 int calibration(Session& s, const std::string& command) {
   auto r = job_with_result(s, command);
   if (!r) return s.status;
-  return write_job_calibration(s.a.job, r->at("result"), s.a.calibration, s.out, s.err);
+  const auto chosen = sensor_result(s, *r, command);
+  if (!chosen) return s.status;
+  return write_job_calibration(s.a.job, *chosen, s.a.calibration, s.out, s.err);
 }
 
 int report(Session& s, const std::string&) {

@@ -81,6 +81,7 @@ int main(int argc, char** argv) {
   cal_cmd->add_option("--fit", cal.fit_file,
                       "FILE.json: the output of `magrigctl fit --json` instead");
   cal_cmd->add_option("--session", cal.session, "without_iron | with_iron (a job with both)");
+  cal_cmd->add_option("--sensor", d.sensor, "ID: that sensor's calibration (a job of several)");
   cal_cmd->add_option("--format", cal.format, "json | yaml | ardupilot | px4 | c-header | matlab")
       ->capture_default_str();
   cal_cmd->add_option("--units", cal.units,
@@ -146,6 +147,8 @@ int main(int argc, char** argv) {
                 name == std::string("watch") ? "the events as JSON lines" : "JSON for scripts");
     if (name == std::string("wait"))
       c->add_option("--timeout", d.timeout_s, "seconds (default: no limit)");
+    if (name == std::string("result"))
+      c->add_option("--sensor", d.sensor, "one sensor's fits and Table 5 (a job of several)");
     if (name == std::string("export")) {
       c->add_option("--session", d.session, "without_iron | with_iron");
       c->add_option("--phase", d.phase, "calibration | validation");

@@ -2,6 +2,8 @@
 
 #include <sys/stat.h>
 
+#include <algorithm>
+#include <cctype>
 #include <deque>
 #include <fstream>
 #include <sstream>
@@ -13,6 +15,67 @@ namespace magrig::config {
 using protocol::read_json_file;
 using protocol::read_regular_file;
 using protocol::Reader;
+
+namespace {
+
+// One sensor's keys, `section` being `magnetometer` or `magnetometers[i]`: the sampling keys,
+// then the driver's (which reports the keys nobody read). An error names the key.
+std::optional<std::string> parse_magnetometer(Reader& mag, MagnetometerConfig& m) {
+  mag.integer("samples_per_pose", m.samples_per_pose, 1, 100000);
+  mag.integer("discard_per_pose", m.discard_per_pose, 0, 100000);
+  mag.millis("read_timeout_ms", m.read_timeout, 10, 3600000);
+  mag.integer("pose_attempts", m.pose_attempts, 1, 100);
+  mag.millis("retry_backoff_ms", m.retry_backoff, 0, 600000);
+  mag.millis("retry_backoff_max_ms", m.retry_backoff_max, 0, 600000);
+  auto device = drivers::configure_magnetometer(mag, m.driver);
+  if (!device) return device.error();
+  m.device = *device;
+  if (auto e = mag.finish()) return e;
+  if (m.retry_backoff_max < m.retry_backoff)
+    return mag.path() + ".retry_backoff_max_ms: must be ≥ retry_backoff_ms";
+  return std::nullopt;
+}
+
+// A sensor's id names it in the store, the API and file names: short, plain, unique.
+std::optional<std::string> check_sensor_id(const std::string& where, const std::string& id) {
+  const bool plain =
+      !id.empty() && id.size() <= 32 && std::all_of(id.begin(), id.end(), [](char ch) {
+        return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_' || ch == '-';
+      });
+  if (!plain)
+    return where + ": \"" + id +
+           "\" is not an id: 1 to 32 letters, digits, '_' or '-' (it names the sensor in the "
+           "store, the API and exported files)";
+  return std::nullopt;
+}
+
+std::optional<std::string> parse_magnetometers(const nlohmann::json& list,
+                                               std::vector<MagnetometerConfig>& out) {
+  constexpr std::size_t kMaxSensors = 16;
+  if (!list.is_array() || list.empty() || list.size() > kMaxSensors)
+    return "magnetometers: must be a list of 1 to " + std::to_string(kMaxSensors) +
+           " sensors, each an object with its id and a magnetometer's keys";
+  for (std::size_t i = 0; i < list.size(); ++i) {
+    const std::string where = "magnetometers[" + std::to_string(i) + "]";
+    if (!list[i].is_object()) return where + ": must be an object (a sensor: its id and keys)";
+    Reader mag(list[i], where);
+    MagnetometerConfig m;
+    m.id.clear();
+    if (!list[i].contains("id"))
+      return where + ".id: missing: each of several sensors names itself (\"id\": \"m0\")";
+    mag.text("id", m.id);
+    if (auto e = parse_magnetometer(mag, m)) return e;  // also an id that is not text
+    if (auto e = check_sensor_id(where + ".id", m.id)) return e;
+    for (std::size_t k = 0; k < out.size(); ++k)
+      if (out[k].id == m.id)
+        return where + ".id: \"" + m.id + "\" is magnetometers[" + std::to_string(k) +
+               "]'s id too; each sensor's must be its own";
+    out.push_back(std::move(m));
+  }
+  return std::nullopt;
+}
+
+}  // namespace
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   DaemonConfig c;
@@ -59,22 +122,26 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
       device_error = t.error();
   }
   {
-    static const nlohmann::json kNoKeys = nlohmann::json::object();
-    const bool given = j.is_object() && j.contains("magnetometer");
+    const bool one = j.is_object() && j.contains("magnetometer");
+    const bool several = j.is_object() && j.contains("magnetometers");
     root.known("magnetometer");
-    Reader mag(given ? j["magnetometer"] : kNoKeys, "magnetometer");
-    mag.integer("samples_per_pose", c.magnetometer.samples_per_pose, 1, 100000);
-    mag.integer("discard_per_pose", c.magnetometer.discard_per_pose, 0, 100000);
-    mag.millis("read_timeout_ms", c.magnetometer.read_timeout, 10, 3600000);
-    mag.integer("pose_attempts", c.magnetometer.pose_attempts, 1, 100);
-    mag.millis("retry_backoff_ms", c.magnetometer.retry_backoff, 0, 600000);
-    mag.millis("retry_backoff_max_ms", c.magnetometer.retry_backoff_max, 0, 600000);
-    // The driver's keys last: it reports the keys nobody read.
-    auto m = drivers::configure_magnetometer(mag, c.magnetometer.driver);
-    if (m)
-      c.magnetometer.device = *m;
-    else if (!device_error)
-      device_error = m.error();
+    root.known("magnetometers");
+    if (one && several) {
+      if (!device_error)
+        device_error =
+            "magnetometer, magnetometers: give one sensor as `magnetometer` or several as "
+            "`magnetometers`, not both";
+    } else if (several) {
+      if (auto e = parse_magnetometers(j["magnetometers"], c.magnetometers); e && !device_error)
+        device_error = *e;
+    } else {
+      // Absent, the default driver with its defaults.
+      static const nlohmann::json kNoKeys = nlohmann::json::object();
+      Reader mag(one ? j["magnetometer"] : kNoKeys, "magnetometer");
+      c.magnetometers.emplace_back();
+      if (auto e = parse_magnetometer(mag, c.magnetometers.back()); e && !device_error)
+        device_error = *e;
+    }
   }
   if (Reader* site = keep(root.object("site"))) {
     double f = 0;
@@ -100,9 +167,6 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   if (device_error) return *device_error;
   if (c.api.unix_socket.empty() && !c.api.tcp_enabled)
     return std::string("api: neither a unix_socket nor tcp is configured");
-  const auto& mag = c.magnetometer;
-  if (mag.retry_backoff_max < mag.retry_backoff)
-    return std::string("magnetometer.retry_backoff_max_ms: must be ≥ retry_backoff_ms");
   return c;
 }
 

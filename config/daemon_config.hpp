@@ -7,6 +7,7 @@
 #include <optional>
 #include <string>
 #include <variant>
+#include <vector>
 
 #include "calib/result.hpp"
 #include "drivers/registry.hpp"
@@ -46,7 +47,10 @@ struct TurntableConfig {
   }
 };
 
+// One sensor: `magnetometers[i]` (its `id` given), or the single `magnetometer` object, which is
+// the one sensor "m0".
 struct MagnetometerConfig {
+  std::string id = "m0";                                      // magnetometers[i].id
   std::string driver;                                         // magnetometer.driver
   std::shared_ptr<const drivers::MagnetometerDriver> device;  // its keys, its devices
   int samples_per_pose = 20;  // magnetometer.samples_per_pose (a job may override)
@@ -68,7 +72,9 @@ struct DaemonConfig {
   ApiConfig api;
   LimitsConfig limits;
   TurntableConfig turntable;
-  MagnetometerConfig magnetometer;
+  // At least one after parse_daemon_config, ids unique; the first is the one a job of one
+  // sensor reads (m0 from a `magnetometer` object).
+  std::vector<MagnetometerConfig> magnetometers;
   std::optional<double> site_field_nT;  // site.field_nT: the site's known total field
   // site.inclination_deg / site.declination_deg (east of the turntable's yaw zero): the field's
   // direction, for which generated schedules are planned. The seed's laboratory by default.

@@ -15,8 +15,10 @@ namespace magrig::daemon {
 
 Runner::AdaptiveStep Runner::adaptive_step(long id, const std::string& session,
                                            const JobSpec& spec) {
+  // The first sensor still answering decides (every sensor is measured at the attitudes it
+  // chooses).
   std::vector<Observation> obs;
-  for (const auto& p : store_.poses(id))
+  for (const auto& p : store_.poses(id, sensors_[lead_sensor()]->id()))
     if (p.session == session && p.phase == Phase::calibration) obs.push_back(observation_of(p));
   PlanRequest planning = rig_plan_request(config_);
   planning.model = spec.method;
@@ -77,7 +79,9 @@ std::optional<Runner::JobFailure> Runner::run_adaptive(long id, const std::strin
       p.pose = k + 1;
       p.num_poses = spec.stop_when->max_poses;
     });
-    if (auto f = measure_pose(id, session, Phase::calibration, k, *step.next, spec)) return f;
+    if (auto f =
+            measure_pose(id, session, Phase::calibration, k, *step.next, spec, active_sensors()))
+      return f;
     {
       std::lock_guard lock(mutex_);
       ++progress_.poses_done;

@@ -24,6 +24,13 @@ namespace asio = boost::asio;
 
 namespace {
 
+std::vector<drivers::Magnetometer*> device_pointers(
+    const std::vector<std::unique_ptr<drivers::Magnetometer>>& devices) {
+  std::vector<drivers::Magnetometer*> out;
+  for (const auto& d : devices) out.push_back(d.get());
+  return out;
+}
+
 // An event in the log: at the priority its news has (a job that ended failed or aborted, an
 // alarm, a reset that failed: warning), with its job, session, phase and pose as the journal's
 // fields.
@@ -104,7 +111,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
       store_(std::move(store)),
       schedules_(std::make_shared<const Schedules>(std::move(schedules))) {
   table_ = config_.turntable.device->make();
-  magnetometer_ = config_.magnetometer.device->make();
+  for (const auto& m : config_.magnetometers) magnetometers_.push_back(m.device->make());
   // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
   auto sink = [this](nlohmann::json e) {
     if (e.value("event", "") != "progress") log_event(e);
@@ -114,7 +121,8 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   };
   estop_ = std::make_unique<EstopWorker>(config_.turntable.device->make(), sink);
   runner_ = std::make_unique<Runner>(
-      config_, *store_, *table_, *magnetometer_, [this] { estop_->request(); }, sink);
+      config_, *store_, *table_, device_pointers(magnetometers_), [this] { estop_->request(); },
+      sink);
   fit_worker_ = std::make_unique<Worker>(kFitQueue);
   plan_worker_ = std::make_unique<Worker>(kPlanQueue);
   request_worker_ = std::make_unique<Worker>(kRequestQueue);
@@ -234,18 +242,19 @@ std::string Daemon::status_line() const {
     for (const auto& f : s.turntable.faults) faults += (faults.empty() ? "" : ", ") + f;
     line += "; turntable latched: " + faults + " (magrigctl reset after checking the rig)";
   }
-  for (const auto& [device, d] :
-       {std::pair<const char*, const protocol::DeviceEntry&>{"turntable", s.turntable},
-        {"magnetometer", s.magnetometer}})
-    if (!d.connected)
-      line +=
-          std::string("; ") + device + " not connected" + (d.error.empty() ? "" : ": " + d.error);
+  if (!s.turntable.connected)
+    line +=
+        "; turntable not connected" + (s.turntable.error.empty() ? "" : ": " + s.turntable.error);
+  for (const auto& m : s.magnetometers)
+    if (!m.connected)
+      line += "; magnetometer" + (s.magnetometers.size() == 1 ? "" : " " + m.id) +
+              " not connected" + (m.error.empty() ? "" : ": " + m.error);
   return line;
 }
 
 protocol::PoseEntry Daemon::pose_entry(const PoseRecord& p) {
   return {p.session,   p.phase,       p.pose + 1,     p.actual, p.mean_nT,
-          p.spread_nT, p.num_samples, p.num_rejected, p.flags};
+          p.spread_nT, p.num_samples, p.num_rejected, p.flags,  p.sensor};
 }
 
 nlohmann::json Daemon::job_json(long id, bool with_poses) {

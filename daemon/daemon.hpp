@@ -81,7 +81,7 @@ class Daemon {
   std::unique_ptr<Store> store_;
   std::shared_ptr<const Schedules> schedules_;  // replaced whole at SIGHUP; SUBMIT holds one
   std::unique_ptr<drivers::Turntable> table_;
-  std::unique_ptr<drivers::Magnetometer> magnetometer_;
+  std::vector<std::unique_ptr<drivers::Magnetometer>> magnetometers_;  // by configured sensor
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
   std::unique_ptr<Worker> fit_worker_;  // FIT off the io thread, at most kFitQueue at a time

@@ -187,6 +187,9 @@ nlohmann::json JobSpec::to_json() const {
   for (const auto& a : validation) j["validation"].push_back(protocol::attitude_json(a));
   j["samples_per_pose"] = samples_per_pose;
   j["discard_per_pose"] = discard_per_pose;
+  for (const auto& [id, r] : sensors)
+    j["sensors"][id] = {{"samples_per_pose", r.samples_per_pose},
+                        {"discard_per_pose", r.discard_per_pose}};
   j["settle_s"] = settle_s;
   j["method"] = std::string(to_string(method));
   if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
@@ -204,19 +207,54 @@ nlohmann::json JobSpec::to_json() const {
   return j;
 }
 
+namespace {
+
+// spec.samples_per_pose / discard_per_pose (every sensor's) and spec.sensors.ID.* (one sensor's,
+// which wins): each configured sensor's readings, the rest from its configuration.
+std::optional<std::string> parse_sensor_readings(const nlohmann::json& j, protocol::Reader& r,
+                                                 const config::DaemonConfig& config, JobSpec& s) {
+  std::optional<int> samples, discard;
+  if (r.has("samples_per_pose")) r.integer("samples_per_pose", samples.emplace(), 1, 10000);
+  if (r.has("discard_per_pose")) r.integer("discard_per_pose", discard.emplace(), 0, 10000);
+  for (const auto& m : config.magnetometers)
+    s.sensors[m.id] = {samples.value_or(m.samples_per_pose), discard.value_or(m.discard_per_pose)};
+  if (auto list = r.object("sensors")) {
+    for (const auto& [id, _] : j["sensors"].items()) {
+      list->known(id);
+      const auto it = s.sensors.find(id);
+      if (it == s.sensors.end()) {
+        std::string ids;
+        for (const auto& m : config.magnetometers) ids += (ids.empty() ? "" : ", ") + m.id;
+        return "spec.sensors." + id + ": no such sensor (configured: " + ids + ")";
+      }
+      auto one = list->object(id);
+      if (!one) return list->finish();
+      one->integer("samples_per_pose", it->second.samples_per_pose, 1, 10000);
+      one->integer("discard_per_pose", it->second.discard_per_pose, 0, 10000);
+      if (auto e = one->finish()) return e;
+    }
+    if (auto e = list->finish()) return e;
+  }
+  if (!config.magnetometers.empty()) {
+    const auto& first = s.sensors.at(config.magnetometers.front().id);
+    s.samples_per_pose = first.samples_per_pose;
+    s.discard_per_pose = first.discard_per_pose;
+  }
+  return std::nullopt;
+}
+
+}  // namespace
+
 Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Schedules& schedules,
                                             const config::DaemonConfig& config) {
   if (!j.is_object()) return std::string("spec: must be an object");
   JobSpec s;
-  s.samples_per_pose = config.magnetometer.samples_per_pose;
-  s.discard_per_pose = config.magnetometer.discard_per_pose;
   protocol::Reader r(j, "spec");
   r.known("schedule");
   r.known("validation");
   r.known("sessions");
   r.known("schedule_name");
-  r.integer("samples_per_pose", s.samples_per_pose, 1, 10000);
-  r.integer("discard_per_pose", s.discard_per_pose, 0, 10000);
+  if (auto e = parse_sensor_readings(j, r, config, s)) return *e;
   r.number("settle_s", s.settle_s, 0, 600);
   std::string method = "ellipsoid";
   r.choice("method", method, {"paper", "sphere", "diagonal", "ellipsoid", "vector", "auto"});

@@ -23,8 +23,18 @@ struct JobSpec {
   std::vector<Attitude> attitudes;
   std::vector<SessionKind> sessions = {SessionKind::without_iron, SessionKind::with_iron};
   std::vector<Attitude> validation;
+  // The first configured sensor's readings a pose (its own, or spec.samples_per_pose /
+  // spec.discard_per_pose, which set every sensor's); each sensor's in `sensors`.
   int samples_per_pose = 20;
   int discard_per_pose = 3;
+  // Every configured sensor's, by id, resolved at submit: spec.sensors.ID.samples_per_pose /
+  // discard_per_pose, else the spec's for all, else the sensor's configuration. Stored with the
+  // spec, so a resumed job reads as it began whatever the configuration says by then.
+  struct SensorReadings {
+    int samples_per_pose = 20;
+    int discard_per_pose = 3;
+  };
+  std::map<std::string, SensorReadings> sensors;
   double settle_s = 0.5;
   Method method = Method::ellipsoid;
   std::optional<double> reference_field_nT;

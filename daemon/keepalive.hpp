@@ -26,6 +26,15 @@ class Liveness {
     busy_until_ = (Clock::now() + bound).time_since_epoch().count();
     beat();
   }
+  // The same, but never shortening a bound already declared: several sensors read at once,
+  // each declaring its own.
+  void busy_at_least_for(Clock::duration bound) {
+    const auto until = (Clock::now() + bound).time_since_epoch().count();
+    auto current = busy_until_.load();
+    while (current < until && !busy_until_.compare_exchange_weak(current, until)) {
+    }
+    beat();
+  }
   bool alive(Clock::duration stale_after) const {
     const auto now = Clock::now().time_since_epoch().count();
     return now - last_beat_.load() < stale_after.count() || now < busy_until_.load();

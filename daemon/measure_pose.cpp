@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cstdio>
+#include <thread>
 
 #include "daemon/journal_log.hpp"
 #include "daemon/runner.hpp"
@@ -18,9 +19,45 @@ std::string describe(const drivers::DeviceError& e) {
 
 }  // namespace
 
+std::vector<Result<SensorSampler::Burst, SensorSampler::Failure>> Runner::sample_sensors(
+    const PoseRecord& pose, const JobSpec& spec, const std::string& where,
+    const std::vector<std::size_t>& sensors) {
+  const SensorSampler::Host host{
+      [this](double s) { return wait_interruptible(s); },
+      [this](const std::string& why) { set_progress([&](Progress& p) { p.reason = why; }); },
+      [this] { return abort_.load(); }, liveness_};
+  using Outcome = Result<SensorSampler::Burst, SensorSampler::Failure>;
+  std::vector<Outcome> out(sensors.size(), Outcome(SensorSampler::Failure{"not sampled"}));
+  const auto one = [&](std::size_t i) {
+    SensorSampler& sensor = *sensors_[sensors[i]];
+    PoseRecord p = pose;
+    p.sensor = sensor.id();
+    const auto it = spec.sensors.find(sensor.id());
+    const int samples =
+        it != spec.sensors.end() ? it->second.samples_per_pose : spec.samples_per_pose;
+    const int discard =
+        it != spec.sensors.end() ? it->second.discard_per_pose : spec.discard_per_pose;
+    try {
+      out[i] = sensor.sample(std::move(p), samples, discard,
+                             sensors_.size() == 1 ? where : where + " " + sensor.id(), host);
+    } catch (const std::exception& e) {  // a thread must not end the daemon
+      out[i] = SensorSampler::Failure{std::string("internal error: ") + e.what()};
+    }
+  };
+  // Every sensor at once: the pose takes its slowest burst, not the sum of them. (jthreads: a
+  // thread that cannot be started leaves the others joined, not the daemon terminated.)
+  {
+    std::vector<std::jthread> others;
+    for (std::size_t i = 1; i < sensors.size(); ++i) others.emplace_back(one, i);
+    if (!sensors.empty()) one(0);
+  }
+  return out;
+}
+
 std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::string& session,
                                                        Phase phase, int k, const Attitude& target,
-                                                       const JobSpec& spec) {
+                                                       const JobSpec& spec,
+                                                       const std::vector<std::size_t>& sensors) {
   const std::string phase_name(to_string(phase));
   const std::string where = session + " " + phase_name + " pose " + std::to_string(k + 1);
   const LogScope log_scope({.job = id, .session = session, .phase = phase_name, .pose = k + 1});
@@ -60,38 +97,55 @@ std::optional<Runner::JobFailure> Runner::measure_pose(long id, const std::strin
   pose.pose = k;
   pose.target = target;
   pose.actual = st->attitude();
-  const SensorSampler::Host host{
-      [this](double s) { return wait_interruptible(s); },
-      [this](const std::string& why) { set_progress([&](Progress& p) { p.reason = why; }); },
-      [this] { return abort_.load(); }, liveness_};
-  auto burst = sensor_.sample(pose, spec.samples_per_pose, spec.discard_per_pose, where, host);
-  if (!burst) {
-    if (burst.error().link_broken) {  // the next job reconnects first
-      std::lock_guard lock(mutex_);
-      magnetometer_ready_ = false;
-      set_device_error(false, burst.error().message);
+  auto bursts = sample_sensors(pose, spec, where, sensors);
+  for (std::size_t i = 0; i < sensors.size(); ++i) {
+    const std::size_t s = sensors[i];
+    SensorSampler& sensor = *sensors_[s];
+    auto& burst = bursts[i];
+    if (!burst) {
+      if (burst.error().link_broken) {  // the next job reconnects first
+        std::lock_guard lock(mutex_);
+        links_[s].ready = false;
+        set_sensor_error(s, burst.error().message);
+      }
+      if (abort_) return aborted();
+      const std::string why = burst.error().message + " (sampled " +
+                              std::to_string(sensor.config().pose_attempts) + " times)";
+      if (sensors_.size() == 1) return JobFailure{where + ": magnetometer: " + why};
+      // One of several: the others go on, and the job names it when it ends.
+      failed_sensors_[sensor.id()] = where + ": " + why;
+      spdlog::error("{}: magnetometer {} failed, left for the rest of the job: {}", where,
+                    sensor.id(), why);
+      emit({{"event", "sensor_failed"},
+            {"job", id},
+            {"sensor", sensor.id()},
+            {"session", session},
+            {"phase", phase_name},
+            {"pose", k + 1},
+            {"reason", why}});
+      continue;
     }
-    if (abort_) return aborted();
-    return JobFailure{where + ": magnetometer: " + burst.error().message + " (sampled " +
-                      std::to_string(sensor_.config().pose_attempts) + " times)"};
+    const PoseRecord& rec = burst->pose;
+    if (auto st = store_.add_pose(rec, burst->samples); !st)
+      return JobFailure{where + ": " + st.error()};
+    nlohmann::json event{{"event", "pose"},
+                         {"job", id},
+                         {"sensor", sensor.id()},
+                         {"session", session},
+                         {"phase", phase_name},
+                         {"pose", k + 1},
+                         {"field_nT", protocol::vec_json(rec.mean_nT)},
+                         {"total_nT", rec.mean_nT.norm()},
+                         {"samples", rec.num_samples},
+                         {"rejected", rec.num_rejected}};
+    if (!burst->unsteady.empty()) {
+      event["flags"] = {rec.flags};
+      event["why"] = burst->unsteady;
+    }
+    emit(std::move(event));
   }
-  const PoseRecord& rec = burst->pose;
-  if (auto s = store_.add_pose(rec, burst->samples); !s)
-    return JobFailure{where + ": " + s.error()};
-  nlohmann::json event{{"event", "pose"},
-                       {"job", id},
-                       {"session", session},
-                       {"phase", phase_name},
-                       {"pose", k + 1},
-                       {"field_nT", protocol::vec_json(rec.mean_nT)},
-                       {"total_nT", rec.mean_nT.norm()},
-                       {"samples", rec.num_samples},
-                       {"rejected", rec.num_rejected}};
-  if (!burst->unsteady.empty()) {
-    event["flags"] = {rec.flags};
-    event["why"] = burst->unsteady;
-  }
-  emit(std::move(event));
+  if (active_sensors().empty())
+    return JobFailure{"every sensor failed: " + failed_sensors_reason()};
   return std::nullopt;
 }
 

@@ -33,8 +33,8 @@ Result<nlohmann::json, PlanRefusal> plan_reply(const nlohmann::json& body,
   double seed = 1;
   r.number("seed", seed, 0, 9007199254740992.0);
   SessionTiming timing{
-      0.5, config.magnetometer.discard_per_pose, config.magnetometer.samples_per_pose,
-      sample_rate_hz(config, delivered_hz),
+      0.5, config.magnetometers.front().discard_per_pose,
+      config.magnetometers.front().samples_per_pose, sample_rate_hz(config, delivered_hz),
       std::chrono::duration<double>(config.turntable.rig().in_position_time).count()};
   r.number("settle_s", timing.settle_s, 0, 600);
   r.integer("samples_per_pose", timing.readings, 1, 10000);

@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <set>
+#include <stdexcept>
 
 namespace magrig::daemon {
 namespace {
@@ -26,7 +27,7 @@ std::string prompt_for(SessionKind s, bool resuming) {
 }  // namespace
 
 Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
-               drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink,
+               std::vector<drivers::Magnetometer*> magnetometers, EstopFn estop, EventSink sink,
                const Clock& clock)
     : config_(config),
       store_(store),
@@ -34,7 +35,12 @@ Runner::Runner(const config::DaemonConfig& config, Store& store, drivers::Turnta
       estop_fn_(std::move(estop)),
       sink_(std::move(sink)),
       clock_(clock),
-      sensor_("m0", magnetometer, config.magnetometer, store, clock) {
+      links_(config.magnetometers.size()) {
+  if (magnetometers.size() != config.magnetometers.size() || magnetometers.empty())
+    throw std::invalid_argument("Runner: one magnetometer device per configured sensor");
+  for (std::size_t k = 0; k < magnetometers.size(); ++k)
+    sensors_.push_back(std::make_unique<SensorSampler>(
+        config.magnetometers[k].id, *magnetometers[k], config.magnetometers[k], store, clock));
   table_.set_cancel_flag(&abort_);
   table_.set_poll_hook([this] { liveness_.beat(); });  // a move in progress is a live runner
   for (const auto& j : store_.jobs())
@@ -261,7 +267,14 @@ protocol::RigEntry Runner::status() const {
                       std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0;
   r.turntable.error = table_error_;
   r.turntable.attitude = last_attitude_;
-  r.magnetometer = {magnetometer_ready_, config_.magnetometer.driver, magnetometer_error_};
+  for (std::size_t k = 0; k < sensors_.size(); ++k) {
+    protocol::SensorEntry e;
+    e.id = sensors_[k]->id();
+    e.connected = links_[k].ready;
+    e.driver = sensors_[k]->config().driver;
+    e.error = links_[k].error;
+    r.magnetometers.push_back(std::move(e));
+  }
   r.job = progress_.job;
   r.current = progress_entry(progress_);
   r.queued.assign(queue_.begin(), queue_.end());
@@ -331,14 +344,14 @@ void Runner::thread_main() {
     {
       std::lock_guard lock(mutex_);
       table_up = table_connected_;
-      mag_up = magnetometer_ready_;
+      mag_up = std::all_of(links_.begin(), links_.end(), [](const auto& l) { return l.ready; });
     }
     try {
       store_unsaved_states();
       if (table_up) refresh_table_state();
       if ((!table_up || !mag_up) && clock_.monotonic_s() >= next_connect_s) {
         if (!table_up) connect_table();
-        if (!mag_up) connect_magnetometer();
+        if (!mag_up) connect_magnetometers();
         next_connect_s = clock_.monotonic_s() + 2;
       }
     } catch (const std::exception& e) {
@@ -406,16 +419,21 @@ void Runner::run_job(long id) {
   auto spec = parse_job_spec(nlohmann::json::parse(rec->spec), none, config_);
   if (!spec) return end_job(id, JobState::failed, "stored spec no longer valid: " + spec.error());
   int total = 0, done = 0;
-  const auto stored = store_.poses(id);  // read once, not once per session
+  std::set<std::tuple<std::string, std::string, Phase, int>> stored;  // read once
+  for (const auto& p : store_.poses(id)) stored.insert({p.sensor, p.session, p.phase, p.pose});
   clocks_.clear();
   adaptive_outcomes_.clear();
-  sensor_.new_job();
+  for (auto& sensor : sensors_) sensor->new_job();
+  failed_sensors_.clear();
+  failed_fits_.clear();
   for (SessionKind k : spec->sessions) {
     // An adaptive session's length is known when it stops: its bound counts until then.
     total +=
         (spec->stop_when ? spec->stop_when->max_poses : static_cast<int>(spec->attitudes.size())) +
         static_cast<int>(spec->validation.size());
-    for (const auto& p : stored) done += p.session == to_string(k);
+    for (const auto& [sensor, session, phase, pose] : stored)  // poses no sensor needs
+      done += sensor == sensors_.front()->id() && session == to_string(k) &&
+              sensors_missing(stored, session, phase, pose).empty();
   }
   set_progress(
       [&](Progress& p) {
@@ -434,7 +452,7 @@ void Runner::run_job(long id) {
     return end_job(id, JobState::failed, "devices unavailable: " + why);
   auto f = run_sessions(id, *spec);
   if (!f) f = fit_and_report(id, *spec);
-  if (!f) return end_job(id, JobState::done, "");
+  if (!f) return end_job(id, JobState::done, failed_sensors_reason());
   bool stopping;
   {
     std::lock_guard lock(mutex_);
@@ -485,17 +503,51 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
   return std::nullopt;
 }
 
+std::vector<std::size_t> Runner::active_sensors() const {
+  std::vector<std::size_t> out;
+  for (std::size_t k = 0; k < sensors_.size(); ++k)
+    if (!failed_sensors_.count(sensors_[k]->id())) out.push_back(k);
+  return out;
+}
+
+std::size_t Runner::lead_sensor() const {
+  const auto active = active_sensors();
+  return active.empty() ? 0 : active.front();
+}
+
+std::string Runner::failed_sensors_reason() const {
+  std::string out;
+  for (const auto& [id, why] : failed_sensors_)
+    out += (out.empty() ? "" : "; ") + ("sensor " + id + " failed at " + why);
+  for (const auto& f : failed_fits_) out += (out.empty() ? "sensor " : "; sensor ") + f;
+  return out;
+}
+
+std::vector<std::size_t> Runner::sensors_missing(
+    const std::set<std::tuple<std::string, std::string, Phase, int>>& stored,
+    const std::string& session, Phase phase, int k) const {
+  std::vector<std::size_t> out;
+  for (std::size_t s : active_sensors())
+    if (!stored.count({sensors_[s]->id(), session, phase, k})) out.push_back(s);
+  return out;
+}
+
 std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& spec) {
-  std::set<std::tuple<std::string, Phase, int>> done;
-  for (const auto& p : store_.poses(id)) done.insert({p.session, p.phase, p.pose});
+  std::set<std::tuple<std::string, std::string, Phase, int>>
+      stored;  // sensor, session, phase, pose
+  for (const auto& p : store_.poses(id)) stored.insert({p.sensor, p.session, p.phase, p.pose});
   for (SessionKind kind : spec.sessions) {
     const std::string session(to_string(kind));
-    size_t done_here = 0, calibrated = 0, validated = 0;
-    for (const auto& d : done)
-      if (std::get<0>(d) == session) {
-        ++done_here;
-        (std::get<1>(d) == Phase::calibration ? calibrated : validated)++;
+    // Poses that every sensor has (measured before an interruption), and whether any has one.
+    std::set<std::pair<Phase, int>> have;
+    bool begun = false;
+    for (const auto& [sensor, s, phase, pose] : stored)
+      if (s == session) {
+        begun = true;
+        if (sensors_missing(stored, session, phase, pose).empty()) have.insert({phase, pose});
       }
+    size_t calibrated = 0, validated = 0;
+    for (const auto& [phase, pose] : have) (phase == Phase::calibration ? calibrated : validated)++;
     // Measured before an interruption: nothing to ask. An adaptive session is complete when
     // its stop rule holds for the poses stored and its validation is measured.
     bool complete = validated >= spec.validation.size() && calibrated >= spec.attitudes.size();
@@ -505,19 +557,19 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
       if (complete) note_adaptive_stop(session, step.outcome, spec);
     }
     if (complete) continue;
-    if (auto f = operator_step(id, kind, done_here > 0, spec)) return f;
+    if (auto f = operator_step(id, kind, begun, spec)) return f;
     SessionClock& clock = clocks_[session];
     clock.start_s = clock_.now_s();
     clock.start = last_attitude().value_or(Attitude{});
-    clock.whole = done_here == 0;
+    clock.whole = !begun;
     for (Phase phase : protocol::kPhases) {
       const auto& list = phase == Phase::calibration ? spec.attitudes : spec.validation;
       if (phase == Phase::validation && spec.stop_when)
         if (auto f = run_adaptive(id, session, spec, static_cast<int>(spec.attitudes.size())))
           return f;
       for (size_t k = 0; k < list.size(); ++k) {
-        if (done.count({session, phase, static_cast<int>(k)}))
-          continue;  // measured before an interruption
+        const auto missing = sensors_missing(stored, session, phase, static_cast<int>(k));
+        if (missing.empty()) continue;  // measured before an interruption
         set_progress([&](Progress& p) {
           p.state = JobState::running;
           p.session = session;
@@ -526,7 +578,8 @@ std::optional<Runner::JobFailure> Runner::run_sessions(long id, const JobSpec& s
           p.pose = static_cast<int>(k) + 1;
           p.num_poses = static_cast<int>(list.size());
         });
-        if (auto f = measure_pose(id, session, phase, static_cast<int>(k), list[k], spec)) return f;
+        if (auto f = measure_pose(id, session, phase, static_cast<int>(k), list[k], spec, missing))
+          return f;
         {
           std::lock_guard lock(mutex_);
           ++progress_.poses_done;

@@ -14,11 +14,14 @@
 #include <deque>
 #include <functional>
 #include <map>
+#include <memory>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
+#include <tuple>
 #include <vector>
 
 #include "calib/calibration.hpp"
@@ -48,9 +51,15 @@ class Runner {
   using EventSink = std::function<void(const nlohmann::json&)>;  // called on the runner's threads
   using EstopFn = std::function<void()>;  // asks the e-stop worker, which reports the outcome
 
+  // One magnetometer device per configured sensor (config.magnetometers), in its order.
+  Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
+         std::vector<drivers::Magnetometer*> magnetometers, EstopFn estop, EventSink sink,
+         const Clock& clock = system_clock());
   Runner(const config::DaemonConfig& config, Store& store, drivers::Turntable& table,
          drivers::Magnetometer& magnetometer, EstopFn estop, EventSink sink,
-         const Clock& clock = system_clock());
+         const Clock& clock = system_clock())
+      : Runner(config, store, table, std::vector{&magnetometer}, std::move(estop), std::move(sink),
+               clock) {}
   ~Runner();
   Runner(const Runner&) = delete;
   Runner& operator=(const Runner&) = delete;
@@ -80,7 +89,7 @@ class Runner {
   // Readings per second the instrument delivered in this daemon's bursts (readings, discarded
   // ones too, over the time each read took; a running mean), 0 before the first: the time
   // model's rate once known.
-  double delivered_rate_hz() const { return sensor_.delivered_rate_hz(); }
+  double delivered_rate_hz() const { return sensors_.front()->delivered_rate_hz(); }
 
  private:
   struct Progress {
@@ -106,8 +115,24 @@ class Runner {
   std::optional<JobFailure> run_sessions(long id, const JobSpec& spec);
   std::optional<JobFailure> operator_step(long id, SessionKind kind, bool resuming,
                                           const JobSpec& spec);
+  // `sensors`: the indices of the sensors this pose is measured for (those without it stored
+  // and not failed in this run).
   std::optional<JobFailure> measure_pose(long id, const std::string& session, Phase phase, int k,
-                                         const Attitude& target, const JobSpec& spec);
+                                         const Attitude& target, const JobSpec& spec,
+                                         const std::vector<std::size_t>& sensors);
+  // The sensors' bursts at a pose, read at once (one thread each beyond the first).
+  std::vector<Result<SensorSampler::Burst, SensorSampler::Failure>> sample_sensors(
+      const PoseRecord& pose, const JobSpec& spec, const std::string& where,
+      const std::vector<std::size_t>& sensors);
+  std::vector<std::size_t> active_sensors() const;  // not failed in this run of the job
+  std::size_t lead_sensor() const;  // the first still answering (the first of all if none)
+  // "" when no sensor failed, else each failed sensor with where and why (the job's reason).
+  std::string failed_sensors_reason() const;
+  // The sensors a job needs at (session, phase, pose): configured, not failed in this run, and
+  // without that pose stored.
+  std::vector<std::size_t> sensors_missing(
+      const std::set<std::tuple<std::string, std::string, Phase, int>>& stored,
+      const std::string& session, Phase phase, int k) const;
   std::optional<JobFailure> fit_and_report(long id, const JobSpec& spec);
   FitOptions fit_options(const JobSpec& spec) const;  // the job's (site's reference field)
   nlohmann::json session_time_json(const std::string& session, const std::vector<PoseRecord>& poses,
@@ -137,13 +162,16 @@ class Runner {
   // runner_devices.cpp
   std::string ensure_devices();  // "" when both are ready for a job, else why not
   bool connect_table();
-  bool connect_magnetometer();
-  void refresh_table_state();  // idle: attitude and latched faults; a lost link noticed
+  bool connect_magnetometer(std::size_t k);
+  bool connect_magnetometers();  // every sensor not connected; true when all are
+  void refresh_table_state();    // idle: attitude and latched faults; a lost link noticed
   void note_state(const drivers::TurntableState& st);
   bool clear_own_heartbeat_latch(const drivers::TurntableState& st);
   void do_reset();
   std::vector<std::string> latched_faults_locked() const;
-  void set_device_error(bool table, const std::string& error);
+  // Under mutex_: what STATUS shows, and a log line when the condition changes.
+  void set_table_error(const std::string& error);
+  void set_sensor_error(std::size_t k, const std::string& error);
 
   void set_progress(const std::function<void(Progress&)>& change, const char* event = "progress");
   void release_claim();  // the runner thread is done with the job it took off the queue
@@ -157,8 +185,8 @@ class Runner {
   EventSink sink_;
   const Clock& clock_;
   Liveness liveness_;
-  // The magnetometer's part of each pose (the sensor the configuration calls m0).
-  SensorSampler sensor_;
+  // Each configured sensor's part of each pose, in the configuration's order.
+  std::vector<std::unique_ptr<SensorSampler>> sensors_;
 
   mutable std::mutex mutex_;
   std::condition_variable cv_;
@@ -175,14 +203,23 @@ class Runner {
   bool stopping_ = false;
   bool reset_requested_ = false;
   // What the runner knows of the devices (under mutex_).
-  bool table_connected_ = false, table_active_ = false, magnetometer_ready_ = false;
-  std::string table_error_, magnetometer_error_;
+  bool table_connected_ = false, table_active_ = false;
+  std::string table_error_;
+  struct SensorLink {
+    bool ready = false;
+    std::string error;
+  };
+  std::vector<SensorLink> links_;          // by sensor
   std::vector<std::string> table_faults_;  // latched, as last read
   bool estop_requested_ = false;           // until a RESET reads the e-stop released
   std::optional<Attitude> last_attitude_;
   // Of the job being run, by session (runner thread only).
   std::map<std::string, SessionClock> clocks_;
   std::map<std::string, nlohmann::json> adaptive_outcomes_;
+  // Sensors that stopped answering in this run of the job (after their pose_attempts): id →
+  // where and why. The others go on; the job names them when it ends.
+  std::map<std::string, std::string> failed_sensors_;
+  std::vector<std::string> failed_fits_;  // "ID: fit of SESSION: …", with several sensors
   std::map<long, std::pair<JobState, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };

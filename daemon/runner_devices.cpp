@@ -34,15 +34,29 @@ std::vector<std::string> Runner::latched_faults_locked() const {
   return faults;
 }
 
-void Runner::set_device_error(bool table, const std::string& error) {
-  std::string& current = table ? table_error_ : magnetometer_error_;
+namespace {
+
+void note_error(std::string& current, const std::string& error, const std::string& device) {
   const bool same = without_digits(error) == without_digits(current);
   current = error;   // STATUS shows the latest, with its figures
   if (same) return;  // logged once per change, not per retry
   if (error.empty())
-    spdlog::info("{} connected", table ? "turntable" : "magnetometer");
+    spdlog::info("{} connected", device);
   else
-    spdlog::warn("{} not connected: {}", table ? "turntable" : "magnetometer", error);
+    spdlog::warn("{} not connected: {}", device, error);
+}
+
+}  // namespace
+
+void Runner::set_table_error(const std::string& error) {
+  note_error(table_error_, error, "turntable");
+}
+
+void Runner::set_sensor_error(std::size_t k, const std::string& error) {
+  // One sensor is "the magnetometer", as the log always said; several are named.
+  note_error(
+      links_[k].error, error,
+      sensors_.size() == 1 ? std::string("magnetometer") : "magnetometer " + sensors_[k]->id());
 }
 
 void Runner::note_state(const drivers::TurntableState& st) {
@@ -91,16 +105,29 @@ bool Runner::connect_table() {
   std::lock_guard lock(mutex_);
   table_connected_ = static_cast<bool>(s);
   table_active_ = false;
-  set_device_error(true, s ? "" : s.error().message);
+  set_table_error(s ? "" : s.error().message);
   return table_connected_;
 }
 
-bool Runner::connect_magnetometer() {
-  const std::string error = sensor_.connect(liveness_);
+bool Runner::connect_magnetometer(std::size_t k) {
+  const std::string error = sensors_[k]->connect(liveness_);
   std::lock_guard lock(mutex_);
-  magnetometer_ready_ = error.empty();
-  set_device_error(false, error);
-  return magnetometer_ready_;
+  links_[k].ready = error.empty();
+  set_sensor_error(k, error);
+  return links_[k].ready;
+}
+
+bool Runner::connect_magnetometers() {
+  bool all = true;
+  for (std::size_t k = 0; k < sensors_.size(); ++k) {
+    bool ready;
+    {
+      std::lock_guard lock(mutex_);
+      ready = links_[k].ready;
+    }
+    if (!ready) all = connect_magnetometer(k) && all;
+  }
+  return all;
 }
 
 void Runner::refresh_table_state() {
@@ -110,7 +137,7 @@ void Runner::refresh_table_state() {
   if (st) return note_state(*st);
   std::lock_guard lock(mutex_);
   table_connected_ = table_.connected();
-  if (!table_connected_) set_device_error(true, st.error().message);
+  if (!table_connected_) set_table_error(st.error().message);
 }
 
 std::string Runner::ensure_devices() {
@@ -142,14 +169,14 @@ std::string Runner::ensure_devices() {
     table_active_ = static_cast<bool>(s);
     if (!s) why = s.error().message;
   }
-  bool mag;
-  {
+  // A job needs every sensor at its start (a sensor that fails later is marked and left).
+  if (!connect_magnetometers()) {
     std::lock_guard lock(mutex_);
-    mag = magnetometer_ready_;
-  }
-  if (!mag && !connect_magnetometer()) {
-    std::lock_guard lock(mutex_);
-    why += (why.empty() ? "" : "; ") + magnetometer_error_;
+    for (std::size_t k = 0; k < links_.size(); ++k)
+      if (!links_[k].ready)
+        why += (why.empty() ? "" : "; ") +
+               (links_.size() == 1 ? "" : "magnetometer " + sensors_[k]->id() + ": ") +
+               links_[k].error;
   }
   return why;
 }

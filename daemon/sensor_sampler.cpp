@@ -30,7 +30,7 @@ drivers::Status SensorSampler::reopen() {
 
 std::string SensorSampler::connect(Liveness& liveness) {
   const auto probe = std::min(std::chrono::milliseconds(3000), config_.read_timeout);
-  liveness.busy_for(probe + std::chrono::seconds(15));
+  liveness.busy_at_least_for(probe + std::chrono::seconds(15));
   if (auto s = reopen(); !s) return s.error().message;
   // A wrong driver or format is named now, not 16 s into a job.
   auto r = device_.read(1, 0, probe);
@@ -84,7 +84,7 @@ Result<SensorSampler::Burst, SensorSampler::Failure> SensorSampler::sample(PoseR
       if (!host.wait(std::chrono::duration<double>(backoff).count())) break;
       backoff = std::min(backoff * 2, config_.retry_backoff_max);
     }
-    host.liveness.busy_for(config_.read_timeout + std::chrono::seconds(15));
+    host.liveness.busy_at_least_for(config_.read_timeout + std::chrono::seconds(15));
     if (failure.link_broken) {  // reconnect before sampling again
       if (auto s = reopen(); !s) {
         failure.message = "reconnecting: " + describe(s.error());

@@ -26,14 +26,29 @@ RigMotion rig_motion(const config::DaemonConfig& config) {
 
 double sample_rate_hz(const config::DaemonConfig& config, double delivered_hz) {
   if (delivered_hz > 0) return delivered_hz;
-  return config.magnetometer.device->sample_rate_hz();
+  return config.magnetometers.front().device->sample_rate_hz();
 }
 
 SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& config,
                              double delivered_hz) {
-  return {spec.settle_s, spec.discard_per_pose, spec.samples_per_pose,
-          sample_rate_hz(config, delivered_hz),
-          std::chrono::duration<double>(config.turntable.rig().in_position_time).count()};
+  SessionTiming t{spec.settle_s, spec.discard_per_pose, spec.samples_per_pose,
+                  sample_rate_hz(config, delivered_hz),
+                  std::chrono::duration<double>(config.turntable.rig().in_position_time).count()};
+  // Every sensor is read at once after the settle: a pose takes its slowest sensor's burst.
+  const auto burst_s = [](const SessionTiming& s) {
+    return (s.discard + s.readings) / s.sample_rate_hz;
+  };
+  for (std::size_t k = 1; k < config.magnetometers.size(); ++k) {
+    const auto& m = config.magnetometers[k];
+    const auto it = spec.sensors.find(m.id);
+    if (it == spec.sensors.end() || m.device->sample_rate_hz() <= 0) continue;
+    SessionTiming other = t;
+    other.discard = it->second.discard_per_pose;
+    other.readings = it->second.samples_per_pose;
+    other.sample_rate_hz = m.device->sample_rate_hz();
+    if (burst_s(other) > burst_s(t)) t = other;
+  }
+  return t;
 }
 
 SessionTime predict_session_time(const JobSpec& spec, const config::DaemonConfig& config,

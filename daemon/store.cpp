@@ -483,6 +483,12 @@ void Store::mark_unknown_phases(const std::map<long, UnknownPhases>& odd, long j
   state = JobState::failed;
 }
 
+std::vector<PoseRecord> Store::poses(long job, const std::string& sensor) {
+  auto all = poses(job);
+  std::erase_if(all, [&](const PoseRecord& p) { return p.sensor != sensor; });
+  return all;
+}
+
 std::vector<PoseRecord> Store::poses(long job) {
   std::lock_guard lock(mutex_);
   Stmt s(db_,

@@ -102,7 +102,8 @@ class Store {
   StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
   std::optional<JobRecord> job(long id);
   std::vector<JobSummary> jobs();
-  std::vector<PoseRecord> poses(long job);
+  std::vector<PoseRecord> poses(long job);                             // every sensor's
+  std::vector<PoseRecord> poses(long job, const std::string& sensor);  // one sensor's
   std::vector<SampleRecord> samples(long job, const std::string& session, Phase phase, int pose,
                                     const std::string& sensor = "m0");
   long count_samples(long job);

@@ -8,7 +8,8 @@
 namespace magrig::protocol {
 
 nlohmann::json pose_json(const PoseEntry& p) {
-  nlohmann::json j{{"session", p.session},
+  nlohmann::json j{{"sensor", p.sensor},
+                   {"session", p.session},
                    {"phase", to_string(p.phase)},
                    {"pose", p.pose},
                    {"attitude_deg", attitude_json(p.attitude)},
@@ -78,13 +79,12 @@ nlohmann::json readings_page_json(const ReadingsPage& p) {
   return j;
 }
 
-nlohmann::json result_json(const JobResult& r) {
-  nlohmann::json j = nlohmann::json::object();
+namespace {
+
+void add_sensor_result(nlohmann::json& j, const SensorResult& r) {
   for (const auto& [session, cal] : r.sessions) j["sessions"][session] = to_json(cal);
   for (const auto& [session, f] : r.fit_errors)
     j["fit_errors"][session] = {{"code", f.code}, {"message", f.message}};
-  for (const auto& [session, a] : r.adaptive) j["adaptive"][session] = a;
-  for (const auto& [session, t] : r.session_time_s) j["session_time_s"][session] = t;
   if (r.comparison) {
     j["comparison"] = to_json(*r.comparison);
     if (!r.comparison_warnings.empty()) {
@@ -93,6 +93,21 @@ nlohmann::json result_json(const JobResult& r) {
         warnings.push_back({{"code", w.code}, {"message", w.message}});
       j["comparison"]["warnings"] = warnings;
     }
+  }
+}
+
+}  // namespace
+
+nlohmann::json result_json(const JobResult& r) {
+  nlohmann::json j = nlohmann::json::object();
+  add_sensor_result(j, r);
+  for (const auto& [session, a] : r.adaptive) j["adaptive"][session] = a;
+  for (const auto& [session, t] : r.session_time_s) j["session_time_s"][session] = t;
+  for (const auto& [id, s] : r.sensors) {
+    nlohmann::json one = nlohmann::json::object();
+    add_sensor_result(one, s);
+    if (!s.failed.empty()) one["failed"] = s.failed;
+    j["sensors"][id] = std::move(one);
   }
   return j;
 }
@@ -140,13 +155,20 @@ nlohmann::json status_json(const StatusEntry& s) {
       {"connected", t.connected}, {"driver", t.driver}, {"faults", t.faults}, {"estop", t.estop}};
   if (!t.error.empty()) table["error"] = t.error;
   if (t.attitude) table["attitude_deg"] = attitude_json(*t.attitude);
-  const auto& m = s.rig.magnetometer;
-  nlohmann::json mag{{"connected", m.connected}, {"driver", m.driver}};
-  if (!m.error.empty()) mag["error"] = m.error;
+  // `magnetometer`: the first sensor, as it always was; `magnetometers`: every sensor.
+  nlohmann::json mags = nlohmann::json::array();
+  for (const auto& m : s.rig.magnetometers) {
+    nlohmann::json one{{"id", m.id}, {"connected", m.connected}, {"driver", m.driver}};
+    if (!m.error.empty()) one["error"] = m.error;
+    mags.push_back(std::move(one));
+  }
+  nlohmann::json mag = mags.empty() ? nlohmann::json::object() : mags.front();
+  mag.erase("id");
   nlohmann::json current = progress_json(s.rig.current);
   if (s.rig.job) current["job"] = s.rig.job;
   return {{"turntable", table},
           {"magnetometer", mag},
+          {"magnetometers", mags},
           {"current", current},
           {"queued", s.rig.queued},
           {"daemon",

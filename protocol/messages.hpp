@@ -29,7 +29,8 @@ struct PoseEntry {
   Vec3 field_nT = Vec3::Zero();
   double spread_nT = 0;
   int samples = 0, rejected = 0;
-  std::string flags;  // "" or "non_stationary"
+  std::string flags;          // "" or "non_stationary"
+  std::string sensor = "m0";  // the configured sensor's id
 };
 nlohmann::json pose_json(const PoseEntry& p);
 // EXPORT: the poses as the CSV `magrigctl fit` reads.
@@ -69,7 +70,8 @@ struct ReadingsPage {
 nlohmann::json readings_page_json(const ReadingsPage& p);
 
 // A job's result as stored and sent in JOB's `result`.
-struct JobResult {
+// One sensor's part of a result: its fits by session, the fits that failed, its Table 5.
+struct SensorResult {
   struct FitFailure {
     std::string code, message;
   };
@@ -77,7 +79,13 @@ struct JobResult {
   std::map<std::string, FitFailure> fit_errors;
   std::optional<SessionComparison> comparison;  // Table 5
   std::vector<FitWarning> comparison_warnings;
+  std::string failed;  // where and why the sensor stopped answering, "" when it did not
+};
+// The job's result: its lead sensor's at the top level (the one sensor of a `magnetometer`);
+// with several sensors, `sensors` holds every one's by id.
+struct JobResult : SensorResult {
   std::map<std::string, nlohmann::json> session_time_s, adaptive;  // by session name
+  std::map<std::string, SensorResult> sensors;
 };
 nlohmann::json result_json(const JobResult& r);
 
@@ -120,10 +128,13 @@ struct TurntableEntry : DeviceEntry {
   std::optional<Attitude> attitude;  // the encoders', once read
 };
 // What the runner knows of the rig and its work.
+struct SensorEntry : DeviceEntry {
+  std::string id;
+};
 struct RigEntry {
   TurntableEntry turntable;
-  DeviceEntry magnetometer;
-  long job = 0;  // the job `current` is about (0: none)
+  std::vector<SensorEntry> magnetometers;  // every configured sensor, the first first
+  long job = 0;                            // the job `current` is about (0: none)
   ProgressEntry current;
   std::vector<long> queued;
 };

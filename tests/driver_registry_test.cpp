@@ -39,7 +39,7 @@ TEST(DriverRegistry, NamesAreUniqueAndTheFirstIsTheDefault) {
   // No magnetometer.driver: the first magnetometer driver.
   auto m = config::parse_daemon_config(with_magnetometer({{"transport", "tcp"}, {"port", 1}}));
   ASSERT_TRUE(m) << m.error();
-  EXPECT_EQ(m->magnetometer.driver, drivers::magnetometer_drivers().front().name);
+  EXPECT_EQ(m->magnetometers.front().driver, drivers::magnetometer_drivers().front().name);
 }
 
 TEST(DriverRegistry, EveryRegisteredDriverIsConfiguredByNameAndMakesItsDevice) {
@@ -66,9 +66,9 @@ TEST(DriverRegistry, EveryRegisteredDriverIsConfiguredByNameAndMakesItsDevice) {
     auto c = config::parse_daemon_config(
         with_magnetometer({{"driver", m.name}, {"transport", "tcp"}, {"port", 1}}));
     ASSERT_TRUE(c) << m.name << ": " << c.error();
-    EXPECT_EQ(c->magnetometer.driver, m.name);
-    EXPECT_GT(c->magnetometer.device->sample_rate_hz(), 0) << m.name;
-    auto mag = c->magnetometer.device->make();
+    EXPECT_EQ(c->magnetometers.front().driver, m.name);
+    EXPECT_GT(c->magnetometers.front().device->sample_rate_hz(), 0) << m.name;
+    auto mag = c->magnetometers.front().device->make();
     ASSERT_TRUE(mag) << m.name;
     EXPECT_GT(mag->resolution_nT(), 0) << m.name;
   }
@@ -111,8 +111,8 @@ TEST(DriverRegistry, EachMagnetometerDriverReadsItsOwnKeysAndNoOthers) {
                                                            {"samples_per_pose", 7},
                                                            {"sample_rate_hz", 2.5}}));
   ASSERT_TRUE(ok) << ok.error();
-  EXPECT_EQ(ok->magnetometer.samples_per_pose, 7);
-  EXPECT_DOUBLE_EQ(ok->magnetometer.device->sample_rate_hz(), 2.5);
+  EXPECT_EQ(ok->magnetometers.front().samples_per_pose, 7);
+  EXPECT_DOUBLE_EQ(ok->magnetometers.front().device->sample_rate_hz(), 2.5);
   EXPECT_NE(error_of(with_magnetometer({{"driver", "ascii-line"},
                                         {"transport", "tcp"},
                                         {"port", 1},
@@ -204,10 +204,75 @@ TEST(DriverRegistry, TheHmr2300sRateIsItsConfiguredRate) {
   auto c = config::parse_daemon_config(with_magnetometer(
       {{"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 1}, {"rate_sps", 50}}));
   ASSERT_TRUE(c) << c.error();
-  EXPECT_DOUBLE_EQ(c->magnetometer.device->sample_rate_hz(), 50);
-  auto m = c->magnetometer.device->make();
+  EXPECT_DOUBLE_EQ(c->magnetometers.front().device->sample_rate_hz(), 50);
+  auto m = c->magnetometers.front().device->make();
   ASSERT_TRUE(m);
   EXPECT_NEAR(m->resolution_nT(), 6.67, 0.01);  // the HMR2300's count, not the ASCII default
 }
 
 }  // namespace
+
+// Several sensors (issue 26): `magnetometers`, each with its id and one magnetometer's keys, its
+// own driver and its own readings a pose; the single `magnetometer` is the one sensor m0; every
+// error names the sensor's place in the list and the key.
+TEST(SensorConfig, SeveralSensorsEachWithItsOwnDriverAndKeysOrOneCalledM0) {
+  json j{{"api", {{"unix_socket", "m.sock"}}},
+         {"magnetometers",
+          {{{"id", "probe-a"}, {"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 1}},
+           {{"id", "flux_1"},
+            {"driver", "ascii-line"},
+            {"transport", "tcp"},
+            {"port", 2},
+            {"samples_per_pose", 8},
+            {"discard_per_pose", 1}}}}};
+  auto c = config::parse_daemon_config(j);
+  ASSERT_TRUE(c) << c.error();
+  ASSERT_EQ(c->magnetometers.size(), 2u);
+  EXPECT_EQ(c->magnetometers[0].id, "probe-a");
+  EXPECT_EQ(c->magnetometers[0].driver, "hmr2300");
+  EXPECT_EQ(c->magnetometers[0].samples_per_pose, 20);
+  EXPECT_EQ(c->magnetometers[1].id, "flux_1");
+  EXPECT_EQ(c->magnetometers[1].driver, "ascii-line");
+  EXPECT_EQ(c->magnetometers[1].samples_per_pose, 8);
+  EXPECT_EQ(c->magnetometers[1].discard_per_pose, 1);
+  EXPECT_TRUE(c->magnetometers[1].device->make());
+
+  auto single = config::parse_daemon_config(with_magnetometer({{"transport", "tcp"}, {"port", 1}}));
+  ASSERT_TRUE(single) << single.error();
+  ASSERT_EQ(single->magnetometers.size(), 1u);
+  EXPECT_EQ(single->magnetometers[0].id, "m0");
+
+  const auto refused = [&](const json& list, const std::string& expect) {
+    json bad = j;
+    bad["magnetometers"] = list;
+    const std::string e = error_of(bad);
+    EXPECT_NE(e.find(expect), std::string::npos) << "expected «" << expect << "», got: " << e;
+  };
+  const json a{{"id", "a"}, {"transport", "tcp"}, {"port", 1}};
+  json no_id = a;
+  no_id.erase("id");
+  refused(json::array({a, no_id}), "magnetometers[1].id: missing");
+  refused(json::array({a, a}), "magnetometers[1].id: \"a\" is magnetometers[0]'s id too");
+  json spaced = a;
+  spaced["id"] = "left probe";
+  refused(json::array({spaced}), "magnetometers[0].id: \"left probe\" is not an id");
+  json number = a;
+  number["id"] = 3;
+  refused(json::array({number}), "magnetometers[0].id: must be");
+  json typo = a;
+  typo["baud_rate"] = 9600;
+  refused(json::array({a, typo}), "magnetometers[1].baud_rate: unknown key");
+  json zero = a;
+  zero["samples_per_pose"] = 0;
+  refused(json::array({a, zero}), "magnetometers[1].samples_per_pose: must be ≥ 1, got 0");
+  json backoff = a;
+  backoff["retry_backoff_ms"] = 900;
+  backoff["retry_backoff_max_ms"] = 100;
+  refused(json::array({backoff}), "magnetometers[0].retry_backoff_max_ms: must be ≥");
+  refused(json::array(), "magnetometers: must be a list of 1 to 16 sensors");
+  refused(a, "magnetometers: must be a list");
+  refused(json::array({"a"}), "magnetometers[0]: must be an object");
+  json both = j;
+  both["magnetometer"] = a;
+  EXPECT_NE(error_of(both).find("not both"), std::string::npos) << error_of(both);
+}

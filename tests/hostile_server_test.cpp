@@ -24,6 +24,8 @@
 #include <thread>
 #include <vector>
 
+#include <nlohmann/json.hpp>
+
 #include "raw_client.hpp"
 
 namespace fs = std::filesystem;
@@ -375,3 +377,31 @@ TEST_F(HostileServer, AFullPageOfReadingsAsMagrigdSendsItIsWithinEveryLimit) {
 }
 
 }  // namespace
+
+// A job of several sensors (issue 26): `calibration JOB --sensor ID` writes that sensor's fit,
+// `result --sensor ID` prints it, and a sensor the job does not have is named with the ones it has.
+TEST_F(HostileServer, SensorChoosesOneSensorsFitAndAnUnknownSensorIsNamedWithTheJobsOwn) {
+  const auto fit = [](int offset) {
+    const std::string o = std::to_string(offset);
+    return R"({"method":"ellipsoid","offset_nT":[)" + o + "," + o + "," + o +
+           R"(],"matrix":[[1,0,0],[0,1,0],[0,0,1]],"field_nT":48000,"field_convention":"det1",)"
+           R"("residual_rms_nT":1,"noise_nT":1,"sd":{"available":true,"offset_nT":[0.5,0.5,0.5]},)"
+           R"("warnings":[],"rejected":[]})";
+  };
+  const std::string job =
+      R"({"class":"JOB","id":1,"job":1,"state":"done","result":{"sessions":{"without_iron":)" +
+      fit(11) + R"(},"sensors":{"a":{"sessions":{"without_iron":)" + fit(11) +
+      R"(}},"b":{"sessions":{"without_iron":)" + fit(22) + R"(}}}}})";
+  const std::string out = (dir_ / "b.json").string();
+  const CtlRun b = run_lines({"calibration", "1", "--sensor", "b", "-o", out}, {kHello, job});
+  ASSERT_EQ(b.exit_status, 0) << b.err;
+  std::ifstream in(out);
+  const auto written = nlohmann::json::parse(in);
+  EXPECT_EQ(written.dump().find("11"), std::string::npos) << "sensor a's fit: " << written.dump();
+  EXPECT_NE(written.dump().find("22"), std::string::npos) << written.dump();
+  EXPECT_EQ(run_lines({"result", "1", "--sensor", "a"}, {kHello, job}).exit_status, 0);
+  const CtlRun unknown = run_lines({"result", "1", "--sensor", "c"}, {kHello, job});
+  EXPECT_EQ(unknown.exit_status, 1);
+  EXPECT_NE(unknown.err.find("job 1 has no sensor c (its sensors: a, b)"), std::string::npos)
+      << unknown.err;
+}

@@ -330,3 +330,57 @@ TEST(JobSpec, AttitudesAreReadInBothFormsAndWrittenInOne) {
     EXPECT_NE(r.error().find(where), std::string::npos) << r.error();
   }
 }
+
+// Several sensors (issue 26): each sensor's readings a pose resolved at submit — spec.sensors.ID
+// over the spec's own over the sensor's configuration — and stored with the spec, so the
+// normalised spec parses back to the same; an id that is not configured is refused naming the ids.
+TEST(JobSpec, EachSensorsReadingsAreResolvedAtSubmitAndSurviveTheStoredSpec) {
+  nlohmann::json j = {
+      {"turntable", {{"port", 1}}},
+      {"magnetometers",
+       {{{"id", "a"}, {"transport", "tcp"}, {"port", 1}, {"samples_per_pose", 12}},
+        {{"id", "b"}, {"transport", "tcp"}, {"port", 2}, {"discard_per_pose", 0}}}}};
+  auto config = config::parse_daemon_config(j);
+  ASSERT_TRUE(config) << config.error();
+  const nlohmann::json base = {{"schedule", {{"count", 9}}}};
+  auto own = daemon::parse_job_spec(base, {}, *config);
+  ASSERT_TRUE(own) << own.error();
+  EXPECT_EQ(own->sensors.at("a").samples_per_pose, 12);
+  EXPECT_EQ(own->sensors.at("a").discard_per_pose, 3);
+  EXPECT_EQ(own->sensors.at("b").samples_per_pose, 20);
+  EXPECT_EQ(own->sensors.at("b").discard_per_pose, 0);
+  EXPECT_EQ(own->samples_per_pose, 12) << "the first sensor's";
+
+  nlohmann::json spec = base;
+  spec["samples_per_pose"] = 5;
+  spec["sensors"] = {{"b", {{"samples_per_pose", 7}, {"discard_per_pose", 2}}}};
+  auto mixed = daemon::parse_job_spec(spec, {}, *config);
+  ASSERT_TRUE(mixed) << mixed.error();
+  EXPECT_EQ(mixed->sensors.at("a").samples_per_pose, 5);
+  EXPECT_EQ(mixed->sensors.at("b").samples_per_pose, 7);
+  EXPECT_EQ(mixed->sensors.at("b").discard_per_pose, 2);
+  // The stored (normalised) spec reads back the same, whatever the configuration says later.
+  auto again = daemon::parse_job_spec(mixed->to_json(), {}, *config);
+  ASSERT_TRUE(again) << again.error();
+  for (const char* id : {"a", "b"}) {
+    EXPECT_EQ(again->sensors.at(id).samples_per_pose, mixed->sensors.at(id).samples_per_pose);
+    EXPECT_EQ(again->sensors.at(id).discard_per_pose, mixed->sensors.at(id).discard_per_pose);
+  }
+
+  spec["sensors"] = {{"c", {{"samples_per_pose", 7}}}};
+  auto unknown = daemon::parse_job_spec(spec, {}, *config);
+  ASSERT_FALSE(unknown);
+  EXPECT_NE(unknown.error().find("spec.sensors.c: no such sensor (configured: a, b)"),
+            std::string::npos)
+      << unknown.error();
+  spec["sensors"] = {{"b", {{"samples_per_pose", 0}}}};
+  auto zero = daemon::parse_job_spec(spec, {}, *config);
+  ASSERT_FALSE(zero);
+  EXPECT_NE(zero.error().find("spec.sensors.b.samples_per_pose: must be ≥ 1"), std::string::npos)
+      << zero.error();
+  spec["sensors"] = {{"b", {{"samples", 3}}}};
+  auto typo = daemon::parse_job_spec(spec, {}, *config);
+  ASSERT_FALSE(typo);
+  EXPECT_NE(typo.error().find("spec.sensors.b.samples: unknown key"), std::string::npos)
+      << typo.error();
+}

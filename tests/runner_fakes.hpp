@@ -327,6 +327,12 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     std::lock_guard lock(m_);
     down_ = down;
   }
+  // The cable pulled once `reads` reads have been answered: the next read loses the link, and
+  // it stays down (the probe reading at connect is the first read).
+  void unplug_after(int reads) {
+    std::lock_guard lock(m_);
+    unplug_after_ = reads;
+  }
   // Every reading returned to the runner, as it was stamped.
   std::vector<double> stamps_s() const {
     std::lock_guard lock(m_);
@@ -356,6 +362,11 @@ class FakeMagnetometer final : public drivers::Magnetometer {
       int n, int discard, std::chrono::milliseconds timeout) override {
     std::lock_guard lock(m_);
     ++reads_;
+    if (unplug_after_ && reads_ > *unplug_after_ && !down_) {
+      down_ = true;
+      open_ = false;
+      return drivers::device_error(DeviceErrc::connection_lost, "fake: unplugged");
+    }
     if (!open_ || down_) return drivers::device_error(DeviceErrc::not_connected, "fake: not open");
     Next next;
     if (!next_.empty()) {
@@ -410,6 +421,7 @@ class FakeMagnetometer final : public drivers::Magnetometer {
   std::deque<Next> next_;
   std::vector<double> stamps_s_;
   int reads_ = 0, opens_ = 0;
+  std::optional<int> unplug_after_;
 };
 
 // The runner's events as they come, and a wait (in real time, bounded) for one that matches.

@@ -63,6 +63,9 @@ struct Rig {
   TestClock clock;
   FakeTable table{clock};
   FakeMagnetometer magnetometer{clock, table};
+  // The second sensor on, when the configuration has several (`magnetometers`): each its own
+  // sensor errors and iron.
+  std::vector<std::unique_ptr<FakeMagnetometer>> more;
   EventLog events;
   config::DaemonConfig config;
   std::unique_ptr<daemon::Store> store;
@@ -77,6 +80,8 @@ struct Rig {
     auto parsed = config::parse_daemon_config(c);
     if (!parsed) throw std::runtime_error(parsed.error());
     config = *parsed;
+    for (std::size_t k = 1; k < config.magnetometers.size(); ++k)
+      more.push_back(std::make_unique<FakeMagnetometer>(clock, table, 50, 7 + 10 * k));
     auto s = daemon::Store::open(dir.path + "/magrigd.db");
     if (!s) throw std::runtime_error(s.error());
     store = std::move(*s);
@@ -90,9 +95,11 @@ struct Rig {
   }
   ~Rig() { runner.reset(); }
   void start() {
+    std::vector<drivers::Magnetometer*> devices{&magnetometer};
+    for (auto& m : more) devices.push_back(m.get());
     runner = std::make_unique<daemon::Runner>(
-        config, *store, table, magnetometer, [this] { (void)table.emergency_stop(); },
-        events.sink(), clock);
+        config, *store, table, devices, [this] { (void)table.emergency_stop(); }, events.sink(),
+        clock);
     runner->start();
   }
   Result<long, daemon::RequestError> submit(const json& spec) {
@@ -112,6 +119,7 @@ struct Rig {
     EXPECT_TRUE(e) << "no operator prompt for job " << id;
     if (!e) return json();
     magnetometer.mount_iron((*e)["session"] == "with_iron");
+    for (auto& m : more) m->mount_iron((*e)["session"] == "with_iron");
     EXPECT_FALSE(runner->confirm(id)) << "CONFIRM refused";
     return *e;
   }
@@ -628,4 +636,129 @@ TEST(Runner, TheTimeModelLearnsTheRateTheInstrumentDelivers) {
   EXPECT_NEAR(after["without_iron"]["readings"].get<double>(), 10 * 12 / 50.0, 0.05);
   const json t = rig.result(id)["session_time_s"]["without_iron"];
   EXPECT_NEAR(t["predicted"]["readings"].get<double>(), 10 * 12 / 50.0, 0.05) << t.dump();
+}
+
+// Several sensors on one fixture (issue 26): each read at every pose and stored as its own, with
+// its own readings a pose (spec.sensors), and one unplugged mid-job: marked failed from that
+// pose, the others go on to the end, and the job is done naming it, with an event when it fails.
+TEST(RunnerSensors, EachSensorIsStoredAsItsOwnAndOneUnpluggedMidJobIsNamedWhileTheOthersFinish) {
+  json c = rig_config();
+  json one = c["magnetometer"];
+  json sensors = json::array();
+  for (const char* id : {"left", "right", "tail"}) {
+    json m = one;
+    m["id"] = id;
+    sensors.push_back(m);
+  }
+  sensors[1]["samples_per_pose"] = 6;
+  Rig rig({}, {{"magnetometer", nullptr}, {"magnetometers", sensors}});
+  ASSERT_EQ(rig.more.size(), 2u);
+  EXPECT_TRUE(rig.status_until([](const json& st) {
+    return st["magnetometers"].size() == 3 && st["magnetometers"][2]["connected"] == true;
+  })) << rig.status().dump();
+  json spec = spec_of(12, 4);
+  spec.erase("samples_per_pose");                           // each sensor's own: 20, 6, 20 …
+  spec["sensors"] = {{"tail", {{"samples_per_pose", 8}}}};  // … but the spec's for tail
+  // The tail sensor's cable is pulled after its fifth pose (its probe reading and five bursts).
+  rig.more[1]->unplug_after(1 + 5);
+  const long id = rig.submitted(spec);
+  rig.operator_step(id);
+  rig.operator_step(id);
+  const std::string end = rig.final_state(id);
+  EXPECT_EQ(head(end), "done") << end;
+  EXPECT_NE(end.find("sensor tail failed at without_iron calibration pose 6"), std::string::npos)
+      << end;
+  const auto events = rig.events.all();
+  const auto failed = std::find_if(events.begin(), events.end(), [&](const json& e) {
+    return e["event"] == "sensor_failed" && e["job"] == id && e["sensor"] == "tail";
+  });
+  ASSERT_NE(failed, events.end());
+  EXPECT_EQ((*failed)["pose"], 6);
+  EXPECT_EQ((*failed)["session"], "without_iron");
+
+  // Each sensor's stored poses are its own: its readings count, and means at its own truth
+  // (the fakes' sensors differ by hundreds of nT: a pose of the wrong sensor shows).
+  const Vec3 m = sim::SiteField{}.vector_lab_nT();
+  const std::map<std::string, std::pair<FakeMagnetometer*, int>> fakes{
+      {"left", {&rig.magnetometer, 20}},
+      {"right", {rig.more[0].get(), 6}},
+      {"tail", {rig.more[1].get(), 8}}};
+  std::map<std::string, int> count;
+  for (const auto& p : rig.store->poses(id)) {
+    ++count[p.sensor];
+    const auto& [fake, readings] = fakes.at(p.sensor);
+    EXPECT_EQ(p.num_samples + p.num_rejected, readings) << p.sensor;
+    const Vec3 truth = sim::true_reading(fake->sensor(p.session == "with_iron"), m, p.actual);
+    EXPECT_LT((p.mean_nT - truth).norm(), 5) << p.sensor << " " << p.session << " pose " << p.pose;
+    EXPECT_EQ(rig.store->samples(id, p.session, p.phase, p.pose, p.sensor).size(),
+              static_cast<size_t>(readings))
+        << p.sensor;
+  }
+  EXPECT_EQ(count["left"], 2 * (12 + 4));
+  EXPECT_EQ(count["right"], 2 * (12 + 4));
+  EXPECT_EQ(count["tail"], 5);
+  // Each sensor's fits are of its own poses: at its own offsets, within the fits' sd; the top
+  // level is the first sensor's; tail, with 5 poses, has no fit and says where it failed.
+  const json r = rig.result(id);
+  for (const auto& [sensor, fake] : fakes) {
+    const json& mine = r["sensors"][sensor];
+    ASSERT_TRUE(mine.is_object()) << sensor << ": " << r.dump().substr(0, 400);
+    if (sensor == "tail") {
+      EXPECT_FALSE(mine.contains("sessions")) << mine.dump().substr(0, 400);
+      EXPECT_TRUE(mine["fit_errors"].contains("without_iron"));
+      EXPECT_NE(mine.value("failed", "").find("without_iron calibration pose 6"),
+                std::string::npos);
+      continue;
+    }
+    EXPECT_FALSE(mine.contains("failed"));
+    ASSERT_TRUE(mine.contains("comparison")) << sensor;
+    for (const char* session : {"without_iron", "with_iron"}) {
+      const json& fit = mine["sessions"][session];
+      ASSERT_TRUE(fit.is_object()) << sensor << " " << session;
+      const Vec3 b = fake.first->sensor(std::string(session) == "with_iron").offset_nT;
+      for (int a = 0; a < 3; ++a) {
+        const double sd = fit["sd"]["offset_nT"][a].get<double>();
+        EXPECT_NEAR(fit["offset_nT"][a].get<double>(), b[a], 5 * sd + 0.5)
+            << sensor << " " << session << " axis " << a;
+      }
+    }
+  }
+  EXPECT_EQ(r["sessions"], r["sensors"]["left"]["sessions"]);
+  EXPECT_NE(end.find("sensor tail: fit of without_iron"), std::string::npos) << end;
+  const json st = rig.status();
+  EXPECT_EQ(st["magnetometers"][2]["id"], "tail");
+  EXPECT_EQ(st["magnetometers"][2]["connected"], false) << st.dump();
+  EXPECT_EQ(st["magnetometers"][0]["connected"], true) << st.dump();
+}
+
+// A sensor a job needs that is not there at its start fails the job before anything moves,
+// naming it; with every sensor down mid-job the job fails (never done with no readings).
+TEST(RunnerSensors, ASensorDownAtTheStartFailsTheJobNamingItAndAllDownMidJobFailsIt) {
+  json one = rig_config()["magnetometer"];
+  json sensors = json::array();
+  for (const char* id : {"m0", "m1"}) {
+    json m = one;
+    m["id"] = id;
+    sensors.push_back(m);
+  }
+  {
+    Rig rig([](Rig& r) { r.more[0]->set_down(true); },
+            {{"magnetometer", nullptr}, {"magnetometers", sensors}});
+    const long id = rig.submitted(spec_of(9));
+    const std::string end = rig.final_state(id);
+    EXPECT_EQ(head(end), "failed") << end;
+    EXPECT_NE(end.find("magnetometer m1: "), std::string::npos) << end;
+    EXPECT_TRUE(rig.table.moves().empty()) << "the table moved for a job that could not run";
+  }
+  Rig rig({}, {{"magnetometer", nullptr}, {"magnetometers", sensors}});
+  EXPECT_TRUE(rig.status_until([](const json& st) {
+    return st["magnetometers"].size() == 2 && st["magnetometers"][1]["connected"] == true;
+  }));
+  rig.magnetometer.unplug_after(rig.magnetometer.reads() + 2);  // after two poses
+  rig.more[0]->unplug_after(rig.more[0]->reads() + 2);
+  const long id = rig.submitted(spec_of(9, 0, "without_iron"));
+  rig.operator_step(id);
+  const std::string end = rig.final_state(id);
+  EXPECT_EQ(head(end), "failed") << end;
+  EXPECT_NE(end.find("every sensor failed"), std::string::npos) << end;
 }
