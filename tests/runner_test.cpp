@@ -762,3 +762,52 @@ TEST(RunnerSensors, ASensorDownAtTheStartFailsTheJobNamingItAndAllDownMidJobFail
   EXPECT_EQ(head(end), "failed") << end;
   EXPECT_NE(end.find("every sensor failed"), std::string::npos) << end;
 }
+
+// Resumed, a job of several sensors measures at each pose only the sensors that lack it: one
+// sensor failed at pose 3, the job was stopped during its sixth move; with the sensor back, the
+// table returns to poses 3–5 for it alone, then measures 6–10 for both; each pose stored once.
+TEST(RunnerSensors, AResumedJobMeasuresEachPoseForTheSensorsThatLackItAlone) {
+  json one = rig_config()["magnetometer"];
+  json sensors = json::array();
+  for (const char* id : {"m0", "m1"}) {
+    json m = one;
+    m["id"] = id;
+    sensors.push_back(m);
+  }
+  Rig rig({}, {{"magnetometer", nullptr}, {"magnetometers", sensors}});
+  ASSERT_TRUE(rig.status_until([](const json& st) {
+    return st["magnetometers"].size() == 2 && st["magnetometers"][1]["connected"] == true;
+  }));
+  rig.more[0]->unplug_after(rig.more[0]->reads() + 2);  // m1: two poses, then its cable
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.table.hold_from_move(5);  // the sixth move creeps: SIGTERM comes during it
+  rig.operator_step(id);
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
+  rig.runner->stop();
+  EXPECT_EQ(head(rig.final_state(id)), "interrupted");
+  std::map<std::string, int> kept;
+  for (const auto& p : rig.store->poses(id)) ++kept[p.sensor];
+  EXPECT_EQ(kept["m0"], 5);
+  EXPECT_EQ(kept["m1"], 2);
+  rig.table.hold_moves(false);
+  rig.more[0]->unplug_after(1 << 30);
+  rig.more[0]->set_down(false);  // plugged in again
+  const auto moved_before = rig.table.moves().size();
+
+  rig.start();
+  ASSERT_TRUE(rig.status_until([](const json& st) {
+    return st["magnetometers"].size() == 2 && st["magnetometers"][1]["connected"] == true;
+  })) << rig.status().dump();
+  EXPECT_FALSE(rig.runner->resume(id));
+  rig.operator_step(id);
+  const std::string end = rig.final_state(id);
+  ASSERT_EQ(end, "done");
+  EXPECT_EQ(rig.table.moves().size() - moved_before, 3u + 5u);
+  std::set<std::tuple<std::string, int>> keys;
+  const auto poses = rig.store->poses(id);
+  for (const auto& p : poses) keys.insert({p.sensor, p.pose});
+  EXPECT_EQ(poses.size(), 20u);
+  EXPECT_EQ(keys.size(), 20u);
+  EXPECT_TRUE(rig.result(id)["sensors"]["m1"]["sessions"].contains("without_iron"))
+      << rig.result(id).dump().substr(0, 300);
+}
