@@ -173,6 +173,10 @@ class Result:
     sessions: Dict[str, Calibration]  # "without_iron", "with_iron"
     fit_errors: Dict[str, Tuple[str, str]]  # session -> (code, message)
     comparison: Optional[Dict[str, Any]]  # the paper's Table 5 (docs/api.md)
+    # A job of several sensors: each one's own fits and Table 5 by id (the fields above are then
+    # the first sensor still answering); empty for a job of one sensor.
+    sensors: Dict[str, "Result"] = field(default_factory=dict)
+    failed: str = ""  # of one sensor of several: where and why it stopped answering
 
 
 @dataclass(frozen=True)
@@ -185,6 +189,7 @@ class Pose:
     spread_nT: float
     samples: int
     rejected: int
+    sensor: str = "m0"  # the configured sensor's id
 
 
 @dataclass(frozen=True)
@@ -243,9 +248,9 @@ class Event:
         return self.raw.get("time")
 
 
-def _result(j: Optional[Dict[str, Any]]) -> Optional[Result]:
+def _result(j: Optional[Dict[str, Any]], nested: bool = False) -> Optional[Result]:
     if not j:
-        return None
+        return None if not nested else Result({}, {}, None)
     j = _dict(j)
     comparison = j.get("comparison")
     return Result(
@@ -253,7 +258,11 @@ def _result(j: Optional[Dict[str, Any]]) -> Optional[Result]:
                   for k, v in _dict(j.get("sessions", {})).items()},
         fit_errors={k: (_str(_dict(v).get("code", "")), _str(v.get("message", "")))
                     for k, v in _dict(j.get("fit_errors", {})).items()},
-        comparison=None if comparison is None else _dict(comparison))
+        comparison=None if comparison is None else _dict(comparison),
+        # one level only: a sensor's result holds no sensors of its own
+        sensors={} if nested else {_str(k): _result(_dict(v), nested=True)
+                                   for k, v in _dict(j.get("sensors", {})).items()},
+        failed=_str(j.get("failed", "")))
 
 
 class Client:
@@ -406,7 +415,8 @@ class Client:
         def build() -> Job:
             poses = [Pose(_str(p["session"]), _str(p["phase"]), _int(p["pose"]),
                           _vec(p["attitude_deg"]), _vec(p["field_nT"]), _num(p["spread_nT"]),
-                          _int(p["samples"]), _int(p["rejected"])) for p in j.get("poses", [])]
+                          _int(p["samples"]), _int(p["rejected"]), _str(p.get("sensor", "m0")))
+                     for p in j.get("poses", [])]
             return Job(job=_int(j["job"]), state=_str(j["state"]), reason=_str(j.get("reason", "")),
                        spec=_dict(j["spec"]), poses=poses,
                        samples_stored=_int(j.get("samples_stored", 0)),
@@ -414,12 +424,25 @@ class Client:
                        updated_s=_num(j.get("updated", 0)))
         return self._shape("JOB reply", build)
 
-    def result(self, job: int) -> Result:
-        """The job's fits and Table 5; MagrigError("no_result") when it has none yet."""
+    def result(self, job: int, sensor: Optional[str] = None) -> Result:
+        """The job's fits and Table 5, or one sensor's of a job of several (`sensor`, its id);
+        MagrigError("no_result") when it has none yet, ("no_sensor") when the job has no such
+        sensor."""
         j = self.job(job)
         if j.result is None:
             raise MagrigError("no_result", f"job {job} has no result (it is {j.state})")
-        return j.result
+        if sensor is None:
+            return j.result
+        if j.result.sensors:
+            if sensor in j.result.sensors:
+                return j.result.sensors[sensor]
+            known = ", ".join(j.result.sensors)
+        else:  # a job of one sensor: its result is the top level
+            ids = list(_dict(j.spec.get("sensors", {})))
+            if sensor in ids:
+                return j.result
+            known = ", ".join(ids) or "not recorded"
+        raise MagrigError("no_sensor", f"job {job} has no sensor {sensor} (its sensors: {known})")
 
     def confirm(self, job: int) -> None:
         self.request({"class": "CONFIRM", "job": job})

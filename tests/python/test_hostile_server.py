@@ -67,12 +67,16 @@ CALLS = {
                {"class": "SUBMIT", "id": 1, "job": 4}),
     "job": (lambda c: c.job(4),
             {"class": "JOB", "id": 1, "job": 4, "state": "done", "spec": {"schedule": []},
-             "poses": [{"session": "with_iron", "phase": "calibration", "pose": 1,
-                        "attitude_deg": [0, 0, 0], "field_nT": [1, 2, 3], "spread_nT": 1.0,
-                        "samples": 20, "rejected": 0}], "samples_stored": 20,
+             "poses": [{"sensor": "a", "session": "with_iron", "phase": "calibration",
+                        "pose": 1, "attitude_deg": [0, 0, 0], "field_nT": [1, 2, 3],
+                        "spread_nT": 1.0, "samples": 20, "rejected": 0}], "samples_stored": 20,
              "result": {"sessions": {"with_iron": CALIBRATION},
                         "fit_errors": {"without_iron": {"code": "fit_error", "message": "x"}},
-                        "comparison": {"rows": []}},
+                        "comparison": {"rows": []},
+                        "sensors": {"a": {"sessions": {"with_iron": CALIBRATION}},
+                                    "b": {"sessions": {"with_iron": dict(
+                                        CALIBRATION, offset_nT=[22.0, 22.0, 22.0])},
+                                          "failed": "with_iron calibration pose 3: gone"}}},
              "created": 1.0, "updated": 2.0}),
     "export": (lambda c: c.export(4), {"class": "EXPORT", "id": 1, "csv": "a,b\n"}),
     "readings": (lambda c: list(c.readings(4)),
@@ -115,6 +119,23 @@ class HostileServer(unittest.TestCase):
         # The checks do not refuse what magrigd sends.
         for name in CALLS:
             self.assertIsNone(self.call(name, transcript(name)), name)
+
+    def test_one_sensors_result_of_a_job_of_several(self):
+        # Issue 26: result(job, sensor) is that sensor's own; an id the job lacks is named.
+        c = client_for([transcript("job")])
+        b = c.result(4, sensor="b")
+        self.assertEqual(b.sessions["with_iron"].offset_nT, (22.0, 22.0, 22.0))
+        self.assertEqual(b.failed, "with_iron calibration pose 3: gone")
+        c.close()
+        c = client_for([transcript("job")])
+        with self.assertRaises(magrig.MagrigError) as e:
+            c.result(4, sensor="c")
+        self.assertEqual(e.exception.code, "no_sensor")
+        self.assertIn("its sensors: a, b", e.exception.message)
+        c.close()
+        c = client_for([transcript("job")])
+        self.assertEqual(c.job(4).poses[0].sensor, "a")
+        c.close()
 
     def test_a_hello_that_is_not_magrigds_is_an_unusable_daemon(self):
         # The client before this change raised AttributeError on [1,2,3] and accepted 99.
