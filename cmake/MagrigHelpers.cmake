@@ -1,11 +1,12 @@
 # One helper registers every unit test (GoogleTest through CTest).
 #
-# CTest slots: scripts/test runs `ctest -j` with two slots a core, since most process tests
-# wait (on a simulated table's motion, an operator, a watchdog) and use about a third of a core.
-# A test that keeps a core busy the whole time (the Monte Carlo checks, Chromium) says
-# `BUSY`: it takes two slots, so no more of them run at once than there are cores.
+# CTest slots: scripts/test runs `ctest -j` with three slots a core, a slot being a third of a
+# core, since most process tests wait (on a simulated table's motion, an operator, a watchdog)
+# and use about a third of one (35 %, docs/performance.md). A test that keeps a core busy the
+# whole time (the Monte Carlo checks, Chromium) says `BUSY`: it takes a core's three slots, so
+# no more of them run at once than there are cores.
 include(GoogleTest)
-set(MAGRIG_BUSY_SLOTS 2)
+set(MAGRIG_BUSY_SLOTS 3)
 function(magrig_test name)
   cmake_parse_arguments(T "BUSY" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${T_SOURCES})

@@ -79,7 +79,7 @@ set_tests_properties(Python.ClientAgainstHostileServer PROPERTIES
 add_test(NAME Python.PipInstall
          COMMAND ${PROJECT_SOURCE_DIR}/tests/python/pip_install.sh ${PROJECT_SOURCE_DIR})
 
-# Which tests take two slots, and which start first (tests/test_scheduling.cmake.in): set once
+# Which tests take a core's slots, and which start first (tests/test_scheduling.cmake.in): set once
 # ctest has read the discovered tests (the file is included after gtest_discover_tests' own).
 configure_file(test_scheduling.cmake.in test_scheduling.cmake @ONLY)
 set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES

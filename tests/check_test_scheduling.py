@@ -3,6 +3,7 @@
 it sets there (ctest ignores a property set on a name it does not have, so a renamed test would
 silently lose its slots or its place in the order). Run by ctest: check_test_scheduling.py SOURCE BUILD."""
 import json
+import os
 import re
 import subprocess
 import sys
@@ -11,6 +12,8 @@ source, build = sys.argv[1], sys.argv[2]
 text = open(source + "/tests/test_scheduling.cmake.in", encoding="utf-8").read()
 busy_block = re.search(r"set_tests_properties\((.*?)PROPERTIES PROCESSORS", text, re.S).group(1)
 busy = [line.strip() for line in busy_block.splitlines() if line.strip()]
+slots = int(re.search(r"set\(MAGRIG_BUSY_SLOTS (\d+)\)",
+                      open(os.path.join(source, "cmake/MagrigHelpers.cmake")).read()).group(1))
 costs = {name: float(cost) for cost, name in re.findall(r'"(\d+);([^"]+)"', text)}
 listing = subprocess.run(["ctest", "--show-only=json-v1"], cwd=build, capture_output=True,
                          text=True, check=True).stdout
@@ -19,9 +22,9 @@ tests = {t["name"]: {p["name"]: p["value"] for p in t.get("properties", [])}
 problems = []
 for name in busy:
     if name not in tests:
-        problems.append(f"two slots for {name!r}: no such test")
-    elif tests[name].get("PROCESSORS") != 2:
-        problems.append(f"{name}: PROCESSORS is {tests[name].get('PROCESSORS')}, not 2")
+        problems.append(f"a core's slots for {name!r}: no such test")
+    elif tests[name].get("PROCESSORS") != slots:
+        problems.append(f"{name}: PROCESSORS is {tests[name].get('PROCESSORS')}, not {slots}")
 for name, cost in costs.items():
     if name not in tests:
         problems.append(f"a cost for {name!r}: no such test")
