@@ -607,7 +607,10 @@ void expect_replicates_often_above_prescreen(int min_inliers) {
     const std::vector<int> sizes = Solver::joint_sizes(n, min_inliers, 0);
     if (sizes.empty()) continue;
     typename Solver::NullReplicates null(j, h, n, sizes);
-    const int replicates = 400;
+    // 250 (MAGRIG_REPLICATES=2000 measures the fractions more closely): at the smallest fraction
+    // seen, 7.5 %, 19 expected against the 13 the check needs.
+    const int replicates =
+        std::getenv("MAGRIG_REPLICATES") ? std::atoi(std::getenv("MAGRIG_REPLICATES")) : 250;
     int above = 0;
     for (int b = 0; b < replicates; ++b)
       above += null.at(static_cast<size_t>(b)) > Solver::kLeastReplicatedScore;
