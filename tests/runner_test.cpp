@@ -152,6 +152,17 @@ struct Rig {
   }
 };
 
+// `magnetometers`: the rig's one magnetometer, once for each id.
+json sensors_config(const std::vector<const char*>& ids) {
+  json sensors = json::array();
+  for (const char* id : ids) {
+    json m = rig_config()["magnetometer"];
+    m["id"] = id;
+    sensors.push_back(m);
+  }
+  return sensors;
+}
+
 std::string head(const std::string& s) {
   return s.substr(0, s.find(':'));
 }
@@ -642,14 +653,7 @@ TEST(Runner, TheTimeModelLearnsTheRateTheInstrumentDelivers) {
 // its own readings a pose (spec.sensors), and one unplugged mid-job: marked failed from that
 // pose, the others go on to the end, and the job is done naming it, with an event when it fails.
 TEST(RunnerSensors, EachSensorIsStoredAsItsOwnAndOneUnpluggedMidJobIsNamedWhileTheOthersFinish) {
-  json c = rig_config();
-  json one = c["magnetometer"];
-  json sensors = json::array();
-  for (const char* id : {"left", "right", "tail"}) {
-    json m = one;
-    m["id"] = id;
-    sensors.push_back(m);
-  }
+  json sensors = sensors_config({"left", "right", "tail"});
   sensors[1]["samples_per_pose"] = 6;
   Rig rig({}, {{"magnetometer", nullptr}, {"magnetometers", sensors}});
   ASSERT_EQ(rig.more.size(), 2u);
@@ -734,13 +738,7 @@ TEST(RunnerSensors, EachSensorIsStoredAsItsOwnAndOneUnpluggedMidJobIsNamedWhileT
 // A sensor a job needs that is not there at its start fails the job before anything moves,
 // naming it; with every sensor down mid-job the job fails (never done with no readings).
 TEST(RunnerSensors, ASensorDownAtTheStartFailsTheJobNamingItAndAllDownMidJobFailsIt) {
-  json one = rig_config()["magnetometer"];
-  json sensors = json::array();
-  for (const char* id : {"m0", "m1"}) {
-    json m = one;
-    m["id"] = id;
-    sensors.push_back(m);
-  }
+  const json sensors = sensors_config({"m0", "m1"});
   {
     Rig rig([](Rig& r) { r.more[0]->set_down(true); },
             {{"magnetometer", nullptr}, {"magnetometers", sensors}});
@@ -767,13 +765,7 @@ TEST(RunnerSensors, ASensorDownAtTheStartFailsTheJobNamingItAndAllDownMidJobFail
 // sensor failed at pose 3, the job was stopped during its sixth move; with the sensor back, the
 // table returns to poses 3–5 for it alone, then measures 6–10 for both; each pose stored once.
 TEST(RunnerSensors, AResumedJobMeasuresEachPoseForTheSensorsThatLackItAlone) {
-  json one = rig_config()["magnetometer"];
-  json sensors = json::array();
-  for (const char* id : {"m0", "m1"}) {
-    json m = one;
-    m["id"] = id;
-    sensors.push_back(m);
-  }
+  const json sensors = sensors_config({"m0", "m1"});
   Rig rig({}, {{"magnetometer", nullptr}, {"magnetometers", sensors}});
   ASSERT_TRUE(rig.status_until([](const json& st) {
     return st["magnetometers"].size() == 2 && st["magnetometers"][1]["connected"] == true;
