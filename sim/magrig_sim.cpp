@@ -219,6 +219,11 @@ int main(int argc, char** argv) {
   srv->add_option("--stream-rate-hz", serve.stream_rate_hz, "lines per second when streaming")
       ->check(CLI::Range(1.0, 1000.0))
       ->capture_default_str();
+  std::vector<std::string> instrument_texts;
+  srv->add_option("--instrument", instrument_texts,
+                  "an instrument on the fixture (repeat for several): "
+                  "id=ID,protocol=P,stream,rate-hz=R,mount-deg=YAW:PITCH:ROLL,port=N,pty=0|1; "
+                  "keys not given come from the --magnetometer-* options (docs/simulator.md)");
   srv->add_option("--line-buffer-s", serve.line_buffer_s,
                   "the pty's line buffers this many seconds of unread output and releases it "
                   "late, as a USB adapter behind a throttled tty does (0: off)")
@@ -255,7 +260,24 @@ int main(int argc, char** argv) {
     std::cerr << "magrig-sim: " << e.what() << "\n";
     return 2;
   }
-  if (*srv) return sim::serve(serve);
+  if (*srv) {
+    for (std::size_t i = 0; i < instrument_texts.size(); ++i) {
+      sim::InstrumentSpec spec;  // the --magnetometer-* options, then the instrument's own keys
+      spec.id = "m" + std::to_string(i);
+      spec.protocol = serve.magnetometer_protocol;
+      spec.stream = serve.magnetometer_stream;
+      spec.stream_rate_hz = serve.stream_rate_hz;
+      spec.pty = serve.magnetometer_pty;
+      spec.tcp_port = i == 0 ? serve.magnetometer_port : 0;
+      if (auto why = sim::parse_instrument_spec(instrument_texts[i], &spec)) {
+        std::cerr << "magrig-sim serve: --instrument " << instrument_texts[i] << ": " << *why
+                  << "\n";
+        return 2;
+      }
+      serve.instruments.push_back(spec);
+    }
+    return sim::serve(serve);
+  }
   if (*ctl) return control(ctl_port, ctl_words);
   return generate(seed, schedule, poses, noise_nT, readings, raw, truth_file, validation_file,
                   site);

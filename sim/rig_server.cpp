@@ -1,14 +1,10 @@
 #include "sim/rig_server.hpp"
 
-#include <arpa/inet.h>
 #include <fcntl.h>
 #include <modbus.h>
-#include <netinet/in.h>
 #include <poll.h>
-#include <sys/ioctl.h>
 #include <sys/prctl.h>
 #include <sys/socket.h>
-#include <termios.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -17,7 +13,6 @@
 #include <csignal>
 #include <cstdio>
 #include <cstring>
-#include <deque>
 #include <fstream>
 #include <iostream>
 #include <nlohmann/json.hpp>
@@ -28,7 +23,8 @@
 
 #include "calib/attitude.hpp"
 #include "sim/acutrol_emulator.hpp"
-#include "sim/instrument.hpp"
+#include "sim/fixture_instrument.hpp"
+#include "sim/loopback.hpp"
 #include "sim/turntable_model.hpp"
 
 namespace magrig::sim {
@@ -47,29 +43,6 @@ constexpr int kAxControl = 0, kAxStatus = 1, kAxError = 2, kAxTarget = 4, kAxAct
               kAxVelLimit = 8, kAxActualVel = 10, kAxAccel = 12, kAxSoftMin = 14, kAxSoftMax = 16;
 constexpr double kAngleLsb = 1e-4, kVelLsb = 1e-3, kAccelLsb = 1e-2;
 
-int listen_loopback(int port, int* bound_port) {
-  const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-  if (fd < 0) return -1;
-  const int one = 1;
-  ::setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-  sockaddr_in a{};
-  a.sin_family = AF_INET;
-  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  a.sin_port = htons(static_cast<uint16_t>(port));
-  if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 || ::listen(fd, 16) != 0) {
-    ::close(fd);
-    return -1;
-  }
-  socklen_t len = sizeof a;
-  ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len);
-  *bound_port = ntohs(a.sin_port);
-  return fd;
-}
-
-void set_nonblocking(int fd) {
-  ::fcntl(fd, F_SETFL, ::fcntl(fd, F_GETFL) | O_NONBLOCK);
-}
-
 std::int32_t reg_int32(const uint16_t* r) {
   return static_cast<std::int32_t>((static_cast<std::uint32_t>(r[0]) << 16) | r[1]);
 }
@@ -79,35 +52,16 @@ void put_int32(uint16_t* r, double value) {
   r[1] = static_cast<uint16_t>(u & 0xFFFF);
 }
 
-// A host's connection to the magnetometer (the pty or a TCP client), with the instrument's state
-// for that connection.
-struct MagPort {
-  int fd = -1;
-  bool is_pty = false;
-  std::unique_ptr<InstrumentEmulator> instrument;
-  // ServeOptions::line_buffer_s: the adapter's FIFO, each chunk with the time it was sent.
-  std::deque<std::pair<double, std::string>> held;
-  std::size_t held_bytes = 0;
-};
-
 struct Faults {
   int modbus_delay_ms = 0;
   bool modbus_timeout = false;
   int modbus_drop = 0;
   int exception_code = 0, exception_count = 0;
-  int mag_garbage = 0;
-  bool mag_silence = false;
-  int mag_spikes = 0;
-  bool mag_frozen = false;  // the instrument repeats one reading (a hung converter)
 };
 
 class RigServer {
  public:
-  explicit RigServer(const ServeOptions& o)
-      : opt_(o), table_(o.seed), rng_(o.seed ^ 0x9E3779B97F4A7C15ull), m_(o.site.vector_lab_nT()) {
-    std::mt19937_64 rig(o.seed);  // same draws as `generate`: sensor, then block
-    sensor_ = random_sensor(rig);
-    iron_ = random_iron_block(rig);
+  explicit RigServer(const ServeOptions& o) : opt_(o), table_(o.seed), m_(o.site.vector_lab_nT()) {
     iron_mounted_ = o.iron_mounted;
   }
 
@@ -123,16 +77,14 @@ class RigServer {
   void serve_modbus(size_t i);
   void serve_rtu();
   void respond(modbus_t* ctx, const uint8_t* query, int length);
-  void serve_magnetometer(MagPort& p);
   struct Ctl {
     int fd;
     std::string in;
   };
   void serve_acutrol(Ctl& c);
-  MagPort open_port(int fd, bool is_pty);
-  Vec3 reading();
-  void mag_write(MagPort& p, std::string bytes);
-  void release_held(MagPort& p);
+  RigNow rig_now();
+  std::optional<std::string> add_instruments();
+  std::string ids() const;
   void power_on_registers();
   void restart_controller(double down_s);
   std::string handle_ctl(const std::string& line);
@@ -140,10 +92,7 @@ class RigServer {
 
   ServeOptions opt_;
   TurntableModel table_;
-  std::mt19937_64 rng_;
   Vec3 m_;
-  SensorModel sensor_;
-  IronBlock iron_;
   bool iron_mounted_ = false;
   Faults faults_;
   std::chrono::steady_clock::time_point t0_ = std::chrono::steady_clock::now();
@@ -154,18 +103,15 @@ class RigServer {
   uint16_t last_control_ = 0;
   int last_heartbeat_timeout_ = 0;
   std::vector<int> mb_clients_;
-  std::vector<MagPort> mag_;
+  // The fixture's instruments, the first the one of --magnetometer-* (docs/simulator.md).
+  std::vector<std::unique_ptr<FixtureInstrument>> instruments_;
   std::vector<Ctl> ctl_;
   AcutrolEmulator acutrol_{table_};
-  std::vector<Ctl> acutrol_clients_;  // SCPI connections, each with its partial line
-  long readings_sent_ = 0, readings_marked_ = 0;
+  std::vector<Ctl> acutrol_clients_;    // SCPI connections, each with its partial line
   double last_unsettled_s_ = -1e9;      // the last time any axis was moving or not in position
   double controller_down_until_s_ = 0;  // a restarting controller answers nobody
   long controller_restarts_ = 0;
-  std::optional<Vec3> frozen_;            // the last reading, for `mag frozen`
   std::array<SimAxis, 3> power_on_axes_;  // the model's rates and limits as built
-  int pty_slave_ = -1;  // our own end of the host's tty: how much waits unread there
-  long line_overrun_bytes_ = 0;
 };
 
 // Power-on register values: the model's own limits and rates, or the options' power-on rate and
@@ -342,107 +288,6 @@ void RigServer::serve_modbus(size_t i) {
   respond(mb_, query, rc);
 }
 
-void RigServer::mag_write(MagPort& p, std::string bytes) {
-  if (bytes.empty() || faults_.mag_silence) return;  // a silent instrument sends nothing at all
-  if (faults_.mag_garbage > 0) {  // junk on the line before the next thing the instrument sends
-    std::string junk;
-    for (int i = 0; i < faults_.mag_garbage; ++i) junk += static_cast<char>(rng_() & 0xFF);
-    faults_.mag_garbage = 0;
-    bytes = junk + bytes;
-  }
-  if (p.is_pty && opt_.line_buffer_s > 0) {  // through the adapter's FIFO
-    const double t = now_s();
-    if (!p.held.empty() && t - p.held.front().first > opt_.line_buffer_s) {
-      line_overrun_bytes_ += static_cast<long>(bytes.size());  // full: an overrun
-      return;
-    }
-    p.held_bytes += bytes.size();
-    p.held.emplace_back(t, std::move(bytes));
-    release_held(p);
-    return;
-  }
-  // Like a real serial line, output that nobody reads is lost rather than blocking the rig.
-  if (::write(p.fd, bytes.data(), bytes.size()) < 0 && errno != EAGAIN) {
-    // The peer went away; the port is reaped on its next read.
-  }
-}
-
-// The adapter hands the host more only while the tty is not throttled (little waits unread).
-void RigServer::release_held(MagPort& p) {
-  constexpr int kThrottleBytes = 256;
-  int queued = 0;
-  if (::ioctl(pty_slave_, FIONREAD, &queued) != 0) return;
-  std::size_t room =
-      queued < kThrottleBytes ? static_cast<std::size_t>(kThrottleBytes - queued) : 0;
-  while (room > 0 && !p.held.empty()) {
-    std::string& front = p.held.front().second;
-    const ssize_t n = ::write(p.fd, front.data(), std::min(room, front.size()));
-    if (n <= 0) return;
-    const auto sent = static_cast<std::size_t>(n);
-    room -= sent;
-    p.held_bytes -= sent;
-    front.erase(0, sent);
-    if (front.empty()) p.held.pop_front();
-  }
-}
-
-// The field the sensor sees now: the true reading at the table's attitude, noise, drift, the
-// motors' disturbance while moving, injected spikes, and the optional unsettled marker.
-Vec3 RigServer::reading() {
-  advance();
-  if (faults_.mag_frozen && frozen_) {
-    ++readings_sent_;
-    return *frozen_;
-  }
-  const SensorModel s = iron_mounted_ ? with_iron(sensor_, iron_) : sensor_;
-  const Attitude att{table_.axis(0).position_deg, table_.axis(1).position_deg,
-                     table_.axis(2).position_deg};
-  std::normal_distribution<double> noise(0, opt_.noise_nT), motion(0, opt_.motion_noise_nT);
-  Vec3 h = true_reading(s, m_, att);
-  for (int k = 0; k < 3; ++k) {
-    const double n = noise(rng_);  // drawn before the motion's: `a(rng) + b(rng)` has no order
-    h[k] += n + opt_.drift_nT_per_s * now_s() + (table_.any_moving() ? motion(rng_) : 0.0);
-  }
-  if (faults_.mag_spikes > 0) {
-    --faults_.mag_spikes;
-    h[static_cast<int>(rng_() % 3)] += 5000;
-  }
-  if (opt_.mark_unsettled_nT != 0 && now_s() < last_unsettled_s_ + opt_.mark_settle_s) {
-    h.x() += opt_.mark_unsettled_nT;  // taken while moving or before the settle time ended
-    ++readings_marked_;
-  }
-  ++readings_sent_;
-  frozen_ = h;
-  return h;
-}
-
-MagPort RigServer::open_port(int fd, bool is_pty) {
-  MagPort p;
-  p.fd = fd;
-  p.is_pty = is_pty;
-  const InstrumentOptions options{opt_.magnetometer_stream, opt_.stream_rate_hz};
-  for (const auto& e : instrument_emulators())
-    if (opt_.magnetometer_protocol == e.protocol) p.instrument = e.make(options, now_s());
-  if (!p.instrument)  // the command line admits only registered names
-    p.instrument = instrument_emulators().front().make(options, now_s());
-  return p;
-}
-
-void RigServer::serve_magnetometer(MagPort& p) {
-  char buf[256];
-  const ssize_t n = ::read(p.fd, buf, sizeof buf);
-  if (n <= 0) {
-    if (n < 0 && (errno == EAGAIN || errno == EIO) && p.is_pty) return;  // pty without a reader
-    if (n < 0 && errno == EAGAIN) return;
-    ::close(p.fd);
-    p.fd = -1;
-    return;
-  }
-  std::string out = p.instrument->receive(std::string_view(buf, static_cast<size_t>(n)), now_s(),
-                                          [this] { return reading(); });
-  mag_write(p, std::move(out));
-}
-
 // One ACUTROL connection's bytes: each LF-ended line to the emulator, its reply (if any) back.
 // A line longer than the controller's input buffer is refused by closing the connection.
 void RigServer::serve_acutrol(Ctl& c) {
@@ -508,28 +353,29 @@ std::string RigServer::handle_ctl(const std::string& line) {
       table_.set_stuck(n, d.empty() || on(d));
     return "OK";
   }
-  if (a == "mag" && b == "garbage")
-    return faults_.mag_garbage = std::max(1, std::atoi(c.c_str())), "OK";
-  if (a == "mag" && b == "silence") return faults_.mag_silence = on(c), "OK";
-  if (a == "mag" && b == "frozen") return faults_.mag_frozen = on(c), "OK";
-  if (a == "mag" && b == "drop") {  // the TCP link to the magnetometer breaks (a cable pulled)
+  // `mag VERB [ARG]` for every instrument, `mag:ID VERB [ARG]` for one.
+  if (a == "mag" || a.starts_with("mag:")) {
+    std::vector<FixtureInstrument*> which;
+    for (auto& m : instruments_)
+      if (a == "mag" || a.substr(4) == m->spec().id) which.push_back(m.get());
+    if (which.empty()) return "ERR " + a + ": no instrument " + a.substr(4) + " (" + ids() + ")";
+    std::optional<std::string> reply;
     int dropped = 0;
-    for (auto& p : mag_)
-      if (!p.is_pty && p.fd >= 0) {
-        ::close(p.fd);
-        p.fd = -1;
-        ++dropped;
-      }
-    return "OK dropped " + std::to_string(dropped);
+    for (auto* m : which) {
+      reply = m->control(b, c);
+      if (!reply) break;
+      if (b == "drop") dropped += std::atoi(reply->substr(11).c_str());
+    }
+    if (reply && b == "drop") return "OK dropped " + std::to_string(dropped);
+    if (reply) return *reply;
   }
-  if (a == "mag" && b == "spikes")
-    return faults_.mag_spikes = std::max(1, std::atoi(c.c_str())), "OK";
   if (a == "restart") {  // the controller reboots (power cut, watchdog of its own, firmware)
     restart_controller(b.empty() ? 0.0 : std::atof(b.c_str()) / 1000.0);
     return "OK restart";
   }
   if (a == "clear") {
     faults_ = Faults{};
+    for (auto& m : instruments_) m->clear_faults();
     for (int n = 0; n < 3; ++n) {
       table_.set_stuck(n, false);
       table_.trip_limit_switch(n, 0);
@@ -538,14 +384,21 @@ std::string RigServer::handle_ctl(const std::string& line) {
   }
   if (a == "state") {
     advance();
+    auto sum = [&](long (FixtureInstrument::*count)() const) {
+      long n = 0;
+      for (const auto& m : instruments_) n += ((*m).*count)();
+      return n;
+    };
+    nlohmann::json each_state = nlohmann::json::object();
+    for (const auto& m : instruments_) each_state[m->spec().id] = m->state();
     nlohmann::json j{
         {"attitude_deg",
          {table_.axis(0).position_deg, table_.axis(1).position_deg, table_.axis(2).position_deg}},
         {"iron_mounted", iron_mounted_},
         {"estop", table_.estop()},
         {"heartbeat_lost", table_.heartbeat_lost()},
-        {"readings_sent", readings_sent_},
-        {"readings_marked", readings_marked_},
+        {"readings_sent", sum(&FixtureInstrument::readings_sent)},
+        {"readings_marked", sum(&FixtureInstrument::readings_marked)},
         {"rate_deg_per_s",
          {table_.axis(0).rate_deg_per_s, table_.axis(1).rate_deg_per_s,
           table_.axis(2).rate_deg_per_s}},
@@ -553,8 +406,9 @@ std::string RigServer::handle_ctl(const std::string& line) {
         {"faults", table_.any_fault()},
         {"heartbeat_timeout_ms", map_->tab_registers[kHeartbeatTimeout]},
         {"controller_restarts", controller_restarts_},
-        {"line_held_bytes", mag_.empty() || !mag_[0].is_pty ? 0 : mag_[0].held_bytes},
-        {"line_overrun_bytes", line_overrun_bytes_},
+        {"line_held_bytes", instruments_.front()->line_held_bytes()},
+        {"line_overrun_bytes", sum(&FixtureInstrument::line_overrun_bytes)},
+        {"instruments", each_state},
         {"acutrol_interlocks_closed",
          {acutrol_.interlock_closed(0), acutrol_.interlock_closed(1),
           acutrol_.interlock_closed(2)}},
@@ -564,34 +418,64 @@ std::string RigServer::handle_ctl(const std::string& line) {
   return "ERR unknown command '" + line +
          "' (iron on|off, modbus delay MS|timeout on|off|drop N|exception CODE [N], "
          "axis fault AXIS [CODE]|stuck AXIS [on|off]|limit AXIS [+|-|off], mag garbage N|silence "
-         "on|off|frozen on|off|spikes N|drop, "
+         "on|off|frozen on|off|spikes N|drop (mag:ID … for one instrument), "
          "restart [MS], clear, state)";
 }
 
+// The first instrument's truth at the top level (as with one), every instrument's under its id.
 bool RigServer::write_truth() const {
-  auto mat = [](const Mat3& m) {
-    nlohmann::json out = nlohmann::json::array();
-    for (int r = 0; r < 3; ++r) out.push_back({m(r, 0), m(r, 1), m(r, 2)});
-    return out;
-  };
-  auto vec = [](const Vec3& v) { return nlohmann::json{v.x(), v.y(), v.z()}; };
-  auto session = [&](const SensorModel& s) {
-    return nlohmann::json{{"sensor_matrix", mat(s.sensor_matrix)},
-                          {"offset_nT", vec(s.offset_nT)},
-                          {"matrix", mat(s.sensor_matrix.inverse())},
-                          {"field_det1_nT", m_.norm() * std::cbrt(s.sensor_matrix.determinant())}};
-  };
-  nlohmann::json t{{"seed", opt_.seed},
-                   {"field_nT", m_.norm()},
-                   {"field_vector_nT", vec(m_)},
-                   {"inclination_deg", opt_.site.inclination_deg},
-                   {"declination_deg", opt_.site.declination_deg},
-                   {"noise_nT", opt_.noise_nT},
-                   {"nT_per_count", 100000.0 / 15000.0},
-                   {"without_iron", session(sensor_)},
-                   {"with_iron", session(with_iron(sensor_, iron_))}};
+  nlohmann::json t = instruments_.front()->truth();
+  t.update({{"seed", opt_.seed},
+            {"field_nT", m_.norm()},
+            {"field_vector_nT", {m_.x(), m_.y(), m_.z()}},
+            {"inclination_deg", opt_.site.inclination_deg},
+            {"declination_deg", opt_.site.declination_deg},
+            {"noise_nT", opt_.noise_nT},
+            {"nT_per_count", 100000.0 / 15000.0}});
+  nlohmann::json each = nlohmann::json::object();
+  for (const auto& m : instruments_) each[m->spec().id] = m->truth();
+  t["instruments"] = each;
   std::ofstream out(opt_.truth_file);
   return static_cast<bool>(out << t.dump(2) << "\n");
+}
+
+RigNow RigServer::rig_now() {
+  advance();
+  return {now_s(),
+          {table_.axis(0).position_deg, table_.axis(1).position_deg, table_.axis(2).position_deg},
+          table_.any_moving(),
+          now_s() < last_unsettled_s_ + opt_.mark_settle_s,
+          iron_mounted_};
+}
+
+// The instruments of --instrument, or the one of --magnetometer-*; each opens its ports.
+std::optional<std::string> RigServer::add_instruments() {
+  std::vector<InstrumentSpec> specs = opt_.instruments;
+  if (specs.empty()) {
+    InstrumentSpec one;
+    one.protocol = opt_.magnetometer_protocol;
+    one.stream = opt_.magnetometer_stream;
+    one.stream_rate_hz = opt_.stream_rate_hz;
+    one.pty = opt_.magnetometer_pty;
+    one.tcp_port = opt_.magnetometer_port;
+    specs.push_back(one);
+  }
+  const InstrumentNoise noise{opt_.noise_nT, opt_.drift_nT_per_s, opt_.motion_noise_nT,
+                              opt_.mark_unsettled_nT, opt_.line_buffer_s};
+  for (std::size_t i = 0; i < specs.size(); ++i) {
+    for (const auto& m : instruments_)
+      if (m->spec().id == specs[i].id) return "--instrument: id " + specs[i].id + " twice";
+    instruments_.push_back(std::make_unique<FixtureInstrument>(specs[i], opt_.seed, i, noise, m_,
+                                                               [this] { return rig_now(); }));
+    if (auto why = instruments_.back()->open()) return why;
+  }
+  return std::nullopt;
+}
+
+std::string RigServer::ids() const {
+  std::string out;
+  for (const auto& m : instruments_) out += (out.empty() ? "" : ", ") + m->spec().id;
+  return out;
 }
 
 int RigServer::run() {
@@ -599,13 +483,12 @@ int RigServer::run() {
   std::signal(SIGINT, on_signal);
   std::signal(SIGTERM, on_signal);
   std::signal(SIGPIPE, SIG_IGN);
-  int mb_port = 0, mag_port = 0, ctl_port = 0;
+  int mb_port = 0, ctl_port = 0;
   const int mb_listen = listen_loopback(opt_.modbus_port, &mb_port);
-  const int mag_listen = listen_loopback(opt_.magnetometer_port, &mag_port);
   const int ctl_listen = listen_loopback(opt_.ctl_port, &ctl_port);
   int acutrol_port = 0;
   const int acutrol_listen = listen_loopback(opt_.acutrol_port, &acutrol_port);
-  if (mb_listen < 0 || mag_listen < 0 || ctl_listen < 0 || acutrol_listen < 0) {
+  if (mb_listen < 0 || ctl_listen < 0 || acutrol_listen < 0) {
     std::cerr << "magrig-sim serve: cannot listen on loopback: " << std::strerror(errno) << "\n";
     return 1;
   }
@@ -626,49 +509,49 @@ int RigServer::run() {
       return 1;
     }
   }
-  std::string pty_path;
-  if (opt_.magnetometer_pty) {
-    const int master = ::posix_openpt(O_RDWR | O_NOCTTY | O_CLOEXEC);
-    if (master < 0 || ::grantpt(master) != 0 || ::unlockpt(master) != 0) {
-      std::cerr << "magrig-sim serve: cannot open a pty: " << std::strerror(errno) << "\n";
-      return 1;
-    }
-    pty_path = ::ptsname(master);
-    // Keep the slave open and raw, so the line discipline never cooks the binary records and the
-    // master does not read EIO before a client opens it.
-    const int slave = pty_slave_ = ::open(pty_path.c_str(), O_RDWR | O_NOCTTY | O_CLOEXEC);
-    termios tio{};
-    ::tcgetattr(slave, &tio);
-    ::cfmakeraw(&tio);
-    ::tcsetattr(slave, TCSANOW, &tio);
-    set_nonblocking(master);
-    mag_.push_back(open_port(master, true));
+  if (auto why = add_instruments()) {
+    std::cerr << "magrig-sim serve: " << *why << "\n";
+    return 1;
   }
   if (!opt_.truth_file.empty() && !write_truth()) {
     std::cerr << "magrig-sim serve: --truth " << opt_.truth_file << ": cannot write\n";
     return 1;
   }
   nlohmann::json ready{{"modbus_tcp_port", mb_port},
-                       {"magnetometer_tcp_port", mag_port},
+                       {"magnetometer_tcp_port", instruments_.front()->tcp_port()},
                        {"ctl_port", ctl_port},
                        {"acutrol_tcp_port", acutrol_port}};
-  if (!pty_path.empty()) ready["magnetometer_pty"] = pty_path;
+  if (!instruments_.front()->pty_path().empty())
+    ready["magnetometer_pty"] = instruments_.front()->pty_path();
+  nlohmann::json each = nlohmann::json::array();
+  for (const auto& m : instruments_) {
+    nlohmann::json e{{"id", m->spec().id}, {"tcp_port", m->tcp_port()}};
+    if (!m->pty_path().empty()) e["pty"] = m->pty_path();
+    each.push_back(e);
+  }
+  ready["instruments"] = each;
   std::cout << ready.dump() << std::endl;  // the line tests and the demo wait for
 
   while (!g_stop) {
     std::vector<pollfd> fds;
-    enum Kind { kStdin, kMbListen, kMb, kMagListen, kMag, kCtlListen, kCtl, kRtu, kAcListen, kAc };
-    std::vector<std::pair<Kind, size_t>> what;
-    auto add = [&](int fd, Kind k, size_t i) {
+    enum Kind { kStdin, kMbListen, kMb, kMag, kCtlListen, kCtl, kRtu, kAcListen, kAc };
+    struct What {
+      Kind kind;
+      size_t i, slot;
+    };
+    std::vector<What> what;
+    auto add = [&](int fd, Kind k, size_t i, size_t slot = 0) {
       fds.push_back({fd, POLLIN, 0});
-      what.emplace_back(k, i);
+      what.push_back({k, i, slot});
     };
     add(STDIN_FILENO, kStdin, 0);
     if (rtu_) add(modbus_get_socket(rtu_), kRtu, 0);
     add(mb_listen, kMbListen, 0);
     for (size_t i = 0; i < mb_clients_.size(); ++i) add(mb_clients_[i], kMb, i);
-    add(mag_listen, kMagListen, 0);
-    for (size_t i = 0; i < mag_.size(); ++i) add(mag_[i].fd, kMag, i);
+    for (size_t i = 0; i < instruments_.size(); ++i) {
+      const std::vector<int> own = instruments_[i]->poll_fds();
+      for (size_t slot = 0; slot < own.size(); ++slot) add(own[slot], kMag, i, slot);
+    }
     add(ctl_listen, kCtlListen, 0);
     for (size_t i = 0; i < ctl_.size(); ++i) add(ctl_[i].fd, kCtl, i);
     add(acutrol_listen, kAcListen, 0);
@@ -678,7 +561,7 @@ int RigServer::run() {
     advance();
     for (size_t k = 0; rc > 0 && k < fds.size(); ++k) {
       if (!(fds[k].revents & (POLLIN | POLLHUP | POLLERR))) continue;
-      const auto [kind, i] = what[k];
+      const auto [kind, i, slot] = what[k];
       if (kind == kStdin) {
         char b[64];
         if (::read(STDIN_FILENO, b, sizeof b) <= 0) g_stop = 1;  // parent closed our stdin
@@ -689,19 +572,8 @@ int RigServer::run() {
         serve_modbus(i);
       } else if (kind == kRtu) {
         serve_rtu();
-      } else if (kind == kMagListen) {
-        const int c = ::accept4(mag_listen, nullptr, nullptr, SOCK_CLOEXEC);
-        if (c >= 0) {
-          set_nonblocking(c);
-          mag_.push_back(open_port(c, false));
-        }
       } else if (kind == kMag) {
-        if (fds[k].revents & POLLIN)
-          serve_magnetometer(mag_[i]);
-        else if (!mag_[i].is_pty) {
-          ::close(mag_[i].fd);
-          mag_[i].fd = -1;
-        }
+        instruments_[i]->on_ready(slot, fds[k].revents);
       } else if (kind == kAcListen) {
         const int c = ::accept4(acutrol_listen, nullptr, nullptr, SOCK_CLOEXEC);
         if (c >= 0 && now_s() < controller_down_until_s_)
@@ -730,14 +602,8 @@ int RigServer::run() {
         }
       }
     }
-    const double t = now_s();
-    for (auto& p : mag_)
-      if (p.fd >= 0) {
-        mag_write(p, p.instrument->due(t, [this] { return reading(); }));
-        if (!p.held.empty()) release_held(p);
-      }
+    for (auto& m : instruments_) m->tick();
     std::erase(mb_clients_, -1);
-    std::erase_if(mag_, [](const MagPort& p) { return p.fd < 0; });
     std::erase_if(ctl_, [](const Ctl& c) { return c.fd < 0; });
     std::erase_if(acutrol_clients_, [](const Ctl& c) { return c.fd < 0; });
   }

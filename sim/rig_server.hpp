@@ -10,6 +10,9 @@
 #include <cstdint>
 #include <string>
 
+#include <vector>
+
+#include "sim/fixture_instrument.hpp"
 #include "sim/physics.hpp"
 
 namespace magrig::sim {
@@ -22,6 +25,9 @@ struct ServeOptions {
   // (sim/acutrol_emulator.hpp). 0: any free port (printed on stdout as acutrol_tcp_port).
   int acutrol_port = 0;
   int magnetometer_port = 0;
+  // The fixture's instruments (--instrument), each with its own sensor, mounting, ports and
+  // faults; empty: one, "m0", from the magnetometer_* options below.
+  std::vector<InstrumentSpec> instruments;
   int ctl_port = 0;
   bool magnetometer_pty = true;
   // "hmr2300", or "ascii-line": an FVM-400-style instrument printing "x,y,z,total" in nT per line,

@@ -48,7 +48,7 @@ magrig_test(daemon_tests
 add_dependencies(daemon_tests magrigd magrigctl magrig-sim)
 
 magrig_test(lifecycle_tests
-  SOURCES lifecycle_test.cpp
+  SOURCES lifecycle_test.cpp fixture_test.cpp
   LIBS magrig_daemon magrig_cli_commands magrig_sim_physics nlohmann_json::nlohmann_json)
 add_dependencies(lifecycle_tests magrigd magrigctl magrig-sim)
 

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <vector>
 
+#include "calib/attitude.hpp"
 #include "calib/types.hpp"
 
 namespace magrig::testing {
@@ -89,6 +90,52 @@ inline EllipsoidOracle fit_ellipsoid_oracle(const std::vector<Observation>& obs,
   const Eigen::VectorXd p = gauss_newton(theta, residuals);
   if (jacobian) *jacobian = numerical_jacobian(p, residuals, residual);
   return {p.head<3>(), sym(p, 3), field};
+}
+
+// Vector oracle: θ = [A (9, row-major), b, inclination, declination], F given, started from the
+// truth A, b and m; h = A·R(attitude)·u·F + b, residual the 3-vector times sqrt(readings).
+// (R(attitude) is calib/attitude.hpp's: the convention of the attitudes, not the model.)
+struct VectorOracle {
+  Mat3 a;
+  Vec3 offset, field_vector;
+  double validation_error(const Vec3& h, const Attitude& att) const {
+    return (a.inverse() * (h - offset) - sensor_from_lab(att) * field_vector).norm();
+  }
+};
+inline VectorOracle fit_vector_oracle(const std::vector<Observation>& obs,
+                                      const Mat3& sensor_matrix, const Vec3& offset_nT,
+                                      const Vec3& m, Eigen::MatrixXd* jacobian = nullptr,
+                                      Eigen::VectorXd* residual = nullptr) {
+  Eigen::VectorXd theta(14);
+  for (int r = 0; r < 3; ++r)
+    for (int c = 0; c < 3; ++c) theta[3 * r + c] = sensor_matrix(r, c);
+  theta.segment<3>(9) = offset_nT;
+  theta[12] = std::asin(m.normalized().z());
+  theta[13] = std::atan2(m.y(), m.x());
+  const double field = m.norm();
+  const auto unpack = [&](const Eigen::VectorXd& p, Mat3& a, Vec3& b, Vec3& mv) {
+    for (int r = 0; r < 3; ++r)
+      for (int c = 0; c < 3; ++c) a(r, c) = p[3 * r + c];
+    b = p.segment<3>(9);
+    mv = field * Vec3(std::cos(p[12]) * std::cos(p[13]), std::cos(p[12]) * std::sin(p[13]),
+                      std::sin(p[12]));
+  };
+  const auto residuals = [&](const Eigen::VectorXd& p) {
+    Mat3 a;
+    Vec3 b, mv;
+    unpack(p, a, b, mv);
+    Eigen::VectorXd r(3 * obs.size());
+    for (size_t i = 0; i < obs.size(); ++i)
+      r.segment<3>(3 * static_cast<long>(i)) =
+          std::sqrt(double(obs[i].num_samples)) *
+          (obs[i].field_nT - (a * sensor_from_lab(*obs[i].attitude) * mv + b));
+    return r;
+  };
+  const Eigen::VectorXd p = gauss_newton(theta, residuals);
+  if (jacobian) *jacobian = numerical_jacobian(p, residuals, residual);
+  VectorOracle o;
+  unpack(p, o.a, o.offset, o.field_vector);
+  return o;
 }
 
 }  // namespace magrig::testing

@@ -84,6 +84,8 @@ class SimProcess {
   int ctl_port() const { return info_["ctl_port"]; }
   int acutrol_port() const { return info_["acutrol_tcp_port"]; }
   std::string magnetometer_pty() const { return info_["magnetometer_pty"]; }
+  // The ready line: also `instruments`, [{id, tcp_port, pty}] (--instrument).
+  const nlohmann::json& info() const { return info_; }
 
   // Sends a control command (`magrig-sim ctl`); returns its reply line.
   std::string ctl(const std::string& command) const {

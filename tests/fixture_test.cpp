@@ -1,0 +1,298 @@
+// Several sensors on one fixture, as only processes show it (issue 26): magrig-sim serving four
+// instruments of two protocols on two transports, each with its own errors, block and mounting;
+// magrigd configured with `magnetometers` only through docs/configuration.md's keys. Each
+// sensor's fits are compared with an independent vector ML fit (tests/ml_oracle.hpp) of that
+// sensor's own stored poses, its mounting with the simulator's truth.
+#include <gtest/gtest.h>
+
+#include <Eigen/Geometry>
+#include <cmath>
+#include <fstream>
+#include <iterator>
+#include <map>
+
+#include "api_test_helpers.hpp"
+#include "daemon_process.hpp"
+#include "ml_oracle.hpp"
+
+using namespace magrig;
+using namespace magrig::testing;
+using nlohmann::json;
+
+namespace {
+
+Mat3 matrix_of(const json& m) {
+  Mat3 a;
+  for (int r = 0; r < 3; ++r)
+    for (int k = 0; k < 3; ++k) a(r, k) = m[r][k].get<double>();
+  return a;
+}
+Vec3 vec_of(const json& v) {
+  return Vec3(v[0].get<double>(), v[1].get<double>(), v[2].get<double>());
+}
+
+json status(ApiClient& c) {
+  return call(c, {{"class", "STATUS"}});
+}
+
+long submit(ApiClient& c, const json& spec) {
+  const json r = call(c, {{"class", "SUBMIT"}, {"spec", spec}});
+  EXPECT_EQ(r["class"], "SUBMITTED") << r.dump();
+  return r.value("job", 0L);
+}
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+bool ended(const json& j) {
+  return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted";
+}
+
+// Two HMR2300 (one on the pty as a serial line, one behind a TCP serial server) and two
+// fluxgates streaming at 100 and 50 Hz, also while the table moves. Mountings: as drawn, upside
+// down and turned (a preset), 30° in yaw (no preset), 90° in roll (a preset).
+struct Fixture {
+  const char* id;
+  const char* sim;
+};
+constexpr Fixture kFixture[] = {
+    {"board", "id=board,protocol=hmr2300"},
+    {"flipped", "id=flipped,protocol=hmr2300,mount-deg=90:0:180,pty=0"},
+    {"skewed", "id=skewed,protocol=ascii-line,stream,rate-hz=100,mount-deg=30:0:0,pty=0"},
+    {"rolled", "id=rolled,protocol=ascii-line,stream,rate-hz=50,mount-deg=0:0:90,pty=0"},
+};
+
+std::vector<std::string> sim_args() {
+  std::vector<std::string> args;
+  for (const auto& f : kFixture) args.insert(args.end(), {"--instrument", f.sim});
+  return args;
+}
+
+json sensor_config(const SimProcess& sim, const std::string& id) {
+  for (const auto& e : sim.info()["instruments"]) {
+    if (e["id"] != id) continue;
+    if (id == "board")
+      return {
+          {"id", id},        {"driver", "hmr2300"},   {"transport", "serial"}, {"device", e["pty"]},
+          {"rate_sps", 154}, {"samples_per_pose", 8}, {"discard_per_pose", 2}};
+    if (id == "flipped")
+      return {{"id", id},
+              {"driver", "hmr2300"},
+              {"transport", "tcp"},
+              {"port", e["tcp_port"]},
+              {"rate_sps", 154},
+              {"samples_per_pose", 8},
+              {"discard_per_pose", 2}};
+    return {{"id", id},
+            {"driver", "ascii-line"},
+            {"transport", "tcp"},
+            {"port", e["tcp_port"]},
+            {"sample_rate_hz", id == "skewed" ? 100 : 50},
+            {"resolution_nT", 1},
+            {"samples_per_pose", 10},
+            {"discard_per_pose", 2}};
+  }
+  ADD_FAILURE() << "the simulator has no instrument " << id << ": " << sim.info().dump();
+  return {};
+}
+
+// The seed's procedure with the vector model (which gives each sensor's mounting).
+json vector_procedure() {
+  return {{"schedule", "paper-18"},
+          {"validation", "paper-validation"},
+          {"sessions", {"without_iron", "with_iron"}},
+          {"method", "vector"},
+          {"settle_s", 0.3}};
+}
+
+void answer_operator(ApiClient& c, const SimProcess& sim, long id) {
+  for (const char* step : {"remove the iron block", "mount the iron block"}) {
+    const json j = until(
+        c, id, [&](const json& j) { return waiting_for(j, step) || ended(j); },
+        std::chrono::seconds(240));
+    ASSERT_TRUE(waiting_for(j, step)) << j.dump();
+    if (std::string(step) == "mount the iron block") {
+      EXPECT_EQ(sim.ctl("iron on"), "OK iron on");
+    }
+    EXPECT_EQ(call(c, {{"class", "CONFIRM"}, {"job", id}})["class"], "OK");
+  }
+}
+
+// One sensor's stored poses of a session and phase, as the oracle takes them.
+std::vector<Observation> poses_of(const json& job, const std::string& sensor,
+                                  const std::string& session, const std::string& phase) {
+  std::vector<Observation> out;
+  for (const auto& p : job["poses"]) {
+    if (p["sensor"] != sensor || p["session"] != session || p["phase"] != phase) continue;
+    Observation o;
+    o.field_nT = vec_of(p["field_nT"]);
+    o.num_samples = p["samples"];
+    o.attitude = Attitude{p["attitude_deg"][0], p["attitude_deg"][1], p["attitude_deg"][2]};
+    out.push_back(o);
+  }
+  return out;
+}
+
+// The smallest rotation between two mountings, as angles about the table's x, y, z (degrees).
+Vec3 rotation_between_deg(const Mat3& truth, const Mat3& estimate) {
+  const Eigen::AngleAxisd e(Mat3(truth.transpose() * estimate));
+  return e.angle() * e.axis() * 180 / M_PI;
+}
+
+}  // namespace
+
+TEST(Fixture, FourSensorsOfTwoProtocolsAndFourMountingsEachMatchTheirOracleAndTheirMounting) {
+  TempDir dir;
+  std::vector<std::string> args = sim_args();
+  args.insert(args.end(), {"--truth", dir.path + "/truth.json"});
+  SimProcess sim(args);
+  json config = sim_daemon_config(sim, dir.path);
+  config.erase("magnetometer");
+  for (const auto& f : kFixture) config["magnetometers"].push_back(sensor_config(sim, f.id));
+  config["site"] = {{"field_nT", 46520}};
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  ASSERT_EQ(status(*c)["magnetometers"].size(), 4u);
+
+  const long id = submit(*c, vector_procedure());
+  ASSERT_GT(id, 0);
+  answer_operator(*c, sim, id);
+  const json j = until(*c, id, ended, std::chrono::seconds(300));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  const json st = status(*c);  // each instrument answered through its own link
+  for (const auto& s : st["magnetometers"]) EXPECT_TRUE(s["connected"].get<bool>()) << s.dump();
+  const json truth = json::parse(read_text(dir.path + "/truth.json"));
+  const json& sensors = j["result"]["sensors"];
+  ASSERT_EQ(sensors.size(), 4u) << j["result"].dump();
+  const Vec3 m = vec_of(truth["field_vector_nT"]);
+  const double field_nT = truth["field_nT"];
+
+  for (const auto& f : kFixture) {
+    SCOPED_TRACE(f.id);
+    const json& t = truth["instruments"][f.id];
+    const json& r = sensors[f.id];
+    ASSERT_TRUE(r.contains("sessions")) << r.dump();
+    EXPECT_FALSE(r.contains("failed")) << r.dump();
+    for (const char* phase : {"calibration", "validation"})
+      for (const char* session : {"without_iron", "with_iron"})
+        EXPECT_EQ(poses_of(j, f.id, session, phase).size(),
+                  std::string(phase) == "calibration" ? 18u : 9u)
+            << session << " " << phase;
+
+    // Each session's fit against the oracle's on the same stored poses: the validation RMS of
+    // the corrected vector's total against the field, both from the same validation poses.
+    const json& rows = r["comparison"]["rows"];
+    ASSERT_EQ(rows.size(), 9u) << r["comparison"].dump();
+    for (const char* session : {"without_iron", "with_iron"}) {
+      const json& ts = t[session];
+      const VectorOracle oracle =
+          fit_vector_oracle(poses_of(j, f.id, session, "calibration"),
+                            matrix_of(ts["sensor_matrix"]), vec_of(ts["offset_nT"]), m);
+      const std::vector<Observation> validation = poses_of(j, f.id, session, "validation");
+      double ours_ss = 0, theirs_ss = 0;
+      for (size_t k = 0; k < validation.size(); ++k) {
+        const double ours =
+            rows[k][std::string(session) + "_corrected_nT"].get<double>() - field_nT;
+        const double theirs =
+            (oracle.a.inverse() * (validation[k].field_nT - oracle.offset)).norm() - field_nT;
+        ours_ss += ours * ours;
+        theirs_ss += theirs * theirs;
+      }
+      const double ours_nT = std::sqrt(ours_ss / 9), theirs_nT = std::sqrt(theirs_ss / 9);
+      std::printf("%-8s %-12s validation RMS: magrig %.3f nT, oracle %.3f nT (%.3f×)\n", f.id,
+                  session, ours_nT, theirs_nT, ours_nT / theirs_nT);
+      EXPECT_LE(ours_nT, 1.05 * theirs_nT) << r["sessions"][session].dump();
+    }
+
+    // The mounting from the without-iron fit (the block's soft iron is no part of it): within
+    // 3 sd of the simulator's (the rotation of its A = P·Q), the sd at most 0.05°.
+    const json& mount = r["sessions"]["without_iron"]["mount"];
+    const Vec3 error_deg =
+        rotation_between_deg(matrix_of(t["mount"]["matrix"]), matrix_of(mount["matrix"]));
+    for (int k = 0; k < 3; ++k) {
+      const double sd = mount["sd_deg"][k];
+      EXPECT_GT(sd, 0) << k;
+      EXPECT_LE(sd, 0.05) << k;
+      EXPECT_LE(std::abs(error_deg[k]), 3 * sd) << k << ": " << mount.dump();
+    }
+    std::printf("%-8s mount %s (truth %s), sd %s, nearest %s\n", f.id,
+                mount["rotation_deg"].dump().c_str(), t["mount"]["rotation_deg"].dump().c_str(),
+                mount["sd_deg"].dump().c_str(), mount["nearest"].dump().c_str());
+  }
+  // The 30° mounting is reported as 30°, not snapped: its nearest preset is named with the
+  // angle left, which is the angle between them (15° to YAW_45 less the sensor's own ±2°).
+  const json& skewed = sensors["skewed"]["sessions"]["without_iron"]["mount"];
+  EXPECT_NEAR(skewed["rotation_deg"][0].get<double>(), 30, 3) << skewed.dump();
+  EXPECT_GT(skewed["nearest"]["ardupilot"]["angle_left_deg"].get<double>(), 10) << skewed.dump();
+  const json& rolled = sensors["rolled"]["sessions"]["without_iron"]["mount"];
+  EXPECT_LT(rolled["nearest"]["ardupilot"]["angle_left_deg"].get<double>(), 4) << rolled.dump();
+  // The top level is the first sensor's.
+  EXPECT_EQ(j["result"]["sessions"], sensors["board"]["sessions"]);
+}
+
+// A cable pulled on one of three sensors mid-job (its TCP link dropped, the instrument silent
+// from then on), at real time scales: short read timeouts, and the job waited for several
+// times their length. The other two finish; the job ends `done`, naming the sensor and the pose
+// it failed at; its poses before the failure stay stored, the others have every pose.
+TEST(Fixture, OneSensorUnpluggedMidJobTheOthersFinishAndTheJobNamesItAndItsPose) {
+  TempDir dir;
+  std::vector<std::string> args;
+  for (const auto& f : {kFixture[0], kFixture[1], kFixture[2]})
+    args.insert(args.end(), {"--instrument", f.sim});
+  SimProcess sim(args);
+  json config = sim_daemon_config(sim, dir.path);
+  config.erase("magnetometer");
+  for (const char* id : {"board", "flipped", "skewed"}) {
+    json s = sensor_config(sim, id);
+    s["read_timeout_ms"] = 400;
+    s["retry_backoff_ms"] = 50;
+    s["retry_backoff_max_ms"] = 100;
+    s["pose_attempts"] = 2;
+    config["magnetometers"].push_back(s);
+  }
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const long id = submit(*c, {{"schedule", "paper-18"},
+                              {"sessions", {"without_iron"}},
+                              {"method", "ellipsoid"},
+                              {"operator_steps", "auto"},
+                              {"settle_s", 0.2}});
+  ASSERT_GT(id, 0);
+  // Pull it once every sensor has stored six poses.
+  json j = until(*c, id, [](const json& j) { return ended(j) || j["poses"].size() >= 18u; });
+  ASSERT_FALSE(ended(j)) << j.dump();
+  EXPECT_EQ(sim.ctl("mag:flipped silence on"), "OK");
+  EXPECT_EQ(sim.ctl("mag:flipped drop"), "OK dropped 1");
+  EXPECT_EQ(sim.ctl("mag:nobody silence on").rfind("ERR mag:nobody: no instrument nobody", 0), 0u);
+  j = until(*c, id, ended, std::chrono::seconds(120));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  const std::string reason = j.value("reason", "");
+  EXPECT_NE(reason.find("sensor flipped failed at without_iron calibration pose "),
+            std::string::npos)
+      << reason;
+  std::map<std::string, int> stored;
+  int last_flipped = -1;
+  for (const auto& p : j["poses"]) {
+    ++stored[p["sensor"]];
+    if (p["sensor"] == "flipped") last_flipped = std::max(last_flipped, p["pose"].get<int>());
+  }
+  EXPECT_EQ(stored["board"], 18);
+  EXPECT_EQ(stored["skewed"], 18);
+  EXPECT_GE(stored["flipped"], 6);
+  EXPECT_LT(stored["flipped"], 18);
+  // The pose named is the first it lacks.
+  EXPECT_NE(reason.find("pose " + std::to_string(last_flipped + 1) + ":"), std::string::npos)
+      << reason << " (its last stored pose " << last_flipped << ")";
+  const json& sensors = j["result"]["sensors"];
+  EXPECT_TRUE(sensors["board"].contains("sessions")) << sensors.dump();
+  EXPECT_TRUE(sensors["skewed"].contains("sessions")) << sensors.dump();
+  EXPECT_FALSE(sensors["flipped"].contains("sessions")) << sensors.dump();
+  EXPECT_NE(sensors["flipped"].value("failed", "").find("pose"), std::string::npos)
+      << sensors.dump();
+  // STATUS says which link is down; the others answer.
+  const json st = status(*c);
+  for (const auto& s : st["magnetometers"])
+    EXPECT_EQ(s["connected"].get<bool>(), s["id"] != "flipped") << s.dump();
+}
