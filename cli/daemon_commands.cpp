@@ -279,8 +279,18 @@ int job(Session& s, const std::string&) {
   return 0;
 }
 
-bool selected(const DaemonArgs& a, const std::string& session, const std::string& phase) {
-  return (a.session.empty() || a.session == session) && (a.phase.empty() || a.phase == phase);
+bool selected(const DaemonArgs& a, const std::string& session, const std::string& phase,
+              const std::string& sensor) {
+  return (a.session.empty() || a.session == session) && (a.phase.empty() || a.phase == phase) &&
+         (a.sensor.empty() || a.sensor == sensor);
+}
+
+// A row of EXPORT's CSV (poses or readings) against --session, --phase and --sensor: session and
+// phase are its first two columns, the sensor its last.
+bool selected_csv_row(const DaemonArgs& a, const std::string& line) {
+  const auto c1 = line.find(','), c2 = line.find(',', c1 + 1), last = line.rfind(',');
+  if (c1 == std::string::npos || c2 == std::string::npos) return false;
+  return selected(a, line.substr(0, c1), line.substr(c1 + 1, c2 - c1 - 1), line.substr(last + 1));
 }
 
 // `export --raw`: the pages of EXPORT raw, one after the other, as one CSV or one JSON object;
@@ -297,7 +307,8 @@ int export_readings(Session& s) {
     if (!r) return s.status;
     if (a.json) {
       for (const auto& x : r->value("readings", nlohmann::json::array())) {
-        if (!selected(a, x.value("session", ""), x.value("phase", ""))) continue;
+        if (!selected(a, x.value("session", ""), x.value("phase", ""), x.value("sensor", "")))
+          continue;
         s.out << (first ? "" : ",") << x.dump();
         first = false;
       }
@@ -305,10 +316,7 @@ int export_readings(Session& s) {
       std::stringstream in(r->value("csv", ""));
       std::string line;
       while (std::getline(in, line)) {
-        const auto c1 = line.find(','), c2 = line.find(',', c1 + 1);
-        const bool header = line.rfind("session,", 0) == 0;
-        if (header || selected(a, line.substr(0, c1), line.substr(c1 + 1, c2 - c1 - 1)))
-          s.out << line << "\n";
+        if (line.rfind("session,", 0) == 0 || selected_csv_row(a, line)) s.out << line << "\n";
       }
     }
     if (!r->value("more", false)) break;
@@ -336,10 +344,7 @@ int export_poses(Session& s, const std::string&) {
   std::string line;
   bool header = true;
   while (std::getline(in, line)) {
-    const bool keep =
-        header || ((s.a.session.empty() || line.rfind(s.a.session + ",", 0) == 0) &&
-                   (s.a.phase.empty() || line.find("," + s.a.phase + ",") != std::string::npos));
-    if (keep) s.out << line << "\n";
+    if (header || selected_csv_row(s.a, line)) s.out << line << "\n";
     header = false;
   }
   return 0;

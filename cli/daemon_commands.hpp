@@ -33,7 +33,7 @@ struct DaemonArgs {
   long job = 0;
   double timeout_s = 0;  // wait: 0 = forever
   std::string session, phase;
-  std::string sensor;  // result, calibration JOB: one sensor's (a job of several)
+  std::string sensor;  // result, calibration JOB, export: one sensor's (a job of several)
   bool raw = false;    // export: every reading instead of the pose means
   std::string output;  // report: -o FILE (else stdout)
   SubmitArgs submit;

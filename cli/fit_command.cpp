@@ -100,6 +100,7 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     }
     filters.emplace_back(s.substr(0, eq), s.substr(eq + 1));
   }
+  if (args.sensor) filters.emplace_back("sensor", *args.sensor);
   std::ifstream in(args.file, std::ios::binary);
   if (!in) {
     err << "magrigctl fit: " << args.file << ": cannot open: " << std::strerror(errno) << "\n";
@@ -118,7 +119,7 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     if (!ec)
       reserve_large(obs, static_cast<size_t>(std::min<std::uintmax_t>(bytes / 16, 1u << 26)));
   }
-  std::set<std::string> sessions_seen, phases_seen;
+  std::set<std::string> sessions_seen, phases_seen, sensors_seen;
   bool filters_checked = false, grouped = false;
   std::string line, key;
   while (std::getline(in, line)) {
@@ -131,7 +132,9 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     if (!filters_checked) {
       for (const auto& [column, value] : filters)
         if (!parser.cell(column)) {
-          err << "magrigctl fit: --select " << column << ": the file has no such column\n";
+          err << "magrigctl fit: "
+              << (args.sensor && column == "sensor" ? "--sensor" : "--select " + column)
+              << ": the file has no " << (column == "sensor" ? "sensor" : "such") << " column\n";
           return kExitInput;
         }
       if (*method == Method::vector && parser.scalar_form()) {
@@ -152,6 +155,8 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     if ((*row)->session && sessions_seen.size() < 2) sessions_seen.emplace(session_text);
     const auto phase = parser.cell("phase");
     if (phase && phases_seen.size() < 2) phases_seen.emplace(*phase);
+    const auto sensor = parser.cell("sensor");
+    if (sensor && sensors_seen.size() < 2) sensors_seen.emplace(*sensor);
     if (!grouped) {
       obs.push_back((*row)->observation);
       continue;
@@ -161,6 +166,7 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     if (phase) key += *phase;
     key += '\x1f';
     key += std::to_string((*row)->observation.pose);
+    if (sensor) (key += '\x1f') += *sensor;
     if (auto why = grouper.add(key, (*row)->observation, (*row)->line)) {
       err << "magrigctl fit: " << args.file << ":" << (*row)->line << ": " << *why << "\n";
       return kExitInput;
@@ -179,6 +185,12 @@ int run_fit(const FitArgs& args, std::ostream& out, std::ostream& err) {
     err << "magrigctl fit: " << args.file
         << ": the rows hold both sessions (without_iron and with_iron); choose one with "
            "--session\n";
+    return kExitInput;
+  }
+  if (sensors_seen.size() > 1) {
+    err << "magrigctl fit: " << args.file << ": the rows hold more than one sensor (at least "
+        << *sensors_seen.begin() << " and " << *sensors_seen.rbegin()
+        << "; each has errors of its own); choose one with --sensor ID\n";
     return kExitInput;
   }
   if (phases_seen.size() > 1) {

@@ -17,6 +17,7 @@ struct FitArgs {
   bool json = false;
   std::optional<std::string> session;   // without_iron / with_iron
   std::vector<std::string> selections;  // COLUMN=VALUE row filters
+  std::optional<std::string> sensor;    // the `sensor` column's rows of one (EXPORT's CSV)
   std::string file;
 };
 

@@ -33,6 +33,8 @@ int main(int argc, char** argv) {
   fit_cmd->add_option("--session", fit.session, "fit only this session: without_iron | with_iron");
   fit_cmd->add_option("--select", fit.selections,
                       "keep rows whose COLUMN equals VALUE (repeatable)");
+  fit_cmd->add_option("--sensor", fit.sensor,
+                      "the rows of one sensor (EXPORT's `sensor` column; a job of several)");
   fit_cmd->add_option("FILE.csv", fit.file, "samples")->required();
   magrig::cli::PlanArgs plan;
   auto* plan_cmd = app.add_subcommand(
@@ -152,6 +154,7 @@ int main(int argc, char** argv) {
     if (name == std::string("export")) {
       c->add_option("--session", d.session, "without_iron | with_iron");
       c->add_option("--phase", d.phase, "calibration | validation");
+      c->add_option("--sensor", d.sensor, "one sensor's rows (a job of several)");
       c->add_flag("--raw", d.raw,
                   "every reading with its time, attitude and rejection flag (CSV, or --json)");
     }

@@ -380,7 +380,7 @@ nlohmann::json Daemon::export_readings(const protocol::Request& r, long id) {
   page.csv_header = after == 0;
   for (const auto& x : rows)
     page.readings.push_back(
-        {x.session, x.phase, x.pose + 1, x.t, x.actual, x.field_nT, x.rejected});
+        {x.session, x.phase, x.pose + 1, x.t, x.actual, x.field_nT, x.rejected, x.sensor});
   return reply(r, "EXPORT", readings_page_json(page));
 }
 

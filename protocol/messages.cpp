@@ -24,10 +24,10 @@ nlohmann::json pose_json(const PoseEntry& p) {
 
 std::string pose_csv_row(const PoseEntry& p) {
   char line[256];
-  std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f\n",
+  std::snprintf(line, sizeof line, "%s,%s,%d,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%.3f,%s\n",
                 p.session.c_str(), std::string(to_string(p.phase)).c_str(), p.pose,
                 p.attitude.yaw_deg, p.attitude.pitch_deg, p.attitude.roll_deg, p.field_nT.x(),
-                p.field_nT.y(), p.field_nT.z(), p.samples, p.spread_nT);
+                p.field_nT.y(), p.field_nT.z(), p.samples, p.spread_nT, p.sensor.c_str());
   return line;
 }
 
@@ -45,7 +45,8 @@ nlohmann::json poses_export_json(long job, const std::vector<PoseEntry>& poses) 
 }
 
 nlohmann::json reading_json(const ReadingEntry& r) {
-  return {{"session", r.session},
+  return {{"sensor", r.sensor},
+          {"session", r.session},
           {"phase", to_string(r.phase)},
           {"pose", r.pose},
           {"t_s", r.t_s},
@@ -56,10 +57,10 @@ nlohmann::json reading_json(const ReadingEntry& r) {
 
 std::string reading_csv_row(const ReadingEntry& r) {
   char line[256];
-  std::snprintf(line, sizeof line, "%s,%s,%d,%.6f,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d\n",
+  std::snprintf(line, sizeof line, "%s,%s,%d,%.6f,%.4f,%.4f,%.4f,%.3f,%.3f,%.3f,%d,%s\n",
                 r.session.c_str(), std::string(to_string(r.phase)).c_str(), r.pose, r.t_s,
                 r.attitude.yaw_deg, r.attitude.pitch_deg, r.attitude.roll_deg, r.field_nT.x(),
-                r.field_nT.y(), r.field_nT.z(), r.rejected ? 1 : 0);
+                r.field_nT.y(), r.field_nT.z(), r.rejected ? 1 : 0, r.sensor.c_str());
   return line;
 }
 

@@ -35,7 +35,7 @@ struct PoseEntry {
 nlohmann::json pose_json(const PoseEntry& p);
 // EXPORT: the poses as the CSV `magrigctl fit` reads.
 inline constexpr const char* kPosesCsvHeader =
-    "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT";
+    "session,phase,pose,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,num_samples,spread_nT,sensor";
 std::string pose_csv_row(const PoseEntry& p);  // with its newline
 // POSES' reply fields: a page of the poses from `offset` (0-based) of `total`.
 nlohmann::json poses_page_json(long job, long offset, std::size_t total,
@@ -52,9 +52,11 @@ struct ReadingEntry {
   Attitude attitude;  // its pose's encoder attitude
   Vec3 field_nT = Vec3::Zero();
   bool rejected = false;
+  std::string sensor = "m0";
 };
+// `sensor` last: the columns before it stay where scripts written for one sensor read them.
 inline constexpr const char* kReadingsCsvHeader =
-    "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected";
+    "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected,sensor";
 nlohmann::json reading_json(const ReadingEntry& r);
 std::string reading_csv_row(const ReadingEntry& r);  // with its newline
 // EXPORT raw's reply fields: one page of readings after a cursor.

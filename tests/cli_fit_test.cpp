@@ -470,3 +470,53 @@ TEST_F(CliFit, CalibrationAndApplyRefuseBadInputAndLeaveAnEarlierOutputAlone) {
   EXPECT_EQ(read(kept), "an earlier export\n");
   EXPECT_FALSE(fs::exists(kept.string() + ".partial"));
 }
+
+// EXPORT's CSV of a job of several sensors holds every sensor's rows under the same pose
+// numbers: fitting them together would mix sensors with errors of their own, so it is refused
+// naming them; `--sensor` fits one, exactly as its rows alone.
+TEST_F(CliFit, RowsOfSeveralSensorsAreRefusedUntilOneIsChosenAndThenFitAsItsOwnRowsAlone) {
+  auto sensor_rows = [&](int seed, const std::string& sensor, bool header) {
+    const ProcessRun g = run(sim() + " generate --raw --readings 4 --schedule paper-18 --seed " +
+                             std::to_string(seed));
+    EXPECT_EQ(g.status, 0) << g.err;
+    std::stringstream in(g.out);
+    std::string line, out;
+    bool seen_header = false;
+    while (std::getline(in, line)) {
+      if (line.empty() || line[0] == '#') continue;
+      if (!seen_header) {
+        seen_header = true;
+        if (header) out += line + ",sensor\n";
+        continue;
+      }
+      out += line + "," + sensor + "\n";
+    }
+    return out;
+  };
+  const std::string tail = sensor_rows(12, "tail", true);
+  const auto both =
+      file("both.csv", sensor_rows(11, "nose", true) + tail.substr(tail.find('\n') + 1));
+  const auto alone = file("tail.csv", tail);
+  ProcessRun r = run(ctl() + " fit --json --session without_iron " + both.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_TRUE(r.out.empty());
+  EXPECT_NE(r.err.find("more than one sensor (at least nose and tail"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("--sensor ID"), std::string::npos) << r.err;
+  r = run(ctl() + " fit --json --session without_iron --sensor tail " + both.string());
+  ASSERT_EQ(r.status, 0) << r.err;
+  const ProcessRun own = run(ctl() + " fit --json --session without_iron " + alone.string());
+  ASSERT_EQ(own.status, 0) << own.err;
+  const auto chosen = nlohmann::json::parse(r.out), single = nlohmann::json::parse(own.out);
+  EXPECT_EQ(chosen["poses"], 18);
+  EXPECT_EQ(chosen["samples"], single["samples"]);
+  for (int k = 0; k < 3; ++k)
+    EXPECT_DOUBLE_EQ(chosen["offset_nT"][k].get<double>(), single["offset_nT"][k].get<double>());
+  r = run(ctl() + " fit --sensor nobody --session without_iron " + both.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("no rows match the selection"), std::string::npos) << r.err;
+  const ProcessRun g = run(sim() + " generate --seed 13 --schedule paper-18");
+  const auto no_column = file("none.csv", g.out);
+  r = run(ctl() + " fit --sensor tail --session without_iron " + no_column.string());
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("--sensor: the file has no sensor column"), std::string::npos) << r.err;
+}

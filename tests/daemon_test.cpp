@@ -449,7 +449,8 @@ TEST(Daemon, RawExportHoldsEveryReadingWithItsTimeAttitudeAndRejectionFlag) {
   std::istringstream csv(run_command(ctl + " export --raw " + std::to_string(id)));
   std::string line;
   std::getline(csv, line);
-  EXPECT_EQ(line, "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected");
+  EXPECT_EQ(line,
+            "session,phase,pose,t_s,yaw_deg,pitch_deg,roll_deg,bx_nT,by_nT,bz_nT,rejected,sensor");
   struct Pose {
     Vec3 sum = Vec3::Zero();
     int kept = 0, rejected = 0;
@@ -462,7 +463,8 @@ TEST(Daemon, RawExportHoldsEveryReadingWithItsTimeAttitudeAndRejectionFlag) {
     std::vector<std::string> f;
     std::stringstream ss(line);
     for (std::string cell; std::getline(ss, cell, ',');) f.push_back(cell);
-    ASSERT_EQ(f.size(), 11u) << line;
+    ASSERT_EQ(f.size(), 12u) << line;
+    EXPECT_EQ(f[11], "m0") << line;  // the one sensor of `magnetometer`
     ++rows;
     auto& p = poses[{f[1], std::stoi(f[2])}];
     p.t.push_back(std::stod(f[3]));

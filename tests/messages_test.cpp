@@ -121,11 +121,13 @@ TEST(Messages, PagesOfPosesAndReadingsSayWhereTheyAre) {
   pose.field_nT = Vec3(1, 2, 3);
   pose.samples = 8;
   pose.spread_nT = 0.5;
+  pose.sensor = "tail";
   json exported = poses_export_json(4, {pose});
   EXPECT_EQ(exported.at("job"), 4);
-  EXPECT_EQ(exported.at("csv"),
-            std::string(kPosesCsvHeader) +
-                "\nwithout_iron,calibration,3,10.0000,20.0000,30.0000,1.000,2.000,3.000,8,0.500\n");
+  EXPECT_EQ(
+      exported.at("csv"),
+      std::string(kPosesCsvHeader) +
+          "\nwithout_iron,calibration,3,10.0000,20.0000,30.0000,1.000,2.000,3.000,8,0.500,tail\n");
   json page = poses_page_json(4, 1000, 1001, {pose});
   EXPECT_EQ(page.at("offset"), 1000);
   EXPECT_EQ(page.at("total"), 1001);
@@ -137,7 +139,7 @@ TEST(Messages, PagesOfPosesAndReadingsSayWhereTheyAre) {
   readings.total = 2;
   readings.next = 17;
   readings.readings = {
-      ReadingEntry{"with_iron", Phase::validation, 2, 1.5, {1, 2, 3}, Vec3(4, 5, 6), true}};
+      ReadingEntry{"with_iron", Phase::validation, 2, 1.5, {1, 2, 3}, Vec3(4, 5, 6), true, "nose"}};
   json first = readings_page_json([&] {
     auto p = readings;
     p.csv_header = true;
@@ -145,7 +147,7 @@ TEST(Messages, PagesOfPosesAndReadingsSayWhereTheyAre) {
   }());
   EXPECT_EQ(first.at("csv"), std::string(kReadingsCsvHeader) +
                                  "\nwith_iron,validation,2,1.500000,1.0000,2.0000,3.0000,4.000,"
-                                 "5.000,6.000,1\n");
+                                 "5.000,6.000,1,nose\n");
   EXPECT_EQ(first.at("count"), 1);
   EXPECT_EQ(first.at("next"), 17);
   EXPECT_EQ(first.at("raw"), true);
@@ -157,6 +159,7 @@ TEST(Messages, PagesOfPosesAndReadingsSayWhereTheyAre) {
   EXPECT_FALSE(objects.contains("csv"));
   EXPECT_EQ(objects.at("readings").at(0).at("rejected"), true);
   EXPECT_EQ(objects.at("readings").at(0).at("phase"), "validation");
+  EXPECT_EQ(objects.at("readings").at(0).at("sensor"), "nose");
 }
 
 // Where a message spells an attitude otherwise than as [yaw, pitch, roll] under a key ending in

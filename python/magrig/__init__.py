@@ -214,6 +214,7 @@ class Reading:
     attitude_deg: Vector3
     field_nT: Vector3
     rejected: bool  # left out of the pose's mean as a spike
+    sensor: str = "m0"  # the sensor's id (a fixture of several: `magnetometers`)
 
 
 @dataclass(frozen=True)
@@ -505,7 +506,8 @@ class Client:
                               "format": "json", "limit": READINGS_PER_PAGE})
             page: List[Reading] = self._shape("EXPORT raw reply", lambda: [
                 Reading(_str(x["session"]), _str(x["phase"]), _int(x["pose"]), _num(x["t_s"]),
-                        _vec(x["attitude_deg"]), _vec(x["field_nT"]), _bool(x["rejected"]))
+                        _vec(x["attitude_deg"]), _vec(x["field_nT"]), _bool(x["rejected"]),
+                        _str(x.get("sensor", "m0")))
                 for x in r["readings"]])
             yield from page
             more, next_after = self._shape("EXPORT raw reply", lambda: (

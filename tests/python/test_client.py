@@ -162,6 +162,7 @@ class ClientAgainstDaemon(unittest.TestCase):
             # readings(): every stored reading; each pose's mean is its kept readings' mean.
             readings = list(c.readings(job))
             self.assertEqual(len(readings), j.samples_stored)
+            self.assertEqual({r.sensor for r in readings}, {"m0"})  # `magnetometer`: one, m0
             for p in j.poses:
                 kept = [r.field_nT for r in readings
                         if (r.session, r.phase, r.pose) == (p.session, p.phase, p.pose)
