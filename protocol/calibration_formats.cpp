@@ -163,6 +163,22 @@ Result<Mat3> symmetric_for(const CalibrationForExport& c, std::string_view consu
   return polar->symmetric;
 }
 
+// The mounting a vector fit measured, as the firmware's nearest preset: a comment line saying
+// what is left over, and a note when that is more than the fit can call zero.
+void mounting_note(const CalibrationForExport::Preset& preset, const std::string& parameter,
+                   ExportedCalibration& e) {
+  char left[32];
+  std::snprintf(left, sizeof left, "%.2f", preset.angle_left_deg);
+  e.text += "# The mounting the vector fit measured is " + std::string(left) + "° from " +
+            preset.name + ", the preset nearest it: " + parameter + " " +
+            std::to_string(preset.value) + "\n";
+  if (preset.angle_left_deg > 0.5)
+    e.notes.push_back(parameter + " " + std::to_string(preset.value) + " (" + preset.name +
+                      ") is " + left +
+                      "° from the mounting the fit measured: the firmware turns the field by the "
+                      "preset only, and the rest stays in its heading");
+}
+
 Result<ExportedCalibration> as_ardupilot(const CalibrationForExport& c, int instance) {
   ExportedCalibration e;
   auto m = symmetric_for(c, "ArduPilot", e.notes);
@@ -185,6 +201,10 @@ Result<ExportedCalibration> as_ardupilot(const CalibrationForExport& c, int inst
   param("COMPASS_ODI" + n + "_Y", (*m)(0, 2));
   param("COMPASS_ODI" + n + "_Z", (*m)(1, 2));
   param("COMPASS_SCALE" + n, 1.0);
+  if (c.ardupilot_orient) {
+    mounting_note(*c.ardupilot_orient, "COMPASS_ORIENT" + n, e);
+    e.text += "COMPASS_ORIENT" + n + " " + std::to_string(c.ardupilot_orient->value) + "\n";
+  }
   // The ranges ArduPilot's own calibrator and arming checks accept (COMPASS_OFFS_MAX's default,
   // the parameters' documented ranges).
   if (ofs_mG.cwiseAbs().maxCoeff() > 1800)
@@ -214,7 +234,7 @@ Result<ExportedCalibration> as_px4(const CalibrationForExport& c, int instance) 
       "SCALE (diagonal) and ODIAG (xy, xz, yz); gauss.\n"
       "# QGroundControl's parameter file: Vehicle-Id Component-Id Name Value Type (9: float).\n"
       "# Keep the vehicle's own " +
-      p + "ID and " + p + "ROT.\n";
+      p + "ID" + (c.px4_rot ? "" : " and " + p + "ROT") + ".\n";
   auto param = [&](const std::string& name, double v) {
     e.text += "1\t1\t" + name + "\t" + real(v, kFloat) + "\t9\n";
   };
@@ -224,6 +244,10 @@ Result<ExportedCalibration> as_px4(const CalibrationForExport& c, int instance) 
   param(p + "XODIAG", (*m)(0, 1));
   param(p + "YODIAG", (*m)(0, 2));
   param(p + "ZODIAG", (*m)(1, 2));
+  if (c.px4_rot) {
+    mounting_note(*c.px4_rot, p + "ROT", e);
+    e.text += "1\t1\t" + p + "ROT\t" + std::to_string(c.px4_rot->value) + "\t6\n";  // int32
+  }
   for (int k = 0; k < 3; ++k)
     if ((*m)(k, k) < 0.1 || (*m)(k, k) > 3.0) {
       e.notes.push_back(
@@ -388,6 +412,21 @@ Result<CalibrationForExport> calibration_from_json(const json& j, std::string so
     auto sd = vec3(j["sd"], "offset_nT", source + ": sd");
     if (!sd) return sd.error();
     c.offset_sd_nT = *sd;
+  }
+  // A vector fit's mounting: each firmware's nearest preset (absent from other fits).
+  if (j.contains("mount") && j["mount"].is_object() && j["mount"].contains("nearest")) {
+    const json& nearest = j["mount"]["nearest"];
+    for (auto [key, out] :
+         {std::pair{"ardupilot", &c.ardupilot_orient}, std::pair{"px4", &c.px4_rot}}) {
+      if (!nearest.contains(key)) continue;
+      const json& p = nearest[key];
+      if (!p.is_object() || !p.contains("name") || !p["name"].is_string() || !p.contains("value") ||
+          !p["value"].is_number_integer() || !p.contains("angle_left_deg") ||
+          !p["angle_left_deg"].is_number())
+        return make_error(Errc::bad_input, source + ": mount.nearest." + key +
+                                               ": {name, value, angle_left_deg} expected");
+      *out = CalibrationForExport::Preset{p["name"], p["value"], p["angle_left_deg"]};
+    }
   }
   // Results stored before warnings had codes hold the message alone: "note" stands for it.
   if (j.contains("warnings") && j["warnings"].is_array()) {

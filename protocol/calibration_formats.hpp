@@ -37,6 +37,14 @@ struct CalibrationForExport {
   std::string source;                 // "magrigd job 3, session with_iron" or a file name
   nlohmann::json sensor;              // the job's sensor object, when it has one
   std::vector<std::string> warnings;  // the fit's warning codes
+  // A vector fit's mounting: the firmware's preset nearest it (the API object's
+  // mount.nearest), written as COMPASS_ORIENT* / CAL_MAGn_ROT with the angle left stated.
+  struct Preset {
+    std::string name;  // ROTATION_YAW_45
+    int value = 0;
+    double angle_left_deg = 0;
+  };
+  std::optional<Preset> ardupilot_orient, px4_rot;
 };
 
 // From the calibration object of docs/api.md (FIT replies, JOB results, `magrigctl fit --json`)

@@ -93,7 +93,8 @@ std::map<std::string, double> parameters(const std::string& text, bool qgc) {
     int vehicle, component, type;
     if (qgc) {
       f >> vehicle >> component >> name >> value >> type;
-      EXPECT_EQ(type, 9) << line;  // MAV_PARAM_TYPE_REAL32: the parameters are floats
+      // MAV_PARAM_TYPE_REAL32 (9): the calibration's floats; INT32 (6): the rotation preset.
+      EXPECT_EQ(type, name.ends_with("_ROT") ? 6 : 9) << line;
     } else {
       f >> name >> value;
     }
@@ -441,6 +442,66 @@ TEST(CalibrationExport, SecondCompassInstancesNameTheirOwnParameters) {
   e = export_calibration(c, o);
   ASSERT_TRUE(e.ok());
   EXPECT_TRUE(parameters(e->text, true).count("CAL_MAG3_ZODIAG"));
+}
+
+// A vector fit's mounting goes out as the firmware's own rotation parameter for the instance
+// named — the preset nearest the measured mounting — with the angle left stated, never a
+// silent snap: a sensor turned 30° in yaw is COMPASS_ORIENT2 1 / CAL_MAG1_ROT 1 (YAW_45) with
+// 15° left, noted; one turned 90° is YAW_90 with nothing to note; other fits write none.
+TEST(CalibrationExport, AVectorFitsMountingIsTheNearestPresetsParameterWithTheAngleLeft) {
+  for (const double yaw_deg : {30.0, 90.0}) {
+    SCOPED_TRACE(yaw_deg);
+    magrig::Calibration fit;
+    fit.method = magrig::Method::vector;
+    fit.matrix = symmetric_w();
+    fit.offset_nT = Vec3(-264.7, 1322.5, -894.1);
+    fit.field_nT = 47245.99;
+    magrig::VectorSolution v;
+    // v_sensor = Q·v_table for a sensor turned yaw_deg about z: Q = Rz(yaw)ᵀ.
+    v.mount_rotation =
+        Eigen::AngleAxisd(yaw_deg * M_PI / 180, Vec3::UnitZ()).toRotationMatrix().transpose();
+    v.mount_sd_deg = Vec3(0.01, 0.01, 0.01);
+    fit.vector = v;
+    const auto c = calibration_from_json(to_json(fit), "job 7");
+    ASSERT_TRUE(c.ok()) << c.error().message;
+    ExportOptions o;
+    o.format = CalibrationFormat::ardupilot;
+    o.instance = 2;
+    auto e = export_calibration(*c, o);
+    ASSERT_TRUE(e.ok());
+    const auto ap = parameters(e->text, false);
+    const int preset = yaw_deg == 30 ? 1 : 2;  // ROTATION_YAW_45, ROTATION_YAW_90 in both
+    EXPECT_EQ(ap.at("COMPASS_ORIENT2"), preset) << e->text;
+    EXPECT_EQ(ap.count("COMPASS_ORIENT"), 0u);
+    const std::string left =
+        yaw_deg == 30 ? "15.00° from ROTATION_YAW_45" : "0.00° from ROTATION_YAW_90";
+    EXPECT_NE(e->text.find(left), std::string::npos) << e->text;
+    const bool noted = std::any_of(e->notes.begin(), e->notes.end(), [](const std::string& n) {
+      return n.find("COMPASS_ORIENT2 1 (ROTATION_YAW_45) is 15.00°") != std::string::npos;
+    });
+    EXPECT_EQ(noted, yaw_deg == 30);
+    o.format = CalibrationFormat::px4;
+    o.instance = 1;
+    e = export_calibration(*c, o);
+    ASSERT_TRUE(e.ok());
+    const auto px = parameters(e->text, true);
+    EXPECT_EQ(px.at("CAL_MAG1_ROT"), preset) << e->text;
+    EXPECT_NE(e->text.find("1\t1\tCAL_MAG1_ROT\t" + std::to_string(preset) + "\t6\n"),
+              std::string::npos)
+        << "an int32 parameter";
+    EXPECT_EQ(e->text.find("Keep the vehicle's own CAL_MAG1_ID and"), std::string::npos);
+  }
+  // An ellipsoid fit knows no mounting: no rotation parameter, the vehicle's own kept.
+  ExportOptions o;
+  o.format = CalibrationFormat::px4;
+  auto e = export_calibration(calibration(symmetric_w()), o);
+  ASSERT_TRUE(e.ok());
+  EXPECT_EQ(parameters(e->text, true).count("CAL_MAG0_ROT"), 0u);
+  EXPECT_NE(e->text.find("Keep the vehicle's own CAL_MAG0_ID and CAL_MAG0_ROT"), std::string::npos);
+  o.format = CalibrationFormat::ardupilot;
+  e = export_calibration(calibration(symmetric_w()), o);
+  ASSERT_TRUE(e.ok());
+  EXPECT_EQ(parameters(e->text, false).count("COMPASS_ORIENT"), 0u);
 }
 
 // FIT's reply lists residuals up to kMaxResidualsInReply; beyond, a summary whose quantiles are
