@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <iostream>
 #include <sstream>
@@ -394,6 +395,43 @@ struct Command {
   const char* name;
   int (*run)(Session&, const std::string& command);
 };
+// history SERIAL: every calibration of that unit, a line each (or HISTORY's reply, --json).
+int history(Session& s, const std::string&) {
+  auto r = s.ask({{"class", "HISTORY"}, {"serial", s.a.serial}});
+  if (!r) return s.status;
+  if (s.a.json) {
+    s.out << r->dump() << "\n";
+    return 0;
+  }
+  const auto list = r->value("calibrations", nlohmann::json::array());
+  if (list.empty()) {
+    s.out << "no calibrations of serial " << s.a.serial << " in the store\n";
+    return 0;
+  }
+  for (const auto& c : list) {
+    const std::time_t t = static_cast<std::time_t>(c.value("updated", 0.0));
+    char when[32];
+    std::strftime(when, sizeof when, "%Y-%m-%d %H:%M:%S", std::gmtime(&t));
+    s.out << "job " << c.value("job", 0L) << "  sensor " << c.value("sensor", "") << "  "
+          << c.value("state", "") << "  " << when << " UTC";
+    const nlohmann::json sessions = c.value("sessions", nlohmann::json::object());
+    for (const auto& [session, fit] : sessions.items()) {
+      char line[160];
+      const auto ofs = fit.value("offset_nT", nlohmann::json::array());
+      if (ofs.size() == 3 && fit.value("residual_rms_nT", nlohmann::json()).is_number())
+        std::snprintf(line, sizeof line, "  %s: offset %.1f %.1f %.1f nT, residual %.2f nT",
+                      session.c_str(), ofs[0].get<double>(), ofs[1].get<double>(),
+                      ofs[2].get<double>(), fit["residual_rms_nT"].get<double>());
+      else
+        std::snprintf(line, sizeof line, "  %s", session.c_str());
+      s.out << line;
+    }
+    if (c.contains("failed")) s.out << "  (failed: " << c["failed"].get<std::string>() << ")";
+    s.out << "\n";
+  }
+  return 0;
+}
+
 constexpr Command kCommands[] = {
     {"status", query},
     {"jobs", query},
@@ -409,6 +447,7 @@ constexpr Command kCommands[] = {
     {"resume", job_action},
     {"job", job},
     {"export", export_poses},
+    {"history", history},
     {"watch", watch},
     {"wait", watch},
 };

@@ -36,6 +36,7 @@ struct DaemonArgs {
   std::string sensor;  // result, calibration JOB, export: one sensor's (a job of several)
   bool raw = false;    // export: every reading instead of the pose means
   std::string output;  // report: -o FILE (else stdout)
+  std::string serial;  // history: the unit's serial number
   SubmitArgs submit;
   CalibrationArgs calibration;  // `calibration JOB`
   PlanArgs plan;                // `plan --daemon`

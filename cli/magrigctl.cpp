@@ -159,6 +159,11 @@ int main(int argc, char** argv) {
                   "every reading with its time, attitude and rejection flag (CSV, or --json)");
     }
   }
+  auto* history = add("history", "every calibration of one unit in the store, by its serial");
+  history
+      ->add_option("SERIAL", d.serial, "the instrument's serial, or the spec's sensors.ID.serial")
+      ->required();
+  history->add_flag("--json", d.json, "HISTORY's reply");
   auto* report =
       add("report", "the job's calibration report: one HTML file that opens offline and prints");
   report->add_option("JOB", d.job, "job number")->required();

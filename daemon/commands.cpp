@@ -38,7 +38,7 @@ std::optional<long> job_id(const protocol::Request& r) {
 
 std::span<const Daemon::Command> Daemon::commands() {
   // In the order the unknown-command message names them.
-  static constexpr std::array<Command, 16> kCommands = {{
+  static constexpr std::array<Command, 17> kCommands = {{
       {"VERSION", false, &Daemon::on_version},
       {"STATUS", false, &Daemon::on_status},
       {"SUBMIT", true, &Daemon::on_submit},
@@ -55,6 +55,7 @@ std::span<const Daemon::Command> Daemon::commands() {
       {"EXPORT", false, &Daemon::on_job_read},
       {"POSES", false, &Daemon::on_job_read},
       {"REPORT", false, &Daemon::on_job_read},
+      {"HISTORY", false, &Daemon::on_history},
   }};
   return kCommands;
 }
@@ -193,6 +194,54 @@ nlohmann::json Daemon::on_jobs(protocol::Request& r, ClientInfo&) {
     list.push_back(e);
   }
   return reply(r, "JOBS", {{"jobs", list}});
+}
+
+// HISTORY: every calibration of one unit in the store, by its serial (the instrument's, or the
+// spec's `sensors.ID.serial`), across jobs and whichever sensor id it had in each.
+nlohmann::json Daemon::on_history(protocol::Request& r, ClientInfo& client) {
+  if (!r.body.contains("serial") || !r.body["serial"].is_string() ||
+      r.body["serial"].get<std::string>().empty() ||
+      r.body["serial"].get<std::string>().size() > 200)
+    return error(r.id, errc::bad_request, "HISTORY needs \"serial\": a text of 1–200 characters");
+  const auto req = own(r);
+  return defer(
+      *request_worker_, *req, client,
+      [this, req] {
+        const std::string serial = req->body["serial"];
+        auto list = nlohmann::json::array();
+        for (const auto& [job, text] :
+             store_->jobs_with_result_holding(nlohmann::json(serial).dump())) {
+          const auto result = nlohmann::json::parse(text, nullptr, false);
+          if (!result.is_object() || !result.contains("serials") || !result["serials"].is_object())
+            continue;
+          for (const auto& [sensor, s] : result["serials"].items()) {
+            if (s != serial) continue;
+            const nlohmann::json& mine =
+                result.contains("sensors") && result["sensors"].contains(sensor)
+                    ? result["sensors"][sensor]
+                    : result;
+            nlohmann::json e{{"job", job.id},
+                             {"sensor", sensor},
+                             {"state", to_string(job.state)},
+                             {"created", job.created},
+                             {"updated", job.updated},
+                             {"schedule_name", job.schedule_name},
+                             {"serial_source", mine.value("serial_source", "")}};
+            if (!job.reason.empty()) e["reason"] = job.reason;
+            const nlohmann::json sessions = mine.value("sessions", nlohmann::json::object());
+            for (const auto& [session, fit] : sessions.items())
+              e["sessions"][session] = {
+                  {"method", fit.value("method", "")},
+                  {"offset_nT", fit.value("offset_nT", nlohmann::json())},
+                  {"field_nT", fit.value("field_nT", nlohmann::json())},
+                  {"residual_rms_nT", fit.value("residual_rms_nT", nlohmann::json())}};
+            if (mine.contains("failed")) e["failed"] = mine["failed"];
+            list.push_back(e);
+          }
+        }
+        return reply(*req, "HISTORY", {{"serial", serial}, {"calibrations", list}});
+      },
+      busy_message(r.cls));
 }
 
 nlohmann::json Daemon::on_watch(protocol::Request& r, ClientInfo& client) {

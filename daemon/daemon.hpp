@@ -55,6 +55,7 @@ class Daemon {
   nlohmann::json on_abort(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_resume(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_jobs(protocol::Request& r, ClientInfo& client);
+  nlohmann::json on_history(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_watch(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_estop(protocol::Request& r, ClientInfo& client);
   nlohmann::json on_reset(protocol::Request& r, ClientInfo& client);

@@ -2,6 +2,7 @@
 // stored on its own: one failed fit leaves the other session's result.
 #include <algorithm>
 #include <map>
+#include <tuple>
 
 #include "calib/compensation.hpp"
 #include "daemon/runner.hpp"
@@ -162,6 +163,10 @@ std::optional<Runner::JobFailure> Runner::fit_and_report(long id, const JobSpec&
     SensorFits fits = fit_sensor(of(sensors_[k]->id()), spec, opt);
     if (const auto f = failed_sensors_.find(sensors_[k]->id()); f != failed_sensors_.end())
       fits.result.failed = f->second;
+    if (const auto s = serials_.find(sensors_[k]->id()); s != serials_.end()) {
+      std::tie(fits.result.serial, fits.result.serial_source) = s->second;
+      result.serials[s->first] = s->second.first;
+    }
     any_fitted = any_fitted || !fits.result.sessions.empty();
     if (!fits.failure.empty()) {
       if (k == lead) failure = fits.failure;

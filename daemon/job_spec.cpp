@@ -187,9 +187,11 @@ nlohmann::json JobSpec::to_json() const {
   for (const auto& a : validation) j["validation"].push_back(protocol::attitude_json(a));
   j["samples_per_pose"] = samples_per_pose;
   j["discard_per_pose"] = discard_per_pose;
-  for (const auto& [id, r] : sensors)
+  for (const auto& [id, r] : sensors) {
     j["sensors"][id] = {{"samples_per_pose", r.samples_per_pose},
                         {"discard_per_pose", r.discard_per_pose}};
+    if (!r.serial.empty()) j["sensors"][id]["serial"] = r.serial;
+  }
   j["settle_s"] = settle_s;
   j["method"] = std::string(to_string(method));
   if (reference_field_nT) j["reference_field_nT"] = *reference_field_nT;
@@ -209,6 +211,14 @@ nlohmann::json JobSpec::to_json() const {
 
 namespace {
 
+// A serial is looked up across jobs (HISTORY): bounded, and no control characters.
+std::string serial_problem(const std::string& serial) {
+  if (serial.size() > 200) return std::to_string(serial.size()) + " characters; at most 200";
+  for (const char c : serial)
+    if (static_cast<unsigned char>(c) < ' ' || c == 0x7f) return "a control character";
+  return "";
+}
+
 // spec.samples_per_pose / discard_per_pose (every sensor's) and spec.sensors.ID.* (one sensor's,
 // which wins): each configured sensor's readings, the rest from its configuration.
 std::optional<std::string> parse_sensor_readings(const nlohmann::json& j, protocol::Reader& r,
@@ -217,7 +227,8 @@ std::optional<std::string> parse_sensor_readings(const nlohmann::json& j, protoc
   if (r.has("samples_per_pose")) r.integer("samples_per_pose", samples.emplace(), 1, 10000);
   if (r.has("discard_per_pose")) r.integer("discard_per_pose", discard.emplace(), 0, 10000);
   for (const auto& m : config.magnetometers)
-    s.sensors[m.id] = {samples.value_or(m.samples_per_pose), discard.value_or(m.discard_per_pose)};
+    s.sensors[m.id] = {samples.value_or(m.samples_per_pose), discard.value_or(m.discard_per_pose),
+                       ""};
   if (auto list = r.object("sensors")) {
     for (const auto& [id, _] : j["sensors"].items()) {
       list->known(id);
@@ -231,7 +242,10 @@ std::optional<std::string> parse_sensor_readings(const nlohmann::json& j, protoc
       if (!one) return list->finish();
       one->integer("samples_per_pose", it->second.samples_per_pose, 1, 10000);
       one->integer("discard_per_pose", it->second.discard_per_pose, 0, 10000);
+      one->text("serial", it->second.serial);
       if (auto e = one->finish()) return e;
+      if (auto why = serial_problem(it->second.serial); !why.empty())
+        return "spec.sensors." + id + ".serial: " + why;
     }
     if (auto e = list->finish()) return e;
   }
@@ -282,6 +296,16 @@ Result<JobSpec, std::string> parse_job_spec(const nlohmann::json& j, const Sched
     sensor->text("serial", s.sensor_serial);
     sensor->text("notes", s.sensor_notes);
     if (auto e = sensor->finish()) return *e;
+    if (!s.sensor_serial.empty() && !config.magnetometers.empty()) {
+      auto& first = s.sensors.at(config.magnetometers.front().id);
+      if (!first.serial.empty() && first.serial != s.sensor_serial)
+        return "spec.sensor.serial '" + s.sensor_serial + "' and spec.sensors." +
+               config.magnetometers.front().id + ".serial '" + first.serial +
+               "' name two units for one sensor";
+      if (auto why = serial_problem(s.sensor_serial); !why.empty())
+        return "spec.sensor.serial: " + why;
+      first.serial = s.sensor_serial;
+    }
   }
   if (auto e = r.finish()) return *e;
   // Words for people, bounded: a report is not a place for a megabyte of notes.

@@ -33,6 +33,10 @@ struct JobSpec {
   struct SensorReadings {
     int samples_per_pose = 20;
     int discard_per_pose = 3;
+    // spec.sensors.ID.serial (the first sensor's also spec.sensor.serial): which unit the job
+    // is for. An instrument that says its own serial must say this one, or the job fails before
+    // anything moves; one that cannot is known by it.
+    std::string serial;
   };
   std::map<std::string, SensorReadings> sensors;
   double settle_s = 0.5;

@@ -450,6 +450,7 @@ void Runner::run_job(long id) {
     return end_job(id, JobState::failed, s.error());
   if (auto why = ensure_devices(); !why.empty())
     return end_job(id, JobState::failed, "devices unavailable: " + why);
+  if (auto why = identify_sensors(*spec); !why.empty()) return end_job(id, JobState::failed, why);
   auto f = run_sessions(id, *spec);
   if (!f) f = fit_and_report(id, *spec);
   if (!f) return end_job(id, JobState::done, failed_sensors_reason());
@@ -501,6 +502,30 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
   if (abort_) return aborted();
   (void)store_.set_state(id, JobState::running, "");
   return std::nullopt;
+}
+
+std::string Runner::identify_sensors(const JobSpec& spec) {
+  serials_.clear();
+  for (const std::size_t k : active_sensors()) {
+    const std::string& sensor = sensors_[k]->id();
+    const auto readings = spec.sensors.find(sensor);
+    const std::string wanted = readings == spec.sensors.end() ? "" : readings->second.serial;
+    auto said = sensors_[k]->query_serial(liveness_);
+    if (!said) {  // the unit answers readings but not this query: known by the spec alone
+      spdlog::warn("sensor {}: no serial number from the instrument: {}", sensor,
+                   said.error().message);
+      said = std::optional<std::string>{};
+    }
+    if (*said && !wanted.empty() && **said != wanted)
+      return "sensor " + sensor + ": the instrument answers serial " + **said +
+             ", the spec names " + wanted + " (spec.sensors." + sensor +
+             ".serial): is another unit mounted there?";
+    if (*said)
+      serials_[sensor] = {**said, "instrument"};
+    else if (!wanted.empty())
+      serials_[sensor] = {wanted, "spec"};
+  }
+  return "";
 }
 
 std::vector<std::size_t> Runner::active_sensors() const {

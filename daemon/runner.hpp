@@ -128,6 +128,9 @@ class Runner {
   std::size_t lead_sensor() const;  // the first still answering (the first of all if none)
   // "" when no sensor failed, else each failed sensor with where and why (the job's reason).
   std::string failed_sensors_reason() const;
+  // Each active sensor's serial, from its instrument where it says one, else from the spec;
+  // "" when all agree, else why the job must not start (another unit than the spec names).
+  std::string identify_sensors(const JobSpec& spec);
   // The sensors a job needs at (session, phase, pose): configured, not failed in this run, and
   // without that pose stored.
   std::vector<std::size_t> sensors_missing(
@@ -220,6 +223,8 @@ class Runner {
   // where and why. The others go on; the job names them when it ends.
   std::map<std::string, std::string> failed_sensors_;
   std::vector<std::string> failed_fits_;  // "ID: fit of SESSION: …", with several sensors
+  // Each sensor's unit in this run of the job: id → {serial, "instrument" or "spec"}.
+  std::map<std::string, std::pair<std::string, std::string>> serials_;
   std::map<long, std::pair<JobState, std::string>> unsaved_;  // job → {state, reason}
   std::thread thread_;
 };

@@ -41,6 +41,11 @@ std::string SensorSampler::connect(Liveness& liveness) {
   return std::string(buf) + " (" + r.error().message + ")";
 }
 
+drivers::DeviceResult<std::optional<std::string>> SensorSampler::query_serial(Liveness& liveness) {
+  liveness.busy_at_least_for(config_.read_timeout + std::chrono::seconds(5));
+  return device_.serial_number();
+}
+
 // Why a burst does not look like one attitude, or "": a trend or a step across it, or a spread
 // far above the instrument's quantum and the session's stationary poses of this sensor.
 std::string SensorSampler::stationarity_problem(long job, const std::string& session,

@@ -57,6 +57,9 @@ class SensorSampler {
                                 const Host& host);
 
   void new_job() { clean_spreads_.clear(); }
+  // Asks the instrument its serial number (drivers::Magnetometer::serial_number): nullopt when
+  // it has no way to say it; an error when it did not answer.
+  drivers::DeviceResult<std::optional<std::string>> query_serial(Liveness& liveness);
   // Readings per second the instrument delivered (a running mean), 0 before the first burst.
   double delivered_rate_hz() const { return delivered_hz_.load(); }
 

@@ -452,6 +452,22 @@ std::vector<JobSummary> Store::jobs() {
   return out;
 }
 
+std::vector<std::pair<JobSummary, std::string>> Store::jobs_with_result_holding(
+    const std::string& text) {
+  std::lock_guard lock(mutex_);
+  // instr(): the text as it is, with no LIKE wildcards in it to escape.
+  Stmt s(db_,
+         "SELECT id, state, reason, schedule_name, created, updated, result FROM jobs "
+         "WHERE instr(result, ?) > 0 ORDER BY id");
+  s.bind(1, text);
+  std::vector<std::pair<JobSummary, std::string>> out;
+  while (s.step() == SQLITE_ROW) {
+    out.push_back({{s.l(0), JobState::queued, s.t(2), s.t(3), s.d(4), s.d(5)}, s.t(6)});
+    read_state(s.t(1), out.back().first.state, out.back().first.reason);
+  }
+  return out;
+}
+
 // Poses of a phase this magrigd does not know (a newer magrig's, a damaged row) are not served
 // (poses() and readings() skip them), so their job says so, as for an unknown state; the rows
 // are left as they are. One job's, or every job's (for JOBS) in one query.

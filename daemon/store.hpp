@@ -102,6 +102,9 @@ class Store {
   StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
   std::optional<JobRecord> job(long id);
   std::vector<JobSummary> jobs();
+  // The jobs whose stored result holds `text` (a serial's JSON form, for HISTORY), in order,
+  // each with its result's JSON text: a prefilter, the caller checks the result itself.
+  std::vector<std::pair<JobSummary, std::string>> jobs_with_result_holding(const std::string& text);
   std::vector<PoseRecord> poses(long job);                             // every sensor's
   std::vector<PoseRecord> poses(long job, const std::string& sensor);  // one sensor's
   std::vector<SampleRecord> samples(long job, const std::string& session, Phase phase, int pose,

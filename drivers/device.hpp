@@ -206,6 +206,11 @@ class Magnetometer {
   // n readings, the first `discard` of them dropped (settling after set/reset), within timeout.
   virtual DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                                       std::chrono::milliseconds timeout) = 0;
+  // The instrument's own serial number, after configure(); nullopt for an instrument that has
+  // no way to say it (the job spec's `sensors.ID.serial` then names it).
+  virtual DeviceResult<std::optional<std::string>> serial_number() {
+    return std::optional<std::string>{};
+  }
   virtual void close() = 0;
 };
 

@@ -52,7 +52,7 @@ void Hmr2300::stop_and_drain() {
   }
 }
 
-Status Hmr2300::command(const std::string& cmd, bool expect_ok) {
+Status Hmr2300::command(const std::string& cmd, bool expect_ok, std::string* reply_out) {
   if (auto w = link_.write(cmd, config_.reply_timeout); !w) return w;
   std::string reply;
   const auto deadline = std::chrono::steady_clock::now() + config_.reply_timeout;
@@ -71,6 +71,7 @@ Status Hmr2300::command(const std::string& cmd, bool expect_ok) {
     reply += *bytes;
   }
   reply.resize(reply.find('\r'));
+  if (reply_out) *reply_out = reply;
   const auto r = hmr2300::parse_reply(reply);
   if (r == hmr2300::Reply::reenter || r == hmr2300::Reply::write_disabled ||
       (expect_ok && r != hmr2300::Reply::ok))
@@ -93,6 +94,15 @@ Status Hmr2300::configure() {
   }
   decoder_.set_format(config_.format);
   return ok();
+}
+
+DeviceResult<std::optional<std::string>> Hmr2300::serial_number() {
+  if (!link_.is_open()) return device_error(DeviceErrc::not_connected, "HMR2300: open() first");
+  stop_and_drain();
+  std::string reply;
+  if (auto s = command(hmr2300::serial_number(config_.device_id), false, &reply); !s)
+    return s.error();
+  return hmr2300::parse_serial(reply);
 }
 
 DeviceResult<std::vector<FieldSample>> Hmr2300::read(int n, int discard,

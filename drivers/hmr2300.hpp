@@ -33,6 +33,8 @@ class Hmr2300 final : public Magnetometer {
 
   Status open() override;
   Status configure() override;
+  // *dd#: the serial the unit answers with ("SER# nnnn"); a unit that answers otherwise has none.
+  DeviceResult<std::optional<std::string>> serial_number() override;
   double resolution_nT() const override { return hmr2300::kNanoteslaPerCount; }
   DeviceResult<std::vector<FieldSample>> read(int n, int discard,
                                               std::chrono::milliseconds timeout) override;
@@ -40,7 +42,7 @@ class Hmr2300 final : public Magnetometer {
   MagnetometerStats stats() const;
 
  private:
-  Status command(const std::string& cmd, bool expect_ok);
+  Status command(const std::string& cmd, bool expect_ok, std::string* reply_out = nullptr);
   void stop_and_drain();
   Hmr2300Config config_;
   ByteLink link_;

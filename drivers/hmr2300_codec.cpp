@@ -38,6 +38,21 @@ std::string single_reading(int device) {
 std::string continuous(int device) {
   return command(device, "C");
 }
+std::string serial_number(int device) {
+  return command(device, "#");
+}
+std::optional<std::string> parse_serial(std::string_view line) {
+  constexpr std::string_view kTag = "SER#";
+  if (line.substr(0, kTag.size()) != kTag) return std::nullopt;
+  line.remove_prefix(kTag.size());
+  while (!line.empty() && line.front() == ' ') line.remove_prefix(1);
+  while (!line.empty() && (line.back() == ' ' || line.back() == '\n')) line.remove_suffix(1);
+  if (line.empty() || line.size() > 32) return std::nullopt;
+  for (char c : line)
+    if (!std::isalnum(static_cast<unsigned char>(c)) && c != '-' && c != '_' && c != '.')
+      return std::nullopt;
+  return std::string(line);
+}
 std::string query(int device) {
   return command(device, "Q");
 }

@@ -32,10 +32,13 @@ std::string single_reading(int device);   // *ddP
 std::string continuous(int device);       // *ddC (ESC stops)
 std::string query(int device);            // *ddQ
 std::string read_id();                    // *99ID=
+std::string serial_number(int device);    // *dd#: the unit's serial number, "SER# nnnn"
 bool valid_rate(int samples_per_s);
 
 enum class Reply { ok, reenter, write_disabled, other };
 Reply parse_reply(std::string_view line);  // "OK", "Re-enter", "WE_OFF"
+// The serial in a reply to *dd# ("SER# 0712345"), or nullopt for any other line.
+std::optional<std::string> parse_serial(std::string_view line);
 
 enum class Format { ascii, binary };
 

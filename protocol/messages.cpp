@@ -83,6 +83,10 @@ nlohmann::json readings_page_json(const ReadingsPage& p) {
 namespace {
 
 void add_sensor_result(nlohmann::json& j, const SensorResult& r) {
+  if (!r.serial.empty()) {
+    j["serial"] = r.serial;
+    j["serial_source"] = r.serial_source;
+  }
   for (const auto& [session, cal] : r.sessions) j["sessions"][session] = to_json(cal);
   for (const auto& [session, f] : r.fit_errors)
     j["fit_errors"][session] = {{"code", f.code}, {"message", f.message}};
@@ -110,6 +114,8 @@ nlohmann::json result_json(const JobResult& r) {
     if (!s.failed.empty()) one["failed"] = s.failed;
     j["sensors"][id] = std::move(one);
   }
+  // Every sensor's serial by id, the one sensor's too: what HISTORY looks a unit up by.
+  for (const auto& [id, s] : r.serials) j["serials"][id] = s;
   return j;
 }
 

@@ -82,12 +82,15 @@ struct SensorResult {
   std::optional<SessionComparison> comparison;  // Table 5
   std::vector<FitWarning> comparison_warnings;
   std::string failed;  // where and why the sensor stopped answering, "" when it did not
+  // Which unit: its serial, from the instrument ("instrument") or the spec ("spec"), "" unknown.
+  std::string serial, serial_source;
 };
 // The job's result: its lead sensor's at the top level (the one sensor of a `magnetometer`);
 // with several sensors, `sensors` holds every one's by id.
 struct JobResult : SensorResult {
   std::map<std::string, nlohmann::json> session_time_s, adaptive;  // by session name
   std::map<std::string, SensorResult> sensors;
+  std::map<std::string, std::string> serials;  // every sensor's known serial, by id
 };
 nlohmann::json result_json(const JobResult& r);
 

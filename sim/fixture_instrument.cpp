@@ -85,8 +85,16 @@ std::optional<std::string> parse_instrument_spec(const std::string& text, Instru
           return "mount-deg '" + value + "': YAW:PITCH:ROLL in degrees";
       if (n != 3) return "mount-deg '" + value + "': YAW:PITCH:ROLL in degrees";
       spec->mount_deg = Attitude{a[0], a[1], a[2]};
+    } else if (key == "serial") {
+      if (value.empty() || value.size() > 32 ||
+          !std::all_of(value.begin(), value.end(), [](unsigned char c) {
+            return std::isalnum(c) || c == '_' || c == '-' || c == '.';
+          }))
+        return "serial '" + value + "': 1 to 32 of A-Z, a-z, 0-9, _, - and .";
+      spec->serial = value;
     } else {
-      return "unknown key '" + key + "' (id, protocol, stream, rate-hz, mount-deg, port, pty)";
+      return "unknown key '" + key +
+             "' (id, protocol, stream, rate-hz, mount-deg, port, pty, serial)";
     }
   }
   return std::nullopt;
@@ -110,6 +118,11 @@ FixtureInstrument::FixtureInstrument(InstrumentSpec spec, std::uint64_t seed, st
     sensor_ = random_sensor(rig);
     iron_ = random_iron_block(rig);
     rng_.seed(rig());
+  }
+  if (spec_.serial.empty()) {
+    std::seed_seq own{seed, static_cast<std::uint64_t>(index), std::uint64_t{0x5E41}};
+    std::mt19937_64 draw(own);
+    spec_.serial = std::to_string(1000000 + draw() % 9000000);
   }
   // The mounting turns the table's frame into the sensor's before its own errors act.
   sensor_.sensor_matrix = sensor_.sensor_matrix * sensor_from_lab(spec_.mount_deg);
@@ -148,7 +161,7 @@ FixtureInstrument::Port FixtureInstrument::make_port(int fd, bool is_pty, double
   Port p;
   p.fd = fd;
   p.is_pty = is_pty;
-  const InstrumentOptions options{spec_.stream, spec_.stream_rate_hz};
+  const InstrumentOptions options{spec_.stream, spec_.stream_rate_hz, spec_.serial};
   for (const auto& e : instrument_emulators())
     if (spec_.protocol == e.protocol) p.instrument = e.make(options, now_s);
   if (!p.instrument)  // parse_instrument_spec admits only registered names
@@ -321,6 +334,7 @@ nlohmann::json FixtureInstrument::truth() const {
   const Mat3 q = a * eig.operatorInverseSqrt();
   const Attitude qa = attitude_from_rotation(q);
   return {{"protocol", spec_.protocol},
+          {"serial", spec_.serial},
           {"without_iron", session(model(false))},
           {"with_iron", session(model(true))},
           {"mount",

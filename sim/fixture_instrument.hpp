@@ -31,10 +31,13 @@ struct InstrumentSpec {
   Attitude mount_deg;
   int tcp_port = 0;  // 0: any free port
   bool pty = true;
+  // Its serial number, as an HMR2300 answers `*dd#`; empty: 7 digits drawn from the seed and
+  // its place on the fixture.
+  std::string serial;
 };
 
-// Parses "id=m1,protocol=ascii-line,stream,rate-hz=100,mount-deg=30:0:0,port=0,pty=0" over the
-// defaults in `spec`; returns why not.
+// Parses "id=m1,protocol=ascii-line,stream,rate-hz=100,mount-deg=30:0:0,port=0,pty=0,serial=S" over
+// the defaults in `spec`; returns why not.
 std::optional<std::string> parse_instrument_spec(const std::string& text, InstrumentSpec* spec);
 
 // Where the rig stands when a reading is taken.

@@ -14,7 +14,8 @@ constexpr double kCountsPerNanotesla = 15000.0 / 100000.0;
 
 class Hmr2300Emulator final : public InstrumentEmulator {
  public:
-  Hmr2300Emulator(bool continuous, double now_s) : continuous_(continuous), next_due_s_(now_s) {}
+  Hmr2300Emulator(bool continuous, double now_s, std::string serial)
+      : continuous_(continuous), next_due_s_(now_s), serial_(std::move(serial)) {}
 
   std::string receive(std::string_view bytes, double now_s, const ReadingSource& read) override {
     std::string out;
@@ -84,7 +85,8 @@ class Hmr2300Emulator final : public InstrumentEmulator {
     if (body == "Q")
       return std::string(binary_ ? "BINARY" : "ASCII") + " ON, R=" + std::to_string(rate_) + "\r";
     if (body == "ID=") return "ID= 00\r";
-    if (is_write_command(body)) return "OK\r";  // accepted; not modelled further
+    if (body == "#") return "SER# " + serial_ + "\r";  // the serial number query
+    if (is_write_command(body)) return "OK\r";         // accepted; not modelled further
     return "Re-enter\r";
   }
 
@@ -127,12 +129,14 @@ class Hmr2300Emulator final : public InstrumentEmulator {
   bool binary_ = false, continuous_ = false, write_enabled_ = false;
   int rate_ = 20;
   double next_due_s_ = 0;
+  std::string serial_;
 };
 
 }  // namespace
 
-std::unique_ptr<InstrumentEmulator> make_hmr2300(bool continuous_at_power_up, double now_s) {
-  return std::make_unique<Hmr2300Emulator>(continuous_at_power_up, now_s);
+std::unique_ptr<InstrumentEmulator> make_hmr2300(bool continuous_at_power_up, double now_s,
+                                                 std::string serial) {
+  return std::make_unique<Hmr2300Emulator>(continuous_at_power_up, now_s, std::move(serial));
 }
 
 }  // namespace magrig::sim

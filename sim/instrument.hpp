@@ -30,7 +30,9 @@ class InstrumentEmulator {
 // ID=, !BR=) without it is answered `WE_OFF` and not carried out, whatever came before.
 // continuous_at_power_up: the unit was stored (*ddSP) in continuous mode, so it streams from
 // the moment the port opens until ESC.
-std::unique_ptr<InstrumentEmulator> make_hmr2300(bool continuous_at_power_up, double now_s);
+// `*dd#` answers "SER# " and `serial`.
+std::unique_ptr<InstrumentEmulator> make_hmr2300(bool continuous_at_power_up, double now_s,
+                                                 std::string serial);
 
 // An FVM-400-style fluxgate: "x,y,z,total\r\n" in nT; "D" answers one line, "S1" streams at
 // 10 lines/s, "S0" stops. free_running: it streams at stream_rate_hz from the moment the port
@@ -42,6 +44,7 @@ std::unique_ptr<InstrumentEmulator> make_ascii_line(bool free_running, double st
 struct InstrumentOptions {
   bool streams_at_power_up = false;
   double stream_rate_hz = 10;
+  std::string serial;  // what an instrument that can say its serial number answers
 };
 
 // The simulator's instruments by protocol name (--magnetometer-protocol), in instruments.cpp,

@@ -525,7 +525,8 @@ int RigServer::run() {
     ready["magnetometer_pty"] = instruments_.front()->pty_path();
   nlohmann::json each = nlohmann::json::array();
   for (const auto& m : instruments_) {
-    nlohmann::json e{{"id", m->spec().id}, {"tcp_port", m->tcp_port()}};
+    nlohmann::json e{
+        {"id", m->spec().id}, {"tcp_port", m->tcp_port()}, {"serial", m->spec().serial}};
     if (!m->pty_path().empty()) e["pty"] = m->pty_path();
     each.push_back(e);
   }

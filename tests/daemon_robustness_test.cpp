@@ -44,7 +44,8 @@ TEST(DaemonRobustness, AClientThatNeverReadsIsDroppedOthersAreServed) {
   std::string io;
   EXPECT_EQ(other.request({{"class", "VERSION"}}, std::chrono::seconds(5), &io)["class"],
             "VERSION");
-  EXPECT_NE(d.log().find("dropped"), std::string::npos) << d.log().substr(0, 2000);
+  // Its log line comes through a pipe and a reader thread: waited for (bounded), not assumed.
+  EXPECT_TRUE(d.wait_for_log("dropped", std::chrono::seconds(20))) << d.log().substr(0, 2000);
 }
 
 TEST(DaemonRobustness, SighupReloadsSchedulesAndRefusesABrokenFile) {

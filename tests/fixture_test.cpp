@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
 #include <fstream>
 #include <iterator>
@@ -75,7 +76,7 @@ json sensor_config(const SimProcess& sim, const std::string& id) {
     if (e["id"] != id) continue;
     if (id == "board")
       return {
-          {"id", id},        {"driver", "hmr2300"},   {"transport", "serial"}, {"device", e["pty"]},
+          {"id", id},        {"driver", "hmr2300"},   {"transport", "serial"}, {"device", e.value("pty", "")},
           {"rate_sps", 154}, {"samples_per_pose", 8}, {"discard_per_pose", 2}};
     if (id == "flipped")
       return {{"id", id},
@@ -143,7 +144,7 @@ Vec3 rotation_between_deg(const Mat3& truth, const Mat3& estimate) {
 
 }  // namespace
 
-TEST(Fixture, FourSensorsOfTwoProtocolsAndFourMountingsEachMatchTheirOracleAndTheirMounting) {
+TEST(Fixture, FourSensorsOfTwoProtocolsEachMatchTheirOracleAndMounting) {
   TempDir dir;
   std::vector<std::string> args = sim_args();
   args.insert(args.end(), {"--truth", dir.path + "/truth.json"});
@@ -295,4 +296,84 @@ TEST(Fixture, OneSensorUnpluggedMidJobTheOthersFinishAndTheJobNamesItAndItsPose)
   const json st = status(*c);
   for (const auto& s : st["magnetometers"])
     EXPECT_EQ(s["connected"].get<bool>(), s["id"] != "flipped") << s.dump();
+}
+
+// Identity: an HMR2300 says its serial (`*dd#`), a fluxgate that cannot is named by the spec
+// (`sensors.ID.serial`); results carry both, HISTORY and `magrigctl history SERIAL` find a unit's
+// calibrations across jobs whichever sensor id it had, and a spec naming another unit than the
+// one that answers fails the job before anything moves.
+TEST(Fixture, SerialsFromTheInstrumentOrTheSpecFindAUnitsCalibrationsAcrossJobs) {
+  TempDir dir;
+  SimProcess sim({"--instrument", "id=board,protocol=hmr2300,serial=HX-0712345,pty=0",
+                  "--instrument", "id=skewed,protocol=ascii-line,stream,rate-hz=100,pty=0"});
+  json config = sim_daemon_config(sim, dir.path);
+  config.erase("magnetometer");
+  for (const char* id : {"board", "skewed"}) {
+    json s = sensor_config(sim, id);
+    if (std::string(id) == "board") {  // no pty here: its TCP port
+      s.erase("device");
+      s["transport"] = "tcp";
+      s["port"] = sim.info()["instruments"][0]["tcp_port"];
+    }
+    config["magnetometers"].push_back(s);
+  }
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  auto spec_for = [](const std::string& fluxgate_serial, const std::string& board_serial) {
+    json spec = small_spec(false);
+    spec["operator_steps"] = "auto";
+    spec["sensors"]["skewed"]["serial"] = fluxgate_serial;
+    if (!board_serial.empty()) spec["sensors"]["board"]["serial"] = board_serial;
+    return spec;
+  };
+  std::vector<long> jobs;
+  for (const char* fluxgate : {"FG-7", "FG-8"}) {
+    const long id = submit(*c, spec_for(fluxgate, ""));
+    ASSERT_GT(id, 0);
+    const json j = until(*c, id, ended, std::chrono::seconds(180));
+    ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+    EXPECT_EQ(j["result"]["sensors"]["board"]["serial"], "HX-0712345");
+    EXPECT_EQ(j["result"]["sensors"]["board"]["serial_source"], "instrument");
+    EXPECT_EQ(j["result"]["sensors"]["skewed"]["serial"], fluxgate);
+    EXPECT_EQ(j["result"]["sensors"]["skewed"]["serial_source"], "spec");
+    EXPECT_EQ(j["result"]["serials"], (json{{"board", "HX-0712345"}, {"skewed", fluxgate}}));
+    jobs.push_back(id);
+  }
+  // The spec names another unit than the one answering: failed at once, nothing measured.
+  const long wrong = submit(*c, spec_for("FG-7", "HX-9999999"));
+  const json w = until(*c, wrong, ended, std::chrono::seconds(60));
+  EXPECT_EQ(w["state"], "failed");
+  EXPECT_NE(w.value("reason", "")
+                .find("sensor board: the instrument answers serial HX-0712345, "
+                      "the spec names HX-9999999"),
+            std::string::npos)
+      << w.dump();
+  EXPECT_TRUE(w["poses"].empty());
+
+  json h = call(*c, {{"class", "HISTORY"}, {"serial", "HX-0712345"}});
+  ASSERT_EQ(h["class"], "HISTORY") << h.dump();
+  ASSERT_EQ(h["calibrations"].size(), 2u) << h.dump();
+  for (size_t k = 0; k < 2; ++k) {
+    EXPECT_EQ(h["calibrations"][k]["job"], jobs[k]);
+    EXPECT_EQ(h["calibrations"][k]["sensor"], "board");
+    EXPECT_EQ(h["calibrations"][k]["state"], "done");
+    EXPECT_TRUE(h["calibrations"][k]["sessions"].contains("without_iron")) << h.dump();
+  }
+  h = call(*c, {{"class", "HISTORY"}, {"serial", "FG-8"}});
+  ASSERT_EQ(h["calibrations"].size(), 1u) << h.dump();
+  EXPECT_EQ(h["calibrations"][0]["job"], jobs[1]);
+  EXPECT_EQ(h["calibrations"][0]["sensor"], "skewed");
+  EXPECT_EQ(call(*c, {{"class", "HISTORY"}, {"serial", "FG"}})["calibrations"].size(), 0u)
+      << "a part of a serial is not that serial";
+  EXPECT_EQ(call(*c, {{"class", "HISTORY"}})["class"], "ERROR");
+  // The CLI: a line a calibration; a unit never calibrated says so, exit 0.
+  const std::string ctl = std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
+  FILE* p = ::popen((ctl + " history FG-7").c_str(), "r");
+  std::string out;
+  char b[512];
+  while (p && std::fgets(b, sizeof b, p)) out += b;
+  ASSERT_EQ(p ? ::pclose(p) : -1, 0) << out;
+  EXPECT_EQ(out.rfind("job " + std::to_string(jobs[0]) + "  sensor skewed  done  ", 0), 0u) << out;
+  EXPECT_NE(out.find("without_iron: offset "), std::string::npos) << out;
+  EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
 }

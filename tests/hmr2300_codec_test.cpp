@@ -35,6 +35,12 @@ TEST(Hmr2300, CommandsAsInTheDatasheet) {
   EXPECT_EQ(parse_reply("OK\r"), Reply::ok);
   EXPECT_EQ(parse_reply("Re-enter\r"), Reply::reenter);
   EXPECT_EQ(parse_reply("WE_OFF\r"), Reply::write_disabled);
+  EXPECT_EQ(serial_number(3), "*03#\r");
+  EXPECT_EQ(parse_serial("SER# 0712345"), "0712345");
+  EXPECT_EQ(parse_serial("SER#0712345 "), "0712345");
+  EXPECT_EQ(parse_serial("SER# "), std::nullopt);       // no serial in it
+  EXPECT_EQ(parse_serial("Re-enter"), std::nullopt);    // a unit without the query
+  EXPECT_EQ(parse_serial("SER# 07 12"), std::nullopt);  // not one token
 }
 
 TEST(Hmr2300, BinaryGoldenBytes) {
