@@ -15,3 +15,8 @@ add_executable(magrig_bench_fit_scale fit_scale.cpp)
 target_link_libraries(magrig_bench_fit_scale PRIVATE magrig_sim_physics)
 target_compile_definitions(magrig_bench_fit_scale PRIVATE MAGRIG_BIN_DIR="${CMAKE_BINARY_DIR}/bin")
 add_dependencies(magrig_bench_fit_scale magrigctl)
+# A fixture of four sensors against each alone (issue 26; not part of the test suite).
+add_executable(magrig_bench_fixture fixture_throughput.cpp)
+target_link_libraries(magrig_bench_fixture PRIVATE magrig_cli_commands nlohmann_json::nlohmann_json)
+target_compile_definitions(magrig_bench_fixture PRIVATE MAGRIG_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGRIG_BIN_DIR="${CMAKE_BINARY_DIR}/bin")
+add_dependencies(magrig_bench_fixture magrigd magrig-sim)
