@@ -331,7 +331,8 @@ std::string Daemon::report_html(const nlohmann::json& job, long id) {
     const auto page = store_->readings(id, after, protocol::kMaxReadingsPerPage);
     for (const auto& x : page)
       if (seen++ % stride == 0)
-        in.readings.push_back({x.session, std::string(to_string(x.phase)), x.field_nT, x.rejected});
+        in.readings.push_back(
+            {x.session, std::string(to_string(x.phase)), x.sensor, x.field_nT, x.rejected});
     if (static_cast<long>(page.size()) < protocol::kMaxReadingsPerPage) break;
     after = page.back().rowid;
   }

@@ -329,19 +329,21 @@ std::string coverage_plot(const json& job, const json& sessions) {
 }
 
 // The readings (or, without them, the pose means) for the 3-D view, scaled by the field so that
-// the corrected ones lie on the unit sphere.
-json view_data(const ReportInput& in, const json& sessions) {
+// the corrected ones lie on the unit sphere: the lead sensor's (`lead`, "" for every reading of
+// a job of one sensor).
+json view_data(const ReportInput& in, const json& sessions, const std::string& lead) {
   json out = json::array();
   std::map<std::string, std::vector<Vec3>> by_session;
   if (!in.readings.empty()) {
     const size_t step = (in.readings.size() + kMaxReportPoints - 1) / kMaxReportPoints;
     for (size_t i = 0; i < in.readings.size(); i += step)
-      if (!in.readings[i].rejected)
+      if (!in.readings[i].rejected && (lead.empty() || in.readings[i].sensor == lead))
         by_session[in.readings[i].session].push_back(in.readings[i].field_nT);
   } else {
     for (const auto& p : in.job.value("poses", json::array())) {
       Vec3 b;
-      if (read_vec(p.value("field_nT", json()), b)) by_session[str(p, "session")].push_back(b);
+      if ((lead.empty() || str(p, "sensor") == lead) && read_vec(p.value("field_nT", json()), b))
+        by_session[str(p, "session")].push_back(b);
     }
   }
   for (const char* session : kSessions) {
@@ -472,6 +474,21 @@ constexpr const char* kViewer = R"(
 
 }  // namespace
 
+// One sensor's fits (or why a session has none) and its Table 5.
+std::string sensor_fits(const json& part) {
+  std::string h;
+  const json sessions = part.value("sessions", json::object());
+  for (const char* s : kSessions) {
+    if (part.contains("fit_errors") && part["fit_errors"].contains(s))
+      h += "<p class=\"error\">Session " + std::string(s) + ": the fit failed: <code>" +
+           escape_html(str(part["fit_errors"][s], "code")) + "</code> " +
+           escape_html(str(part["fit_errors"][s], "message")) + "</p>";
+    if (sessions.contains(s)) h += session_section(s, sessions[s]);
+  }
+  if (part.contains("comparison")) h += comparison_section(part["comparison"]);
+  return h;
+}
+
 std::string render_report(const ReportInput& in) {
   const json& j = in.job;
   const json spec = j.value("spec", json::object());
@@ -528,22 +545,42 @@ std::string render_report(const ReportInput& in) {
   if (sessions.empty() && !result.contains("fit_errors"))
     h += "<p class=\"error\">This job has no result yet (it is " + escape_html(str(j, "state")) +
          "): the report shows what it has measured.</p>";
-  for (const char* s : kSessions) {
-    if (result.contains("fit_errors") && result["fit_errors"].contains(s))
-      h += "<p class=\"error\">Session " + std::string(s) + ": the fit failed: <code>" +
-           escape_html(str(result["fit_errors"][s], "code")) + "</code> " +
-           escape_html(str(result["fit_errors"][s], "message")) + "</p>";
-    if (sessions.contains(s)) h += session_section(s, sessions[s]);
+  const json sensors = result.value("sensors", json::object());
+  std::string lead;  // the sensor the top level is (the one of a single `magnetometer`)
+  if (sensors.is_object() && !sensors.empty()) {
+    // A fixture of several: a section each, with its own fits, Table 5 and plots of its poses.
+    for (const auto& [sensor, part] : sensors.items())
+      if (lead.empty() && part.value("sessions", json::object()) == sessions) lead = sensor;
+    for (const auto& [sensor, part] : sensors.items()) {
+      json own = j;
+      own["poses"] = json::array();
+      for (const auto& p : j.value("poses", json::array()))
+        if (str(p, "sensor") == sensor) own["poses"].push_back(p);
+      h += "<section class=\"sensor\" id=\"sensor-" + escape_html(sensor) + "\"><h2>Sensor " +
+           escape_html(sensor) + "</h2>";
+      if (!str(part, "serial").empty())
+        h += "<p>Serial " + escape_html(str(part, "serial")) + " (from the " +
+             escape_html(str(part, "serial_source")) + ")</p>";
+      if (!str(part, "failed").empty())
+        h +=
+            "<p class=\"error\">It stopped answering: " + escape_html(str(part, "failed")) + "</p>";
+      h += sensor_fits(part) + pose_plots(own, part.value("sessions", json::object())) +
+           coverage_plot(own, part.value("sessions", json::object())) + "</section>";
+    }
+    h += timing_section(result);
+  } else {
+    h += sensor_fits(result);
+    h += timing_section(result);
+    h += pose_plots(j, sessions);
+    h += coverage_plot(j, sessions);
   }
-  if (result.contains("comparison")) h += comparison_section(result["comparison"]);
-  h += timing_section(result);
-  h += pose_plots(j, sessions);
-  h += coverage_plot(j, sessions);
-  h += "<section><h2>Readings in 3-D</h2><p id=\"view3d-status\" data-state=\"loading\" "
+  h += "<section><h2>Readings in 3-D" +
+       (lead.empty() ? std::string() : " — sensor " + escape_html(lead)) +
+       "</h2><p id=\"view3d-status\" data-state=\"loading\" "
        "data-errors=\"0\">The 3-D view needs JavaScript.</p><div id=\"view3d-legend\"></div>"
        "<div id=\"view3d\"></div><p class=\"note screen-only\">On screen only; the plots above "
        "print.</p></section>";
-  h += "<script>var MAGRIG_VIEW = " + script_safe(view_data(in, sessions).dump()) +
+  h += "<script>var MAGRIG_VIEW = " + script_safe(view_data(in, sessions, lead).dump()) +
        ";\nvar MAGRIG_THREE_MISSING = " + script_safe(json(in.three_js_missing).dump()) +
        ";</script>";
   if (!in.three_js.empty()) h += "<script>" + script_safe(in.three_js) + "</script>";

@@ -15,6 +15,7 @@ namespace magrig::report {
 
 struct Reading {
   std::string session, phase;
+  std::string sensor = "m0";  // its sensor's id (a fixture of several)
   Vec3 field_nT = Vec3::Zero();
   bool rejected = false;
 };

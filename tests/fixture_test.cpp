@@ -75,9 +75,13 @@ json sensor_config(const SimProcess& sim, const std::string& id) {
   for (const auto& e : sim.info()["instruments"]) {
     if (e["id"] != id) continue;
     if (id == "board")
-      return {
-          {"id", id},        {"driver", "hmr2300"},   {"transport", "serial"}, {"device", e.value("pty", "")},
-          {"rate_sps", 154}, {"samples_per_pose", 8}, {"discard_per_pose", 2}};
+      return {{"id", id},
+              {"driver", "hmr2300"},
+              {"transport", "serial"},
+              {"device", e.value("pty", "")},
+              {"rate_sps", 154},
+              {"samples_per_pose", 8},
+              {"discard_per_pose", 2}};
     if (id == "flipped")
       return {{"id", id},
               {"driver", "hmr2300"},
@@ -366,6 +370,31 @@ TEST(Fixture, SerialsFromTheInstrumentOrTheSpecFindAUnitsCalibrationsAcrossJobs)
   EXPECT_EQ(call(*c, {{"class", "HISTORY"}, {"serial", "FG"}})["calibrations"].size(), 0u)
       << "a part of a serial is not that serial";
   EXPECT_EQ(call(*c, {{"class", "HISTORY"}})["class"], "ERROR");
+  // The report: a section per sensor, each with its serial and its own fits; the 3-D view holds
+  // the lead sensor's readings alone (the first: board's).
+  const json rep = call(*c, {{"class", "REPORT"}, {"job", jobs[0]}});
+  ASSERT_EQ(rep["class"], "REPORT") << rep.dump().substr(0, 300);
+  const std::string html = rep["html"];
+  for (const char* part : {"<h2>Sensor board</h2><p>Serial HX-0712345 (from the instrument)</p>",
+                           "<h2>Sensor skewed</h2><p>Serial FG-7 (from the spec)</p>"})
+    EXPECT_NE(html.find(part), std::string::npos) << part;
+  size_t sections = 0;
+  for (size_t at = 0; (at = html.find("<h2>Session without_iron", at)) != std::string::npos; ++at)
+    ++sections;
+  EXPECT_EQ(sections, 2u) << "one without_iron fit per sensor";
+  const auto view_at = html.find("var MAGRIG_VIEW = ");
+  ASSERT_NE(view_at, std::string::npos);
+  const json view =
+      json::parse(html.substr(view_at + 18, html.find(";\n", view_at) - view_at - 18));
+  const json raw =
+      call(*c, {{"class", "EXPORT"}, {"job", jobs[0]}, {"raw", true}, {"format", "json"}});
+  size_t board_kept = 0;
+  for (const auto& x : raw["readings"])
+    if (x["sensor"] == "board" && !x["rejected"].get<bool>()) ++board_kept;
+  ASSERT_GT(board_kept, 0u);
+  for (const auto& series : view)
+    if (series["name"] == "without_iron raw")
+      EXPECT_EQ(series["points"].size(), 3 * board_kept) << "board's readings, and only its";
   // The CLI: a line a calibration; a unit never calibrated says so, exit 0.
   const std::string ctl = std::string(MAGRIG_BIN_DIR) + "/magrigctl --socket " + d.socket();
   FILE* p = ::popen((ctl + " history FG-7").c_str(), "r");
