@@ -177,6 +177,8 @@ class Result:
     # the first sensor still answering); empty for a job of one sensor.
     sensors: Dict[str, "Result"] = field(default_factory=dict)
     failed: str = ""  # of one sensor of several: where and why it stopped answering
+    serial: str = ""  # the unit's serial, "" when unknown
+    serial_source: str = ""  # "instrument" (it said so) or "spec" (spec.sensors.ID.serial)
 
 
 @dataclass(frozen=True)
@@ -263,7 +265,20 @@ def _result(j: Optional[Dict[str, Any]], nested: bool = False) -> Optional[Resul
         # one level only: a sensor's result holds no sensors of its own
         sensors={} if nested else {_str(k): _result(_dict(v), nested=True)
                                    for k, v in _dict(j.get("sensors", {})).items()},
-        failed=_str(j.get("failed", "")))
+        failed=_str(j.get("failed", "")),
+        serial=_str(j.get("serial", "")),
+        serial_source=_str(j.get("serial_source", "")))
+
+
+@dataclass(frozen=True)
+class UnitCalibration:
+    """One calibration of a unit in the store (HISTORY)."""
+    job: int
+    sensor: str  # its id in that job
+    state: str
+    updated: float  # Unix time
+    sessions: Dict[str, Dict[str, Any]]  # session -> {method, offset_nT, field_nT, residual_rms_nT}
+    raw: Dict[str, Any]
 
 
 class Client:
@@ -517,6 +532,16 @@ class Client:
             if next_after <= after:
                 raise self._fail(f"magrigd's EXPORT raw page after {after} did not move on")
             after = next_after
+
+    def history(self, serial: str) -> List[UnitCalibration]:
+        """Every calibration of the unit with this serial in the store, oldest first (HISTORY)."""
+        r = self.request({"class": "HISTORY", "serial": serial})
+        return self._shape("HISTORY reply", lambda: [
+            UnitCalibration(_int(x["job"]), _str(x["sensor"]), _str(x["state"]),
+                            _num(x["updated"]),
+                            {_str(k): _dict(v) for k, v in _dict(x.get("sessions", {})).items()},
+                            _dict(x))
+            for x in _list(r["calibrations"])])
 
     def report(self, job: int) -> str:
         """The job's calibration report: one self-contained HTML file (docs/report.md)."""

@@ -84,6 +84,13 @@ CALLS = {
                      {"session": "with_iron", "phase": "calibration", "pose": 1, "t_s": 1.5,
                       "attitude_deg": [0, 0, 0], "field_nT": [1, 2, 3], "rejected": False}]}),
     "report": (lambda c: c.report(4), {"class": "REPORT", "id": 1, "html": "<p>"}),
+    "history": (lambda c: c.history("HX-1"),
+                {"class": "HISTORY", "id": 1, "serial": "HX-1", "calibrations": [
+                    {"job": 4, "sensor": "a", "state": "done", "created": 1.0, "updated": 2.0,
+                     "schedule_name": "paper-18", "serial_source": "instrument",
+                     "sessions": {"with_iron": {"method": "ellipsoid",
+                                                "offset_nT": [1, 2, 3], "field_nT": 46000.0,
+                                                "residual_rms_nT": 1.0}}}]}),
     "fit": (lambda c: c.fit([{"bx_nT": 1, "by_nT": 2, "bz_nT": 3}]),
             dict(CALIBRATION, **{"class": "FIT", "id": 1})),
     "plan": (lambda c: c.plan(), {"class": "PLAN", "id": 1, "request": {}, "plan": {},
@@ -136,6 +143,11 @@ class HostileServer(unittest.TestCase):
         c = client_for([transcript("job")])
         self.assertEqual(c.job(4).poses[0].sensor, "a")
         c.close()
+        c = client_for([transcript("history")])
+        h = c.history("HX-1")
+        self.assertEqual([(x.job, x.sensor, x.state) for x in h], [(4, "a", "done")])
+        self.assertEqual(h[0].sessions["with_iron"]["residual_rms_nT"], 1.0)
+        c.close()
 
     def test_a_hello_that_is_not_magrigds_is_an_unusable_daemon(self):
         # The client before this change raised AttributeError on [1,2,3] and accepted 99.
@@ -155,6 +167,9 @@ class HostileServer(unittest.TestCase):
             "readings": [{"readings": [1, 2]}, {"readings": "all"}, {"more": "yes"},
                          {"more": True, "next": 0}],
             "export": [{"csv": 17}], "report": [{"html": ["<p>"]}], "submit": [{"job": "4"}],
+            "history": [{"calibrations": {}}, {"calibrations": [{"job": "4"}]},
+                        {"calibrations": [{"job": 4, "sensor": "a", "state": "done",
+                                           "updated": 2.0, "sessions": []}]}],
             "fit": [{"matrix": [[1, 0], [0, 1]]}, {"field_nT": "48000"}],
             "plan": [{"plan": [1]}, {"compare": {}}],
         }
