@@ -406,3 +406,56 @@ TEST(Fixture, SerialsFromTheInstrumentOrTheSpecFindAUnitsCalibrationsAcrossJobs)
   EXPECT_NE(out.find("without_iron: offset "), std::string::npos) << out;
   EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
 }
+
+// Two of three sensors fall silent at once mid-job, each read timing out for seconds, at a table
+// whose watchdog lapses after 400 ms: the sensors' waits overlap on their own threads, and the
+// table is fed throughout — it never halts on a lost heartbeat — while the third sensor finishes
+// the job, which names both.
+TEST(Fixture, TwoSensorsTimingOutAtOnceNeverStarveTheTablesWatchdog) {
+  TempDir dir;
+  SimProcess sim({"--instrument", "id=a,protocol=hmr2300,pty=0", "--instrument",
+                  "id=b,protocol=hmr2300,pty=0", "--instrument",
+                  "id=c,protocol=ascii-line,stream,rate-hz=100,pty=0"});
+  json config = sim_daemon_config(sim, dir.path);
+  config.erase("magnetometer");
+  config["turntable"]["heartbeat_timeout_ms"] = 400;
+  for (const auto& e : sim.info()["instruments"]) {
+    json s = e["id"] == "c" ? json{{"driver", "ascii-line"}, {"sample_rate_hz", 100}}
+                            : json{{"driver", "hmr2300"}, {"rate_sps", 154}};
+    s.update({{"id", e["id"]},
+              {"transport", "tcp"},
+              {"port", e["tcp_port"]},
+              {"samples_per_pose", 8},
+              {"discard_per_pose", 2},
+              {"read_timeout_ms", 1500},  // each failing read: 1.5 s, ≈ 4 watchdog periods
+              {"retry_backoff_ms", 300},
+              {"pose_attempts", 2}});
+    config["magnetometers"].push_back(s);
+  }
+  DaemonProcess d(config, dir.path);
+  auto c = connect(d);
+  const long id = submit(*c, {{"schedule", "paper-18"},
+                              {"sessions", {"without_iron"}},
+                              {"operator_steps", "auto"},
+                              {"settle_s", 0.2}});
+  ASSERT_GT(id, 0);
+  json j = until(*c, id, [](const json& j) { return ended(j) || j["poses"].size() >= 12u; });
+  ASSERT_FALSE(ended(j)) << j.dump();
+  EXPECT_EQ(sim.ctl("mag:a silence on"), "OK");
+  EXPECT_EQ(sim.ctl("mag:b silence on"), "OK");
+  j = until(*c, id, ended, std::chrono::seconds(120));
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  const std::string reason = j.value("reason", "");
+  for (const char* sensor : {"sensor a failed at without_iron calibration pose ",
+                             "sensor b failed at without_iron calibration pose "})
+    EXPECT_NE(reason.find(sensor), std::string::npos) << reason;
+  int c_poses = 0;
+  for (const auto& p : j["poses"]) c_poses += p["sensor"] == "c";
+  EXPECT_EQ(c_poses, 18);
+  const std::string state = sim.ctl("state");
+  ASSERT_EQ(state.rfind("OK ", 0), 0u) << state;
+  const json s = json::parse(state.substr(3));
+  EXPECT_FALSE(s["heartbeat_lost"].get<bool>()) << s.dump();
+  EXPECT_FALSE(s["estop"].get<bool>()) << s.dump();
+  EXPECT_EQ(d.log().find("heartbeat"), std::string::npos) << d.log();
+}
