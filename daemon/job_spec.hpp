@@ -39,6 +39,13 @@ struct JobSpec {
     std::string serial;
   };
   std::map<std::string, SensorReadings> sensors;
+  // One sensor's: its entry in `sensors`, else the spec's for all (a spec stored before it had
+  // `sensors`, or a sensor added to the configuration since).
+  SensorReadings readings_of(const std::string& sensor) const {
+    const auto it = sensors.find(sensor);
+    return it != sensors.end() ? it->second
+                               : SensorReadings{samples_per_pose, discard_per_pose, ""};
+  }
   double settle_s = 0.5;
   Method method = Method::ellipsoid;
   std::optional<double> reference_field_nT;

@@ -32,13 +32,9 @@ std::vector<Result<SensorSampler::Burst, SensorSampler::Failure>> Runner::sample
     SensorSampler& sensor = *sensors_[sensors[i]];
     PoseRecord p = pose;
     p.sensor = sensor.id();
-    const auto it = spec.sensors.find(sensor.id());
-    const int samples =
-        it != spec.sensors.end() ? it->second.samples_per_pose : spec.samples_per_pose;
-    const int discard =
-        it != spec.sensors.end() ? it->second.discard_per_pose : spec.discard_per_pose;
+    const auto readings = spec.readings_of(sensor.id());
     try {
-      out[i] = sensor.sample(std::move(p), samples, discard,
+      out[i] = sensor.sample(std::move(p), readings.samples_per_pose, readings.discard_per_pose,
                              sensors_.size() == 1 ? where : where + " " + sensor.id(), host);
     } catch (const std::exception& e) {  // a thread must not end the daemon
       out[i] = SensorSampler::Failure{std::string("internal error: ") + e.what()};

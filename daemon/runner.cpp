@@ -508,8 +508,7 @@ std::string Runner::identify_sensors(const JobSpec& spec) {
   serials_.clear();
   for (const std::size_t k : active_sensors()) {
     const std::string& sensor = sensors_[k]->id();
-    const auto readings = spec.sensors.find(sensor);
-    const std::string wanted = readings == spec.sensors.end() ? "" : readings->second.serial;
+    const std::string wanted = spec.readings_of(sensor).serial;
     auto said = sensors_[k]->query_serial(liveness_);
     if (!said) {  // the unit answers readings but not this query: known by the spec alone
       spdlog::warn("sensor {}: no serial number from the instrument: {}", sensor,

@@ -40,11 +40,11 @@ SessionTiming session_timing(const JobSpec& spec, const config::DaemonConfig& co
   };
   for (std::size_t k = 1; k < config.magnetometers.size(); ++k) {
     const auto& m = config.magnetometers[k];
-    const auto it = spec.sensors.find(m.id);
-    if (it == spec.sensors.end() || m.device->sample_rate_hz() <= 0) continue;
+    if (m.device->sample_rate_hz() <= 0) continue;
+    const auto readings = spec.readings_of(m.id);
     SessionTiming other = t;
-    other.discard = it->second.discard_per_pose;
-    other.readings = it->second.samples_per_pose;
+    other.discard = readings.discard_per_pose;
+    other.readings = readings.samples_per_pose;
     other.sample_rate_hz = m.device->sample_rate_hz();
     if (burst_s(other) > burst_s(t)) t = other;
   }
