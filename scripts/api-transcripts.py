@@ -18,7 +18,7 @@ import time
 
 SRC = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 JOB_SPEC = {"schedule": {"count": 9, "seed": 4}, "sessions": ["without_iron"],
-            "samples_per_pose": 4, "settle_s": 0.1}
+            "samples_per_pose": 4, "settle_s": 0.1, "sensors": {"m0": {"serial": "FG-0042"}}}
 
 
 class Conn:
@@ -74,6 +74,7 @@ def first(c):
     c.call({"class": "SUBMIT", "id": 13, "spec": {"schedule": [[0, 75, 0]]}})
     c.call({"class": "NOPE", "id": 14})
     c.call({"class": "ESTOP", "id": 15})
+    c.call({"class": "HISTORY", "id": 16, "serial": "FG-0042"})
 
 
 def second(socket_path):
