@@ -16,6 +16,7 @@
 #include <stdlib.h>
 
 #include "../tests/daemon_process.hpp"
+#include "../tests/fixture_rig.hpp"
 #include "cli/api_client.hpp"
 
 using nlohmann::json;
@@ -23,38 +24,6 @@ using namespace magrig::testing;
 
 namespace {
 
-struct Sensor {
-  const char* id;
-  const char* sim;
-};
-constexpr Sensor kSensors[] = {
-    {"board", "id=board,protocol=hmr2300,pty=0"},
-    {"flipped", "id=flipped,protocol=hmr2300,mount-deg=90:0:180,pty=0"},
-    {"skewed", "id=skewed,protocol=ascii-line,stream,rate-hz=100,mount-deg=30:0:0,pty=0"},
-    {"rolled", "id=rolled,protocol=ascii-line,stream,rate-hz=50,mount-deg=0:0:90,pty=0"},
-};
-
-json sensor_config(const json& instrument) {
-  const std::string id = instrument["id"];
-  if (id == "board" || id == "flipped")
-    return {{"id", id},
-            {"driver", "hmr2300"},
-            {"transport", "tcp"},
-            {"port", instrument["tcp_port"]},
-            {"rate_sps", 154},
-            {"samples_per_pose", 8},
-            {"discard_per_pose", 2}};
-  return {{"id", id},
-          {"driver", "ascii-line"},
-          {"transport", "tcp"},
-          {"port", instrument["tcp_port"]},
-          {"sample_rate_hz", id == "skewed" ? 100 : 50},
-          {"samples_per_pose", 10},
-          {"discard_per_pose", 2}};
-}
-
-// One job on a fresh simulator and daemon with the sensors named; its wall time in seconds from
-// SUBMIT to `done` (negative: it did not end done).
 struct BenchDir {
   std::string path;
   BenchDir() {
@@ -67,13 +36,11 @@ struct BenchDir {
 double job_seconds(const std::vector<std::string>& ids) {
   BenchDir dir;
   std::vector<std::string> args{"--seed", "2026"};
-  for (const auto& s : kSensors) args.insert(args.end(), {"--instrument", s.sim});
+  for (const auto& a : fixture_sim_args()) args.push_back(a);
   SimProcess sim(args);
   json config = sim_daemon_config(sim, dir.path);
   config.erase("magnetometer");
-  for (const auto& id : ids)
-    for (const auto& e : sim.info()["instruments"])
-      if (e["id"] == id) config["magnetometers"].push_back(sensor_config(e));
+  for (const auto& id : ids) config["magnetometers"].push_back(fixture_sensor_config(sim, id));
   DaemonProcess d(config, dir.path);
   magrig::cli::ApiClient c;
   if (auto e = c.connect(d.socket(), std::chrono::seconds(10))) {
@@ -118,9 +85,9 @@ int main(int argc, char** argv) {
   std::map<std::string, std::vector<double>> alone;
   std::vector<double> all;
   std::vector<std::string> every;
-  for (const auto& s : kSensors) every.emplace_back(s.id);
+  for (const auto& s : kFixture) every.emplace_back(s.id);
   for (int r = 0; r < rounds; ++r) {  // interleaved, so a slow spell of the machine hits both
-    for (const auto& s : kSensors) alone[s.id].push_back(job_seconds({s.id}));
+    for (const auto& s : kFixture) alone[s.id].push_back(job_seconds({s.id}));
     all.push_back(job_seconds(every));
   }
   for (const auto& [id, t] : alone)
@@ -129,7 +96,7 @@ int main(int argc, char** argv) {
   std::printf("seed procedure (paper-18 + paper-validation, both sessions), median of %d\n",
               rounds);
   double slowest = 0, fastest = 1e300;
-  for (const auto& s : kSensors) {
+  for (const auto& s : kFixture) {
     const double t = median(alone[s.id]);
     slowest = std::max(slowest, t);
     fastest = std::min(fastest, t);

@@ -14,6 +14,7 @@
 
 #include "api_test_helpers.hpp"
 #include "daemon_process.hpp"
+#include "fixture_rig.hpp"
 #include "ml_oracle.hpp"
 
 using namespace magrig;
@@ -51,56 +52,15 @@ bool ended(const json& j) {
   return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted";
 }
 
-// Two HMR2300 (one on the pty as a serial line, one behind a TCP serial server) and two
-// fluxgates streaming at 100 and 50 Hz, also while the table moves. Mountings: as drawn, upside
-// down and turned (a preset), 30° in yaw (no preset), 90° in roll (a preset).
-struct Fixture {
-  const char* id;
-  const char* sim;
-};
-constexpr Fixture kFixture[] = {
-    {"board", "id=board,protocol=hmr2300"},
-    {"flipped", "id=flipped,protocol=hmr2300,mount-deg=90:0:180,pty=0"},
-    {"skewed", "id=skewed,protocol=ascii-line,stream,rate-hz=100,mount-deg=30:0:0,pty=0"},
-    {"rolled", "id=rolled,protocol=ascii-line,stream,rate-hz=50,mount-deg=0:0:90,pty=0"},
-};
-
-std::vector<std::string> sim_args() {
-  std::vector<std::string> args;
-  for (const auto& f : kFixture) args.insert(args.end(), {"--instrument", f.sim});
-  return args;
+json sensor_config(const SimProcess& sim, const std::string& id) {
+  json s = fixture_sensor_config(sim, id);
+  if (s.is_null())
+    ADD_FAILURE() << "the simulator has no instrument " << id << ": " << sim.info().dump();
+  return s;
 }
 
-json sensor_config(const SimProcess& sim, const std::string& id) {
-  for (const auto& e : sim.info()["instruments"]) {
-    if (e["id"] != id) continue;
-    if (id == "board")
-      return {{"id", id},
-              {"driver", "hmr2300"},
-              {"transport", "serial"},
-              {"device", e.value("pty", "")},
-              {"rate_sps", 154},
-              {"samples_per_pose", 8},
-              {"discard_per_pose", 2}};
-    if (id == "flipped")
-      return {{"id", id},
-              {"driver", "hmr2300"},
-              {"transport", "tcp"},
-              {"port", e["tcp_port"]},
-              {"rate_sps", 154},
-              {"samples_per_pose", 8},
-              {"discard_per_pose", 2}};
-    return {{"id", id},
-            {"driver", "ascii-line"},
-            {"transport", "tcp"},
-            {"port", e["tcp_port"]},
-            {"sample_rate_hz", id == "skewed" ? 100 : 50},
-            {"resolution_nT", 1},
-            {"samples_per_pose", 10},
-            {"discard_per_pose", 2}};
-  }
-  ADD_FAILURE() << "the simulator has no instrument " << id << ": " << sim.info().dump();
-  return {};
+std::vector<std::string> sim_args() {
+  return fixture_sim_args();
 }
 
 // The seed's procedure with the vector model (which gives each sensor's mounting).
@@ -312,15 +272,8 @@ TEST(Fixture, SerialsFromTheInstrumentOrTheSpecFindAUnitsCalibrationsAcrossJobs)
                   "--instrument", "id=skewed,protocol=ascii-line,stream,rate-hz=100,pty=0"});
   json config = sim_daemon_config(sim, dir.path);
   config.erase("magnetometer");
-  for (const char* id : {"board", "skewed"}) {
-    json s = sensor_config(sim, id);
-    if (std::string(id) == "board") {  // no pty here: its TCP port
-      s.erase("device");
-      s["transport"] = "tcp";
-      s["port"] = sim.info()["instruments"][0]["tcp_port"];
-    }
-    config["magnetometers"].push_back(s);
-  }
+  for (const char* id : {"board", "skewed"})
+    config["magnetometers"].push_back(sensor_config(sim, id));
   DaemonProcess d(config, dir.path);
   auto c = connect(d);
   auto spec_for = [](const std::string& fluxgate_serial, const std::string& board_serial) {
