@@ -450,7 +450,8 @@ void Runner::run_job(long id) {
     return end_job(id, JobState::failed, s.error());
   if (auto why = ensure_devices(); !why.empty())
     return end_job(id, JobState::failed, "devices unavailable: " + why);
-  if (auto why = identify_sensors(*spec); !why.empty()) return end_job(id, JobState::failed, why);
+  if (auto why = identify_sensors(id, *spec); !why.empty())
+    return end_job(id, JobState::failed, why);
   auto f = run_sessions(id, *spec);
   if (!f) f = fit_and_report(id, *spec);
   if (!f) return end_job(id, JobState::done, failed_sensors_reason());
@@ -504,8 +505,9 @@ std::optional<Runner::JobFailure> Runner::operator_step(long id, SessionKind kin
   return std::nullopt;
 }
 
-std::string Runner::identify_sensors(const JobSpec& spec) {
+std::string Runner::identify_sensors(long job, JobSpec& spec) {
   serials_.clear();
+  bool learned = false;
   for (const std::size_t k : active_sensors()) {
     const std::string& sensor = sensors_[k]->id();
     const std::string wanted = spec.readings_of(sensor).serial;
@@ -518,12 +520,20 @@ std::string Runner::identify_sensors(const JobSpec& spec) {
     if (*said && !wanted.empty() && **said != wanted)
       return "sensor " + sensor + ": the instrument answers serial " + **said +
              ", the spec names " + wanted + " (spec.sensors." + sensor +
-             ".serial): is another unit mounted there?";
+             ".serial, or the unit this job began with): is another unit mounted there?";
     if (*said)
       serials_[sensor] = {**said, "instrument"};
     else if (!wanted.empty())
       serials_[sensor] = {wanted, "spec"};
+    if (*said && wanted.empty()) {
+      auto it = spec.sensors.try_emplace(sensor, spec.readings_of(sensor)).first;
+      it->second.serial = **said;
+      learned = true;
+    }
   }
+  if (learned)
+    if (auto s = store_.set_spec(job, spec.to_json().dump()); !s)
+      spdlog::warn("job {}: the serials its instruments said are not stored: {}", job, s.error());
   return "";
 }
 

@@ -129,8 +129,10 @@ class Runner {
   // "" when no sensor failed, else each failed sensor with where and why (the job's reason).
   std::string failed_sensors_reason() const;
   // Each active sensor's serial, from its instrument where it says one, else from the spec;
-  // "" when all agree, else why the job must not start (another unit than the spec names).
-  std::string identify_sensors(const JobSpec& spec);
+  // "" when all agree, else why the job must not start (another unit than the spec names). A
+  // serial the spec lacks is written into it (and the stored spec): a resumed job then finds a
+  // unit swapped while it was interrupted.
+  std::string identify_sensors(long job, JobSpec& spec);
   // The sensors a job needs at (session, phase, pose): configured, not failed in this run, and
   // without that pose stored.
   std::vector<std::size_t> sensors_missing(

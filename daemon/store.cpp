@@ -378,6 +378,15 @@ StoreStatus Store::set_result(long job, const std::string& result) {
   return std::monostate{};
 }
 
+StoreStatus Store::set_spec(long job, const std::string& spec) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "UPDATE jobs SET spec = ? WHERE id = ?");
+  s.bind(1, spec).bind(2, job);
+  if (s.step() != SQLITE_DONE)
+    return "store: cannot record the spec of job " + std::to_string(job) + ": " + s.error();
+  return std::monostate{};
+}
+
 StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>& samples) {
   std::lock_guard lock(mutex_);
   if (auto r = exec("BEGIN IMMEDIATE"); !r) return "store: " + r.error();

@@ -99,6 +99,8 @@ class Store {
                                        const std::string& schedule_name);
   StoreStatus set_state(long job, JobState state, const std::string& reason);
   StoreStatus set_result(long job, const std::string& result_json);
+  // The job's normalised spec, rewritten (the serials its instruments said at its first start).
+  StoreStatus set_spec(long job, const std::string& spec_json);
   StoreStatus add_pose(const PoseRecord& pose, const std::vector<SampleRecord>& samples);
   std::optional<JobRecord> job(long id);
   std::vector<JobSummary> jobs();

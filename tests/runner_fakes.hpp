@@ -408,11 +408,21 @@ class FakeMagnetometer final : public drivers::Magnetometer {
     std::lock_guard lock(m_);
     open_ = false;
   }
+  // The serial it answers with (as an HMR2300 answers *dd#); none: it cannot say one.
+  void set_serial(std::optional<std::string> serial) {
+    std::lock_guard lock(m_);
+    serial_ = std::move(serial);
+  }
+  drivers::DeviceResult<std::optional<std::string>> serial_number() override {
+    std::lock_guard lock(m_);
+    return serial_;
+  }
 
  private:
   const TestClock& clock_;
   const FakeTable& table_;
   const double rate_hz_;
+  std::optional<std::string> serial_;
   mutable std::mutex m_;
   std::mt19937_64 rng_;
   sim::SensorModel sensor_, iron_;

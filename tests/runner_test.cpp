@@ -803,3 +803,41 @@ TEST(RunnerSensors, AResumedJobMeasuresEachPoseForTheSensorsThatLackItAlone) {
   EXPECT_TRUE(rig.result(id)["sensors"]["m1"]["sessions"].contains("without_iron"))
       << rig.result(id).dump().substr(0, 300);
 }
+
+// A unit swapped while its job was interrupted: the serial the instrument said when the job
+// began is kept in the stored spec, so the resumed job fails before it moves, naming both
+// serials; with the unit put back it resumes, measures only what is missing, and its result
+// names the unit.
+TEST(RunnerSensors, AUnitSwappedWhileTheJobWasInterruptedIsRefusedOnResume) {
+  Rig rig;
+  rig.magnetometer.set_serial("HX-1");
+  const long id = rig.submitted(spec_of(10, 0, "without_iron"));
+  rig.table.hold_from_move(5);
+  rig.operator_step(id);
+  ASSERT_TRUE(rig.status_until([&](const json&) { return rig.table.moves_in_progress() > 0; }));
+  rig.runner->stop();
+  ASSERT_EQ(head(rig.final_state(id)), "interrupted");
+  EXPECT_EQ(json::parse(rig.store->job(id)->spec)["sensors"]["m0"]["serial"], "HX-1");
+  rig.table.hold_moves(false);
+
+  rig.magnetometer.set_serial("HX-2");  // another unit on the probe
+  rig.start();
+  const auto moves_before = rig.table.moves().size();
+  EXPECT_FALSE(rig.runner->resume(id));
+  const std::string refused = rig.final_state(id);
+  EXPECT_EQ(head(refused), "failed");
+  EXPECT_NE(refused.find("the instrument answers serial HX-2, the spec names HX-1"),
+            std::string::npos)
+      << refused;
+  EXPECT_EQ(rig.table.moves().size(), moves_before) << "nothing moves for another unit";
+  EXPECT_EQ(rig.store->poses(id).size(), 5u);
+
+  rig.magnetometer.set_serial("HX-1");  // the right one back
+  EXPECT_FALSE(rig.runner->resume(id));
+  rig.operator_step(id);
+  ASSERT_EQ(rig.final_state(id), "done");
+  EXPECT_EQ(rig.store->poses(id).size(), 10u);
+  EXPECT_EQ(rig.result(id)["serial"], "HX-1");
+  EXPECT_EQ(rig.result(id)["serial_source"], "instrument");
+  EXPECT_EQ(rig.result(id)["serials"]["m0"], "HX-1");
+}
