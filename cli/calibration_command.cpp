@@ -107,8 +107,8 @@ int run_calibration_file(const CalibrationArgs& args, std::ostream& out, std::os
   return write_calibration(*j, args.fit_file, args, out, err);
 }
 
-int write_job_calibration(long job, const nlohmann::json& result, const CalibrationArgs& args,
-                          std::ostream& out, std::ostream& err) {
+int write_job_calibration(long job, const std::string& sensor, const nlohmann::json& result,
+                          const CalibrationArgs& args, std::ostream& out, std::ostream& err) {
   const auto sessions = result.value("sessions", nlohmann::json::object());
   if (!sessions.is_object())  // magrigd's reply, not the user's input: an unusable daemon
     throw nlohmann::json::type_error::create(
@@ -134,9 +134,12 @@ int write_job_calibration(long job, const nlohmann::json& result, const Calibrat
     err << "\n";
     return kExitInput;
   }
-  return write_calibration(sessions[session],
-                           "magrigd job " + std::to_string(job) + ", session " + session, args, out,
-                           err);
+  // Where it came from, with the unit it is for: the sensor's id in the job and its serial.
+  std::string source = "magrigd job " + std::to_string(job);
+  if (!sensor.empty()) source += ", sensor " + sensor;
+  if (result.contains("serial") && result["serial"].is_string())
+    source += ", serial " + result["serial"].get<std::string>();
+  return write_calibration(sessions[session], source + ", session " + session, args, out, err);
 }
 
 int run_apply(const ApplyArgs& args, std::ostream& out, std::ostream& err) {

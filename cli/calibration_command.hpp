@@ -25,9 +25,10 @@ int write_calibration(const nlohmann::json& fit, const std::string& source,
                       const CalibrationArgs& args, std::ostream& out, std::ostream& err);
 // The offline form: args.fit_file holds the calibration object.
 int run_calibration_file(const CalibrationArgs& args, std::ostream& out, std::ostream& err);
-// From a job's result (the JOB reply's `result`): picks the session.
-int write_job_calibration(long job, const nlohmann::json& result, const CalibrationArgs& args,
-                          std::ostream& out, std::ostream& err);
+// From a job's result (the JOB reply's `result`, or one sensor's of it: `sensor` its id, "" for
+// the top level): picks the session; the source names the job, the sensor and its serial.
+int write_job_calibration(long job, const std::string& sensor, const nlohmann::json& result,
+                          const CalibrationArgs& args, std::ostream& out, std::ostream& err);
 
 struct ApplyArgs {
   std::string calibration;  // magrig's JSON export, or a calibration object

@@ -242,7 +242,7 @@ int calibration(Session& s, const std::string& command) {
   if (!r) return s.status;
   const auto chosen = sensor_result(s, *r, command);
   if (!chosen) return s.status;
-  return write_job_calibration(s.a.job, *chosen, s.a.calibration, s.out, s.err);
+  return write_job_calibration(s.a.job, s.a.sensor, *chosen, s.a.calibration, s.out, s.err);
 }
 
 int report(Session& s, const std::string&) {

@@ -358,6 +358,15 @@ TEST(Fixture, SerialsFromTheInstrumentOrTheSpecFindAUnitsCalibrationsAcrossJobs)
   EXPECT_EQ(out.rfind("job " + std::to_string(jobs[0]) + "  sensor skewed  done  ", 0), 0u) << out;
   EXPECT_NE(out.find("without_iron: offset "), std::string::npos) << out;
   EXPECT_EQ(std::count(out.begin(), out.end(), '\n'), 1) << out;
+  // A sensor's calibration exported names the unit it is for.
+  p = ::popen((ctl + " calibration " + std::to_string(jobs[0]) + " --sensor board").c_str(), "r");
+  out.clear();
+  while (p && std::fgets(b, sizeof b, p)) out += b;
+  ASSERT_EQ(p ? ::pclose(p) : -1, 0) << out;
+  EXPECT_EQ(json::parse(out)["source"],
+            "magrigd job " + std::to_string(jobs[0]) +
+                ", sensor board, serial HX-0712345, session without_iron")
+      << out;
 }
 
 // Two of three sensors fall silent at once mid-job, each read timing out for seconds, at a table
