@@ -172,7 +172,10 @@ TEST(Fixture, FourSensorsOfTwoProtocolsEachMatchTheirOracleAndMounting) {
     }
 
     // The mounting from the without-iron fit (the block's soft iron is no part of it): within
-    // 3 sd of the simulator's (the rotation of its A = P·Q), the sd at most 0.05°.
+    // 4 sd of the simulator's (the rotation of its A = P·Q), the sd at most 0.05°. Four, not
+    // three: these are 12 components of one run, each sd from about 40 degrees of freedom — an
+    // honest sd puts one of 12 beyond 3 sd in about 4 % of runs (CI saw 3.4 sd once), beyond 4
+    // in 0.1 %. That the sd is the scatter is MountEstimate's test, over 150 fits.
     const json& mount = r["sessions"]["without_iron"]["mount"];
     const Vec3 error_deg =
         rotation_between_deg(matrix_of(t["mount"]["matrix"]), matrix_of(mount["matrix"]));
@@ -180,7 +183,8 @@ TEST(Fixture, FourSensorsOfTwoProtocolsEachMatchTheirOracleAndMounting) {
       const double sd = mount["sd_deg"][k];
       EXPECT_GT(sd, 0) << k;
       EXPECT_LE(sd, 0.05) << k;
-      EXPECT_LE(std::abs(error_deg[k]), 3 * sd) << k << ": " << mount.dump();
+      EXPECT_LE(std::abs(error_deg[k]), 4 * sd) << k << ": " << mount.dump();
+      std::printf("%-8s mount error about axis %d: %.2f sd\n", f.id, k, error_deg[k] / sd);
     }
     std::printf("%-8s mount %s (truth %s), sd %s, nearest %s\n", f.id,
                 mount["rotation_deg"].dump().c_str(), t["mount"]["rotation_deg"].dump().c_str(),
