@@ -262,13 +262,8 @@ int main(int argc, char** argv) {
   }
   if (*srv) {
     for (std::size_t i = 0; i < instrument_texts.size(); ++i) {
-      sim::InstrumentSpec spec;  // the --magnetometer-* options, then the instrument's own keys
-      spec.id = "m" + std::to_string(i);
-      spec.protocol = serve.magnetometer_protocol;
-      spec.stream = serve.magnetometer_stream;
-      spec.stream_rate_hz = serve.stream_rate_hz;
-      spec.pty = serve.magnetometer_pty;
-      spec.tcp_port = i == 0 ? serve.magnetometer_port : 0;
+      // The --magnetometer-* options, then the instrument's own keys.
+      sim::InstrumentSpec spec = sim::default_instrument(serve, i);
       if (auto why = sim::parse_instrument_spec(instrument_texts[i], &spec)) {
         std::cerr << "magrig-sim serve: --instrument " << instrument_texts[i] << ": " << *why
                   << "\n";

@@ -451,15 +451,7 @@ RigNow RigServer::rig_now() {
 // The instruments of --instrument, or the one of --magnetometer-*; each opens its ports.
 std::optional<std::string> RigServer::add_instruments() {
   std::vector<InstrumentSpec> specs = opt_.instruments;
-  if (specs.empty()) {
-    InstrumentSpec one;
-    one.protocol = opt_.magnetometer_protocol;
-    one.stream = opt_.magnetometer_stream;
-    one.stream_rate_hz = opt_.stream_rate_hz;
-    one.pty = opt_.magnetometer_pty;
-    one.tcp_port = opt_.magnetometer_port;
-    specs.push_back(one);
-  }
+  if (specs.empty()) specs.push_back(default_instrument(opt_, 0));
   const InstrumentNoise noise{opt_.noise_nT, opt_.drift_nT_per_s, opt_.motion_noise_nT,
                               opt_.mark_unsettled_nT, opt_.line_buffer_s};
   for (std::size_t i = 0; i < specs.size(); ++i) {
@@ -620,6 +612,17 @@ int RigServer::run() {
 }
 
 }  // namespace
+
+InstrumentSpec default_instrument(const ServeOptions& opt, std::size_t index) {
+  InstrumentSpec spec;
+  spec.id = "m" + std::to_string(index);
+  spec.protocol = opt.magnetometer_protocol;
+  spec.stream = opt.magnetometer_stream;
+  spec.stream_rate_hz = opt.stream_rate_hz;
+  spec.pty = opt.magnetometer_pty;
+  spec.tcp_port = index == 0 ? opt.magnetometer_port : 0;
+  return spec;
+}
 
 int serve(const ServeOptions& options) {
   return RigServer(options).run();
