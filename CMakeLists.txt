@@ -6,9 +6,10 @@ project(magrig VERSION 0.1.0 LANGUAGES CXX)
 #   protocol/ JSON API messages                             <- calib
 #   drivers/  turntable and magnetometer drivers            <- calib (types only)
 #   config/   configuration loading and validation          <- calib, protocol
+#   fleet/    the lab's PostgreSQL (libpq): schema, replication, queries <- protocol
 #   daemon/   magrigd                                       <- everything above
 #   report/   the calibration report (HTML, SVG, three.js)  <- calib
-#   cli/      magrigctl                                     <- calib, protocol
+#   cli/      magrigctl                                     <- calib, protocol, fleet
 #   sim/      magrig-sim (shares no wire-format code with drivers/)
 #   systemd/ units · tests/ · bench/ · docs/
 
@@ -69,6 +70,7 @@ add_subdirectory(protocol)
 add_subdirectory(report)
 add_subdirectory(drivers)
 add_subdirectory(config)
+add_subdirectory(fleet)
 add_subdirectory(daemon)
 add_subdirectory(cli)
 add_subdirectory(sim)

@@ -1,2 +1,2 @@
 add_library(magrig_config daemon_config.cpp)
-target_link_libraries(magrig_config PUBLIC magrig_drivers nlohmann_json::nlohmann_json)
+target_link_libraries(magrig_config PUBLIC magrig_drivers magrig_fleet nlohmann_json::nlohmann_json)

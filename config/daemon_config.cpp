@@ -8,9 +8,19 @@
 #include <fstream>
 #include <sstream>
 
+#include "fleet/pg.hpp"
 #include "protocol/json_reader.hpp"
 
 namespace magrig::config {
+
+namespace {
+bool valid_rig_id(const std::string& id) {
+  if (id.empty() || id.size() > 64) return false;
+  return std::all_of(id.begin(), id.end(), [](unsigned char ch) {
+    return std::isalnum(ch) || ch == '.' || ch == '_' || ch == '-';
+  });
+}
+}  // namespace
 
 using protocol::read_json_file;
 using protocol::read_regular_file;
@@ -160,11 +170,37 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
   if (Reader* log = keep(root.object("logging")))
     log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
   if (Reader* report = keep(root.object("report"))) report->text("three_js", c.report_three_js);
+  if (Reader* rig = keep(root.object("rig"))) rig->text("id", c.rig_id);
+  std::optional<std::string> replication_error;
+  if (Reader* rep = keep(root.object("replication"))) {
+    ReplicationConfig& r = c.replication;
+    if (Reader* pg = keep(rep->object("postgresql"))) {
+      r.enabled = true;
+      pg->text("conninfo", r.conninfo);
+      pg->text("password_file", r.password_file);
+      if (auto e = fleet::check_conninfo(r.conninfo))
+        replication_error = "replication.postgresql.conninfo: " + *e;
+    }
+    rep->integer("max_backlog_jobs", r.max_backlog_jobs, 1, 100000000);
+    rep->number("retry_initial_s", r.retry_initial_s, 0.01, 3600);
+    rep->number("retry_max_s", r.retry_max_s, 0.01, 86400);
+    rep->integer("connect_timeout_s", r.connect_timeout_s, 1, 3600);
+    rep->integer("statement_timeout_s", r.statement_timeout_s, 1, 86400);
+    if (r.retry_max_s < r.retry_initial_s && !replication_error)
+      replication_error = "replication.retry_max_s: below retry_initial_s";
+  }
+  if (!c.rig_id.empty() && !valid_rig_id(c.rig_id))
+    replication_error =
+        "rig.id: \"" + c.rig_id.substr(0, 80) + "\" must be 1–64 characters of A–Z a–z 0–9 . _ -";
+  if (c.replication.enabled && c.rig_id.empty() && !replication_error)
+    replication_error =
+        "rig.id: needed with replication: the name this rig's jobs have in the fleet";
 
   if (auto e = root.finish()) return *e;
   for (const auto& r : children)
     if (auto e = r.finish()) return *e;
   if (device_error) return *device_error;
+  if (replication_error) return *replication_error;
   if (c.api.unix_socket.empty() && !c.api.tcp_enabled)
     return std::string("api: neither a unix_socket nor tcp is configured");
   return c;

@@ -68,6 +68,20 @@ struct LimitsConfig {
   int max_queued_jobs = 100;          // limits.max_queued_jobs: beyond, SUBMIT is queue_full
 };
 
+// replication: every job that reaches a final state copied to the lab's PostgreSQL (docs/fleet.md).
+struct ReplicationConfig {
+  bool enabled = false;       // replication.postgresql is given
+  std::string conninfo;       // replication.postgresql.conninfo: libpq's, never a password
+  std::string password_file;  // replication.postgresql.password_file: chmod 600, first line
+  // replication.max_backlog_jobs: jobs waiting beyond it set the oldest aside (kept in the
+  // store, named in STATUS and the log, never retried by themselves).
+  int max_backlog_jobs = 100000;
+  double retry_initial_s = 1;    // replication.retry_initial_s: the first wait after a failure
+  double retry_max_s = 300;      // replication.retry_max_s: doubling up to this
+  int connect_timeout_s = 10;    // replication.connect_timeout_s
+  int statement_timeout_s = 60;  // replication.statement_timeout_s
+};
+
 struct DaemonConfig {
   ApiConfig api;
   LimitsConfig limits;
@@ -86,6 +100,9 @@ struct DaemonConfig {
   std::string log_level = "info";                          // logging.level
   // report.three_js: three.js (Debian's libjs-three), inlined in REPORT's HTML for its 3-D view.
   std::string report_three_js = "/usr/share/javascript/three/three.min.js";
+  // rig.id: this rig's name in the fleet (1–64 of A–Z a–z 0–9 . _ -); needed with replication.
+  std::string rig_id;
+  ReplicationConfig replication;
 };
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j);

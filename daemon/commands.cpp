@@ -103,6 +103,10 @@ nlohmann::json Daemon::on_status(protocol::Request& r, ClientInfo&) {
   s.requests = request_worker_->load();  // SUBMIT, JOB, POSES, EXPORT answered
   s.store_path = config_.store_path;
   s.store_read_only = store_->read_only();
+  if (replicator_)
+    s.replication = replicator_->status();
+  else if (config_.replication.enabled)
+    s.replication = {{"enabled", false}, {"reason", "the store is read-only: nothing can end"}};
   return reply(r, "STATUS", protocol::status_json(s));
 }
 
@@ -212,16 +216,11 @@ nlohmann::json Daemon::on_history(protocol::Request& r, ClientInfo& client) {
         for (const auto& [job, text] :
              store_->jobs_with_result_holding(nlohmann::json(serial).dump())) {
           const auto result = nlohmann::json::parse(text, nullptr, false);
-          if (!result.is_object() || !result.contains("serials") || !result["serials"].is_object())
-            continue;
-          for (const auto& [sensor, s] : result["serials"].items()) {
-            if (s != serial) continue;
-            const nlohmann::json& mine =
-                result.contains("sensors") && result["sensors"].contains(sensor)
-                    ? result["sensors"][sensor]
-                    : result;
+          for (const auto& one : protocol::sensor_results(result, "m0")) {
+            if (one.serial != serial) continue;
+            const nlohmann::json& mine = *one.result;
             nlohmann::json e{{"job", job.id},
-                             {"sensor", sensor},
+                             {"sensor", one.sensor},
                              {"state", to_string(job.state)},
                              {"created", job.created},
                              {"updated", job.updated},

@@ -113,8 +113,21 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
   table_ = config_.turntable.device->make();
   for (const auto& m : config_.magnetometers) magnetometers_.push_back(m.device->make());
   // Events come from the runner's and the e-stop worker's threads; the API lives on the io thread.
+  if (config_.replication.enabled && !store_->read_only()) {
+    const auto& r = config_.replication;
+    ReplicatorOptions o;
+    o.pg = {r.conninfo, r.password_file,     "magrigd " + config_.rig_id,
+            false,      r.connect_timeout_s, r.statement_timeout_s};
+    o.rig_id = config_.rig_id;
+    o.max_backlog_jobs = r.max_backlog_jobs;
+    o.retry_initial_s = r.retry_initial_s;
+    o.retry_max_s = r.retry_max_s;
+    replicator_ = std::make_unique<Replicator>(*store_, std::move(o));
+  }
   auto sink = [this](nlohmann::json e) {
     if (e.value("event", "") != "progress") log_event(e);
+    // A job that ended is delivered now, not at the next look at the outbox.
+    if (replicator_ && e.value("event", "") == "state") replicator_->wake();
     asio::post(io_, [this, e] {
       if (server_) server_->broadcast(e);
     });
@@ -179,6 +192,7 @@ Result<std::monostate, std::string> Daemon::start() {
                  access_.tcp_token.empty() ? "read-only" : "control with the token");
   }
   runner_->start();
+  if (replicator_) replicator_->start();
   beat_io();
   // The table's watchdog is fed while the io loop and the runner both show signs of life.
   keepalive_ = std::make_unique<Keepalive>(
@@ -211,7 +225,8 @@ std::string Daemon::stalled() const {
 // still reach the clients that watch.
 void Daemon::stop() {
   keepalive_.reset();
-  if (runner_) runner_->stop();  // a running job becomes `interrupted`, the table halted
+  if (runner_) runner_->stop();          // a running job becomes `interrupted`, the table halted
+  if (replicator_) replicator_->stop();  // what is not delivered waits in the outbox
   io_timer_.cancel();
 }
 

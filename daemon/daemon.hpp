@@ -11,6 +11,7 @@
 #include "config/daemon_config.hpp"
 #include "daemon/api_server.hpp"
 #include "daemon/job_spec.hpp"
+#include "daemon/replicator.hpp"
 #include "daemon/runner.hpp"
 #include "daemon/store.hpp"
 #include "daemon/worker.hpp"
@@ -85,7 +86,8 @@ class Daemon {
   std::vector<std::unique_ptr<drivers::Magnetometer>> magnetometers_;  // by configured sensor
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
-  std::unique_ptr<Worker> fit_worker_;  // FIT off the io thread, at most kFitQueue at a time
+  std::unique_ptr<Replicator> replicator_;  // with replication.postgresql only
+  std::unique_ptr<Worker> fit_worker_;      // FIT off the io thread, at most kFitQueue at a time
   static constexpr std::size_t kFitQueue = 2;
   // The other slow requests, seconds each: PLAN and SUBMITs whose schedules are planned
   // (spec_is_slow). Apart from the quick ones below, so no JOB waits behind them.

@@ -91,6 +91,22 @@ constexpr const char* kIndexes = R"(
 DROP INDEX IF EXISTS samples_by_pose;
 CREATE INDEX IF NOT EXISTS samples_by_sensor_pose ON samples(job, sensor, session, phase, pose);
 )";
+// The outbox of jobs to deliver to the fleet (replication), filled by the store itself in the
+// transaction that records a final state. Made by migrate() when missing, with every job already
+// in a final state in it: a rig that turns replication on delivers its whole history.
+constexpr const char* kOutbox = R"(
+CREATE TABLE IF NOT EXISTS outbox(job INTEGER PRIMARY KEY, state TEXT NOT NULL, queued REAL NOT NULL,
+  attempts INTEGER NOT NULL DEFAULT 0, last_error TEXT NOT NULL DEFAULT '', set_aside INTEGER NOT NULL DEFAULT 0);
+CREATE TRIGGER IF NOT EXISTS outbox_on_final_state AFTER UPDATE OF state ON jobs
+  WHEN NEW.state IN ('done', 'failed', 'aborted')
+  BEGIN
+    INSERT INTO outbox(job, state, queued) VALUES (NEW.id, NEW.state, NEW.updated)
+      ON CONFLICT(job) DO UPDATE SET state = excluded.state, queued = excluded.queued,
+        attempts = 0, last_error = '', set_aside = 0;
+  END;
+INSERT OR IGNORE INTO outbox(job, state, queued)
+  SELECT id, state, updated FROM jobs WHERE state IN ('done', 'failed', 'aborted');
+)";
 // Schema 1's poses and readings were all of its one magnetometer, which a configuration of one
 // sensor calls m0 (docs/configuration.md).
 constexpr const char* kFirstSensor = "m0";
@@ -130,7 +146,7 @@ Store::Identity Store::identify() {
   // Only magrig's tables, and its jobs table with its key columns (the first stores had no
   // others).
   bool ours = std::all_of(tables.begin(), tables.end(), [](const std::string& t) {
-    return t == "jobs" || t == "poses" || t == "samples" || t == "sqlite_sequence";
+    return t == "jobs" || t == "poses" || t == "samples" || t == "outbox" || t == "sqlite_sequence";
   });
   if (ours) {
     Stmt st(db_, "SELECT id, spec, state, reason, created, updated, result FROM jobs LIMIT 0");
@@ -275,7 +291,8 @@ StoreStatus Store::migrate() {
        "ALTER TABLE jobs ADD COLUMN schedule_name TEXT NOT NULL DEFAULT '';"
        "UPDATE jobs SET schedule_name = coalesce(json_extract(spec, '$.schedule_name'), '');"},
       {"SELECT flags FROM poses LIMIT 0",
-       "ALTER TABLE poses ADD COLUMN flags TEXT NOT NULL DEFAULT '';"}};
+       "ALTER TABLE poses ADD COLUMN flags TEXT NOT NULL DEFAULT '';"},
+      {"SELECT job FROM outbox LIMIT 0", kOutbox}};
   for (const auto& [probe_sql, change] : steps) {
     {
       Stmt probe(db_, probe_sql);
@@ -586,6 +603,81 @@ long Store::count_samples(long job) {
   Stmt s(db_, "SELECT COUNT(*) FROM samples WHERE job = ?");
   s.bind(1, job);
   return s.step() == SQLITE_ROW ? s.l(0) : -1;
+}
+
+std::vector<OutboxEntry> Store::outbox(long limit) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_,
+         "SELECT job, state, queued, attempts, last_error FROM outbox WHERE set_aside = 0 "
+         "ORDER BY attempts, queued, job LIMIT ?");
+  s.bind(1, limit);
+  std::vector<OutboxEntry> out;
+  while (s.step() == SQLITE_ROW)
+    out.push_back({s.l(0), s.t(1), s.d(2), static_cast<int>(s.l(3)), s.t(4)});
+  return out;
+}
+
+StoreStatus Store::outbox_delivered(long job, double queued) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "DELETE FROM outbox WHERE job = ? AND queued = ?");
+  s.bind(1, job).bind(2, queued);
+  if (s.step() != SQLITE_DONE)
+    return "store: cannot note job " + std::to_string(job) + " delivered: " + s.error();
+  return std::monostate{};
+}
+
+StoreStatus Store::outbox_failed(long job, const std::string& why) {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "UPDATE outbox SET attempts = attempts + 1, last_error = ? WHERE job = ?");
+  s.bind(1, why).bind(2, job);
+  if (s.step() != SQLITE_DONE)
+    return "store: cannot note job " + std::to_string(job) + "'s delivery failing: " + s.error();
+  return std::monostate{};
+}
+
+OutboxStats Store::outbox_stats() {
+  std::lock_guard lock(mutex_);
+  OutboxStats st;
+  {
+    Stmt s(db_,
+           "SELECT count(*) FILTER (WHERE set_aside = 0), count(*) FILTER (WHERE set_aside) "
+           "FROM outbox");
+    if (s.step() == SQLITE_ROW) {
+      st.pending = s.l(0);
+      st.set_aside = s.l(1);
+    }
+  }
+  {
+    Stmt s(db_,
+           "SELECT job, state, queued, attempts, last_error FROM outbox WHERE set_aside = 0 "
+           "ORDER BY queued, job LIMIT 1");
+    if (s.step() == SQLITE_ROW)
+      st.oldest = OutboxEntry{s.l(0), s.t(1), s.d(2), static_cast<int>(s.l(3)), s.t(4)};
+  }
+  if (st.set_aside) {
+    Stmt s(db_, "SELECT job FROM outbox WHERE set_aside ORDER BY queued, job LIMIT 10");
+    while (s.step() == SQLITE_ROW) st.set_aside_jobs.push_back(s.l(0));
+  }
+  return st;
+}
+
+std::vector<long> Store::outbox_set_aside_beyond(long max_pending) {
+  std::lock_guard lock(mutex_);
+  std::vector<long> ids;
+  {
+    Stmt s(db_,
+           "SELECT job FROM outbox WHERE set_aside = 0 ORDER BY queued DESC, job DESC "
+           "LIMIT -1 OFFSET ?");
+    s.bind(1, max_pending);
+    while (s.step() == SQLITE_ROW) ids.push_back(s.l(0));
+  }
+  for (long id : ids) {
+    Stmt s(db_, "UPDATE outbox SET set_aside = 1 WHERE job = ?");
+    s.bind(1, id);
+    (void)s.step();
+  }
+  std::reverse(ids.begin(), ids.end());  // oldest first
+  return ids;
 }
 
 std::vector<long> Store::mark_interrupted(const std::string& reason) {

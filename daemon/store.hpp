@@ -84,6 +84,24 @@ struct ReadingRecord {
   std::string sensor = "m0";
 };
 
+// A job whose final state (done, failed, aborted) is still to be delivered to the fleet's
+// PostgreSQL. Written by the store itself (a trigger) in the transaction that records the
+// state, so no final state is ever without its entry; removed once the server committed it.
+struct OutboxEntry {
+  long job = 0;
+  std::string state;
+  double queued = 0;  // Unix seconds: when it reached that state (its `updated`)
+  int attempts = 0;
+  std::string last_error;
+};
+
+struct OutboxStats {
+  long pending = 0;
+  std::optional<OutboxEntry> oldest;
+  long set_aside = 0;                // beyond replication.max_backlog_jobs: kept, not retried
+  std::vector<long> set_aside_jobs;  // the first ten
+};
+
 class Store {
  public:
   // Read-write; if the file exists but cannot be written (a read-only filesystem or file), it is
@@ -115,6 +133,16 @@ class Store {
   // At most `limit` readings of the job stored after the reading `after` (0: from the first), in
   // the order they were stored.
   std::vector<ReadingRecord> readings(long job, long after, long limit);
+  // The outbox, oldest first: at most `limit` entries waiting for delivery.
+  std::vector<OutboxEntry> outbox(long limit);
+  // Delivered: removed, unless the job reached a final state again meanwhile (a later
+  // `queued`), which is then delivered in its turn.
+  StoreStatus outbox_delivered(long job, double queued);
+  StoreStatus outbox_failed(long job, const std::string& why);
+  OutboxStats outbox_stats();
+  // Sets the oldest pending entries beyond `max_pending` aside; returns their jobs.
+  std::vector<long> outbox_set_aside_beyond(long max_pending);
+
   // At start-up: jobs left running (or waiting for the operator, or fitting) by a crash become
   // `interrupted`; returns their ids.
   std::vector<long> mark_interrupted(const std::string& reason);

@@ -119,6 +119,30 @@ nlohmann::json result_json(const JobResult& r) {
   return j;
 }
 
+std::vector<StoredSensorResult> sensor_results(const nlohmann::json& result,
+                                               const std::string& lone_sensor) {
+  std::vector<StoredSensorResult> out;
+  if (!result.is_object()) return out;
+  auto serial_of = [&](const std::string& id) -> std::string {
+    const auto s = result.find("serials");
+    if (s == result.end() || !s->is_object()) return "";
+    const auto it = s->find(id);
+    return it != s->end() && it->is_string() ? it->get<std::string>() : "";
+  };
+  const auto sensors = result.find("sensors");
+  if (sensors != result.end() && sensors->is_object() && !sensors->empty()) {
+    for (auto it = sensors->begin(); it != sensors->end(); ++it)
+      if (it->is_object()) out.push_back({it.key(), &*it, serial_of(it.key())});
+    return out;
+  }
+  // One sensor: its id is the one `serials` names, if any.
+  std::string id = lone_sensor;
+  if (const auto s = result.find("serials"); s != result.end() && s->is_object() && s->size() == 1)
+    id = s->begin().key();
+  out.push_back({id, &result, serial_of(id)});
+  return out;
+}
+
 nlohmann::json job_json(const JobEntry& e) {
   nlohmann::json j{{"job", e.job},
                    {"state", to_string(e.state)},
@@ -185,7 +209,8 @@ nlohmann::json status_json(const StatusEntry& s) {
             {"fits", s.fits},
             {"plans", s.plans},
             {"requests", s.requests}}},
-          {"store", {{"path", s.store_path}, {"read_only", s.store_read_only}}}};
+          {"store", {{"path", s.store_path}, {"read_only", s.store_read_only}}},
+          {"replication", s.replication}};
 }
 
 nlohmann::json event(std::string_view kind, double time_s, nlohmann::json fields) {

@@ -94,6 +94,18 @@ struct JobResult : SensorResult {
 };
 nlohmann::json result_json(const JobResult& r);
 
+// Each sensor's part of a stored result (result_json's shape): its sessions, comparison, serial
+// and failure. A result of several sensors has them under `sensors`; one of one sensor at its
+// top level, which names no id: `lone_sensor` is it. Views into `result`, which must outlive
+// them.
+struct StoredSensorResult {
+  std::string sensor;
+  const nlohmann::json* result = nullptr;
+  std::string serial;  // from `serials`; empty when the unit's is unknown
+};
+std::vector<StoredSensorResult> sensor_results(const nlohmann::json& result,
+                                               const std::string& lone_sensor);
+
 // JOB's reply: a stored job, its result as stored (JSON text, "" before a fit), its poses when
 // asked for.
 struct JobEntry {
@@ -150,6 +162,8 @@ struct StatusEntry {
   std::size_t clients = 0, fits = 0, plans = 0, requests = 0;
   std::string store_path;
   bool store_read_only = false;
+  // The delivery to the fleet's PostgreSQL (daemon/replicator.hpp), as it tells it.
+  nlohmann::json replication = {{"enabled", false}};
 };
 nlohmann::json status_json(const StatusEntry& s);  // STATUS's fields (reply() adds class and id)
 

@@ -87,3 +87,9 @@ set_property(DIRECTORY APPEND PROPERTY TEST_INCLUDE_FILES
 add_test(NAME TestScheduling.EveryNamedTestExistsAndHasItsProperty
          COMMAND python3 ${CMAKE_CURRENT_SOURCE_DIR}/check_test_scheduling.py ${PROJECT_SOURCE_DIR}
                  ${CMAKE_BINARY_DIR})
+
+# The fleet's PostgreSQL: a real server from initdb (tests/postgres_server.hpp), in-process
+# replication from a real store.
+magrig_test(fleet_tests
+  SOURCES fleet_test.cpp
+  LIBS magrig_daemon magrig_fleet nlohmann_json::nlohmann_json)

@@ -1,0 +1,15 @@
+#pragma once
+// The fleet's schema in PostgreSQL, which magrigd creates and migrates itself: versioned in
+// magrig_schema; a database of a newer schema than this magrig knows is refused by name and
+// left as it is. docs/fleet.md lists the tables and views.
+#include "fleet/pg.hpp"
+
+namespace magrig::fleet {
+
+inline constexpr int kFleetSchemaVersion = 1;
+
+// Creates what is missing, migrates an older schema in one transaction, under an advisory lock
+// (three rigs starting at once migrate once). Returns the schema version now in the database.
+PgResultOr<int> migrate(PgConnection& db);
+
+}  // namespace magrig::fleet

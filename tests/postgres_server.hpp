@@ -1,0 +1,136 @@
+#pragma once
+// A real PostgreSQL for a test: Debian's postgresql-15, initdb into a fresh directory, the
+// server on a Unix socket in that directory only (no TCP port, nothing shared with another
+// test), passwords checked (scram-sha-256). As root, initdb and postgres refuse to run: they
+// run as nobody (setpriv). Stopped and removed afterwards.
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <glob.h>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <stdexcept>
+#include <string>
+
+#include "daemon_process.hpp"
+#include "fleet/pg.hpp"
+
+namespace magrig::testing {
+
+class PostgresServer {
+ public:
+  static constexpr const char* kSuperPassword = "super-secret-1";
+  static constexpr const char* kRigPassword = "rig-password-1";
+  static constexpr const char* kReaderPassword = "reader-password-1";
+
+  PostgresServer() {
+    bin_ = find_bin();
+    char tmpl[] = "/tmp/mgpg-XXXXXX";
+    if (!::mkdtemp(tmpl)) throw std::runtime_error("mkdtemp failed");
+    dir_ = tmpl;
+    if (::geteuid() == 0) {
+      if (::chown(dir_.c_str(), 65534, 65534) != 0) throw std::runtime_error("chown failed");
+      as_ = "setpriv --reuid=65534 --regid=65534 --clear-groups -- ";
+    }
+    {
+      std::ofstream(dir_ + "/pw") << kSuperPassword << "\n";
+      if (::geteuid() == 0 && ::chown((dir_ + "/pw").c_str(), 65534, 65534) != 0)
+        throw std::runtime_error("chown failed");
+    }
+    int rc = -1;
+    const std::string out =
+        run_command(as_ + bin_ + "/initdb -D " + dir_ + "/data -U postgres --pwfile=" + dir_ +
+                        "/pw --auth=scram-sha-256 -E UTF8 --locale=C 2>&1",
+                    &rc);
+    if (rc != 0) throw std::runtime_error("initdb failed: " + out);
+    start();
+    sql("CREATE ROLE magrig LOGIN PASSWORD '" + std::string(kRigPassword) +
+            "';"
+            "CREATE ROLE fleet_reader LOGIN PASSWORD '" +
+            kReaderPassword + "';",
+        "postgres");
+    sql("CREATE DATABASE fleet OWNER magrig", "postgres");  // never in a transaction
+    // docs/fleet.md's read-only role: whatever magrig creates, the reader may read.
+    sql("ALTER DEFAULT PRIVILEGES FOR ROLE magrig IN SCHEMA public "
+        "GRANT SELECT ON TABLES TO fleet_reader;");
+  }
+  ~PostgresServer() {
+    stop("immediate");
+    std::filesystem::remove_all(dir_);
+  }
+  PostgresServer(const PostgresServer&) = delete;
+  PostgresServer& operator=(const PostgresServer&) = delete;
+
+  // The connection string for a user of the fleet database (no password: that is a file).
+  std::string conninfo(const std::string& user = "magrig", const std::string& db = "fleet") const {
+    return "host=" + dir_ + " port=5432 dbname=" + db + " user=" + user;
+  }
+  const std::string& dir() const { return dir_; }
+
+  void start() {
+    int rc = -1;
+    const std::string out = run_command(
+        as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -l " + dir_ + "/log -w -t 60 -o \"-k " + dir_ +
+            " -c listen_addresses='' -c fsync=off -c dynamic_shared_memory_type=mmap\" start 2>&1",
+        &rc);
+    if (rc != 0) throw std::runtime_error("pg_ctl start failed: " + out + log());
+    running_ = true;
+  }
+  // fast: the clients are told and disconnected; immediate: as a crash (no checkpoint).
+  void stop(const char* mode = "fast") {
+    if (!running_) return;
+    run_command(as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -m " + mode + " -w stop 2>&1");
+    running_ = false;
+  }
+  std::string log() const {
+    std::ifstream in(dir_ + "/log");
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  }
+
+  // A connection as the superuser, for the test's own checks and changes.
+  std::unique_ptr<fleet::PgConnection> superuser(const std::string& db = "fleet") const {
+    const std::string pw = dir_ + "/pw-client";
+    {
+      std::ofstream(pw) << kSuperPassword << "\n";
+      ::chmod(pw.c_str(), 0600);
+    }
+    auto c = fleet::PgConnection::open({conninfo("postgres", db), pw, "test", false, 10, 60});
+    if (!c) throw std::runtime_error(c.error());
+    return std::move(c.value());
+  }
+  void sql(const std::string& statements, const std::string& db = "fleet") const {
+    auto c = superuser(db);
+    if (auto r = c->exec(statements); !r) throw std::runtime_error(r.error());
+  }
+  // The first column of the first row, as text ("" when no row).
+  std::string scalar(const std::string& query) const {
+    auto c = superuser();
+    auto r = c->exec(query);
+    if (!r) throw std::runtime_error(r.error());
+    return r.value().rows() ? r.value().text(0, 0) : "";
+  }
+
+ private:
+  static std::string find_bin() {
+    glob_t g{};
+    std::string found;
+    if (::glob("/usr/lib/postgresql/*/bin/initdb", 0, nullptr, &g) == 0 && g.gl_pathc)
+      found = std::filesystem::path(g.gl_pathv[g.gl_pathc - 1]).parent_path();
+    ::globfree(&g);
+    if (found.empty()) throw std::runtime_error("no PostgreSQL server (apt install postgresql-15)");
+    return found;
+  }
+  std::string bin_, dir_, as_;
+  bool running_ = false;
+};
+
+// A password file as libpq's settings want it: the first line, mode 0600.
+inline std::string write_password_file(const std::string& path, const std::string& password,
+                                       mode_t mode = 0600) {
+  std::ofstream(path) << password << "\n";
+  ::chmod(path.c_str(), mode);
+  return path;
+}
+
+}  // namespace magrig::testing
