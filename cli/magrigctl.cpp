@@ -5,6 +5,7 @@
 
 #include "cli/daemon_commands.hpp"
 #include "cli/fit_command.hpp"
+#include "cli/fleet_command.hpp"
 #include "cli/plan_command.hpp"
 #include "protocol/api.hpp"
 
@@ -98,6 +99,31 @@ int main(int argc, char** argv) {
   apply_cmd->add_option("CAL.json", apply.calibration, "calibration")->required();
   apply_cmd->add_option("RAW.csv", apply.file, "readings with bx_nT,by_nT,bz_nT")->required();
   apply_cmd->add_option("-o,--output", apply.output, "FILE (written whole or not at all)");
+  magrig::cli::FleetArgs fleet;
+  auto* fleet_cmd = app.add_subcommand(
+      "fleet", "the lab's PostgreSQL, read-only: jobs of every rig, a unit's calibrations");
+  fleet_cmd->require_subcommand(1);
+  const char* env_conninfo = std::getenv("MAGRIG_FLEET_CONNINFO");
+  fleet.conninfo = env_conninfo ? env_conninfo : "";
+  fleet_cmd->add_option("--conninfo", fleet.conninfo,
+                        "libpq's connection string, never a password (or MAGRIG_FLEET_CONNINFO; "
+                        "PGHOST, PGDATABASE, PGUSER… fill what it leaves out)");
+  const char* env_pw = std::getenv("MAGRIG_FLEET_PASSWORD_FILE");
+  fleet.password_file = env_pw ? env_pw : "";
+  fleet_cmd->add_option("--password-file", fleet.password_file,
+                        "the reader's password, first line, chmod 600 (or "
+                        "MAGRIG_FLEET_PASSWORD_FILE; else ~/.pgpass)");
+  fleet_cmd->add_flag("--json", fleet.json, "one JSON array");
+  auto* fleet_jobs = fleet_cmd->add_subcommand("jobs", "every rig's replicated jobs, oldest first");
+  fleet_jobs->add_option("--rig", fleet.rig, "ID: one rig's (its rig.id)");
+  fleet_jobs->add_option("--since", fleet.since, "DATE: updated at or after (e.g. 2026-12-01)");
+  auto* fleet_sensor = fleet_cmd->add_subcommand(
+      "sensor", "every calibration of one unit on any rig: offsets with sd, Table 5");
+  fleet_sensor->add_option("SERIAL", fleet.serial, "the unit's serial")->required();
+  for (auto* sub : {fleet_jobs, fleet_sensor}) {
+    sub->fallthrough();
+    sub->add_flag("--json", fleet.json, "one JSON array");
+  }
   const char* env_socket = std::getenv("MAGRIG_SOCKET");
   d.socket = env_socket ? env_socket : "/run/magrigd/magrigd.sock";
   app.add_option("--socket", d.socket, "magrigd's API socket (or MAGRIG_SOCKET)")
@@ -178,6 +204,10 @@ int main(int argc, char** argv) {
     return 2;
   }
   if (*fit_cmd) return magrig::cli::run_fit(fit, std::cout, std::cerr);
+  if (*fleet_cmd) {
+    fleet.what = *fleet_jobs ? "jobs" : "sensor";
+    return magrig::cli::run_fleet(fleet, std::cout, std::cerr);
+  }
   if (*plan_cmd) {
     if (!plan.daemon) return magrig::cli::run_plan(plan, std::cout, std::cerr);
     for (const char* rig :

@@ -91,5 +91,6 @@ add_test(NAME TestScheduling.EveryNamedTestExistsAndHasItsProperty
 # The fleet's PostgreSQL: a real server from initdb (tests/postgres_server.hpp), in-process
 # replication from a real store.
 magrig_test(fleet_tests
-  SOURCES fleet_test.cpp
-  LIBS magrig_daemon magrig_fleet nlohmann_json::nlohmann_json)
+  SOURCES fleet_test.cpp fleet_process_test.cpp
+  LIBS magrig_daemon magrig_fleet magrig_cli_commands nlohmann_json::nlohmann_json)
+add_dependencies(fleet_tests magrigd magrigctl magrig-sim)

@@ -12,6 +12,7 @@
 #include <memory>
 #include <stdexcept>
 #include <string>
+#include <thread>
 
 #include "daemon_process.hpp"
 #include "fleet/pg.hpp"
@@ -124,6 +125,17 @@ class PostgresServer {
   std::string bin_, dir_, as_;
   bool running_ = false;
 };
+
+// Waits (bounded, 60 s) until the query's first value is `want`, asking every 50 ms.
+inline bool eventually_rows(const PostgresServer& pg, const std::string& query,
+                            const std::string& want) {
+  const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (std::chrono::steady_clock::now() < until) {
+    if (pg.scalar(query) == want) return true;
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // polling the server, bounded
+  }
+  return false;
+}
 
 // A password file as libpq's settings want it: the first line, mode 0600.
 inline std::string write_password_file(const std::string& path, const std::string& password,
