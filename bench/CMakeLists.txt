@@ -20,3 +20,7 @@ add_executable(magrig_bench_fixture fixture_throughput.cpp)
 target_link_libraries(magrig_bench_fixture PRIVATE magrig_cli_commands nlohmann_json::nlohmann_json)
 target_compile_definitions(magrig_bench_fixture PRIVATE MAGRIG_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGRIG_BIN_DIR="${CMAKE_BINARY_DIR}/bin")
 add_dependencies(magrig_bench_fixture magrigd magrig-sim)
+# Replication to a real PostgreSQL (issue 27; not part of the test suite).
+add_executable(magrig_bench_fleet fleet_replication.cpp)
+target_link_libraries(magrig_bench_fleet PRIVATE magrig_daemon GTest::gtest)
+target_compile_definitions(magrig_bench_fleet PRIVATE MAGRIG_SOURCE_DIR="${PROJECT_SOURCE_DIR}" MAGRIG_BIN_DIR="${CMAKE_BINARY_DIR}/bin")

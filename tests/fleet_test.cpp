@@ -14,61 +14,18 @@
 #include "fleet/queries.hpp"
 #include "fleet/replicate.hpp"
 #include "fleet/schema.hpp"
+#include "fleet_jobs.hpp"
 #include "postgres_server.hpp"
 
 using namespace magrig;
 using namespace magrig::daemon;
+using magrig::testing::add_finished_job;
 using magrig::testing::PostgresServer;
 using magrig::testing::TempDir;
 using magrig::testing::write_password_file;
 using nlohmann::json;
 
 namespace {
-
-// A finished job in the store: `poses` poses of `readings` readings each (random fields), a
-// result of one sensor with its serial and one session's calibration, then its final state.
-long add_job(Store& store, std::mt19937_64& rng, int poses, int readings, JobState final_state,
-             const std::string& serial = "UNIT-1") {
-  std::normal_distribution<double> field(0, 30000);
-  auto id = store.create_job(R"({"schedule_name":"paper-18"})", "paper-18");
-  EXPECT_TRUE(id);
-  for (int p = 0; p < poses; ++p) {
-    PoseRecord rec;
-    rec.job = id.value();
-    rec.session = "without_iron";
-    rec.pose = p;
-    rec.target = rec.actual = Attitude{10.0 * p, 5.0, -5.0};
-    rec.mean_nT = Vec3(field(rng), field(rng), field(rng));
-    rec.spread_nT = 1.25;
-    rec.num_samples = readings;
-    rec.t_start = 1.8e9 + p;
-    rec.t_end = rec.t_start + 0.5;
-    std::vector<SampleRecord> samples;
-    for (int k = 0; k < readings; ++k)
-      samples.push_back({rec.t_start + k * 1e-3 + 1.0 / 3,
-                         rec.mean_nT + Vec3(field(rng), field(rng), field(rng)) * 1e-4, k == 0});
-    EXPECT_TRUE(store.add_pose(rec, samples));
-  }
-  const json result{
-      {"serial", serial},
-      {"serial_source", "spec"},
-      {"serials", {{"m0", serial}}},
-      {"sessions",
-       {{"without_iron",
-         {{"method", "ellipsoid"},
-          {"offset_nT", {112.5, -821.0, 269.8}},
-          {"sd", {{"offset_nT", {0.31, 0.35, 2.0}}, {"matrix", {{1e-5}}}}},
-          {"matrix", {{1.0, 0, 0}, {0, 1.0, 0}, {0, 0, 1.0}}},
-          {"noise_nT", 1.02},
-          {"field_nT", 46520.0},
-          {"residual_rms_nT", 0.98},
-          {"poses", poses},
-          {"summary", {{"usable", true}}}}}}},
-      {"comparison", {{"rows", {{{"pose", 1}, {"without_iron_corrected_nT", 46521.5}}}}}}};
-  EXPECT_TRUE(store.set_result(id.value(), result.dump()));
-  EXPECT_TRUE(store.set_state(id.value(), final_state, final_state == JobState::done ? "" : "x"));
-  return id.value();
-}
 
 std::unique_ptr<Store> open_store(const std::string& path) {
   auto s = Store::open(path);
@@ -166,7 +123,7 @@ TEST(FleetReplicate, AJobDeliveredTwiceIsStoredOnceEqualToTheStore) {
   TempDir dir;
   auto store = open_store(dir.path + "/magrigd.db");
   std::mt19937_64 rng(5);
-  const long id = add_job(*store, rng, 18, 20, JobState::done, "HMR-0042");
+  const long id = add_finished_job(*store, rng, 18, 20, JobState::done, "HMR-0042");
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
   auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60});
   ASSERT_TRUE(c) << c.error();
@@ -223,7 +180,7 @@ TEST(FleetReplicate, ServerStoppedMidTransferThenEveryJobOnceAndNothingBlocked) 
   std::mt19937_64 rng(6);
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
   std::vector<long> ids;
-  for (int i = 0; i < 40; ++i) ids.push_back(add_job(*store, rng, 18, 200, JobState::done));
+  for (int i = 0; i < 40; ++i) ids.push_back(add_finished_job(*store, rng, 18, 200, JobState::done));
   Replicator r(*store, options(pg, pw, "rig-b"));
   r.start();
   ASSERT_TRUE(eventually([&] { return store->outbox_stats().pending < 35; }));
@@ -232,7 +189,7 @@ TEST(FleetReplicate, ServerStoppedMidTransferThenEveryJobOnceAndNothingBlocked) 
   // Jobs go on while the server is away, each stored at once.
   for (int i = 0; i < 10; ++i) {
     const auto t0 = std::chrono::steady_clock::now();
-    ids.push_back(add_job(*store, rng, 18, 20, i % 3 ? JobState::done : JobState::failed));
+    ids.push_back(add_finished_job(*store, rng, 18, 20, i % 3 ? JobState::done : JobState::failed));
     EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
   }
   const json down = r.status();
@@ -260,7 +217,7 @@ TEST(FleetReplicate, APasswordChangedIsSaidAndANewFileResumesDelivery) {
   std::mt19937_64 rng(7);
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
   pg.sql("ALTER ROLE magrig PASSWORD 'changed-by-the-dba';");
-  const long id = add_job(*store, rng, 9, 10, JobState::done);
+  const long id = add_finished_job(*store, rng, 9, 10, JobState::done);
   Replicator r(*store, options(pg, pw, "rig-c"));
   r.start();
   ASSERT_TRUE(eventually([&] { return r.status().contains("last_error"); })) << r.status().dump();

@@ -25,7 +25,8 @@ class PostgresServer {
   static constexpr const char* kRigPassword = "rig-password-1";
   static constexpr const char* kReaderPassword = "reader-password-1";
 
-  PostgresServer() {
+  // durable: fsync on, as a production server (benchmarks); off for tests, which only crash it.
+  explicit PostgresServer(bool durable = false) : durable_(durable) {
     bin_ = find_bin();
     char tmpl[] = "/tmp/mgpg-XXXXXX";
     if (!::mkdtemp(tmpl)) throw std::runtime_error("mkdtemp failed");
@@ -73,7 +74,8 @@ class PostgresServer {
     int rc = -1;
     const std::string out = run_command(
         as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -l " + dir_ + "/log -w -t 60 -o \"-k " + dir_ +
-            " -c listen_addresses='' -c fsync=off -c dynamic_shared_memory_type=mmap\" start 2>&1",
+            " -c listen_addresses='' -c fsync=" + (durable_ ? "on" : "off") +
+            " -c dynamic_shared_memory_type=mmap\" start 2>&1",
         &rc);
     if (rc != 0) throw std::runtime_error("pg_ctl start failed: " + out + log());
     running_ = true;
@@ -123,7 +125,7 @@ class PostgresServer {
     return found;
   }
   std::string bin_, dir_, as_;
-  bool running_ = false;
+  bool running_ = false, durable_ = false;
 };
 
 // Waits (bounded, 60 s) until the query's first value is `want`, asking every 50 ms.
