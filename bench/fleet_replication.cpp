@@ -21,8 +21,7 @@ using namespace magrig::testing;
 namespace {
 
 double now_s() {
-  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch())
-      .count();
+  return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
 struct BenchDir {
@@ -73,9 +72,10 @@ int main(int argc, char** argv) {
       t.push_back(drain_s(*store.value(), pg, pw, "bench-one"));
     }
     std::sort(t.begin(), t.end());
-    std::printf("one job of 10000 readings: median %.3f s, max %.3f s over %d (target <= 1 s; "
-                "includes connecting)\n",
-                t[t.size() / 2], t.back(), rounds);
+    std::printf(
+        "one job of 10000 readings: median %.3f s, max %.3f s over %d (target <= 1 s; "
+        "includes connecting)\n",
+        t[t.size() / 2], t.back(), rounds);
   }
   {
     auto store = daemon::Store::open(dir.path + "/backlog.db");
@@ -83,10 +83,12 @@ int main(int argc, char** argv) {
     for (int i = 0; i < 1000; ++i)
       add_finished_job(*store.value(), rng, 18, 10, i % 10 ? JobState::done : JobState::failed);
     const double t = drain_s(*store.value(), pg, pw, "bench-backlog");
-    std::printf("backlog of 1000 jobs (18 poses x 10 readings): %.2f s, %.0f jobs/s "
-                "(target >= 20)\n",
-                t, 1000 / t);
-    std::printf("server holds %s jobs, %s readings\n", pg.scalar("SELECT count(*) FROM jobs").c_str(),
+    std::printf(
+        "backlog of 1000 jobs (18 poses x 10 readings): %.2f s, %.0f jobs/s "
+        "(target >= 20)\n",
+        t, 1000 / t);
+    std::printf("server holds %s jobs, %s readings\n",
+                pg.scalar("SELECT count(*) FROM jobs").c_str(),
                 pg.scalar("SELECT count(*) FROM readings").c_str());
   }
   return 0;

@@ -171,6 +171,13 @@ Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j) {
     log->choice("level", c.log_level, {"trace", "debug", "info", "warn", "error"});
   if (Reader* report = keep(root.object("report"))) report->text("three_js", c.report_three_js);
   if (Reader* rig = keep(root.object("rig"))) rig->text("id", c.rig_id);
+  if (Reader* metrics = keep(root.object("metrics"))) {
+    metrics->text("textfile", c.metrics_textfile);
+    metrics->number("interval_s", c.metrics_interval_s, 0.05, 3600);
+    const std::string& f = c.metrics_textfile;
+    if (f.size() < 6 || f.compare(f.size() - 5, 5, ".prom") != 0)
+      metrics->fail("textfile", "must name a file ending .prom (node-exporter reads only those)");
+  }
   std::optional<std::string> replication_error;
   if (Reader* rep = keep(root.object("replication"))) {
     ReplicationConfig& r = c.replication;

@@ -103,6 +103,10 @@ struct DaemonConfig {
   // rig.id: this rig's name in the fleet (1–64 of A–Z a–z 0–9 . _ -); needed with replication.
   std::string rig_id;
   ReplicationConfig replication;
+  // metrics.textfile: where the Prometheus metrics are written for node-exporter's textfile
+  // collector (a name ending .prom in its --collector.textfile.directory); empty: none.
+  std::string metrics_textfile;
+  double metrics_interval_s = 5;  // metrics.interval_s
 };
 
 Result<DaemonConfig, std::string> parse_daemon_config(const nlohmann::json& j);

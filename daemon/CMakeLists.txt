@@ -1,10 +1,11 @@
 find_package(Boost 1.74 REQUIRED)
 find_package(spdlog REQUIRED)
 find_package(SQLite3 REQUIRED)
+find_package(prometheus-cpp CONFIG REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SYSTEMD REQUIRED IMPORTED_TARGET libsystemd)
-add_library(magrig_daemon access.cpp store.cpp job_spec.cpp runner.cpp runner_devices.cpp measure_pose.cpp sensor_sampler.cpp fit_report.cpp keepalive.cpp instance_lock.cpp api_server.cpp daemon.cpp commands.cpp service_manager.cpp journal_log.cpp session_time.cpp plan_request.cpp adaptive_session.cpp replicator.cpp)
-target_link_libraries(magrig_daemon PUBLIC magrig_config magrig_protocol magrig_report magrig_drivers magrig_fleet spdlog::spdlog SQLite::SQLite3 Boost::headers PkgConfig::SYSTEMD)
+add_library(magrig_daemon access.cpp store.cpp job_spec.cpp runner.cpp runner_devices.cpp measure_pose.cpp sensor_sampler.cpp fit_report.cpp keepalive.cpp instance_lock.cpp api_server.cpp daemon.cpp commands.cpp service_manager.cpp journal_log.cpp session_time.cpp plan_request.cpp adaptive_session.cpp replicator.cpp metrics.cpp)
+target_link_libraries(magrig_daemon PUBLIC magrig_config magrig_protocol magrig_report magrig_drivers magrig_fleet spdlog::spdlog SQLite::SQLite3 prometheus-cpp::core Boost::headers PkgConfig::SYSTEMD)
 add_executable(magrigd magrigd.cpp)
 target_link_libraries(magrigd PRIVATE magrig_daemon CLI11::CLI11)
 # The configuration's directory from GNUInstallDirs: /etc for the prefix /usr, PREFIX/etc else;

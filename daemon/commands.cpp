@@ -82,7 +82,14 @@ nlohmann::json Daemon::handle(protocol::Request& r, ClientInfo& client) {
                  *refusal);
     return error(r.id, errc::permission_denied, *refusal);
   }
-  return (this->*(it->handle))(r, client);
+  const auto t0 = std::chrono::steady_clock::now();
+  const std::string cls = r.cls;  // the handler may move r away
+  nlohmann::json out = (this->*(it->handle))(r, client);
+  // A deferred reply is timed where it is sent (defer()).
+  if (metrics_ && !out.is_null())
+    metrics_->request_answered(
+        cls, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  return out;
 }
 
 nlohmann::json Daemon::on_version(protocol::Request& r, ClientInfo&) {

@@ -128,6 +128,7 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
     if (e.value("event", "") != "progress") log_event(e);
     // A job that ended is delivered now, not at the next look at the outbox.
     if (replicator_ && e.value("event", "") == "state") replicator_->wake();
+    if (metrics_ && e.value("event", "") == "sensor_failed") metrics_->sensor_failed();
     asio::post(io_, [this, e] {
       if (server_) server_->broadcast(e);
     });
@@ -191,6 +192,22 @@ Result<std::monostate, std::string> Daemon::start() {
     spdlog::info("listening on tcp {}:{} ({})", config_.api.tcp_address, *port,
                  access_.tcp_token.empty() ? "read-only" : "control with the token");
   }
+  if (!config_.metrics_textfile.empty()) {
+    MetricsSources src;
+    src.rig = [this] { return runner_->status(); };
+    src.replication = [this] {
+      return replicator_ ? replicator_->status() : nlohmann::json{{"enabled", false}};
+    };
+    src.clients = [this] { return clients_seen_.load(); };
+    src.store = store_.get();
+    auto m = Metrics::start(config_.metrics_textfile, config_.metrics_interval_s, std::move(src));
+    if (!m) return m.error();
+    metrics_ = std::move(m.value());
+    store_->set_pose_observer(
+        [m = metrics_.get()](const PoseRecord& p, std::size_t n) { m->pose_stored(p, n); });
+    spdlog::info("metrics written to {} every {} s", config_.metrics_textfile,
+                 config_.metrics_interval_s);
+  }
   runner_->start();
   if (replicator_) replicator_->start();
   beat_io();
@@ -205,6 +222,7 @@ Result<std::monostate, std::string> Daemon::start() {
 // The io loop's sign of life: a timer on the loop itself.
 void Daemon::beat_io() {
   io_liveness_.beat();
+  if (server_) clients_seen_ = server_->clients();  // for the metrics' thread
   io_timer_.expires_after(std::chrono::milliseconds(100));
   io_timer_.async_wait([this](const boost::system::error_code& ec) {
     if (!ec) beat_io();
@@ -414,6 +432,12 @@ std::shared_ptr<const protocol::Request> Daemon::own(protocol::Request& r) {
 nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientInfo& client,
                              std::function<nlohmann::json()> work, const std::string& busy) {
   auto line = std::make_shared<std::string>();
+  std::function<void()> timed;
+  if (metrics_)
+    timed = [m = metrics_.get(), cls = r.cls, t0 = std::chrono::steady_clock::now()] {
+      m->request_answered(
+          cls, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    };
   const bool queued = worker.try_post(
       [id = r.id, work = std::move(work), line, gone = client.gone] {
         if (gone && *gone) return;  // the client left while this waited
@@ -426,7 +450,10 @@ nlohmann::json Daemon::defer(Worker& worker, const protocol::Request& r, ClientI
         }
         *line = ApiServer::line(out);
       },
-      [line, send = client.deferred_send] { send(std::move(*line)); });
+      [line, send = client.deferred_send, timed] {
+        if (timed) timed();
+        send(std::move(*line));
+      });
   if (!queued) return protocol::error(r.id, protocol::errc::busy, busy);
   client.deferred = true;
   return nullptr;

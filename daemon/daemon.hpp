@@ -2,6 +2,7 @@
 // magrigd's parts wired together: configuration, store, devices, runner, API. The API handlers
 // run on the io thread; the devices are touched only by the runner's thread and the e-stop
 // worker's (each with a table and a connection of its own).
+#include <atomic>
 #include <boost/asio.hpp>
 #include <memory>
 #include <span>
@@ -11,6 +12,7 @@
 #include "config/daemon_config.hpp"
 #include "daemon/api_server.hpp"
 #include "daemon/job_spec.hpp"
+#include "daemon/metrics.hpp"
 #include "daemon/replicator.hpp"
 #include "daemon/runner.hpp"
 #include "daemon/store.hpp"
@@ -86,8 +88,10 @@ class Daemon {
   std::vector<std::unique_ptr<drivers::Magnetometer>> magnetometers_;  // by configured sensor
   std::unique_ptr<EstopWorker> estop_;
   std::unique_ptr<Runner> runner_;
-  std::unique_ptr<Replicator> replicator_;  // with replication.postgresql only
-  std::unique_ptr<Worker> fit_worker_;      // FIT off the io thread, at most kFitQueue at a time
+  std::unique_ptr<Replicator> replicator_;    // with replication.postgresql only
+  std::unique_ptr<Metrics> metrics_;          // with metrics.listen only
+  std::atomic<std::size_t> clients_seen_{0};  // the API's clients, as the io thread last saw
+  std::unique_ptr<Worker> fit_worker_;        // FIT off the io thread, at most kFitQueue at a time
   static constexpr std::size_t kFitQueue = 2;
   // The other slow requests, seconds each: PLAN and SUBMITs whose schedules are planned
   // (spec_is_slow). Apart from the quick ones below, so no JOB waits behind them.

@@ -267,12 +267,14 @@ protocol::RigEntry Runner::status() const {
                       std::count(table_faults_.begin(), table_faults_.end(), "emergency_stop") > 0;
   r.turntable.error = table_error_;
   r.turntable.attitude = last_attitude_;
+  r.turntable.connects = table_connects_;
   for (std::size_t k = 0; k < sensors_.size(); ++k) {
     protocol::SensorEntry e;
     e.id = sensors_[k]->id();
     e.connected = links_[k].ready;
     e.driver = sensors_[k]->config().driver;
     e.error = links_[k].error;
+    e.connects = links_[k].connects;
     r.magnetometers.push_back(std::move(e));
   }
   r.job = progress_.job;

@@ -209,10 +209,12 @@ class Runner {
   bool reset_requested_ = false;
   // What the runner knows of the devices (under mutex_).
   bool table_connected_ = false, table_active_ = false;
+  long table_connects_ = 0;  // successful connects since start (metrics: reconnects)
   std::string table_error_;
   struct SensorLink {
     bool ready = false;
     std::string error;
+    long connects = 0;  // successful connects since start (metrics: reconnects)
   };
   std::vector<SensorLink> links_;          // by sensor
   std::vector<std::string> table_faults_;  // latched, as last read

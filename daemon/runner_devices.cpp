@@ -104,6 +104,7 @@ bool Runner::connect_table() {
   }
   std::lock_guard lock(mutex_);
   table_connected_ = static_cast<bool>(s);
+  if (table_connected_) ++table_connects_;
   table_active_ = false;
   set_table_error(s ? "" : s.error().message);
   return table_connected_;
@@ -113,6 +114,7 @@ bool Runner::connect_magnetometer(std::size_t k) {
   const std::string error = sensors_[k]->connect(liveness_);
   std::lock_guard lock(mutex_);
   links_[k].ready = error.empty();
+  if (links_[k].ready) ++links_[k].connects;
   set_sensor_error(k, error);
   return links_[k].ready;
 }

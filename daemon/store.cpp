@@ -451,6 +451,7 @@ StoreStatus Store::add_pose(const PoseRecord& p, const std::vector<SampleRecord>
     if (s.step() != SQLITE_DONE) return fail(s.error());
   }
   if (auto r = exec("COMMIT"); !r) return fail(r.error());
+  if (pose_observer_) pose_observer_(p, samples.size());
   return std::monostate{};
 }
 
@@ -603,6 +604,14 @@ long Store::count_samples(long job) {
   Stmt s(db_, "SELECT COUNT(*) FROM samples WHERE job = ?");
   s.bind(1, job);
   return s.step() == SQLITE_ROW ? s.l(0) : -1;
+}
+
+std::map<std::string, long> Store::count_jobs_by_state() {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT state, count(*) FROM jobs GROUP BY state");
+  std::map<std::string, long> out;
+  while (s.step() == SQLITE_ROW) out[s.t(0)] = s.l(1);
+  return out;
 }
 
 std::vector<OutboxEntry> Store::outbox(long limit) {

@@ -4,6 +4,7 @@
 // so after a crash a pose is either complete or absent, and a resumed job continues with the
 // next pose. Errors (disk full, read-only store) are returned, never thrown: they fail the job,
 // not the daemon.
+#include <functional>
 #include <map>
 #include <memory>
 #include <mutex>
@@ -133,6 +134,14 @@ class Store {
   // At most `limit` readings of the job stored after the reading `after` (0: from the first), in
   // the order they were stored.
   std::vector<ReadingRecord> readings(long job, long after, long limit);
+  // Called after each pose is committed, with its number of readings (metrics); set once,
+  // before the runner starts.
+  void set_pose_observer(std::function<void(const PoseRecord&, std::size_t readings)> f) {
+    pose_observer_ = std::move(f);
+  }
+  // How many jobs the store holds in each state (metrics).
+  std::map<std::string, long> count_jobs_by_state();
+
   // The outbox, oldest first: at most `limit` entries waiting for delivery.
   std::vector<OutboxEntry> outbox(long limit);
   // Delivered: removed, unless the job reached a final state again meanwhile (a later
@@ -175,6 +184,7 @@ class Store {
   static void mark_unknown_phases(const std::map<long, UnknownPhases>& odd, long job,
                                   JobState& state, std::string& reason);
   sqlite3* db_;
+  std::function<void(const PoseRecord&, std::size_t)> pose_observer_;
   std::mutex mutex_;  // the runner thread writes, the API thread reads
 };
 

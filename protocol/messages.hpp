@@ -138,6 +138,7 @@ nlohmann::json progress_json(const ProgressEntry& p);
 struct DeviceEntry {
   bool connected = false;
   std::string driver, error;  // error: why not connected, "" when none
+  long connects = 0;          // successful connects since magrigd started (not in STATUS)
 };
 struct TurntableEntry : DeviceEntry {
   std::vector<std::string> faults;  // latched, by name

@@ -20,8 +20,8 @@ using nlohmann::json;
 
 // A finished job in the store: `poses` poses of `readings` readings each (random fields), a
 // result of one sensor with its serial and one session's calibration, then its final state.
-inline long add_finished_job(Store& store, std::mt19937_64& rng, int poses, int readings, JobState final_state,
-             const std::string& serial = "UNIT-1") {
+inline long add_finished_job(Store& store, std::mt19937_64& rng, int poses, int readings,
+                             JobState final_state, const std::string& serial = "UNIT-1") {
   std::normal_distribution<double> field(0, 30000);
   auto id = store.create_job(R"({"schedule_name":"paper-18"})", "paper-18");
   if (!id) throw std::runtime_error(id.error());
@@ -64,6 +64,5 @@ inline long add_finished_job(Store& store, std::mt19937_64& rng, int poses, int 
     throw std::runtime_error(s.error());
   return id.value();
 }
-
 
 }  // namespace magrig::testing

@@ -4,7 +4,11 @@
 // equal to the rig's own store.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <sstream>
+
 #include <filesystem>
+#include <fstream>
 #include <map>
 
 #include "api_test_helpers.hpp"
@@ -161,4 +165,92 @@ TEST(FleetRigs, ThreeReplicateAtOnceOneKilledMidDeliveryEachJobOnce) {
         EXPECT_EQ(std::stod(q.value().text(i, 2 + k)), mine[i].field_nT[k]) << r.id << " " << i;
     }
   }
+}
+
+namespace {
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path);
+  return std::string(std::istreambuf_iterator<char>(in), {});
+}
+
+// A sample's value in Prometheus' text format: the line that starts with `series` (name and
+// labels as written); -1 when absent.
+double sample(const std::string& text, const std::string& series) {
+  std::istringstream in(text);
+  for (std::string line; std::getline(in, line);)
+    if (line.rfind(series + " ", 0) == 0) return std::stod(line.substr(series.size() + 1));
+  return -1;
+}
+
+}  // namespace
+
+// Scrapes (node-exporter reading the textfile) while a job runs show its poses rising, each
+// scrape a whole file; with PostgreSQL down the finished job waits in the backlog, and is
+// delivered once the server is back.
+TEST(FleetRigs, MetricsShowPosesRisingAndTheBacklogWhileTheServerIsDown) {
+  PostgresServer pg;
+  pg.stop();
+  TempDir dir;
+  const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
+  SimProcess sim;
+  json config = sim_daemon_config(sim, dir.path);
+  config["rig"] = {{"id", "rig-m"}};
+  config["replication"] = {{"postgresql", {{"conninfo", pg.conninfo()}, {"password_file", pw}}},
+                           {"retry_initial_s", 0.1},
+                           {"retry_max_s", 0.5}};
+  const std::string textfile = dir.path + "/magrigd.prom";
+  config["metrics"] = {{"textfile", textfile}, {"interval_s", 0.1}};
+  DaemonProcess d(config, dir.path);
+  // What node-exporter does: read the file whole. It is never half written (renamed over).
+  auto scrape = [&] {
+    const std::string text = read_text(textfile);
+    EXPECT_TRUE(!text.empty() && text.back() == '\n' &&
+                text.find("# TYPE magrig_api_clients gauge") != std::string::npos)
+        << text;
+    return text;
+  };
+  EXPECT_EQ(sample(scrape(), "magrig_replication_enabled"), 1);
+
+  auto c = connect(d);
+  json spec = quick_spec(5);
+  spec["schedule"]["count"] = 12;
+  const json sub = call(*c, {{"class", "SUBMIT"}, {"spec", spec}});
+  ASSERT_EQ(sub["class"], "SUBMITTED") << sub.dump();
+  const long id = sub["job"];
+  std::vector<double> seen;
+  json j;
+  for (int k = 0; k < 2000 && (j = job(*c, id))["state"] != "done" && j["state"] != "failed"; ++k) {
+    const double poses = sample(scrape(), "magrig_current_job_poses_done");
+    if (poses > 0 && (seen.empty() || poses != seen.back())) seen.push_back(poses);
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // scraping as Prometheus, bounded
+  }
+  ASSERT_EQ(j["state"], "done") << j.dump() << d.log();
+  ASSERT_GE(seen.size(), 3u) << "scrapes saw the pose count at too few values";
+  EXPECT_TRUE(std::is_sorted(seen.begin(), seen.end()));
+  std::string after;  // the first writing after the job's end (every 0.1 s), bounded
+  for (int k = 0; k < 200 && sample(after = scrape(), "magrig_jobs{state=\"done\"}") != 1; ++k)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  EXPECT_EQ(sample(after, "magrig_poses_stored_total"), 12) << after;
+  EXPECT_EQ(sample(after, "magrig_readings_stored_total"), j["samples_stored"].get<double>());
+  EXPECT_EQ(sample(after, "magrig_jobs{state=\"done\"}"), 1) << after;
+  EXPECT_GT(
+      sample(after,
+             "magrig_fit_residual_rms_nanotesla{job=\"1\",sensor=\"m0\",session=\"without_iron\"}"),
+      0)
+      << after;
+  EXPECT_EQ(sample(after, "magrig_replication_backlog_jobs"), 1) << after;
+  EXPECT_EQ(sample(after, "magrig_replication_connected"), 0) << after;
+  EXPECT_EQ(sample(after, "magrig_device_connected{device=\"turntable\"}"), 1) << after;
+  EXPECT_GT(sample(after, "magrig_api_request_duration_seconds_count{class=\"JOB\"}"), 10) << after;
+  EXPECT_EQ(call(*c, {{"class", "STATUS"}})["replication"]["backlog"], 1);
+
+  pg.start();
+  ASSERT_TRUE(eventually_rows(pg, "SELECT count(*) FROM jobs", "1"));
+  std::string back;
+  for (int k = 0; k < 200 && sample(back = scrape(), "magrig_replication_backlog_jobs") != 0; ++k)
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));  // bounded
+  EXPECT_EQ(sample(back, "magrig_replication_backlog_jobs"), 0) << back;
+  EXPECT_EQ(sample(back, "magrig_replication_delivered_total"), 1) << back;
+  EXPECT_GT(sample(back, "magrig_replication_last_success_timestamp_seconds"), 1.7e9) << back;
 }

@@ -180,7 +180,8 @@ TEST(FleetReplicate, ServerStoppedMidTransferThenEveryJobOnceAndNothingBlocked) 
   std::mt19937_64 rng(6);
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
   std::vector<long> ids;
-  for (int i = 0; i < 40; ++i) ids.push_back(add_finished_job(*store, rng, 18, 200, JobState::done));
+  for (int i = 0; i < 40; ++i)
+    ids.push_back(add_finished_job(*store, rng, 18, 200, JobState::done));
   Replicator r(*store, options(pg, pw, "rig-b"));
   r.start();
   ASSERT_TRUE(eventually([&] { return store->outbox_stats().pending < 35; }));

@@ -133,7 +133,10 @@ inline bool eventually_rows(const PostgresServer& pg, const std::string& query,
                             const std::string& want) {
   const auto until = std::chrono::steady_clock::now() + std::chrono::seconds(60);
   while (std::chrono::steady_clock::now() < until) {
-    if (pg.scalar(query) == want) return true;
+    try {
+      if (pg.scalar(query) == want) return true;
+    } catch (const std::runtime_error&) {  // not yet: the tables are made by the first rig
+    }
     std::this_thread::sleep_for(std::chrono::milliseconds(50));  // polling the server, bounded
   }
   return false;
