@@ -4,7 +4,8 @@ add_executable(magrig_bench_accuracy accuracy.cpp)
 target_link_libraries(magrig_bench_accuracy PRIVATE magrig_calib magrig_sim_physics)
 # The accuracy figures are a statistical check, not a timing: run them with the tests.
 add_test(NAME accuracy_monte_carlo COMMAND magrig_bench_accuracy 500)
-set_tests_properties(accuracy_monte_carlo PROPERTIES PROCESSORS ${MAGRIG_BUSY_SLOTS} COST 35)
+set_tests_properties(accuracy_monte_carlo PROPERTIES PROCESSORS ${MAGRIG_BUSY_SLOTS} COST 35
+                     LABELS monte_carlo)
 # End-to-end figures (runs the simulator and magrigd; not part of the test suite).
 add_executable(magrig_bench_daemon daemon_load.cpp)
 target_link_libraries(magrig_bench_daemon PRIVATE magrig_cli_commands nlohmann_json::nlohmann_json)

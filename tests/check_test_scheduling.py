@@ -30,9 +30,18 @@ for name, cost in costs.items():
         problems.append(f"a cost for {name!r}: no such test")
     elif float(tests[name].get("COST", 0)) != cost:
         problems.append(f"{name}: COST is {tests[name].get('COST')}, not {cost}")
-if not busy or not costs:
+mc_block = re.search(r"set_tests_properties\(([^()]*?)PROPERTIES LABELS monte_carlo\)", text, re.S)
+monte_carlo = [line.strip().strip('"') for line in (mc_block.group(1) if mc_block else "").splitlines()
+               if line.strip()]
+for name in monte_carlo:
+    if name not in tests:
+        problems.append(f"the monte_carlo label for {name!r}: no such test")
+    elif "monte_carlo" not in (tests[name].get("LABELS") or []):
+        problems.append(f"{name}: LABELS is {tests[name].get('LABELS')}, not monte_carlo")
+if not busy or not costs or not monte_carlo:
     problems.append("test_scheduling.cmake.in: no names read (has its form changed?)")
 for p in problems:
     print(p, file=sys.stderr)
-print(f"{len(busy)} busy process tests and {len(costs)} costs checked against {len(tests)} tests")
+print(f"{len(busy)} busy process tests, {len(costs)} costs and {len(monte_carlo)} Monte Carlo "
+      f"labels checked against {len(tests)} tests")
 sys.exit(1 if problems else 0)
