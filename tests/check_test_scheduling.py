@@ -30,7 +30,8 @@ for name, cost in costs.items():
         problems.append(f"a cost for {name!r}: no such test")
     elif float(tests[name].get("COST", 0)) != cost:
         problems.append(f"{name}: COST is {tests[name].get('COST')}, not {cost}")
-mc_block = re.search(r"set_tests_properties\(([^()]*?)PROPERTIES LABELS monte_carlo\)", text, re.S)
+mc_block = re.search(r"set_tests_properties\(((?:(?!set_tests_properties).)*?)PROPERTIES LABELS monte_carlo\)",
+                     text, re.S)
 monte_carlo = [line.strip().strip('"') for line in (mc_block.group(1) if mc_block else "").splitlines()
                if line.strip()]
 for name in monte_carlo:
