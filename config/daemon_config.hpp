@@ -74,7 +74,7 @@ struct ReplicationConfig {
   std::string conninfo;       // replication.postgresql.conninfo: libpq's, never a password
   std::string password_file;  // replication.postgresql.password_file: chmod 600, first line
   // replication.max_backlog_jobs: jobs waiting beyond it set the oldest aside (kept in the
-  // store, named in STATUS and the log, never retried by themselves).
+  // store, named in STATUS and the log, taken up again oldest first once fewer wait).
   int max_backlog_jobs = 100000;
   double retry_initial_s = 1;    // replication.retry_initial_s: the first wait after a failure
   double retry_max_s = 300;      // replication.retry_max_s: doubling up to this

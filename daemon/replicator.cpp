@@ -1,6 +1,7 @@
 #include "daemon/replicator.hpp"
 
 #include <spdlog/spdlog.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
@@ -77,10 +78,15 @@ fleet::FleetJob fleet_job(Store& store, const JobRecord& rec, const std::string&
   return j;
 }
 
+std::string host_name() {
+  char h[256] = {0};
+  return ::gethostname(h, sizeof h - 1) == 0 ? h : "";
+}
+
 }  // namespace
 
 Replicator::Replicator(Store& store, ReplicatorOptions options)
-    : store_(store), opt_(std::move(options)) {}
+    : store_(store), opt_(std::move(options)), store_id_(store.identity()) {}
 
 Replicator::~Replicator() {
   stop();
@@ -144,6 +150,10 @@ bool Replicator::connect() {
     failed(v.error());
     return false;
   }
+  if (auto claim = fleet::claim_rig(*c.value(), opt_.rig_id, store_id_, host_name()); !claim) {
+    failed(claim.error());
+    return false;
+  }
   std::lock_guard lock(mutex_);
   if (stop_) return false;
   schema_version_ = v.value();
@@ -197,16 +207,21 @@ void Replicator::run() {
       std::lock_guard lock(mutex_);
       if (stop_) return;
     }
+    // The bound holds while the server is away too: that is when the backlog grows.
+    const OutboxBound bound = store_.outbox_bound(opt_.max_backlog_jobs);
+    for (long id : bound.set_aside)
+      spdlog::error(
+          "replication: job {} set aside, not delivered for now: more than {} jobs wait "
+          "(replication.max_backlog_jobs); it stays in the store and is taken up again, oldest "
+          "first, once fewer wait",
+          id, opt_.max_backlog_jobs);
+    for (long id : bound.readmitted)
+      spdlog::info("replication: job {}, set aside earlier, is taken up again", id);
     if (const double left = next_attempt_at_ - now_s(); left > 0) {
       if (!wait_s(left)) return;
       continue;
     }
     if (!db_ && !connect()) continue;
-    for (long id : store_.outbox_set_aside_beyond(opt_.max_backlog_jobs))
-      spdlog::error(
-          "replication: job {} set aside, not delivered: more than {} jobs wait "
-          "(replication.max_backlog_jobs); it stays in the store",
-          id, opt_.max_backlog_jobs);
     const auto batch = store_.outbox(64);
     if (batch.empty()) {
       if (!wait_s(opt_.idle_poll_s)) return;

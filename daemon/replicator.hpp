@@ -51,6 +51,7 @@ class Replicator {
 
   Store& store_;
   ReplicatorOptions opt_;
+  std::string store_id_;  // the store's identity, by which the fleet knows this rig
   std::thread thread_;
   mutable std::mutex mutex_;
   std::condition_variable cv_;

@@ -107,6 +107,12 @@ CREATE TRIGGER IF NOT EXISTS outbox_on_final_state AFTER UPDATE OF state ON jobs
 INSERT OR IGNORE INTO outbox(job, state, queued)
   SELECT id, state, updated FROM jobs WHERE state IN ('done', 'failed', 'aborted');
 )";
+// The store's own random id, made once: the fleet knows a rig's store by it (fleet::claim_rig).
+constexpr const char* kIdentity = R"(
+CREATE TABLE IF NOT EXISTS store_identity(id TEXT NOT NULL);
+INSERT INTO store_identity SELECT lower(hex(randomblob(16)))
+  WHERE NOT EXISTS (SELECT 1 FROM store_identity);
+)";
 // Schema 1's poses and readings were all of its one magnetometer, which a configuration of one
 // sensor calls m0 (docs/configuration.md).
 constexpr const char* kFirstSensor = "m0";
@@ -146,7 +152,8 @@ Store::Identity Store::identify() {
   // Only magrig's tables, and its jobs table with its key columns (the first stores had no
   // others).
   bool ours = std::all_of(tables.begin(), tables.end(), [](const std::string& t) {
-    return t == "jobs" || t == "poses" || t == "samples" || t == "outbox" || t == "sqlite_sequence";
+    return t == "jobs" || t == "poses" || t == "samples" || t == "outbox" ||
+           t == "store_identity" || t == "sqlite_sequence";
   });
   if (ours) {
     Stmt st(db_, "SELECT id, spec, state, reason, created, updated, result FROM jobs LIMIT 0");
@@ -292,7 +299,8 @@ StoreStatus Store::migrate() {
        "UPDATE jobs SET schedule_name = coalesce(json_extract(spec, '$.schedule_name'), '');"},
       {"SELECT flags FROM poses LIMIT 0",
        "ALTER TABLE poses ADD COLUMN flags TEXT NOT NULL DEFAULT '';"},
-      {"SELECT job FROM outbox LIMIT 0", kOutbox}};
+      {"SELECT job FROM outbox LIMIT 0", kOutbox},
+      {"SELECT id FROM store_identity LIMIT 0", kIdentity}};
   for (const auto& [probe_sql, change] : steps) {
     {
       Stmt probe(db_, probe_sql);
@@ -606,6 +614,12 @@ long Store::count_samples(long job) {
   return s.step() == SQLITE_ROW ? s.l(0) : -1;
 }
 
+std::string Store::identity() {
+  std::lock_guard lock(mutex_);
+  Stmt s(db_, "SELECT id FROM store_identity LIMIT 1");
+  return s.step() == SQLITE_ROW ? s.t(0) : "";
+}
+
 std::map<std::string, long> Store::count_jobs_by_state() {
   std::lock_guard lock(mutex_);
   Stmt s(db_, "SELECT state, count(*) FROM jobs GROUP BY state");
@@ -670,23 +684,34 @@ OutboxStats Store::outbox_stats() {
   return st;
 }
 
-std::vector<long> Store::outbox_set_aside_beyond(long max_pending) {
+OutboxBound Store::outbox_bound(long max_pending) {
   std::lock_guard lock(mutex_);
-  std::vector<long> ids;
+  OutboxBound out;
   {
     Stmt s(db_,
            "SELECT job FROM outbox WHERE set_aside = 0 ORDER BY queued DESC, job DESC "
            "LIMIT -1 OFFSET ?");
     s.bind(1, max_pending);
-    while (s.step() == SQLITE_ROW) ids.push_back(s.l(0));
+    while (s.step() == SQLITE_ROW) out.set_aside.push_back(s.l(0));
   }
-  for (long id : ids) {
-    Stmt s(db_, "UPDATE outbox SET set_aside = 1 WHERE job = ?");
-    s.bind(1, id);
-    (void)s.step();
+  std::reverse(out.set_aside.begin(), out.set_aside.end());  // oldest first
+  long pending = 0;
+  {
+    Stmt s(db_, "SELECT count(*) FROM outbox WHERE set_aside = 0");
+    if (s.step() == SQLITE_ROW) pending = s.l(0);
   }
-  std::reverse(ids.begin(), ids.end());  // oldest first
-  return ids;
+  if (out.set_aside.empty() && pending < max_pending) {
+    Stmt s(db_, "SELECT job FROM outbox WHERE set_aside ORDER BY queued, job LIMIT ?");
+    s.bind(1, max_pending - pending);
+    while (s.step() == SQLITE_ROW) out.readmitted.push_back(s.l(0));
+  }
+  for (const auto* ids : {&out.set_aside, &out.readmitted})
+    for (long id : *ids) {
+      Stmt s(db_, "UPDATE outbox SET set_aside = ? WHERE job = ?");
+      s.bind(1, ids == &out.set_aside ? 1 : 0).bind(2, id);
+      (void)s.step();
+    }
+  return out;
 }
 
 std::vector<long> Store::mark_interrupted(const std::string& reason) {

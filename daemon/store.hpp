@@ -103,6 +103,10 @@ struct OutboxStats {
   std::vector<long> set_aside_jobs;  // the first ten
 };
 
+struct OutboxBound {
+  std::vector<long> set_aside, readmitted;  // jobs, oldest first
+};
+
 class Store {
  public:
   // Read-write; if the file exists but cannot be written (a read-only filesystem or file), it is
@@ -139,6 +143,9 @@ class Store {
   void set_pose_observer(std::function<void(const PoseRecord&, std::size_t readings)> f) {
     pose_observer_ = std::move(f);
   }
+  // This store's own random id, made with it (the fleet tells two stores under one rig.id
+  // apart by it); empty for a store read-only from before it had one.
+  std::string identity();
   // How many jobs the store holds in each state (metrics).
   std::map<std::string, long> count_jobs_by_state();
 
@@ -149,8 +156,9 @@ class Store {
   StoreStatus outbox_delivered(long job, double queued);
   StoreStatus outbox_failed(long job, const std::string& why);
   OutboxStats outbox_stats();
-  // Sets the oldest pending entries beyond `max_pending` aside; returns their jobs.
-  std::vector<long> outbox_set_aside_beyond(long max_pending);
+  // Holds the outbox to `max_pending` waiting entries: the oldest beyond it are set aside, and
+  // set-aside ones come back, oldest first, while there is room.
+  OutboxBound outbox_bound(long max_pending);
 
   // At start-up: jobs left running (or waiting for the operator, or fitting) by a crash become
   // `interrupted`; returns their ids.

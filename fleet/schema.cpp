@@ -54,6 +54,9 @@ CREATE TABLE comparisons(
   comparison jsonb NOT NULL,
   PRIMARY KEY(rig_id, job_id, sensor),
   FOREIGN KEY(rig_id, job_id) REFERENCES jobs ON DELETE CASCADE);
+CREATE TABLE rigs(
+  rig_id text PRIMARY KEY, store_id text NOT NULL, host text NOT NULL DEFAULT '',
+  first_seen timestamptz NOT NULL DEFAULT now(), last_seen timestamptz NOT NULL DEFAULT now());
 CREATE INDEX calibrations_by_serial ON calibrations(serial);
 CREATE INDEX jobs_by_updated ON jobs(updated);
 
@@ -109,6 +112,27 @@ PgResultOr<int> migrate(PgConnection& db) {
   }
   if (auto r = db.exec("COMMIT"); !r) return fail(r.error());
   return kFleetSchemaVersion;
+}
+
+PgResultOr<std::monostate> claim_rig(PgConnection& db, const std::string& rig_id,
+                                     const std::string& store_id, const std::string& host) {
+  auto r = db.exec(
+      "INSERT INTO rigs(rig_id, store_id, host) VALUES ($1, $2, $3) ON CONFLICT (rig_id) DO "
+      "UPDATE SET last_seen = now(), host = excluded.host WHERE rigs.store_id = excluded.store_id "
+      "RETURNING rig_id",
+      {rig_id, store_id, host});
+  if (!r) return r.error();
+  if (r.value().rows() == 1) return std::monostate{};
+  auto other = db.exec(
+      "SELECT store_id, host, to_char(last_seen AT TIME ZONE 'UTC', 'YYYY-MM-DD HH24:MI') FROM "
+      "rigs WHERE rig_id = $1",
+      {rig_id});
+  std::string who = "another store";
+  if (other && other.value().rows() == 1)
+    who = "the store " + other.value().text(0, 0) + " (last from host '" +
+          other.value().text(0, 1) + "', " + other.value().text(0, 2) + " UTC)";
+  return "PostgreSQL: rig.id " + rig_id + " is already " + who + "'s, not this store's (" +
+         store_id + "): give this rig a rig.id of its own; nothing was delivered";
 }
 
 }  // namespace magrig::fleet

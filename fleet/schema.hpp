@@ -12,4 +12,10 @@ inline constexpr int kFleetSchemaVersion = 1;
 // (three rigs starting at once migrate once). Returns the schema version now in the database.
 PgResultOr<int> migrate(PgConnection& db);
 
+// The rig id is this store's: taken for it on its first delivery; another store under the same
+// rig.id (two rigs configured alike, a rig rebuilt on a fresh store) is refused, naming the
+// first, so that neither's jobs replace the other's.
+PgResultOr<std::monostate> claim_rig(PgConnection& db, const std::string& rig_id,
+                                     const std::string& store_id, const std::string& host);
+
 }  // namespace magrig::fleet

@@ -8,7 +8,7 @@ MAGRIG_PACKAGES=(
   mbpoll python3-pymodbus python3-serial python3-serial-asyncio python3-yaml socat systemd
   chromium libjs-three python3-venv python3-setuptools python3-wheel
   help2man groff-base dpkg-dev
-  libpq-dev postgresql-15 prometheus-cpp-dev
+  libpq-dev postgresql-15 prometheus-cpp-dev openssl
 )
 missing=()
 for p in "${MAGRIG_PACKAGES[@]}"; do

@@ -135,6 +135,8 @@ TEST(FleetRigs, ThreeReplicateAtOnceOneKilledMidDeliveryEachJobOnce) {
   }
   const std::string text = run_command(fleet + " sensor " + serial, &rc);
   EXPECT_EQ(rc, 0);
+  std::printf("$ magrigctl fleet … sensor %s\n%s", serial.c_str(), text.c_str());  // docs/fleet.md
+  std::printf("$ magrigctl fleet … jobs\n%s", run_command(fleet + " jobs").c_str());
   EXPECT_NE(text.find("rig-a job 1"), std::string::npos) << text;
   EXPECT_NE(text.find("rig-b job 1"), std::string::npos) << text;
   const json jobs_b = json::parse(run_command(fleet + " jobs --rig rig-b --json", &rc));

@@ -9,6 +9,7 @@
 #include <random>
 #include <thread>
 
+#include "config/daemon_config.hpp"
 #include "daemon/replicator.hpp"
 #include "daemon/store.hpp"
 #include "fleet/queries.hpp"
@@ -250,4 +251,150 @@ TEST(FleetReplicate, APasswordFileOthersCanReadIsRefusedNamingItsMode) {
   EXPECT_TRUE(fleet::check_conninfo("host=db.lab sslmode=verify-full sslrootcert=/etc/ca.pem") ==
               std::nullopt);
   EXPECT_TRUE(fleet::check_conninfo("host=/tmp dbname='unclosed"));
+}
+
+// Two stores under one rig.id (two rigs configured alike, a rig rebuilt on a fresh store): the
+// first keeps it; the second is refused, naming the first store, and delivers nothing — neither's
+// job 1 replaces the other's.
+TEST(FleetReplicate, ASecondStoreUnderOneRigIdIsRefusedNamingTheFirst) {
+  PostgresServer pg;
+  TempDir dir;
+  const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
+  auto first = open_store(dir.path + "/first.db");
+  auto second = open_store(dir.path + "/second.db");
+  ASSERT_NE(first->identity(), second->identity());
+  ASSERT_EQ(first->identity().size(), 32u);
+  std::mt19937_64 rng(8);
+  add_finished_job(*first, rng, 9, 4, JobState::done, "FIRST");
+  add_finished_job(*second, rng, 9, 4, JobState::done, "SECOND");
+  Replicator a(*first, options(pg, pw, "rig-x"));
+  a.start();
+  ASSERT_TRUE(eventually([&] { return first->outbox_stats().pending == 0; })) << a.status().dump();
+  Replicator b(*second, options(pg, pw, "rig-x"));
+  b.start();
+  ASSERT_TRUE(eventually([&] { return b.status().contains("last_error"); })) << b.status().dump();
+  const std::string why = b.status()["last_error"];
+  EXPECT_NE(why.find("rig.id rig-x is already the store " + first->identity()), std::string::npos)
+      << why;
+  EXPECT_NE(why.find("give this rig a rig.id of its own"), std::string::npos) << why;
+  EXPECT_EQ(b.status()["backlog"], 1);
+  b.stop();
+  EXPECT_EQ(pg.scalar("SELECT serial FROM calibrations WHERE rig_id = 'rig-x'"), "FIRST");
+  // Reopened, a store is the same store: its rig id still its own.
+  a.stop();
+  first.reset();
+  first = open_store(dir.path + "/first.db");
+  add_finished_job(*first, rng, 9, 4, JobState::done, "FIRST");
+  Replicator again(*first, options(pg, pw, "rig-x"));
+  again.start();
+  ASSERT_TRUE(eventually([&] { return first->outbox_stats().pending == 0; }))
+      << again.status().dump();
+  EXPECT_EQ(pg.scalar("SELECT count(*) FROM jobs WHERE rig_id = 'rig-x'"), "2");
+}
+
+// The configuration's side: replication needs a rig.id, of the characters it may have; a
+// conninfo with a password is refused before anything connects; metrics go to a .prom file.
+TEST(FleetConfig, RigIdConninfoAndMetricsAreCheckedNamingTheKey) {
+  auto parse = [](json extra) {
+    json c{{"api", {{"unix_socket", "/tmp/x.sock"}}},
+           {"magnetometer", {{"driver", "hmr2300"}, {"transport", "tcp"}, {"port", 4001}}}};
+    c.update(extra);
+    auto r = config::parse_daemon_config(c);
+    return r ? std::string() : r.error();
+  };
+  const json pg{{"postgresql", {{"conninfo", "host=/tmp dbname=fleet"}}}};
+  EXPECT_EQ(parse({{"replication", pg}, {"rig", {{"id", "rig-3"}}}}), "");
+  EXPECT_NE(parse({{"replication", pg}}).find("rig.id: needed with replication"),
+            std::string::npos);
+  EXPECT_NE(parse({{"replication", pg}, {"rig", {{"id", "rig 3/../x"}}}}).find("rig.id: \"rig 3"),
+            std::string::npos);
+  EXPECT_NE(parse({{"replication", {{"postgresql", {{"conninfo", "host=db password=x"}}}}},
+                   {"rig", {{"id", "r"}}}})
+                .find("replication.postgresql.conninfo: holds a password"),
+            std::string::npos);
+  EXPECT_NE(parse({{"replication", {{"postgresql", {{"conninfo", "host=db"}, {"user", "x"}}}}},
+                   {"rig", {{"id", "r"}}}})
+                .find("user"),
+            std::string::npos);
+  EXPECT_NE(parse({{"replication", {{"retry_initial_s", 10}, {"retry_max_s", 1}}}})
+                .find("replication.retry_max_s: below retry_initial_s"),
+            std::string::npos);
+  EXPECT_EQ(parse({{"metrics", {{"textfile", "/var/lib/prometheus/node-exporter/m.prom"}}}}), "");
+  EXPECT_NE(parse({{"metrics", {{"textfile", "/tmp/metrics.txt"}}}}).find("metrics.textfile"),
+            std::string::npos);
+}
+
+// TLS through libpq's own settings: with sslmode=verify-full and the server's CA the job is
+// delivered over an encrypted connection (the server says so); with another CA the connection
+// is refused, libpq's reason in STATUS, nothing delivered and the rig unaffected.
+TEST(FleetReplicate, TlsWithTheServersCaDeliversAndAnotherCaIsRefused) {
+  PostgresServer pg;
+  pg.enable_tls();
+  TempDir dir;
+  const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
+  {  // a CA that did not sign the server's certificate
+    int rc = -1;
+    const std::string out = magrig::testing::run_command(
+        "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=localhost -keyout " +
+            dir.path + "/other.key -out " + dir.path + "/other.crt 2>&1",
+        &rc);
+    ASSERT_EQ(rc, 0) << out;
+  }
+  auto store = open_store(dir.path + "/magrigd.db");
+  std::mt19937_64 rng(9);
+  const long id = add_finished_job(*store, rng, 9, 10, JobState::done);
+  ReplicatorOptions wrong = options(pg, pw, "rig-t");
+  wrong.pg.conninfo = pg.tls_conninfo(dir.path + "/other.crt");
+  Replicator refused(*store, wrong);
+  refused.start();
+  ASSERT_TRUE(eventually([&] { return refused.status().contains("last_error"); }))
+      << refused.status().dump();
+  const std::string why = refused.status()["last_error"];
+  EXPECT_NE(why.find("certificate verify failed"), std::string::npos) << why;
+  EXPECT_EQ(refused.status()["backlog"], 1);
+  refused.stop();
+
+  ReplicatorOptions right = options(pg, pw, "rig-t");
+  right.pg.conninfo = pg.tls_conninfo(pg.tls_ca());
+  Replicator r(*store, right);
+  r.start();
+  ASSERT_TRUE(eventually([&] { return store->outbox_stats().pending == 0; })) << r.status().dump();
+  EXPECT_EQ(pg.scalar("SELECT count(*) FROM readings WHERE rig_id = 'rig-t'"), "90");
+  // While connected (the idle replicator keeps its connection), the server reports it TLS.
+  EXPECT_EQ(pg.scalar("SELECT bool_and(s.ssl) FROM pg_stat_ssl s JOIN pg_stat_activity a "
+                      "USING (pid) WHERE a.application_name = 'test rig-t'"),
+            "t");
+  r.stop();
+  expect_readings_equal(*store, pg, "rig-t", id);
+}
+
+// The backlog bounded: with the server away and 3 allowed, of 7 finished jobs the 4 oldest are
+// set aside — named in STATUS, kept in the store, never dropped — and once the server is back
+// they are taken up again as the backlog falls: all 7 on the server, once each.
+TEST(FleetReplicate, ABacklogBeyondItsBoundSetsTheOldestAsideNamedAndDeliversThemLater) {
+  PostgresServer pg;
+  pg.stop();
+  TempDir dir;
+  const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
+  auto store = open_store(dir.path + "/magrigd.db");
+  std::mt19937_64 rng(10);
+  std::vector<long> ids;
+  for (int i = 0; i < 7; ++i) ids.push_back(add_finished_job(*store, rng, 9, 4, JobState::done));
+  ReplicatorOptions o = options(pg, pw, "rig-s");
+  o.max_backlog_jobs = 3;
+  Replicator r(*store, o);
+  r.start();
+  ASSERT_TRUE(eventually([&] { return r.status().value("set_aside", 0) == 4; }))
+      << r.status().dump();
+  const json st = r.status();
+  EXPECT_EQ(st["backlog"], 3);
+  EXPECT_EQ(st["set_aside_jobs"], json(std::vector<long>(ids.begin(), ids.begin() + 4)));
+  EXPECT_EQ(st["oldest"]["job"], ids[4]);
+  pg.start();
+  ASSERT_TRUE(eventually([&] {
+    const auto s = store->outbox_stats();
+    return s.pending == 0 && s.set_aside == 0;
+  })) << r.status().dump();
+  r.stop();
+  EXPECT_EQ(pg.scalar("SELECT count(*) || ' ' || sum(deliveries) FROM jobs"), "7 7");
 }

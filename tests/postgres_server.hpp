@@ -3,6 +3,9 @@
 // server on a Unix socket in that directory only (no TCP port, nothing shared with another
 // test), passwords checked (scram-sha-256). As root, initdb and postgres refuse to run: they
 // run as nobody (setpriv). Stopped and removed afterwards.
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -66,17 +69,47 @@ class PostgresServer {
 
   // The connection string for a user of the fleet database (no password: that is a file).
   std::string conninfo(const std::string& user = "magrig", const std::string& db = "fleet") const {
-    return "host=" + dir_ + " port=5432 dbname=" + db + " user=" + user;
+    return "host=" + dir_ + " port=" + std::to_string(tls_ ? tcp_port_ : 5432) + " dbname=" + db +
+           " user=" + user;
   }
   const std::string& dir() const { return dir_; }
 
+  // Restarts the server also listening on TCP (localhost, a free port) with TLS: a certificate
+  // for "localhost" made here, self-signed (its own CA: tls_ca()). Returns the port.
+  int enable_tls() {
+    stop();
+    int rc = -1;
+    const std::string out =
+        run_command(as_ +
+                        "openssl req -x509 -newkey rsa:2048 -nodes -days 2 -subj /CN=localhost "
+                        "-addext subjectAltName=DNS:localhost -keyout " +
+                        dir_ + "/server.key -out " + dir_ + "/server.crt 2>&1",
+                    &rc);
+    if (rc != 0) throw std::runtime_error("openssl failed: " + out);
+    tcp_port_ = free_tcp_port();
+    tls_ = true;
+    start();
+    return tcp_port_;
+  }
+  std::string tls_ca() const { return dir_ + "/server.crt"; }
+  // Over TCP to localhost with TLS, the server's certificate checked against `root_ca`.
+  std::string tls_conninfo(const std::string& root_ca, const std::string& user = "magrig") const {
+    return "host=localhost port=" + std::to_string(tcp_port_) + " dbname=fleet user=" + user +
+           " sslmode=verify-full sslrootcert=" + root_ca;
+  }
+
   void start() {
     int rc = -1;
-    const std::string out = run_command(
-        as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -l " + dir_ + "/log -w -t 60 -o \"-k " + dir_ +
-            " -c listen_addresses='' -c fsync=" + (durable_ ? "on" : "off") +
-            " -c dynamic_shared_memory_type=mmap\" start 2>&1",
-        &rc);
+    const std::string tcp = tls_
+                                ? " -c listen_addresses=localhost -p " + std::to_string(tcp_port_) +
+                                      " -c ssl=on -c ssl_cert_file=" + dir_ +
+                                      "/server.crt -c ssl_key_file=" + dir_ + "/server.key"
+                                : " -c listen_addresses='' -p 5432";
+    const std::string out = run_command(as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -l " + dir_ +
+                                            "/log -w -t 60 -o \"-k " + dir_ + tcp +
+                                            " -c fsync=" + (durable_ ? "on" : "off") +
+                                            " -c dynamic_shared_memory_type=mmap\" start 2>&1",
+                                        &rc);
     if (rc != 0) throw std::runtime_error("pg_ctl start failed: " + out + log());
     running_ = true;
   }
@@ -124,8 +157,24 @@ class PostgresServer {
     if (found.empty()) throw std::runtime_error("no PostgreSQL server (apt install postgresql-15)");
     return found;
   }
+  // A port no one listens on now (the kernel's choice); the server takes it a moment later.
+  static int free_tcp_port() {
+    const int fd = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t n = sizeof a;
+    if (::bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
+        ::getsockname(fd, reinterpret_cast<sockaddr*>(&a), &n) != 0) {
+      ::close(fd);
+      throw std::runtime_error("no free TCP port");
+    }
+    ::close(fd);
+    return ntohs(a.sin_port);
+  }
   std::string bin_, dir_, as_;
-  bool running_ = false, durable_ = false;
+  bool running_ = false, durable_ = false, tls_ = false;
+  int tcp_port_ = 0;
 };
 
 // Waits (bounded, 60 s) until the query's first value is `want`, asking every 50 ms.
