@@ -4,6 +4,7 @@
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(MODBUS REQUIRED IMPORTED_TARGET libmodbus)
 find_package(Boost 1.74 REQUIRED)
+find_package(PostgreSQL REQUIRED)
 
 set(FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all)
 add_library(magrig_fuzz_drivers OBJECT
@@ -14,10 +15,11 @@ add_library(magrig_fuzz_drivers OBJECT
   ${PROJECT_SOURCE_DIR}/drivers/motion_supervisor.cpp ${PROJECT_SOURCE_DIR}/drivers/acutrol_turntable.cpp
   ${PROJECT_SOURCE_DIR}/drivers/acutrol_turntable_config.cpp
   ${PROJECT_SOURCE_DIR}/drivers/hmr2300_config.cpp ${PROJECT_SOURCE_DIR}/drivers/ascii_line_config.cpp
-  ${PROJECT_SOURCE_DIR}/protocol/json_reader.cpp)
+  ${PROJECT_SOURCE_DIR}/protocol/json_reader.cpp
+  ${PROJECT_SOURCE_DIR}/fleet/pg.cpp)  # the configuration checks replication's conninfo with libpq
 target_include_directories(magrig_fuzz_drivers PUBLIC ${PROJECT_SOURCE_DIR})
 target_link_libraries(magrig_fuzz_drivers PUBLIC Eigen3::Eigen Boost::headers PkgConfig::MODBUS
-                                                 nlohmann_json::nlohmann_json)
+                                                 nlohmann_json::nlohmann_json PostgreSQL::PostgreSQL)
 target_compile_options(magrig_fuzz_drivers PRIVATE -fsanitize=fuzzer-no-link,address,undefined)
 
 add_custom_target(magrig_fuzzers)
