@@ -17,21 +17,14 @@
 
 #include "../tests/daemon_process.hpp"
 #include "../tests/fixture_rig.hpp"
+#include "bench_dir.hpp"
 #include "cli/api_client.hpp"
 
 using nlohmann::json;
 using namespace magrig::testing;
+using magrig::bench::BenchDir;
 
 namespace {
-
-struct BenchDir {
-  std::string path;
-  BenchDir() {
-    std::string t = (std::filesystem::temp_directory_path() / "magrig-bench-XXXXXX").string();
-    path = ::mkdtemp(t.data()) ? t : std::string();
-  }
-  ~BenchDir() { std::filesystem::remove_all(path); }
-};
 
 double job_seconds(const std::vector<std::string>& ids) {
   BenchDir dir;

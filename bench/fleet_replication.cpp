@@ -13,10 +13,12 @@
 
 #include "../tests/fleet_jobs.hpp"
 #include "../tests/postgres_server.hpp"
+#include "bench_dir.hpp"
 #include "daemon/replicator.hpp"
 
 using namespace magrig;
 using namespace magrig::testing;
+using magrig::bench::BenchDir;
 
 namespace {
 
@@ -24,20 +26,11 @@ double now_s() {
   return std::chrono::duration<double>(std::chrono::steady_clock::now().time_since_epoch()).count();
 }
 
-struct BenchDir {
-  std::string path;
-  BenchDir() {
-    std::string t = (std::filesystem::temp_directory_path() / "magrig-bench-XXXXXX").string();
-    path = ::mkdtemp(t.data()) ? t : std::string();
-  }
-  ~BenchDir() { std::filesystem::remove_all(path); }
-};
-
 // Until the outbox is empty, looking every millisecond.
 double drain_s(daemon::Store& store, const PostgresServer& pg, const std::string& pw,
                const std::string& rig, double* connected_at = nullptr) {
   daemon::ReplicatorOptions o;
-  o.pg = {pg.conninfo(), pw, "bench", false, 10, 60};
+  o.pg = {pg.conninfo(), pw, "bench", false, 10, 60, {}};
   o.rig_id = rig;
   o.idle_poll_s = 0.001;
   daemon::Replicator r(store, o);

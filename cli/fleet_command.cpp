@@ -57,7 +57,7 @@ int run_fleet(const FleetArgs& a, std::ostream& out, std::ostream& err) {
     return 2;
   }
   auto db = fleet::PgConnection::open(
-      {a.conninfo, a.password_file, "magrigctl fleet", /*read_only=*/true, 10, 60});
+      {a.conninfo, a.password_file, "magrigctl fleet", /*read_only=*/true, 10, 60, {}});
   if (!db) {
     err << "magrigctl fleet: " << db.error() << "\n";
     return 4;

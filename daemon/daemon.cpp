@@ -117,7 +117,8 @@ Daemon::Daemon(asio::io_context& io, config::DaemonConfig config, AccessPolicy a
     const auto& r = config_.replication;
     ReplicatorOptions o;
     o.pg = {r.conninfo, r.password_file,     "magrigd " + config_.rig_id,
-            false,      r.connect_timeout_s, r.statement_timeout_s};
+            false,      r.connect_timeout_s, r.statement_timeout_s,
+            {}};
     o.rig_id = config_.rig_id;
     o.max_backlog_jobs = r.max_backlog_jobs;
     o.retry_initial_s = r.retry_initial_s;

@@ -101,6 +101,7 @@ void Replicator::stop() {
     std::lock_guard lock(mutex_);
     stop_ = true;
     if (db_) db_->interrupt();
+    if (setting_up_) setting_up_->interrupt();
   }
   cv_.notify_all();
   if (thread_.joinable()) thread_.join();
@@ -140,11 +141,28 @@ void Replicator::failed(const std::string& why, bool drop_connection) {
 }
 
 bool Replicator::connect() {
-  auto c = fleet::PgConnection::open(opt_.pg);
+  fleet::PgSettings settings = opt_.pg;
+  settings.cancelled = [this] {
+    std::lock_guard lock(mutex_);
+    return stop_;
+  };
+  auto c = fleet::PgConnection::open(settings);
   if (!c) {
     failed(c.error());
     return false;
   }
+  {  // stop() shuts it too while the schema is checked
+    std::lock_guard lock(mutex_);
+    setting_up_ = c.value().get();
+    if (stop_) setting_up_->interrupt();
+  }
+  struct Done {
+    Replicator* r;
+    ~Done() {
+      std::lock_guard lock(r->mutex_);
+      r->setting_up_ = nullptr;
+    }
+  } done{this};
   auto v = fleet::migrate(*c.value());
   if (!v) {
     failed(v.error());

@@ -56,7 +56,8 @@ class Replicator {
   mutable std::mutex mutex_;
   std::condition_variable cv_;
   bool stop_ = false, woken_ = false;
-  std::unique_ptr<fleet::PgConnection> db_;  // only the thread replaces it, under mutex_
+  std::unique_ptr<fleet::PgConnection> db_;    // only the thread replaces it, under mutex_
+  fleet::PgConnection* setting_up_ = nullptr;  // connected, its schema being checked
   std::mt19937_64 rng_{std::random_device{}()};
   // What STATUS shows.
   std::string last_error_, server_;

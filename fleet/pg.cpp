@@ -1,9 +1,11 @@
 #include "fleet/pg.hpp"
 
+#include <poll.h>
 #include <sys/socket.h>
 #include <sys/stat.h>
 
 #include <cerrno>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
@@ -70,10 +72,27 @@ PgResultOr<std::unique_ptr<PgConnection>> PgConnection::open(const PgSettings& s
   }
   keys.push_back(nullptr);
   values.push_back(nullptr);
-  PGconn* c = PQconnectdbParams(keys.data(), values.data(), 1);
+  PGconn* c = PQconnectStartParams(keys.data(), values.data(), 1);
   if (!c) return std::string("PostgreSQL: out of memory for a connection");
   std::unique_ptr<PgConnection> conn(new PgConnection(c));
-  if (PQstatus(c) != CONNECTION_OK) return conn->error("cannot connect");
+  if (PQstatus(c) == CONNECTION_BAD) return conn->error("cannot connect");
+  // libpq's non-blocking connect, polled here: the deadline is ours (connect_timeout_s), and a
+  // stop is noticed within 100 ms.
+  const auto deadline =
+      std::chrono::steady_clock::now() + std::chrono::seconds(s.connect_timeout_s);
+  for (PostgresPollingStatusType st = PGRES_POLLING_WRITING; st != PGRES_POLLING_OK;) {
+    if (st == PGRES_POLLING_FAILED) return conn->error("cannot connect");
+    if (s.cancelled && s.cancelled()) return std::string("PostgreSQL: connecting: stopped");
+    if (std::chrono::steady_clock::now() > deadline)
+      return "PostgreSQL: cannot connect: no answer within " + std::to_string(s.connect_timeout_s) +
+             " s (connect_timeout_s)";
+    pollfd p{PQsocket(c), static_cast<short>(st == PGRES_POLLING_READING ? POLLIN : POLLOUT), 0};
+    const int ready = ::poll(&p, 1, 100);
+    if (ready < 0 && errno != EINTR) return conn->error("cannot connect");
+    if (ready > 0) st = PQconnectPoll(c);
+  }
+  PQsetnonblocking(c, 1);
+  conn->answer_timeout_s_ = s.statement_timeout_s + 5;  // the server's own timeout comes first
   // The server's notices ("terminating connection due to …") would go to stderr, unlogged; the
   // error that follows them says what matters, in the caller's log.
   PQsetNoticeProcessor(
@@ -97,44 +116,121 @@ std::string PgConnection::error(const std::string& what) const {
   return "PostgreSQL: " + what + ": " + (m.empty() ? "no reason given" : m);
 }
 
+std::optional<std::string> PgConnection::wait_socket(short events, const std::string& what) {
+  for (;;) {
+    const auto left = deadline_ - std::chrono::steady_clock::now();
+    if (left <= std::chrono::steady_clock::duration::zero()) {
+      broken_ = true;
+      char b[32];
+      std::snprintf(b, sizeof b, "%.0f", answer_timeout_s_);
+      return "PostgreSQL: " + what + ": no answer within " + b +
+             " s: the server or the network went silent (statement_timeout_s)";
+    }
+    pollfd p{PQsocket(conn_), events, 0};
+    const int ms = static_cast<int>(std::min<long>(
+        1000, std::chrono::duration_cast<std::chrono::milliseconds>(left).count() + 1));
+    const int n = ::poll(&p, 1, ms);
+    if (n > 0) return std::nullopt;
+    if (n < 0 && errno != EINTR) return error(what);
+  }
+}
+
+std::optional<std::string> PgConnection::flush(const std::string& what) {
+  for (int f; (f = PQflush(conn_)) != 0;) {
+    if (f < 0) return error(what);
+    if (auto e = wait_socket(POLLOUT | POLLIN, what)) return e;
+    if (!PQconsumeInput(conn_)) return error(what);
+  }
+  return std::nullopt;
+}
+
+PgResultOr<PgResult> PgConnection::results(const std::string& what) {
+  if (auto e = flush(what)) return *e;
+  std::optional<PgResult> last;
+  std::optional<std::string> failure;
+  for (;;) {
+    while (PQisBusy(conn_)) {
+      if (auto e = wait_socket(POLLIN, what)) return *e;
+      if (!PQconsumeInput(conn_)) return error(what);
+    }
+    PGresult* r = PQgetResult(conn_);
+    if (!r) break;
+    PgResult one(r);
+    const auto st = PQresultStatus(r);
+    if (st == PGRES_COPY_IN) return one;  // the caller sends the rows
+    if (st != PGRES_COMMAND_OK && st != PGRES_TUPLES_OK && !failure) {
+      std::string m = PQresultErrorMessage(r);
+      while (!m.empty() && (m.back() == '\n' || m.back() == ' ')) m.pop_back();
+      for (auto& ch : m)
+        if (ch == '\n') ch = ' ';
+      failure = "PostgreSQL: " + what + ": " + (m.empty() ? "no reason given" : m);
+    }
+    last.emplace(std::move(one));
+  }
+  if (failure) return *failure;
+  if (!last) return error(what);
+  return std::move(*last);
+}
+
 PgResultOr<PgResult> PgConnection::exec(const std::string& sql) {
-  PgResult r(PQexec(conn_, sql.c_str()));
-  const auto st = PQresultStatus(r.get());
-  if (st != PGRES_COMMAND_OK && st != PGRES_TUPLES_OK) return error("'" + sql.substr(0, 60) + "'");
-  return r;
+  const std::string what = "'" + sql.substr(0, 60) + "'";
+  deadline_ = std::chrono::steady_clock::now() +
+              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                  std::chrono::duration<double>(answer_timeout_s_));
+  if (!PQsendQuery(conn_, sql.c_str())) return error(what);
+  return results(what);
 }
 
 PgResultOr<PgResult> PgConnection::exec(const std::string& sql,
                                         const std::vector<std::optional<std::string>>& params) {
+  const std::string what = "'" + sql.substr(0, 60) + "'";
   std::vector<const char*> values;
   for (const auto& p : params) values.push_back(p ? p->c_str() : nullptr);
-  PgResult r(PQexecParams(conn_, sql.c_str(), static_cast<int>(values.size()), nullptr,
-                          values.data(), nullptr, nullptr, 0));
-  const auto st = PQresultStatus(r.get());
-  if (st != PGRES_COMMAND_OK && st != PGRES_TUPLES_OK) return error("'" + sql.substr(0, 60) + "'");
-  return r;
+  deadline_ = std::chrono::steady_clock::now() +
+              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                  std::chrono::duration<double>(answer_timeout_s_));
+  if (!PQsendQueryParams(conn_, sql.c_str(), static_cast<int>(values.size()), nullptr,
+                         values.data(), nullptr, nullptr, 0))
+    return error(what);
+  return results(what);
 }
 
 PgResultOr<long> PgConnection::copy_in(const std::string& copy_sql,
                                        const std::function<bool(std::string& rows)>& next) {
+  const std::string what = "'" + copy_sql.substr(0, 60) + "'";
   {
-    PgResult r(PQexec(conn_, copy_sql.c_str()));
-    if (PQresultStatus(r.get()) != PGRES_COPY_IN) return error("'" + copy_sql.substr(0, 60) + "'");
+    auto r = exec(copy_sql);
+    if (!r) return r.error();
+    if (PQresultStatus(r.value().get()) != PGRES_COPY_IN) return error(what);
   }
   std::string rows;
   bool more = true;
   while (more) {
     rows.clear();
     more = next(rows);
-    if (!rows.empty() && PQputCopyData(conn_, rows.data(), static_cast<int>(rows.size())) != 1)
-      return error("sending rows for '" + copy_sql.substr(0, 40) + "'");
+    // Each page has the whole statement's time again: a large job is many pages.
+    deadline_ = std::chrono::steady_clock::now() +
+                std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                    std::chrono::duration<double>(answer_timeout_s_));
+    for (size_t at = 0; at < rows.size();) {
+      const size_t n = std::min<size_t>(rows.size() - at, 1 << 20);
+      const int put = PQputCopyData(conn_, rows.data() + at, static_cast<int>(n));
+      if (put < 0) return error("sending rows for " + what);
+      if (put == 0) {  // libpq's buffer is full: wait until the socket takes more
+        if (auto e = wait_socket(POLLOUT, what)) return *e;
+        continue;
+      }
+      at += n;
+      if (auto e = flush(what)) return *e;
+    }
   }
-  if (PQputCopyEnd(conn_, nullptr) != 1) return error("ending '" + copy_sql.substr(0, 40) + "'");
-  PgResult r(PQgetResult(conn_));
-  if (PQresultStatus(r.get()) != PGRES_COMMAND_OK) return error("'" + copy_sql.substr(0, 60) + "'");
-  const long count = std::atol(PQcmdTuples(r.get()));
-  while (PGresult* rest = PQgetResult(conn_)) PQclear(rest);
-  return count;
+  for (int end; (end = PQputCopyEnd(conn_, nullptr)) != 1;) {
+    if (end < 0) return error("ending " + what);
+    if (auto e = wait_socket(POLLOUT, what)) return *e;
+  }
+  auto r = results(what);
+  if (!r) return r.error();
+  return std::atol(PQcmdTuples(r.value().get()));
 }
 
 void PgConnection::interrupt() {

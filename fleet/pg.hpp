@@ -4,6 +4,7 @@
 // password: that comes only from a file that neither group nor others can read.
 #include <libpq-fe.h>
 
+#include <chrono>
 #include <functional>
 #include <memory>
 #include <optional>
@@ -29,6 +30,9 @@ struct PgSettings {
   // must not hold a thread for the kernel's 15 minutes of retransmissions).
   int connect_timeout_s = 10;
   int statement_timeout_s = 60;
+  // Asked every 100 ms while connecting: true gives up at once (magrigd stopping), so a server
+  // that went silent mid-handshake never holds a stop for connect_timeout_s.
+  std::function<bool()> cancelled;
 };
 
 // Whether libpq can read this connection string, and that it holds no password (one belongs
@@ -71,7 +75,9 @@ class PgConnection {
   // until it returns false: a page at a time, so a job of 10⁶ readings is never all in memory.
   PgResultOr<long> copy_in(const std::string& copy_sql,
                            const std::function<bool(std::string& rows)>& next);
-  bool ok() const { return PQstatus(conn_) == CONNECTION_OK; }
+  // False once the link failed, or a statement got no answer in time (the link is then
+  // unusable: what it would answer next is not known).
+  bool ok() const { return !broken_ && PQstatus(conn_) == CONNECTION_OK; }
   // From another thread: shut the socket, so a call blocked on a vanished server returns (with
   // an error) now. The connection is useless afterwards.
   void interrupt();
@@ -80,7 +86,16 @@ class PgConnection {
  private:
   explicit PgConnection(PGconn* c) : conn_(c) {}
   std::string error(const std::string& what) const;
+  // The statement's results, waiting on the socket ourselves (libpq non-blocking) until
+  // answer_timeout_s_: a server or network gone silent — one whose kernel still acknowledges,
+  // a proxy that stopped forwarding — fails the statement instead of holding the thread.
+  PgResultOr<PgResult> results(const std::string& what);
+  std::optional<std::string> flush(const std::string& what);
+  std::optional<std::string> wait_socket(short events, const std::string& what);
   PGconn* conn_;
+  double answer_timeout_s_ = 65;
+  std::chrono::steady_clock::time_point deadline_;
+  bool broken_ = false;
 };
 
 // One row of COPY's text format: fields tab-separated, NULL as \N, backslash, tab, newline and

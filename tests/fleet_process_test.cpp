@@ -56,7 +56,7 @@ TEST(FleetRigs, ThreeReplicateAtOnceOneKilledMidDeliveryEachJobOnce) {
   TempDir dir;
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
   {  // the schema first, so the lock below is on a table that exists
-    auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60});
+    auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60, {}});
     ASSERT_TRUE(c) << c.error();
     ASSERT_TRUE(fleet::migrate(*c.value()));
   }

@@ -2,7 +2,11 @@
 // stored once however often delivered, and the replicator through a server stopped mid-transfer,
 // a password changed and a password file others can read. In-process: a real store, a real
 // Replicator, the server as a process of its own.
+#include <arpa/inet.h>
 #include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <poll.h>
+#include <sys/socket.h>
 
 #include <atomic>
 #include <chrono>
@@ -72,7 +76,7 @@ bool eventually(F done, double timeout_s = 60) {
 ReplicatorOptions options(const PostgresServer& pg, const std::string& password_file,
                           const std::string& rig) {
   ReplicatorOptions o;
-  o.pg = {pg.conninfo(), password_file, "test " + rig, false, 5, 30};
+  o.pg = {pg.conninfo(), password_file, "test " + rig, false, 5, 30, {}};
   o.rig_id = rig;
   o.retry_initial_s = 0.05;
   o.retry_max_s = 0.4;
@@ -92,7 +96,7 @@ TEST(FleetSchema, MigratedOnceByThreeAtOnceAndANewerOneRefusedUntouched) {
   std::vector<std::thread> rigs;
   for (int i = 0; i < 3; ++i)
     rigs.emplace_back([&] {
-      auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60});
+      auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60, {}});
       ASSERT_TRUE(c) << c.error();
       auto v = fleet::migrate(*c.value());
       ASSERT_TRUE(v) << v.error();
@@ -106,7 +110,7 @@ TEST(FleetSchema, MigratedOnceByThreeAtOnceAndANewerOneRefusedUntouched) {
     EXPECT_EQ(pg.scalar(std::string("SELECT count(*) FROM ") + view), "0") << view;
 
   pg.sql("INSERT INTO magrig_schema(version) VALUES (7); CREATE TABLE later_table(x int);");
-  auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60});
+  auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60, {}});
   ASSERT_TRUE(c);
   auto v = fleet::migrate(*c.value());
   ASSERT_FALSE(v);
@@ -126,7 +130,7 @@ TEST(FleetReplicate, AJobDeliveredTwiceIsStoredOnceEqualToTheStore) {
   std::mt19937_64 rng(5);
   const long id = add_finished_job(*store, rng, 18, 20, JobState::done, "HMR-0042");
   const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
-  auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60});
+  auto c = fleet::PgConnection::open({pg.conninfo(), pw, "t", false, 10, 60, {}});
   ASSERT_TRUE(c) << c.error();
   ASSERT_TRUE(fleet::migrate(*c.value()));
 
@@ -158,7 +162,7 @@ TEST(FleetReplicate, AJobDeliveredTwiceIsStoredOnceEqualToTheStore) {
 
   const auto reader_pw = write_password_file(dir.path + "/reader", PostgresServer::kReaderPassword);
   auto reader = fleet::PgConnection::open(
-      {pg.conninfo("fleet_reader"), reader_pw, "qa", /*read_only=*/true, 10, 60});
+      {pg.conninfo("fleet_reader"), reader_pw, "qa", /*read_only=*/true, 10, 60, {}});
   ASSERT_TRUE(reader) << reader.error();
   auto rows = fleet::fleet_sensor(*reader.value(), "HMR-0042");
   ASSERT_TRUE(rows) << rows.error();
@@ -397,4 +401,135 @@ TEST(FleetReplicate, ABacklogBeyondItsBoundSetsTheOldestAsideNamedAndDeliversThe
   })) << r.status().dump();
   r.stop();
   EXPECT_EQ(pg.scalar("SELECT count(*) || ' ' || sum(deliveries) FROM jobs"), "7 7");
+}
+
+namespace {
+
+// A TCP proxy to the server that can go silent: bytes stop flowing both ways, no FIN, no RST —
+// a cable pulled, a switch lost, a VPN that dropped its tunnel.
+class SilentNetwork {
+ public:
+  explicit SilentNetwork(int server_port) : server_port_(server_port) {
+    listener_ = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t n = sizeof a;
+    if (::bind(listener_, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
+        ::listen(listener_, 16) != 0 ||
+        ::getsockname(listener_, reinterpret_cast<sockaddr*>(&a), &n) != 0)
+      throw std::runtime_error("proxy listen");
+    port_ = ntohs(a.sin_port);
+    thread_ = std::thread([this] { run(); });
+  }
+  ~SilentNetwork() {
+    stop_ = true;
+    thread_.join();
+    for (auto [c, s] : pairs_) ::close(c), ::close(s);
+    ::close(listener_);
+  }
+  int port() const { return port_; }
+  void go_silent() { silent_ = true; }
+  // Back: what was silent stays dead (as after a real outage: those peers gave up), new
+  // connections flow.
+  void come_back() {
+    dead_ = pairs_.size();
+    silent_ = false;
+  }
+
+ private:
+  void run() {
+    while (!stop_) {
+      std::vector<pollfd> fds{{listener_, POLLIN, 0}};
+      const size_t live_from = dead_;
+      for (size_t i = live_from; i < pairs_.size(); ++i) {
+        fds.push_back({pairs_[i].first, static_cast<short>(silent_ ? 0 : POLLIN), 0});
+        fds.push_back({pairs_[i].second, static_cast<short>(silent_ ? 0 : POLLIN), 0});
+      }
+      if (::poll(fds.data(), fds.size(), 20) <= 0) continue;
+      if (fds[0].revents & POLLIN) {
+        const int c = ::accept4(listener_, nullptr, nullptr, SOCK_CLOEXEC);
+        const int s = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+        sockaddr_in a{};
+        a.sin_family = AF_INET;
+        a.sin_port = htons(static_cast<uint16_t>(server_port_));
+        a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+        if (c >= 0 && ::connect(s, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0)
+          pairs_.emplace_back(c, s);
+        else
+          ::close(c), ::close(s);
+        continue;  // the vector changed: poll again
+      }
+      for (size_t k = 1; k < fds.size(); ++k) {
+        if (!(fds[k].revents & (POLLIN | POLLHUP | POLLERR))) continue;
+        const auto& p = pairs_[live_from + (k - 1) / 2];
+        const int from = fds[k].fd, to = from == p.first ? p.second : p.first;
+        char b[65536];
+        const ssize_t n = ::read(from, b, sizeof b);
+        if (n <= 0) {
+          ::shutdown(to, SHUT_WR);
+          continue;
+        }
+        for (ssize_t at = 0; at < n;) {
+          const ssize_t w = ::send(to, b + at, static_cast<size_t>(n - at), MSG_NOSIGNAL);
+          if (w <= 0) break;
+          at += w;
+        }
+      }
+    }
+  }
+  int server_port_, port_ = 0, listener_ = -1;
+  std::thread thread_;
+  std::atomic<bool> stop_{false}, silent_{false};
+  std::atomic<size_t> dead_{0};
+  std::vector<std::pair<int, int>> pairs_;  // client, server (the proxy's thread only)
+};
+
+}  // namespace
+
+// The network goes silent in the middle of a backlog: the statement in flight is given up by
+// libpq's keep-alives (set short here in the conninfo, as a site may), the rig goes on storing
+// jobs, stop() returns at once even while a statement waits, and once the network is back every
+// job is on the server once.
+TEST(FleetReplicate, ANetworkThatGoesSilentMidTransferIsGivenUpAndDeliveryResumes) {
+  PostgresServer pg;
+  const int server_port = pg.enable_tls();  // TCP on localhost (TLS offered, not required here)
+  SilentNetwork net(server_port);
+  TempDir dir;
+  const auto pw = write_password_file(dir.path + "/pw", PostgresServer::kRigPassword);
+  auto store = open_store(dir.path + "/magrigd.db");
+  std::mt19937_64 rng(11);
+  std::vector<long> ids;
+  for (int i = 0; i < 30; ++i)
+    ids.push_back(add_finished_job(*store, rng, 18, 200, JobState::done));
+  ReplicatorOptions o = options(pg, pw, "rig-n");
+  o.pg.conninfo = "host=127.0.0.1 port=" + std::to_string(net.port()) +
+                  " dbname=fleet user=magrig sslmode=disable keepalives_idle=1 "
+                  "keepalives_interval=1 keepalives_count=2";
+  o.pg.statement_timeout_s = 3;  // also tcp_user_timeout: unacknowledged data given up after it
+  auto r = std::make_unique<Replicator>(*store, o);
+  r->start();
+  ASSERT_TRUE(eventually([&] { return store->outbox_stats().pending < 26; }));
+  net.go_silent();
+  ASSERT_TRUE(eventually([&] { return r->status().contains("last_error"); }, 30))
+      << r->status().dump();
+  for (int i = 0; i < 5; ++i) {
+    const auto t0 = std::chrono::steady_clock::now();
+    ids.push_back(add_finished_job(*store, rng, 18, 20, JobState::done));
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
+  }
+  EXPECT_GT(r->status()["backlog"].get<long>(), 5) << r->status().dump();
+  // Stopping while the network is silent (the next attempt's connect waits on it): prompt.
+  const auto t0 = std::chrono::steady_clock::now();
+  r->stop();
+  EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(2));
+  net.come_back();
+  r = std::make_unique<Replicator>(*store, o);
+  r->start();
+  ASSERT_TRUE(eventually([&] { return store->outbox_stats().pending == 0; }, 120))
+      << r->status().dump();
+  r->stop();
+  EXPECT_EQ(pg.scalar("SELECT count(*) || ' ' || count(DISTINCT job_id) FROM jobs"),
+            std::to_string(ids.size()) + " " + std::to_string(ids.size()));
+  for (long id : ids) expect_readings_equal(*store, pg, "rig-n", id);
 }

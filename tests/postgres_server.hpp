@@ -131,7 +131,7 @@ class PostgresServer {
       std::ofstream(pw) << kSuperPassword << "\n";
       ::chmod(pw.c_str(), 0600);
     }
-    auto c = fleet::PgConnection::open({conninfo("postgres", db), pw, "test", false, 10, 60});
+    auto c = fleet::PgConnection::open({conninfo("postgres", db), pw, "test", false, 10, 60, {}});
     if (!c) throw std::runtime_error(c.error());
     return std::move(c.value());
   }
