@@ -172,6 +172,12 @@ bool Replicator::connect() {
     failed(claim.error());
     return false;
   }
+  if (auto ended = fleet::end_orphaned_sessions(*c.value(), opt_.pg.application_name);
+      ended && ended.value() > 0)
+    spdlog::warn(
+        "replication: ended {} earlier session(s) of this rig the server still kept (a "
+        "connection given up on may hold a delivery's locks)",
+        ended.value());
   std::lock_guard lock(mutex_);
   if (stop_) return false;
   schema_version_ = v.value();

@@ -114,6 +114,16 @@ PgResultOr<int> migrate(PgConnection& db) {
   return kFleetSchemaVersion;
 }
 
+PgResultOr<long> end_orphaned_sessions(PgConnection& db, const std::string& application_name) {
+  auto r = db.exec(
+      "SELECT count(*) FILTER (WHERE pg_terminate_backend(pid)) FROM pg_stat_activity WHERE "
+      "application_name = $1 AND pid <> pg_backend_pid() AND usename = current_user AND "
+      "datname = current_database()",
+      {application_name});
+  if (!r) return r.error();
+  return std::atol(r.value().text(0, 0).c_str());
+}
+
 PgResultOr<std::monostate> claim_rig(PgConnection& db, const std::string& rig_id,
                                      const std::string& store_id, const std::string& host) {
   auto r = db.exec(

@@ -18,4 +18,12 @@ PgResultOr<int> migrate(PgConnection& db);
 PgResultOr<std::monostate> claim_rig(PgConnection& db, const std::string& rig_id,
                                      const std::string& store_id, const std::string& host);
 
+// Ends the server's other sessions of this application name (magrigd's is "magrigd RIG_ID", one
+// connection at a time): connections given up on — a network gone silent, a rig killed — whose
+// sessions the server still keeps, perhaps inside a delivery's transaction, holding that job's
+// row locks until the server notices (hours, with the default keep-alives). Call only once the
+// rig's claim holds, so another store under the same rig.id never ends this rig's session.
+// Returns how many were ended.
+PgResultOr<long> end_orphaned_sessions(PgConnection& db, const std::string& application_name);
+
 }  // namespace magrig::fleet
