@@ -64,7 +64,6 @@ struct ServeOptions {
 // the start of instrument `index`'s spec before its own keys (only the first gets the port).
 InstrumentSpec default_instrument(const ServeOptions& opt, std::size_t index);
 
-
 // Runs until SIGINT/SIGTERM or until stdin closes; returns the exit status.
 int serve(const ServeOptions& options);
 
