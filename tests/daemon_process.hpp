@@ -12,6 +12,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <stdexcept>
@@ -165,6 +166,12 @@ inline long proc_status_kib(pid_t pid, const std::string& field) {
       break;
     }
   return value;
+}
+
+// A whole file as it is on disk; empty when it cannot be opened.
+inline std::string read_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), {});
 }
 
 // Runs a shell command; returns its standard output (append " 2>&1" for errors too) and, if

@@ -391,8 +391,7 @@ TEST(Daemon, BadConfigurationExits78NamingTheKey) {
                           "/bad.json 2>" + dir.path + "/err";
   const int rc = std::system(cmd.c_str());
   EXPECT_EQ(WEXITSTATUS(rc), 78);
-  std::ifstream in(dir.path + "/err");
-  std::string err((std::istreambuf_iterator<char>(in)), {});
+  const std::string err = read_text(dir.path + "/err");
   EXPECT_NE(err.find("turntable.axes[1].max_deg: must be ≤ 90, got 120"), std::string::npos) << err;
 }
 

@@ -43,11 +43,6 @@ long submit(ApiClient& c, const json& spec) {
   return r.value("job", 0L);
 }
 
-std::string read_text(const std::string& path) {
-  std::ifstream in(path);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 bool ended(const json& j) {
   return j["state"] == "done" || j["state"] == "failed" || j["state"] == "aborted";
 }

@@ -171,11 +171,6 @@ TEST(FleetRigs, ThreeReplicateAtOnceOneKilledMidDeliveryEachJobOnce) {
 
 namespace {
 
-std::string read_text(const std::string& path) {
-  std::ifstream in(path);
-  return std::string(std::istreambuf_iterator<char>(in), {});
-}
-
 // A sample's value in Prometheus' text format: the line that starts with `series` (name and
 // labels as written); -1 when absent.
 double sample(const std::string& text, const std::string& series) {

@@ -147,8 +147,7 @@ TEST(Planning, MeasuredSessionTimeIsTheModelsWithinFivePercent) {
 // docs/api.md's PLAN transcript, sent again to a daemon of the configuration it states: the
 // same reply (numbers within 10⁻⁶).
 TEST(Planning, ApiTranscriptOfPlanMatchesLiveOutput) {
-  std::ifstream in(std::string(MAGRIG_SOURCE_DIR) + "/docs/api.md");
-  const std::string doc((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  const std::string doc = read_text(std::string(MAGRIG_SOURCE_DIR) + "/docs/api.md");
   const std::string request = "> {\"class\":\"PLAN\",\"id\":1,\"count\":9,\"restarts\":2}\n";
   TempDir dir;
   SimProcess sim;

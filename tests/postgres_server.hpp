@@ -119,10 +119,7 @@ class PostgresServer {
     run_command(as_ + bin_ + "/pg_ctl -D " + dir_ + "/data -m " + mode + " -w stop 2>&1");
     running_ = false;
   }
-  std::string log() const {
-    std::ifstream in(dir_ + "/log");
-    return std::string(std::istreambuf_iterator<char>(in), {});
-  }
+  std::string log() const { return read_text(dir_ + "/log"); }
 
   // A connection as the superuser, for the test's own checks and changes.
   std::unique_ptr<fleet::PgConnection> superuser(const std::string& db = "fleet") const {

@@ -134,11 +134,7 @@ TEST(StoreFaults, ASchemaOneStoreOnAReadOnlyDiskIsServedUnmigrated) {
   std::filesystem::create_directories(store_dir);
   const std::string path = store_dir + "/magrigd.db";
   std::filesystem::copy_file(std::string(MAGRIG_SOURCE_DIR) + "/tests/data/store-schema1.db", path);
-  auto bytes = [&] {
-    std::ifstream in(path, std::ios::binary);
-    return std::string(std::istreambuf_iterator<char>(in), {});
-  };
-  const std::string before = bytes();
+  const std::string before = read_text(path);
   if (::mount(store_dir.c_str(), store_dir.c_str(), nullptr, MS_BIND, nullptr) != 0 ||
       ::mount(nullptr, store_dir.c_str(), nullptr, MS_REMOUNT | MS_BIND | MS_RDONLY, nullptr) != 0)
     GTEST_SKIP() << "cannot remount read-only: " << std::strerror(errno);
@@ -163,7 +159,7 @@ TEST(StoreFaults, ASchemaOneStoreOnAReadOnlyDiskIsServedUnmigrated) {
               static_cast<size_t>(poses[0].num_samples + poses[0].num_rejected));
     EXPECT_EQ((*store)->job(1)->state, magrig::daemon::JobState::done);
   }
-  EXPECT_EQ(bytes(), before);
+  EXPECT_EQ(read_text(path), before);
 }
 
 // The disk fills up completely mid-job, so that not even the job's end state can be written:
