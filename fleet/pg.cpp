@@ -233,6 +233,13 @@ PgResultOr<long> PgConnection::copy_in(const std::string& copy_sql,
   return std::atol(PQcmdTuples(r.value().get()));
 }
 
+PgResultOr<long> PgConnection::copy_in(const std::string& copy_sql, const std::string& rows) {
+  return copy_in(copy_sql, [&](std::string& page) {
+    page = rows;
+    return false;
+  });
+}
+
 void PgConnection::interrupt() {
   const int fd = PQsocket(conn_);
   if (fd >= 0) ::shutdown(fd, SHUT_RDWR);

@@ -75,6 +75,8 @@ class PgConnection {
   // until it returns false: a page at a time, so a job of 10⁶ readings is never all in memory.
   PgResultOr<long> copy_in(const std::string& copy_sql,
                            const std::function<bool(std::string& rows)>& next);
+  // The same with every row at once, for tables a job has few rows of.
+  PgResultOr<long> copy_in(const std::string& copy_sql, const std::string& rows);
   // False once the link failed, or a statement got no answer in time (the link is then
   // unusable: what it would answer next is not known).
   bool ok() const { return !broken_ && PQstatus(conn_) == CONNECTION_OK; }

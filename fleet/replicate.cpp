@@ -76,26 +76,24 @@ PgResultOr<Delivery> replicate(PgConnection& db, const FleetJob& job) {
         !r)
       return fail(r.error());
 
-  bool sent = false;
+  std::string pose_rows;
+  {
+    CopyRow row;
+    for (const auto& p : job.poses) {
+      row.text(job.rig_id).integer(job.job).text(p.sensor).text(p.session).text(p.phase);
+      row.integer(p.pose);
+      for (double v : p.target_deg) row.number(v);
+      for (double v : p.actual_deg) row.number(v);
+      for (double v : p.mean_nT) row.number(v);
+      row.number(p.spread_nT).integer(p.samples).integer(p.rejected);
+      row.number(p.t_start_s).number(p.t_end_s).text(p.flags).end(pose_rows);
+    }
+  }
   auto poses = db.copy_in(
       "COPY poses(rig_id, job_id, sensor, session, phase, pose, target_yaw_deg, "
       "target_pitch_deg, target_roll_deg, yaw_deg, pitch_deg, roll_deg, x_nt, y_nt, z_nt, "
       "spread_nt, samples, rejected, t_start_s, t_end_s, flags) FROM STDIN",
-      [&](std::string& rows) {
-        if (sent) return false;
-        sent = true;
-        CopyRow row;
-        for (const auto& p : job.poses) {
-          row.text(job.rig_id).integer(job.job).text(p.sensor).text(p.session).text(p.phase);
-          row.integer(p.pose);
-          for (double v : p.target_deg) row.number(v);
-          for (double v : p.actual_deg) row.number(v);
-          for (double v : p.mean_nT) row.number(v);
-          row.number(p.spread_nT).integer(p.samples).integer(p.rejected);
-          row.number(p.t_start_s).number(p.t_end_s).text(p.flags).end(rows);
-        }
-        return false;
-      });
+      pose_rows);
   if (!poses) return fail(poses.error());
   d.poses = poses.value();
 
@@ -123,80 +121,75 @@ PgResultOr<Delivery> replicate(PgConnection& db, const FleetJob& job) {
   // Each sensor's calibrations (one row per session) and its Table 5.
   const auto parsed =
       nlohmann::json::parse(job.result_json.empty() ? "{}" : job.result_json, nullptr, false);
-  sent = false;
+  std::string cal_rows;
+  {
+    CopyRow row;
+    for (const auto& one : protocol::sensor_results(parsed, job.lone_sensor)) {
+      const auto sessions = one.result->find("sessions");
+      if (sessions == one.result->end() || !sessions->is_object()) continue;
+      for (auto it = sessions->begin(); it != sessions->end(); ++it) {
+        const nlohmann::json& fit = *it;
+        if (!fit.is_object()) continue;
+        row.text(job.rig_id).integer(job.job).text(one.sensor).text(it.key());
+        if (one.serial.empty())
+          row.null();
+        else
+          row.text(one.serial);
+        const auto source = one.result->find("serial_source");
+        if (source != one.result->end() && source->is_string())
+          row.text(source->get<std::string>());
+        else
+          row.null();
+        row.text(fit.value("method", ""));
+        maybe_number(row, number_at(fit, "field_nT"));
+        maybe_number(row, number_at(fit, "noise_nT"));
+        maybe_number(row, number_at(fit, "residual_rms_nT"));
+        maybe_number(row, number_at(fit, "poses"));
+        const auto summary = fit.find("summary");
+        if (summary != fit.end() && summary->contains("usable") &&
+            (*summary)["usable"].is_boolean())
+          row.boolean((*summary)["usable"].get<bool>());
+        else
+          row.null();
+        vector3(row, fit, "offset_nT");
+        vector3(row, fit, "sd", "offset_nT");
+        if (fit.contains("matrix"))
+          row.text(fit["matrix"].dump());
+        else
+          row.null();
+        const auto sd = fit.find("sd");
+        if (sd != fit.end() && sd->contains("matrix"))
+          row.text((*sd)["matrix"].dump());
+        else
+          row.null();
+        row.text(fit.dump()).end(cal_rows);
+      }
+    }
+  }
   auto cals = db.copy_in(
       "COPY calibrations(rig_id, job_id, sensor, session, serial, serial_source, method, "
       "field_nt, noise_nt, residual_rms_nt, poses, usable, offset_x_nt, offset_y_nt, offset_z_nt, "
       "offset_sd_x_nt, offset_sd_y_nt, offset_sd_z_nt, matrix, matrix_sd, fit) FROM STDIN",
-      [&](std::string& rows) {
-        if (sent) return false;
-        sent = true;
-        CopyRow row;
-        for (const auto& one : protocol::sensor_results(parsed, job.lone_sensor)) {
-          const auto sessions = one.result->find("sessions");
-          if (sessions == one.result->end() || !sessions->is_object()) continue;
-          for (auto it = sessions->begin(); it != sessions->end(); ++it) {
-            const nlohmann::json& fit = *it;
-            if (!fit.is_object()) continue;
-            row.text(job.rig_id).integer(job.job).text(one.sensor).text(it.key());
-            if (one.serial.empty())
-              row.null();
-            else
-              row.text(one.serial);
-            const auto source = one.result->find("serial_source");
-            if (source != one.result->end() && source->is_string())
-              row.text(source->get<std::string>());
-            else
-              row.null();
-            row.text(fit.value("method", ""));
-            maybe_number(row, number_at(fit, "field_nT"));
-            maybe_number(row, number_at(fit, "noise_nT"));
-            maybe_number(row, number_at(fit, "residual_rms_nT"));
-            maybe_number(row, number_at(fit, "poses"));
-            const auto summary = fit.find("summary");
-            if (summary != fit.end() && summary->contains("usable") &&
-                (*summary)["usable"].is_boolean())
-              row.boolean((*summary)["usable"].get<bool>());
-            else
-              row.null();
-            vector3(row, fit, "offset_nT");
-            vector3(row, fit, "sd", "offset_nT");
-            if (fit.contains("matrix"))
-              row.text(fit["matrix"].dump());
-            else
-              row.null();
-            const auto sd = fit.find("sd");
-            if (sd != fit.end() && sd->contains("matrix"))
-              row.text((*sd)["matrix"].dump());
-            else
-              row.null();
-            row.text(fit.dump()).end(rows);
-          }
-        }
-        return false;
-      });
+      cal_rows);
   if (!cals) return fail(cals.error());
   d.calibrations = cals.value();
 
-  sent = false;
-  auto comparisons =
-      db.copy_in("COPY comparisons(rig_id, job_id, sensor, serial, comparison) FROM STDIN",
-                 [&](std::string& rows) {
-                   if (sent) return false;
-                   sent = true;
-                   CopyRow row;
-                   for (const auto& one : protocol::sensor_results(parsed, job.lone_sensor)) {
-                     const auto c = one.result->find("comparison");
-                     if (c == one.result->end() || !c->is_object()) continue;
-                     row.text(job.rig_id).integer(job.job).text(one.sensor);
-                     if (one.serial.empty())
-                       row.null();
-                     else
-                       row.text(one.serial);
-                     row.text(c->dump()).end(rows);
-                   }
-                   return false;
-                 });
+  std::string comparison_rows;
+  {
+    CopyRow row;
+    for (const auto& one : protocol::sensor_results(parsed, job.lone_sensor)) {
+      const auto c = one.result->find("comparison");
+      if (c == one.result->end() || !c->is_object()) continue;
+      row.text(job.rig_id).integer(job.job).text(one.sensor);
+      if (one.serial.empty())
+        row.null();
+      else
+        row.text(one.serial);
+      row.text(c->dump()).end(comparison_rows);
+    }
+  }
+  auto comparisons = db.copy_in(
+      "COPY comparisons(rig_id, job_id, sensor, serial, comparison) FROM STDIN", comparison_rows);
   if (!comparisons) return fail(comparisons.error());
   if (auto r = db.exec("COMMIT"); !r) return fail(r.error());
   return d;
