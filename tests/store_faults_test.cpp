@@ -112,11 +112,19 @@ TEST(StoreFaults, ReadOnlyStoreServesStoredJobsAndRefusesNewOnesNamingTheStore) 
       ::mount(nullptr, store_dir.c_str(), nullptr, MS_REMOUNT | MS_BIND | MS_RDONLY, nullptr) != 0)
     GTEST_SKIP() << "cannot remount read-only: " << std::strerror(errno);
   Unmount unmount{store_dir};
+  // Replication configured (to a server that is not there): a read-only store keeps no outbox,
+  // and STATUS says so rather than showing a backlog that can never move.
+  config["rig"] = {{"id", "rig-ro"}};
+  config["replication"] = {{"postgresql", {{"conninfo", "host=/nonexistent dbname=fleet"}}}};
   DaemonProcess d(config, dir.path);
   EXPECT_NE(d.log().find("is read-only"), std::string::npos) << d.log();
   auto c = connect(d);
   const json st = call(*c, {{"class", "STATUS"}});
   EXPECT_EQ(st["store"]["read_only"], true) << st.dump();
+  EXPECT_EQ(st["replication"]["enabled"], false) << st.dump();
+  EXPECT_EQ(st["replication"].value("reason", ""),
+            "the store is read-only: its outbox cannot be kept, nothing is delivered")
+      << st.dump();
   EXPECT_EQ(job(*c, id)["state"], "aborted");  // what was stored is served
   const json refused = call(*c, {{"class", "SUBMIT"}, {"spec", small_spec(false)}});
   EXPECT_EQ(refused["code"], "store_error") << refused.dump();
