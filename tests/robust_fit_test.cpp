@@ -196,10 +196,14 @@ INSTANTIATE_TEST_SUITE_P(Methods, DisplacedPoses,
 // Swamping (issue 23): `ellipsoid` at 30 poses with 3 displaced by 30 σ radially, over 40 random
 // designs (one trial each) against the oracle on the true inliers: pooled within 1.25× and no
 // single design above 2× — the rule must not trade good poses for bad. MAGRIG_DESIGNS and
-// MAGRIG_SEED0 (5000) choose others: docs/method.md has 1 600 of them.
+// MAGRIG_SEED0 (5000) choose others: docs/method.md has 1 600 of them. MAGRIG_DISPLACED=0 fits
+// the same designs' clean sets (the same noise, nothing displaced): the floor that false
+// rejections alone set.
 TEST(Swamping, ThreeDisplacedOfThirtyPooledWithinAQuarterAndNoneOfFortyDesignsAboveTwice) {
   const int designs = std::getenv("MAGRIG_DESIGNS") ? std::atoi(std::getenv("MAGRIG_DESIGNS")) : 40;
-  const Case c{Method::ellipsoid, 30, 3, 30.0, Direction::radial};
+  const char* displaced = std::getenv("MAGRIG_DISPLACED");
+  const Case c{Method::ellipsoid, 30, displaced ? std::atoi(displaced) : 3, 30.0,
+               Direction::radial};
   double worst = 0, pooled_fit = 0, pooled_oracle = 0;
   int kept_displaced = 0, lost_good = 0;
   for (int k = 0; k < designs; ++k) {
