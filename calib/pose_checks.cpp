@@ -113,7 +113,11 @@ Eigen::MatrixXd vector_information(std::span<const Observation> obs, double incl
     double res[3];
     Eigen::Matrix<double, 3, p, Eigen::RowMajor> j;
     f.jacobian(theta, res, j.data());
-    info += j.transpose() * j;
+    // Over each row's non-zero columns, as the solver does: Eigen's GEMM for a 14 × 3 · 3 × 14
+    // product per reading was 7 % of a vector fit of 10⁶ readings.
+    for (int a = 0; a < 3; ++a)
+      for (const int c : model::VectorResidual::kRowColumns[a])
+        for (const int d : model::VectorResidual::kRowColumns[a]) info(c, d) += j(a, c) * j(a, d);
   }
   return info;
 }
