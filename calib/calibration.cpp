@@ -428,10 +428,14 @@ Eigen::VectorXd ellipsoid_theta(const EllipsoidGeometry& g) {
   return theta;
 }
 
+}  // namespace
+
+namespace detail {
+
 // Least median of squares over random subsets of the direct fit (Rousseeuw): the ellipsoid of
 // 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its 300 subsets
-// find one free of outliers while those are fewer than about a quarter of the poses (not the
-// exact estimator's half; docs/method.md). Only where the poses are few per parameter (up to
+// find one free of outliers while those are at most a quarter of the poses (not the exact
+// estimator's half: LeastMedianStart.*, docs/method.md). Only where the poses are few per parameter (up to
 // kMaxPoses), where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
 std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
@@ -473,6 +477,10 @@ std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> o
   }
   return best;
 }
+
+}  // namespace detail
+
+namespace {
 
 // θ of the restricted model nearest a symmetric ellipsoid's: its diagonal, or one scale.
 template <int kParams>

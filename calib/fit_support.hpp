@@ -3,12 +3,15 @@
 #include <algorithm>
 #include <cmath>
 #include <numbers>
+#include <optional>
 #include <set>
 #include <span>
 #include <sstream>
 #include <string>
 #include <utility>
 #include <vector>
+
+#include <Eigen/Dense>
 
 #include "calib/calibration.hpp"
 #include "calib/types.hpp"
@@ -59,6 +62,11 @@ struct ReachableSd {
 // Against `method`'s own information where it differs (vector: its offsets with the attitudes).
 ReachableSd reachable_sd_per_noise(const AttitudeLimits& limits, double inclination_deg, int count,
                                    Method method = Method::ellipsoid);
+
+// The `ellipsoid` fit's robust start (calibration.cpp): least median of squares over random
+// 12-pose subsets of the direct fit, as θ of the readings divided by `scale` (centre first);
+// none above 200 poses or below 14, or when no subset fits.
+std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale);
 
 // A pose's mean of n readings weighs √n against one reading.
 inline double weight_of(const Observation& o) {

@@ -17,6 +17,7 @@
 #include "calib/attitude.hpp"
 #include "calib/calibration.hpp"
 #include "calib/cramer_rao.hpp"
+#include "calib/fit_support.hpp"
 #include "calib/pose_planning.hpp"
 #include "calib/robust_solver.hpp"
 #include "ml_oracle.hpp"
@@ -595,4 +596,41 @@ TEST(NullReplicates, LargestScoreIsAboveThePrescreenOften) {
   using Vector = detail::RobustSolver<model::VectorResidual, 3, model::kVectorParams>;
   expect_replicates_often_above_prescreen<Ellipsoid, 1, model::kEllipsoidParams>(10);
   expect_replicates_often_above_prescreen<Vector, 3, model::kVectorParams>(7);
+}
+
+// The `ellipsoid` fit's robust start alone (step 1 of docs/method.md): how large a fraction of
+// grossly displaced poses (10⁴ σ, random directions) its 300 random subsets of 12 survive. It
+// holds when its offset is within 50 nT of the sensor's (the displacements are 5 000 nT; a
+// start from a clean subset is within a few nT). Prints the table method.md quotes.
+TEST(LeastMedianStart, SurvivesAQuarterOfGrossOutliersNotAsMuchAsTheExactEstimatorsHalf) {
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  constexpr int kTrials = 60;
+  std::map<std::pair<int, int>, double> held;  // (poses, percent) → fraction
+  for (int poses : {30, 60})
+    for (int percent : {10, 20, 25, 30, 35, 40}) {
+      const int displaced = poses * percent / 100;
+      const Case c{Method::ellipsoid, poses, displaced, 1e4, Direction::random};
+      std::mt19937_64 rng(static_cast<std::uint64_t>(1000 * poses + percent));
+      int ok = 0;
+      for (int t = 0; t < kTrials; ++t) {
+        const auto attitudes =
+            spread_attitudes(poses, {60, 60}, m, static_cast<std::uint64_t>(t + 17 * percent));
+        const Trial trial = make_trial(c, attitudes, m, rng);
+        const double scale = m.norm();
+        const auto start = detail::least_median_start(trial.obs, scale);
+        ASSERT_TRUE(start);
+        const Vec3 offset_nT = start->head<3>() * scale;
+        ok += (offset_nT - trial.sensor.offset_nT).norm() < 50;
+      }
+      held[{poses, percent}] = double(ok) / kTrials;
+      std::printf("%2d poses, %2d %% (%2d) displaced by 10⁴ σ: the start holds in %2d of %d\n",
+                  poses, percent, displaced, ok, kTrials);
+    }
+  for (int poses : {30, 60}) {
+    // Up to a fifth: as good as certain; the exact estimator's half is out of its reach.
+    EXPECT_GE(held[std::pair(poses, 10)], 0.95) << poses;
+    EXPECT_GE(held[std::pair(poses, 20)], 0.9) << poses;
+    EXPECT_LE(held[std::pair(poses, 40)], 0.5) << poses;
+  }
 }
