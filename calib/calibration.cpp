@@ -121,11 +121,9 @@ std::optional<Eigen::MatrixXd> covariance_from(const std::optional<Eigen::Matrix
                          eig.eigenvectors().transpose());
 }
 
-// Noise of one reading: from the residuals when there is redundancy, else from the pose spread.
-// Then whether it is consistent with the spread within poses, the instrument's quantisation and
-// the residuals' own robust scale (robust_nT, per reading; 0 when not known), naming which not.
-void estimate_noise(Calibration& cal, std::span<const Observation> obs, double weighted_ss, int dof,
-                    double scale, const FitOptions& opt, double robust_nT) {
+// The per-axis sd of one reading pooled from the spread within poses; none unless every pose
+// has one.
+std::optional<double> spread_sigma_nT(std::span<const Observation> obs) {
   double spread_ss = 0;
   int with_spread = 0;
   for (const auto& o : obs)
@@ -133,8 +131,18 @@ void estimate_noise(Calibration& cal, std::span<const Observation> obs, double w
       spread_ss += *o.spread_nT * *o.spread_nT;
       ++with_spread;
     }
-  const bool all_spread = with_spread == static_cast<int>(obs.size()) && with_spread > 0;
-  const double spread_sigma = all_spread ? std::sqrt(spread_ss / with_spread) : 0;
+  if (with_spread == 0 || with_spread != static_cast<int>(obs.size())) return std::nullopt;
+  return std::sqrt(spread_ss / with_spread);
+}
+
+// Noise of one reading: from the residuals when there is redundancy, else from the pose spread.
+// Then whether it is consistent with the spread within poses, the instrument's quantisation and
+// the residuals' own robust scale (robust_nT, per reading; 0 when not known), naming which not.
+void estimate_noise(Calibration& cal, std::span<const Observation> obs, double weighted_ss, int dof,
+                    double scale, const FitOptions& opt, double robust_nT) {
+  const auto pooled = spread_sigma_nT(obs);
+  const bool all_spread = pooled.has_value();
+  const double spread_sigma = pooled.value_or(0);
   const double quantisation = opt.resolution_nT ? *opt.resolution_nT / std::sqrt(12.0) : 0;
   if (dof > 0) {
     cal.noise_nT = scale * std::sqrt(weighted_ss / dof);
@@ -435,8 +443,8 @@ namespace detail {
 // Least median of squares over random subsets of the direct fit (Rousseeuw): the ellipsoid of
 // 12 poses whose ⌈(n + p + 1)/2⌉-th smallest residual over all poses is least. Its 300 subsets
 // find one free of outliers while those are at most a quarter of the poses (not the exact
-// estimator's half: LeastMedianStart.*, docs/method.md). Only where the poses are few per parameter (up to
-// kMaxPoses), where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
+// estimator's half: LeastMedianStart.*, docs/method.md). Only where the poses are few per parameter
+// (up to kMaxPoses), where an M-estimator alone is fragile; a fixed seed, so a fit is repeatable.
 std::optional<Eigen::VectorXd> least_median_start(std::span<const Observation> obs, double scale) {
   RobustSolver<model::EllipsoidResidual, 1, model::kEllipsoidParams> solver;  // for its residuals
   reserve_large(solver.functors, obs.size());
@@ -532,6 +540,7 @@ Result<Calibration> fit_shaped(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(method) + 1;
+  solver.noise_floor = spread_sigma_nT(obs).value_or(0) / scale;
   reserve_large(solver.functors, obs.size());  // not doubled as it grows: 10⁶ readings
   for (const auto& o : obs) solver.functors.push_back({{o.field_nT / scale, weight_of(o)}});
   const double initial_rms = rms_nT(solver.residual_norms(theta.data()), 1, scale);
@@ -818,6 +827,7 @@ Result<Calibration> fit_vector(std::span<const Observation> obs, double scale,
   solver.family_alpha = opt.outlier_alpha;
   solver.max_iterations = opt.max_iterations;
   solver.min_inliers = min_poses(Method::vector) + 1;
+  solver.noise_floor = spread_sigma_nT(obs).value_or(0) / scale;
   reserve_large(solver.functors, obs.size());
   for (const auto& o : obs)
     solver.functors.push_back({o.field_nT / scale, sensor_from_lab(*o.attitude), weight_of(o)});

@@ -7,6 +7,7 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
+#include <boost/math/distributions/chi_squared.hpp>
 #include <boost/math/distributions/fisher_f.hpp>
 #include <cmath>
 #include <map>
@@ -43,6 +44,14 @@ struct RobustSolver {
   double family_alpha = 0.01;  // chance that a clean set loses an observation
   int max_iterations = 200;
   int min_inliers = 9;  // never reject below this many observations
+  // The readings' own noise in one observation's residual (solver units), from the spread
+  // within poses; 0 when not known. Pose means scatter at least this much (attitude errors and
+  // drift only add), so a fit far below it was deflated by the choice of what it left out.
+  double noise_floor = 0;
+  // Below this quantile of its χ² the fit on the rest of step 5's set is too good for the
+  // noise floor: deflated by the search (docs/method.md; at 5 % a rider design stayed 2.31×, at
+  // 20 % a cell of DisplacedPoses lost ground).
+  static constexpr double kDeflatedQuantile = 0.1;
   // Fewer denominator degrees of freedom than this and a deletion residual says nothing.
   static constexpr int kMinTestDof = 2;
   // Robust-fit residuals beyond this many robust sd are only candidates: each is then tested.
@@ -414,8 +423,25 @@ struct RobustSolver {
       const double limit = threshold_for(dof, k);
       const auto tests = outlier_tests(candidate.data(), use);
       if (!tests) return false;
-      if (!std::all_of(set.begin(), set.end(),
-                       [&](int i) { return tests->f[static_cast<size_t>(i)] > limit; }))
+      // Riders: where steps 3–4 found a set and this one adds poses to it, the search chose
+      // the additions for their large residuals, so the rest can fit far better than the
+      // readings' own noise allows, and a good pose then passes its test at α/k (30 poses with
+      // 3 displaced by 30 σ: two good ones at 5.1 and 6.7 sd against an s² of 0.36 σ²). Where
+      // the rest's s is below what the noise floor gives by chance (its χ² quantile), the
+      // additions are judged against the floor instead. Not where step 5 found all of the set:
+      // there a low s is the fit's luck with few degrees of freedom (18 poses, 7), and the
+      // masked outliers it holds must still be taken.
+      double deflated = 1;
+      if (found > 0 && noise_floor > 0) {
+        const boost::math::chi_squared chi(dof);
+        const double s_rest = std::sqrt(ss / dof);
+        if (s_rest < noise_floor * std::sqrt(boost::math::quantile(chi, kDeflatedQuantile) / dof))
+          deflated = s_rest / noise_floor;
+      }
+      if (!std::all_of(set.begin(), set.end(), [&](int i) {
+            const auto u = static_cast<size_t>(i);
+            return tests->f[u] * (out.inlier[u] ? deflated : 1.0) > limit;  // an addition
+          }))
         return false;
       out.iterations += scratch.iterations;
       out.inlier = use;

@@ -194,31 +194,32 @@ INSTANTIATE_TEST_SUITE_P(Methods, DisplacedPoses,
                          ::testing::Values(Method::ellipsoid, Method::vector),
                          [](const auto& info) { return std::string(to_string(info.param)); });
 
-// Swamping (issue 23): `ellipsoid` at 30 poses with 3 displaced by 30 σ radially, over 40 random
+// Swamping (issue 23): `ellipsoid` at 30 poses with 3 displaced by 30 σ radially, over 400 random
 // designs (one trial each) against the oracle on the true inliers: pooled within 1.25× and no
-// single design above 2× — the rule must not trade good poses for bad. MAGRIG_DESIGNS and
-// MAGRIG_SEED0 (5000) choose others: docs/method.md has 1 600 of them. MAGRIG_DISPLACED=0 fits
-// the same designs' clean sets (the same noise, nothing displaced): the floor that false
-// rejections alone set.
-TEST(Swamping, ThreeDisplacedOfThirtyPooledWithinAQuarterAndNoneOfFortyDesignsAboveTwice) {
-  const int designs = std::getenv("MAGRIG_DESIGNS") ? std::atoi(std::getenv("MAGRIG_DESIGNS")) : 40;
-  const char* displaced = std::getenv("MAGRIG_DISPLACED");
-  const Case c{Method::ellipsoid, 30, displaced ? std::atoi(displaced) : 3, 30.0,
-               Direction::radial};
+// single design above 2× — the rule must not trade good poses for bad. The same designs' clean
+// sets (the same sensor and noise, nothing displaced) set the floor of what false rejections
+// alone lose: the displaced three may cost at most twice as many good poses (before step 5's
+// additions were judged against the noise floor: 31 against 5). MAGRIG_DESIGNS and MAGRIG_SEED0
+// (5000) choose others; docs/method.md has 1 600 of them.
+TEST(Swamping, ThreeDisplacedOfThirtyNoDesignAboveTwiceNorGoodPosesLostBeyondTheCleanFloor) {
+  const int designs =
+      std::getenv("MAGRIG_DESIGNS") ? std::atoi(std::getenv("MAGRIG_DESIGNS")) : 400;
+  const int seed0 = std::getenv("MAGRIG_SEED0") ? std::atoi(std::getenv("MAGRIG_SEED0")) : 5000;
+  const Case c{Method::ellipsoid, 30, 3, 30.0, Direction::radial};
+  Case clean_case = c;
+  clean_case.displaced = 0;
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  FitOptions opt;
+  opt.reference_field_nT = m.norm();
   double worst = 0, pooled_fit = 0, pooled_oracle = 0;
-  int kept_displaced = 0, lost_good = 0;
+  int kept_displaced = 0, lost_good = 0, lost_clean = 0;
   for (int k = 0; k < designs; ++k) {
-    const std::uint64_t seed =
-        (std::getenv("MAGRIG_SEED0") ? std::atoi(std::getenv("MAGRIG_SEED0")) : 5000) +
-        static_cast<std::uint64_t>(k);
-    std::mt19937_64 rng(seed);
-    const sim::SiteField site;
-    const Vec3 m = site.vector_lab_nT();
+    const auto seed = static_cast<std::uint64_t>(seed0 + k);
     const auto attitudes = spread_attitudes(c.poses, {60, 60}, m, seed);
     const auto validation = spread_attitudes(36, {60, 60}, m, seed + 1);
+    std::mt19937_64 rng(seed), clean_rng(seed);
     const Trial t = make_trial(c, attitudes, m, rng);
-    FitOptions opt;
-    opt.reference_field_nT = m.norm();
     const auto cal = fit(t.obs, opt);
     ASSERT_TRUE(cal) << cal.error().message;
     const auto oracle = fit_ellipsoid_oracle(t.inliers, t.sensor, m.norm());
@@ -236,17 +237,27 @@ TEST(Swamping, ThreeDisplacedOfThirtyPooledWithinAQuarterAndNoneOfFortyDesignsAb
       (t.displaced[static_cast<size_t>(r)] ? rejected_displaced : rejected_good)++;
     kept_displaced += c.displaced - rejected_displaced;
     lost_good += rejected_good;
+    const Trial clean = make_trial(clean_case, attitudes, m, clean_rng);
+    const auto clean_cal = fit(clean.obs, opt);
+    ASSERT_TRUE(clean_cal) << clean_cal.error().message;
+    lost_clean += static_cast<int>(clean_cal->rejected.size());
     if (ratio > 1.5 || std::getenv("MAGRIG_DESIGNS"))
-      std::printf("design %d: %.2f× the oracle, %d of %d displaced rejected, %d good lost\n", k,
-                  ratio, rejected_displaced, c.displaced, rejected_good);
+      std::printf(
+          "design %d: %.2f× the oracle, %d of %d displaced rejected, %d good lost (%zu "
+          "clean)\n",
+          k, ratio, rejected_displaced, c.displaced, rejected_good, clean_cal->rejected.size());
     worst = std::max(worst, ratio);
     EXPECT_LE(ratio, 2.0) << "design " << k << ": " << rejected_displaced << " of " << c.displaced
                           << " displaced rejected, " << rejected_good << " good lost";
   }
   const double pooled = std::sqrt(pooled_fit / pooled_oracle);
-  std::printf("%d designs: pooled %.3f× the oracle, worst %.2f×; %d displaced kept, %d good lost\n",
-              designs, pooled, worst, kept_displaced, lost_good);
+  std::printf(
+      "%d designs: pooled %.3f× the oracle, worst %.2f×; %d displaced kept, %d good lost "
+      "(their clean sets: %d)\n",
+      designs, pooled, worst, kept_displaced, lost_good, lost_clean);
   EXPECT_LE(pooled, 1.25);
+  EXPECT_EQ(kept_displaced, 0);
+  EXPECT_LE(lost_good, 2 * lost_clean + 2);
 }
 
 // Clean data: a pose lost in at most 1 % of fits (the Bonferroni level), from 12 poses up.
