@@ -260,6 +260,32 @@ TEST(Swamping, ThreeDisplacedOfThirtyNoDesignAboveTwiceNorGoodPosesLostBeyondThe
   EXPECT_LE(lost_good, 2 * lost_clean + 2);
 }
 
+// The rider rule's own evidence is the spread within poses: the design of the 1 600 that was
+// 2.48× (S = 20000, design 49: two good poses deleted beside the three displaced) keeps its
+// good poses with the spreads, and without them (a CSV of pose means) is fitted as before.
+TEST(Swamping, RidersAreKeptOnlyWhereTheSpreadWithinPosesSaysTheRestFitsTooWell) {
+  const Case c{Method::ellipsoid, 30, 3, 30.0, Direction::radial};
+  const std::uint64_t seed = 20049;
+  const sim::SiteField site;
+  const Vec3 m = site.vector_lab_nT();
+  std::mt19937_64 rng(seed);
+  const Trial t = make_trial(c, spread_attitudes(c.poses, {60, 60}, m, seed), m, rng);
+  FitOptions opt;
+  opt.reference_field_nT = m.norm();
+  const auto good_lost = [&](const std::vector<Observation>& obs) {
+    const auto cal = fit(obs, opt);
+    EXPECT_TRUE(cal) << cal.error().message;
+    int displaced = 0, good = 0;
+    for (int r : cal->rejected) (t.displaced[static_cast<size_t>(r)] ? displaced : good)++;
+    EXPECT_EQ(displaced, 3);
+    return good;
+  };
+  EXPECT_EQ(good_lost(t.obs), 0);
+  std::vector<Observation> means = t.obs;
+  for (auto& o : means) o.spread_nT.reset();
+  EXPECT_EQ(good_lost(means), 2);
+}
+
 // Clean data: a pose lost in at most 1 % of fits (the Bonferroni level), from 12 poses up.
 // MAGRIG_TRIALS=4000 measures it more closely than the 400 the suite runs.
 TEST(CleanPoses, FalseRejectionsAtMostOnePercent) {
