@@ -113,7 +113,9 @@ nlohmann::json Daemon::on_status(protocol::Request& r, ClientInfo&) {
   if (replicator_)
     s.replication = replicator_->status();
   else if (config_.replication.enabled)
-    s.replication = {{"enabled", false}, {"reason", "the store is read-only: its outbox cannot be kept, nothing is delivered"}};
+    s.replication = {
+        {"enabled", false},
+        {"reason", "the store is read-only: its outbox cannot be kept, nothing is delivered"}};
   return reply(r, "STATUS", protocol::status_json(s));
 }
 
