@@ -116,6 +116,12 @@ std::string PgConnection::error(const std::string& what) const {
   return "PostgreSQL: " + what + ": " + (m.empty() ? "no reason given" : m);
 }
 
+void PgConnection::arm_deadline() {
+  deadline_ = std::chrono::steady_clock::now() +
+              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                  std::chrono::duration<double>(answer_timeout_s_));
+}
+
 std::optional<std::string> PgConnection::wait_socket(short events, const std::string& what) {
   for (;;) {
     const auto left = deadline_ - std::chrono::steady_clock::now();
@@ -174,9 +180,7 @@ PgResultOr<PgResult> PgConnection::results(const std::string& what) {
 
 PgResultOr<PgResult> PgConnection::exec(const std::string& sql) {
   const std::string what = "'" + sql.substr(0, 60) + "'";
-  deadline_ = std::chrono::steady_clock::now() +
-              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                  std::chrono::duration<double>(answer_timeout_s_));
+  arm_deadline();
   if (!PQsendQuery(conn_, sql.c_str())) return error(what);
   return results(what);
 }
@@ -186,9 +190,7 @@ PgResultOr<PgResult> PgConnection::exec(const std::string& sql,
   const std::string what = "'" + sql.substr(0, 60) + "'";
   std::vector<const char*> values;
   for (const auto& p : params) values.push_back(p ? p->c_str() : nullptr);
-  deadline_ = std::chrono::steady_clock::now() +
-              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                  std::chrono::duration<double>(answer_timeout_s_));
+  arm_deadline();
   if (!PQsendQueryParams(conn_, sql.c_str(), static_cast<int>(values.size()), nullptr,
                          values.data(), nullptr, nullptr, 0))
     return error(what);
@@ -209,9 +211,7 @@ PgResultOr<long> PgConnection::copy_in(const std::string& copy_sql,
     rows.clear();
     more = next(rows);
     // Each page has the whole statement's time again: a large job is many pages.
-    deadline_ = std::chrono::steady_clock::now() +
-                std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-                    std::chrono::duration<double>(answer_timeout_s_));
+    arm_deadline();
     for (size_t at = 0; at < rows.size();) {
       const size_t n = std::min<size_t>(rows.size() - at, 1 << 20);
       const int put = PQputCopyData(conn_, rows.data() + at, static_cast<int>(n));

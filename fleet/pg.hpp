@@ -94,6 +94,8 @@ class PgConnection {
   PgResultOr<PgResult> results(const std::string& what);
   std::optional<std::string> flush(const std::string& what);
   std::optional<std::string> wait_socket(short events, const std::string& what);
+  // A statement (or a page of COPY rows) has answer_timeout_s_ from now.
+  void arm_deadline();
   PGconn* conn_;
   double answer_timeout_s_ = 65;
   std::chrono::steady_clock::time_point deadline_;
